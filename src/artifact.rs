@@ -1,0 +1,488 @@
+//! The shared artifact layer: Parquet table I/O with `gas.*` provenance metadata, manifests, atomic
+//! writes and content hashing.
+//!
+//! Every table gas-etl writes carries these Parquet key-value entries:
+//! - `gas.schema`: the table's schema id, e.g. `transitions.v1` (see `schemas/`);
+//! - `gas.version`: the crate version and, when known at build time, the git commit;
+//! - `gas.config`: canonical JSON (sorted keys, no whitespace) of the stage's parameters;
+//! - `gas.inputs`: canonical JSON object `{name: sha256}` of every input file;
+//! - `gas.content_hash`: sha256 of schema, config and inputs. Two runs with the same inputs and config
+//!   produce the same hash, and the same bytes.
+
+use std::collections::BTreeMap;
+use std::fs::{self, File};
+use std::io::{self, BufReader, Read, Write};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use arrow_array::RecordBatch;
+use arrow_schema::SchemaRef;
+use parquet::arrow::ArrowWriter;
+use parquet::arrow::arrow_reader::{ParquetRecordBatchReader, ParquetRecordBatchReaderBuilder};
+use parquet::basic::Compression;
+use parquet::file::metadata::KeyValue;
+use parquet::file::properties::{EnabledStatistics, WriterProperties};
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+
+/// Version string recorded in every artifact: crate version plus git commit when known.
+pub fn tool_version() -> String {
+    match option_env!("GAS_GIT_COMMIT") {
+        Some(c) if !c.is_empty() => format!("{} ({})", env!("CARGO_PKG_VERSION"), c),
+        _ => env!("CARGO_PKG_VERSION").to_string(),
+    }
+}
+
+/// Errors of the artifact layer.
+#[derive(Debug, thiserror::Error)]
+pub enum ArtifactError {
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: io::Error,
+    },
+    #[error(
+        "{path}: not a readable Parquet table ({source}); fix: point at a table written by gas-etl or pyarrow"
+    )]
+    Parquet {
+        path: PathBuf,
+        #[source]
+        source: parquet::errors::ParquetError,
+    },
+    #[error("{path}: Arrow error ({source})")]
+    Arrow {
+        path: PathBuf,
+        #[source]
+        source: arrow_schema::ArrowError,
+    },
+    #[error("{path}: {msg}")]
+    Invalid { path: PathBuf, msg: String },
+}
+
+impl ArtifactError {
+    pub fn io(path: impl Into<PathBuf>, source: io::Error) -> Self {
+        Self::Io {
+            path: path.into(),
+            source,
+        }
+    }
+    pub fn invalid(path: impl Into<PathBuf>, msg: impl Into<String>) -> Self {
+        Self::Invalid {
+            path: path.into(),
+            msg: msg.into(),
+        }
+    }
+}
+
+pub type Result<T, E = ArtifactError> = std::result::Result<T, E>;
+
+/// Canonical JSON: serde_json's default map is ordered (BTreeMap), so keys come out sorted.
+pub fn canonical_json<T: Serialize>(value: &T) -> String {
+    let v = serde_json::to_value(value).expect("config serialises to JSON");
+    serde_json::to_string(&v).expect("JSON value serialises")
+}
+
+/// Streaming sha256 of a file, hex encoded.
+pub fn file_sha256(path: &Path) -> Result<String> {
+    let f = File::open(path).map_err(|e| ArtifactError::io(path, e))?;
+    let mut r = BufReader::with_capacity(1 << 20, f);
+    let mut h = Sha256::new();
+    let mut buf = vec![0u8; 1 << 20];
+    loop {
+        let n = r.read(&mut buf).map_err(|e| ArtifactError::io(path, e))?;
+        if n == 0 {
+            break;
+        }
+        h.update(&buf[..n]);
+    }
+    Ok(hex(&h.finalize()))
+}
+
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    hex(&Sha256::digest(bytes))
+}
+
+fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// Provenance of one table: what the `gas.*` metadata says.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Provenance {
+    pub schema: String,
+    pub version: String,
+    /// Canonical JSON of the stage config.
+    pub config: String,
+    /// Input name → sha256 (or the content hash of an upstream artifact).
+    pub inputs: BTreeMap<String, String>,
+    pub content_hash: String,
+}
+
+impl Provenance {
+    /// Build the provenance for a table from its schema id, config and input checksums.
+    pub fn new<C: Serialize>(schema: &str, config: &C, inputs: BTreeMap<String, String>) -> Self {
+        let config = canonical_json(config);
+        let inputs_json = canonical_json(&inputs);
+        let content_hash = sha256_hex(format!("{schema}\n{config}\n{inputs_json}").as_bytes());
+        Self {
+            schema: schema.to_string(),
+            version: tool_version(),
+            config,
+            inputs,
+            content_hash,
+        }
+    }
+
+    fn key_values(&self) -> Vec<KeyValue> {
+        vec![
+            KeyValue::new("gas.schema".into(), self.schema.clone()),
+            KeyValue::new("gas.version".into(), self.version.clone()),
+            KeyValue::new("gas.config".into(), self.config.clone()),
+            KeyValue::new("gas.inputs".into(), canonical_json(&self.inputs)),
+            KeyValue::new("gas.content_hash".into(), self.content_hash.clone()),
+        ]
+    }
+
+    /// Read the provenance back from a table's key-value metadata (None when it has none).
+    pub fn from_key_values(kv: &BTreeMap<String, String>) -> Option<Self> {
+        Some(Self {
+            schema: kv.get("gas.schema")?.clone(),
+            version: kv.get("gas.version").cloned().unwrap_or_default(),
+            config: kv.get("gas.config").cloned().unwrap_or_default(),
+            inputs: kv
+                .get("gas.inputs")
+                .and_then(|s| serde_json::from_str(s).ok())
+                .unwrap_or_default(),
+            content_hash: kv.get("gas.content_hash")?.clone(),
+        })
+    }
+}
+
+/// A file written to a temporary path in its final directory and renamed into place on `commit`.
+/// Dropped without commit (error, panic), the temporary file is removed; killed, the final path is
+/// never created.
+pub struct AtomicFile {
+    tmp: tempfile::NamedTempFile,
+    dest: PathBuf,
+}
+
+impl AtomicFile {
+    pub fn create(dest: &Path) -> Result<Self> {
+        let dir = match dest.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+            _ => PathBuf::from("."),
+        };
+        fs::create_dir_all(&dir).map_err(|e| ArtifactError::io(&dir, e))?;
+        let name = dest
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        let tmp = tempfile::Builder::new()
+            .prefix(&format!(".{name}."))
+            .suffix(".tmp")
+            .tempfile_in(&dir)
+            .map_err(|e| ArtifactError::io(&dir, e))?;
+        Ok(Self {
+            tmp,
+            dest: dest.to_path_buf(),
+        })
+    }
+
+    pub fn file(&mut self) -> &mut File {
+        self.tmp.as_file_mut()
+    }
+
+    /// fsync, rename into place, fsync the directory.
+    pub fn commit(self) -> Result<()> {
+        let dest = self.dest;
+        self.tmp
+            .as_file()
+            .sync_all()
+            .map_err(|e| ArtifactError::io(&dest, e))?;
+        self.tmp
+            .persist(&dest)
+            .map_err(|e| ArtifactError::io(&dest, e.error))?;
+        if let Some(dir) = dest.parent()
+            && let Ok(d) = File::open(if dir.as_os_str().is_empty() {
+                Path::new(".")
+            } else {
+                dir
+            })
+        {
+            let _ = d.sync_all();
+        }
+        Ok(())
+    }
+}
+
+/// Write bytes atomically.
+pub fn write_atomic(dest: &Path, bytes: &[u8]) -> Result<()> {
+    let mut f = AtomicFile::create(dest)?;
+    f.file()
+        .write_all(bytes)
+        .map_err(|e| ArtifactError::io(dest, e))?;
+    f.commit()
+}
+
+/// Writer properties shared by every table: deterministic (fixed created_by, no timestamps),
+/// snappy-compressed, page statistics on.
+fn writer_properties(prov: &Provenance, max_row_group_rows: usize) -> WriterProperties {
+    WriterProperties::builder()
+        .set_compression(Compression::SNAPPY)
+        .set_created_by(format!("gas-etl {}", env!("CARGO_PKG_VERSION")))
+        .set_max_row_group_row_count(Some(max_row_group_rows.max(1)))
+        .set_statistics_enabled(EnabledStatistics::Chunk)
+        .set_key_value_metadata(Some(prov.key_values()))
+        .build()
+}
+
+/// Streaming, atomic Parquet table writer.
+pub struct TableWriter {
+    writer: ArrowWriter<File>,
+    atomic: AtomicFile,
+    rows: u64,
+    prov: Provenance,
+}
+
+impl TableWriter {
+    pub fn create(
+        dest: &Path,
+        schema: SchemaRef,
+        prov: Provenance,
+        max_row_group_rows: usize,
+    ) -> Result<Self> {
+        let mut atomic = AtomicFile::create(dest)?;
+        let file = atomic
+            .file()
+            .try_clone()
+            .map_err(|e| ArtifactError::io(dest, e))?;
+        let props = writer_properties(&prov, max_row_group_rows);
+        let writer = ArrowWriter::try_new(file, schema, Some(props)).map_err(|e| {
+            ArtifactError::Parquet {
+                path: dest.to_path_buf(),
+                source: e,
+            }
+        })?;
+        Ok(Self {
+            writer,
+            atomic,
+            rows: 0,
+            prov,
+        })
+    }
+
+    pub fn write(&mut self, batch: &RecordBatch) -> Result<()> {
+        self.rows += batch.num_rows() as u64;
+        self.writer
+            .write(batch)
+            .map_err(|e| ArtifactError::Parquet {
+                path: self.atomic.dest.clone(),
+                source: e,
+            })
+    }
+
+    /// Finish the Parquet footer, rename into place and record the table in the directory manifest.
+    pub fn finish(self) -> Result<TableSummary> {
+        let dest = self.atomic.dest.clone();
+        self.writer.close().map_err(|e| ArtifactError::Parquet {
+            path: dest.clone(),
+            source: e,
+        })?;
+        self.atomic.commit()?;
+        let summary = TableSummary {
+            path: dest.clone(),
+            rows: self.rows,
+            provenance: self.prov,
+        };
+        update_manifest(&summary)?;
+        Ok(summary)
+    }
+}
+
+/// What was written.
+#[derive(Debug, Clone)]
+pub struct TableSummary {
+    pub path: PathBuf,
+    pub rows: u64,
+    pub provenance: Provenance,
+}
+
+/// Write a whole table (one call) atomically.
+pub fn write_table(
+    dest: &Path,
+    schema: SchemaRef,
+    batches: &[RecordBatch],
+    prov: Provenance,
+) -> Result<TableSummary> {
+    let mut w = TableWriter::create(dest, schema, prov, 1 << 20)?;
+    for b in batches {
+        w.write(b)?;
+    }
+    w.finish()
+}
+
+/// One entry of `manifest.json`.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq, Eq)]
+pub struct ManifestEntry {
+    pub schema: String,
+    pub version: String,
+    pub config: serde_json::Value,
+    pub inputs: BTreeMap<String, String>,
+    pub content_hash: String,
+    pub rows: u64,
+    pub sha256: String,
+}
+
+/// `manifest.json` of an output directory: file name → entry.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct Manifest {
+    pub tables: BTreeMap<String, ManifestEntry>,
+}
+
+pub fn manifest_path(table: &Path) -> PathBuf {
+    table
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."))
+        .join("manifest.json")
+}
+
+fn update_manifest(summary: &TableSummary) -> Result<()> {
+    let mpath = manifest_path(&summary.path);
+    let mut manifest: Manifest = match fs::read(&mpath) {
+        Ok(bytes) => serde_json::from_slice(&bytes).unwrap_or_default(),
+        Err(_) => Manifest::default(),
+    };
+    let name = summary
+        .path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let p = &summary.provenance;
+    manifest.tables.insert(
+        name,
+        ManifestEntry {
+            schema: p.schema.clone(),
+            version: p.version.clone(),
+            config: serde_json::from_str(&p.config).unwrap_or(serde_json::Value::Null),
+            inputs: p.inputs.clone(),
+            content_hash: p.content_hash.clone(),
+            rows: summary.rows,
+            sha256: file_sha256(&summary.path)?,
+        },
+    );
+    let mut text = serde_json::to_string_pretty(&manifest).expect("manifest serialises");
+    text.push('\n');
+    write_atomic(&mpath, text.as_bytes())
+}
+
+/// A table opened for reading: its schema, row count and gas metadata.
+pub struct TableInfo {
+    pub path: PathBuf,
+    pub schema: SchemaRef,
+    pub rows: u64,
+    pub row_groups: usize,
+    pub key_values: BTreeMap<String, String>,
+}
+
+impl TableInfo {
+    pub fn provenance(&self) -> Option<Provenance> {
+        Provenance::from_key_values(&self.key_values)
+    }
+}
+
+fn builder(path: &Path) -> Result<ParquetRecordBatchReaderBuilder<File>> {
+    let f = File::open(path).map_err(|e| ArtifactError::io(path, e))?;
+    ParquetRecordBatchReaderBuilder::try_new(f).map_err(|e| ArtifactError::Parquet {
+        path: path.to_path_buf(),
+        source: e,
+    })
+}
+
+pub fn table_info(path: &Path) -> Result<TableInfo> {
+    let b = builder(path)?;
+    let md = b.metadata().file_metadata();
+    let mut key_values = BTreeMap::new();
+    if let Some(kvs) = md.key_value_metadata() {
+        for kv in kvs {
+            key_values.insert(kv.key.clone(), kv.value.clone().unwrap_or_default());
+        }
+    }
+    Ok(TableInfo {
+        path: path.to_path_buf(),
+        schema: b.schema().clone(),
+        rows: md.num_rows() as u64,
+        row_groups: b.metadata().num_row_groups(),
+        key_values,
+    })
+}
+
+/// Stream a table's record batches.
+pub fn open_batches(path: &Path, batch_rows: usize) -> Result<ParquetRecordBatchReader> {
+    builder(path)?
+        .with_batch_size(batch_rows)
+        .build()
+        .map_err(|e| ArtifactError::Parquet {
+            path: path.to_path_buf(),
+            source: e,
+        })
+}
+
+/// The provenance of an existing table when it is up to date for `content_hash`.
+pub fn up_to_date(path: &Path, content_hash: &str) -> Option<Provenance> {
+    let info = table_info(path).ok()?;
+    let p = info.provenance()?;
+    (p.content_hash == content_hash).then_some(p)
+}
+
+/// Check that every path is an up-to-date artifact for `content_hash`.
+pub fn all_up_to_date(paths: &[&Path], content_hash: &str) -> bool {
+    paths.iter().all(|p| up_to_date(p, content_hash).is_some())
+}
+
+/// A convenience: Arc a schema.
+pub fn schema_ref(s: arrow_schema::Schema) -> SchemaRef {
+    Arc::new(s)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(Serialize)]
+    struct Cfg {
+        b: u32,
+        a: &'static str,
+    }
+
+    #[test]
+    fn canonical_json_sorts_keys() {
+        assert_eq!(canonical_json(&Cfg { b: 1, a: "x" }), r#"{"a":"x","b":1}"#);
+    }
+
+    #[test]
+    fn content_hash_depends_on_config_and_inputs() {
+        let mut inputs = BTreeMap::new();
+        inputs.insert("input".to_string(), "abc".to_string());
+        let p1 = Provenance::new("t.v1", &Cfg { b: 1, a: "x" }, inputs.clone());
+        let p2 = Provenance::new("t.v1", &Cfg { b: 2, a: "x" }, inputs.clone());
+        let p3 = Provenance::new("t.v1", &Cfg { b: 1, a: "x" }, inputs);
+        assert_ne!(p1.content_hash, p2.content_hash);
+        assert_eq!(p1.content_hash, p3.content_hash);
+    }
+
+    #[test]
+    fn atomic_file_leaves_nothing_when_dropped() {
+        let dir = tempfile::tempdir().unwrap();
+        let dest = dir.path().join("x.parquet");
+        {
+            let mut f = AtomicFile::create(&dest).unwrap();
+            f.file().write_all(b"partial").unwrap();
+        }
+        assert!(!dest.exists());
+        assert_eq!(fs::read_dir(dir.path()).unwrap().count(), 0);
+        write_atomic(&dest, b"done").unwrap();
+        assert_eq!(fs::read(&dest).unwrap(), b"done");
+    }
+}

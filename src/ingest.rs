@@ -1,0 +1,611 @@
+//! `gas-etl ingest`: an OGBench `.npz` dataset → `transitions.parquet` (schema `transitions.v1`).
+//!
+//! Layouts (SPEC §1):
+//! - **regular** (what GAS uses): each episode's last stored row is dropped, `next_observation[t] =
+//!   observation[t+1]`, `terminal` is true on the last remaining transition of each trajectory. A 5000×201-row
+//!   stitch file gives 1,000,000 transitions in 5,000 trajectories of 200 — exactly `ogbench.load_dataset`.
+//! - **compact**: every stored row is kept; `valid` is false on each episode's last stored row (whose successor
+//!   was never recorded; its `next_observation` repeats its own observation) and `terminal` is true there.
+//!
+//! The archive is streamed: one thread per array decompresses its member in row chunks, so memory stays
+//! bounded by a few chunks plus one Parquet row group whatever the file size.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::mpsc::{Receiver, sync_channel};
+
+use arrow_array::{ArrayRef, BooleanArray, FixedSizeListArray, RecordBatch, UInt32Array};
+use arrow_array::{Float32Array, Int64Array, UInt8Array};
+use arrow_schema::Field;
+use indicatif::ProgressBar;
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::artifact::{self, ArtifactError, Provenance, TableSummary, TableWriter};
+use crate::npz::{self, ArrayHeader, NpyDtype, NpzError};
+use crate::schema::{self, Elem, ExtraColumn};
+
+/// Output file name inside the output directory.
+pub const TABLE: &str = "transitions.parquet";
+
+/// Errors of `ingest`. Every message names the file, the key and the fix.
+#[derive(Debug, thiserror::Error)]
+pub enum IngestError {
+    #[error(
+        "unknown layout `{0}`; fix: use --layout regular (the GAS default) or --layout compact"
+    )]
+    UnknownLayout(String),
+    #[error(
+        "{file}: {source}; fix: the file is truncated or corrupt, regenerate it with scripts/ogbench-generate.sh or copy it again"
+    )]
+    Archive {
+        file: PathBuf,
+        #[source]
+        source: NpzError,
+    },
+    #[error(
+        "{file}: missing key `{key}`; fix: an OGBench dataset needs `observations`, `actions` and `terminals` (arrays saved with np.savez)"
+    )]
+    MissingKey { file: PathBuf, key: String },
+    #[error(
+        "{file}: key `{key}` has dtype {found}, expected {expected}; fix: save it with .astype({fix_dtype})"
+    )]
+    Dtype {
+        file: PathBuf,
+        key: String,
+        found: String,
+        expected: String,
+        fix_dtype: String,
+    },
+    #[error("{file}: key `{key}` has shape {shape:?}, {msg}; fix: {fix}")]
+    Shape {
+        file: PathBuf,
+        key: String,
+        shape: Vec<u64>,
+        msg: String,
+        fix: String,
+    },
+    #[error(
+        "{file}: key `{key}` has {found} rows but `observations` has {expected}; fix: every array must have one row per stored step"
+    )]
+    Length {
+        file: PathBuf,
+        key: String,
+        found: u64,
+        expected: u64,
+    },
+    #[error("{file}: the dataset has no rows; fix: point --input at a non-empty dataset")]
+    NoRows { file: PathBuf },
+    #[error(
+        "{file}: key `{key}` row {row} holds a non-finite value ({value}); fix: clean the dataset, or pass --allow-nonfinite to keep it"
+    )]
+    NonFinite {
+        file: PathBuf,
+        key: String,
+        row: u64,
+        value: f32,
+    },
+    #[error(
+        "{file}: key `terminals`: the last row ({row}) is not terminal, so its episode never ends; fix: the file is cut short, regenerate it or set terminals[-1] = 1"
+    )]
+    LastNotTerminal { file: PathBuf, row: u64 },
+    #[error(
+        "{file}: key `terminals`: no transitions remain in the regular layout (every episode has one row); fix: use --layout compact"
+    )]
+    NoTransitions { file: PathBuf },
+    #[error(transparent)]
+    Artifact(#[from] ArtifactError),
+}
+
+/// Which layout to write.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Layout {
+    Regular,
+    Compact,
+}
+
+/// Unchecked parameters, as typed on the command line or in a pipeline file.
+#[derive(Debug, Clone)]
+pub struct IngestParams {
+    /// `regular` (GAS) or `compact` (keep every row, add `valid`).
+    pub layout: String,
+    /// Keep NaN / ±inf values instead of refusing the file.
+    pub allow_nonfinite: bool,
+}
+
+impl Default for IngestParams {
+    fn default() -> Self {
+        Self {
+            layout: "regular".into(),
+            allow_nonfinite: false,
+        }
+    }
+}
+
+/// Checked configuration; this is what is written into `gas.config`.
+#[derive(Debug, Clone, Serialize)]
+pub struct IngestConfig {
+    pub layout: Layout,
+    pub allow_nonfinite: bool,
+}
+
+impl IngestParams {
+    pub fn check(&self) -> Result<IngestConfig, IngestError> {
+        let layout = match self.layout.as_str() {
+            "regular" => Layout::Regular,
+            "compact" => Layout::Compact,
+            other => return Err(IngestError::UnknownLayout(other.to_string())),
+        };
+        Ok(IngestConfig {
+            layout,
+            allow_nonfinite: self.allow_nonfinite,
+        })
+    }
+}
+
+/// What `ingest` did.
+#[derive(Debug)]
+pub enum Outcome {
+    Written(TableSummary),
+    /// The output exists with the same content hash; nothing was done.
+    UpToDate(PathBuf, Provenance),
+}
+
+/// One input array and how it maps to the output.
+#[derive(Debug, Clone)]
+struct Column {
+    header: ArrayHeader,
+    elem: Elem,
+}
+
+/// Validate the archive's headers (keys, dtypes, shapes, lengths) before reading any data.
+fn plan(
+    file: &Path,
+    headers: &[ArrayHeader],
+) -> Result<(Column, Column, ArrayHeader, Vec<Column>), IngestError> {
+    let get = |key: &str| headers.iter().find(|h| h.key == key).cloned();
+    let need = |key: &str| {
+        get(key).ok_or_else(|| IngestError::MissingKey {
+            file: file.to_path_buf(),
+            key: key.into(),
+        })
+    };
+    let dtype_err = |h: &ArrayHeader, expected: &str, fix: &str| IngestError::Dtype {
+        file: file.to_path_buf(),
+        key: h.key.clone(),
+        found: h.descr.clone(),
+        expected: expected.into(),
+        fix_dtype: fix.into(),
+    };
+    let shape_err = |h: &ArrayHeader, msg: &str, fix: &str| IngestError::Shape {
+        file: file.to_path_buf(),
+        key: h.key.clone(),
+        shape: h.shape.clone(),
+        msg: msg.into(),
+        fix: fix.into(),
+    };
+    let obs = need("observations")?;
+    let act = need("actions")?;
+    let term = need("terminals")?;
+    for h in headers {
+        if h.fortran {
+            return Err(shape_err(
+                h,
+                "stored in Fortran order",
+                "save it with np.ascontiguousarray",
+            ));
+        }
+    }
+    let obs_elem = match obs.dtype {
+        NpyDtype::F32 => Elem::F32,
+        NpyDtype::U8 => Elem::U8,
+        _ => {
+            return Err(dtype_err(
+                &obs,
+                "float32 (<f4) or uint8 (|u1) for pixels",
+                "np.float32",
+            ));
+        }
+    };
+    if act.dtype != NpyDtype::F32 {
+        return Err(dtype_err(&act, "float32 (<f4)", "np.float32"));
+    }
+    if !matches!(term.dtype, NpyDtype::Bool | NpyDtype::U8 | NpyDtype::F32) {
+        return Err(dtype_err(&term, "bool (|b1)", "bool"));
+    }
+    if obs.shape.len() < 2 || obs.row_elems() == 0 {
+        return Err(shape_err(
+            &obs,
+            "expected (N, D) or (N, H, W, C)",
+            "store one observation per row",
+        ));
+    }
+    if act.shape.len() != 2 || act.row_elems() == 0 {
+        return Err(shape_err(
+            &act,
+            "expected (N, A)",
+            "store one action vector per row",
+        ));
+    }
+    if term.shape.len() != 1 {
+        return Err(shape_err(&term, "expected (N,)", "store one flag per row"));
+    }
+    let n = obs.rows();
+    let mut extras = Vec::new();
+    for (key, want) in [
+        ("qpos", Elem::F32),
+        ("qvel", Elem::F32),
+        ("button_states", Elem::I64),
+    ] {
+        if let Some(h) = get(key) {
+            let ok = matches!(
+                (want, h.dtype),
+                (Elem::F32, NpyDtype::F32) | (Elem::I64, NpyDtype::I64)
+            );
+            if !ok {
+                let (exp, fix) = if want == Elem::F32 {
+                    ("float32 (<f4)", "np.float32")
+                } else {
+                    ("int64 (<i8)", "np.int64")
+                };
+                return Err(dtype_err(&h, exp, fix));
+            }
+            if h.shape.is_empty() || h.row_elems() == 0 {
+                return Err(shape_err(&h, "expected (N, K)", "store one vector per row"));
+            }
+            extras.push(Column {
+                header: h,
+                elem: want,
+            });
+        }
+    }
+    for h in [&act, &term]
+        .into_iter()
+        .chain(extras.iter().map(|c| &c.header))
+    {
+        if h.rows() != n {
+            return Err(IngestError::Length {
+                file: file.to_path_buf(),
+                key: h.key.clone(),
+                found: h.rows(),
+                expected: n,
+            });
+        }
+    }
+    if n == 0 {
+        return Err(IngestError::NoRows {
+            file: file.to_path_buf(),
+        });
+    }
+    for h in headers {
+        if ![
+            "observations",
+            "actions",
+            "terminals",
+            "qpos",
+            "qvel",
+            "button_states",
+        ]
+        .contains(&h.key.as_str())
+        {
+            tracing::warn!(key = %h.key, "ignoring unknown key in {}", file.display());
+        }
+    }
+    Ok((
+        Column {
+            header: obs,
+            elem: obs_elem,
+        },
+        Column {
+            header: act,
+            elem: Elem::F32,
+        },
+        term,
+        extras,
+    ))
+}
+
+/// A sliding window of rows of one array: the carried last row of the previous chunk plus the new chunk.
+struct Window {
+    bytes: Vec<u8>,
+    row_bytes: usize,
+}
+
+impl Window {
+    fn rows(&self) -> usize {
+        self.bytes.len() / self.row_bytes
+    }
+    fn row(&self, k: usize) -> &[u8] {
+        &self.bytes[k * self.row_bytes..(k + 1) * self.row_bytes]
+    }
+    /// Keep only the last row.
+    fn carry(&mut self) {
+        let n = self.rows();
+        if n > 0 {
+            self.bytes.drain(..(n - 1) * self.row_bytes);
+        }
+    }
+}
+
+/// Gather rows `idx` of a window into a FixedSizeList array.
+fn gather(w: &Window, idx: &[usize], elem: Elem, width: usize) -> ArrayRef {
+    let values: ArrayRef = match elem {
+        Elem::F32 => {
+            let mut v = Vec::with_capacity(idx.len() * width);
+            for &k in idx {
+                v.extend(
+                    w.row(k)
+                        .chunks_exact(4)
+                        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])),
+                );
+            }
+            Arc::new(Float32Array::from(v))
+        }
+        Elem::U8 => {
+            let mut v = Vec::with_capacity(idx.len() * width);
+            for &k in idx {
+                v.extend_from_slice(w.row(k));
+            }
+            Arc::new(UInt8Array::from(v))
+        }
+        Elem::I64 => {
+            let mut v = Vec::with_capacity(idx.len() * width);
+            for &k in idx {
+                v.extend(
+                    w.row(k)
+                        .chunks_exact(8)
+                        .map(|b| i64::from_le_bytes(b.try_into().unwrap())),
+                );
+            }
+            Arc::new(Int64Array::from(v))
+        }
+    };
+    let field = Arc::new(Field::new("item", elem.data_type(), false));
+    Arc::new(FixedSizeListArray::new(field, width as i32, values, None))
+}
+
+fn first_nonfinite(bytes: &[u8]) -> Option<(usize, f32)> {
+    bytes
+        .par_chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .position_first(|x| !x.is_finite())
+        .map(|i| {
+            (
+                i,
+                f32::from_le_bytes(bytes[i * 4..i * 4 + 4].try_into().unwrap()),
+            )
+        })
+}
+
+/// Ingest `input` into `out_dir/transitions.parquet`.
+pub fn ingest(
+    input: &Path,
+    out_dir: &Path,
+    cfg: &IngestConfig,
+    force: bool,
+    progress: &ProgressBar,
+) -> Result<Outcome, IngestError> {
+    let archive_err = |e: NpzError| IngestError::Archive {
+        file: input.to_path_buf(),
+        source: e,
+    };
+    // Refuse bad files before hashing them: headers are cheap.
+    let headers = npz::list_arrays(input).map_err(archive_err)?;
+    let (obs, act, term, extras) = plan(input, &headers)?;
+
+    let mut inputs = BTreeMap::new();
+    inputs.insert("npz".to_string(), artifact::file_sha256(input)?);
+    let prov = Provenance::new(schema::TRANSITIONS, cfg, inputs);
+    let dest = out_dir.join(TABLE);
+    if !force && let Some(p) = artifact::up_to_date(&dest, &prov.content_hash) {
+        return Ok(Outcome::UpToDate(dest, p));
+    }
+
+    let compact = cfg.layout == Layout::Compact;
+    let extra_cols: Vec<ExtraColumn> = extras
+        .iter()
+        .map(|c| ExtraColumn {
+            name: c.header.key.clone(),
+            elem: c.elem,
+            width: c.header.row_elems(),
+        })
+        .collect();
+    let out_schema = schema::transitions(
+        obs.elem,
+        obs.header.row_elems(),
+        act.header.row_elems(),
+        &extra_cols,
+        compact,
+    );
+    let n_rows = obs.header.rows();
+
+    // Streams: observations, actions, terminals, then extras.
+    let mut streams: Vec<Column> = vec![
+        obs.clone(),
+        act.clone(),
+        Column {
+            header: term.clone(),
+            elem: Elem::U8,
+        },
+    ];
+    streams.extend(extras.iter().cloned());
+    let max_row_bytes = streams
+        .iter()
+        .map(|c| c.header.row_bytes())
+        .max()
+        .unwrap_or(1)
+        .max(1);
+    let chunk_rows = ((8usize << 20) / max_row_bytes).clamp(16, 65536);
+    let out_row_bytes = 2 * obs.header.row_bytes()
+        + act.header.row_bytes()
+        + 16
+        + extras.iter().map(|c| c.header.row_bytes()).sum::<usize>();
+    let group_rows = ((128usize << 20) / out_row_bytes).clamp(1024, 1 << 18);
+
+    progress.set_length(n_rows);
+    let mut writer = TableWriter::create(&dest, out_schema.clone(), prov, group_rows)?;
+
+    std::thread::scope(|scope| -> Result<(), IngestError> {
+        let mut rxs: Vec<Receiver<Result<Vec<u8>, NpzError>>> = Vec::new();
+        for c in &streams {
+            let (tx, rx) = sync_channel(2);
+            let key = c.header.key.clone();
+            scope.spawn(move || npz::stream_rows(input, &key, chunk_rows, tx));
+            rxs.push(rx);
+        }
+        let mut windows: Vec<Window> = streams
+            .iter()
+            .map(|c| Window {
+                bytes: Vec::new(),
+                row_bytes: c.header.row_bytes(),
+            })
+            .collect();
+        let term_dtype = term.dtype;
+        let is_term = |w: &Window, k: usize| -> bool {
+            let r = w.row(k);
+            match term_dtype {
+                NpyDtype::F32 => f32::from_le_bytes([r[0], r[1], r[2], r[3]]) != 0.0,
+                _ => r[0] != 0,
+            }
+        };
+        let mut read_rows: u64 = 0; // rows received so far
+        let mut episode: u32 = 0;
+        let mut t: u32 = 0;
+        let mut written_any = false;
+        loop {
+            let at_end = read_rows == n_rows;
+            if !at_end {
+                let base = read_rows;
+                let mut got = 0usize;
+                for (i, rx) in rxs.iter().enumerate() {
+                    let chunk = rx
+                        .recv()
+                        .map_err(|_| {
+                            archive_err(NpzError::Member {
+                                key: streams[i].header.key.clone(),
+                                msg: "reader stopped early".into(),
+                            })
+                        })?
+                        .map_err(archive_err)?;
+                    let c = &streams[i];
+                    if !cfg.allow_nonfinite
+                        && c.elem == Elem::F32
+                        && c.header.dtype == NpyDtype::F32
+                    {
+                        if let Some((pos, value)) = first_nonfinite(&chunk) {
+                            return Err(IngestError::NonFinite {
+                                file: input.to_path_buf(),
+                                key: c.header.key.clone(),
+                                row: base + (pos / c.header.row_elems()) as u64,
+                                value,
+                            });
+                        }
+                    }
+                    got = chunk.len() / windows[i].row_bytes;
+                    windows[i].bytes.extend_from_slice(&chunk);
+                }
+                read_rows += got as u64;
+            }
+            let n = windows[0].rows();
+            // Rows 0..n-1 have their successor in the window; at the end the last row is handled too.
+            let last_done = read_rows == n_rows;
+            let upto = if last_done { n } else { n.saturating_sub(1) };
+            let first_global = read_rows - n as u64;
+            let mut sel = Vec::with_capacity(upto);
+            let mut next_sel = Vec::with_capacity(upto);
+            let mut terminal = Vec::with_capacity(upto);
+            let mut valid = Vec::with_capacity(upto);
+            let mut eps = Vec::with_capacity(upto);
+            let mut ts = Vec::with_capacity(upto);
+            let tw = &windows[2];
+            for k in 0..upto {
+                let term_k = is_term(tw, k);
+                let has_next = k + 1 < n;
+                if !has_next && !term_k {
+                    return Err(IngestError::LastNotTerminal {
+                        file: input.to_path_buf(),
+                        row: first_global + k as u64,
+                    });
+                }
+                let (emit, next, terminal_out, ends) = if compact {
+                    (true, if term_k { k } else { k + 1 }, term_k, term_k)
+                } else if term_k {
+                    (false, k, false, false)
+                } else {
+                    let tn = is_term(tw, k + 1);
+                    (true, k + 1, tn, tn)
+                };
+                if emit {
+                    sel.push(k);
+                    next_sel.push(next);
+                    terminal.push(terminal_out);
+                    valid.push(!term_k);
+                    eps.push(episode);
+                    ts.push(t);
+                    if ends {
+                        episode += 1;
+                        t = 0;
+                    } else {
+                        t += 1;
+                    }
+                }
+            }
+            if !sel.is_empty() {
+                let mut cols: Vec<ArrayRef> = Vec::with_capacity(out_schema.fields().len());
+                cols.push(Arc::new(UInt32Array::from(eps)));
+                cols.push(Arc::new(UInt32Array::from(ts)));
+                // observation, next_observation, action, extras: gathered in parallel.
+                let mut jobs: Vec<(usize, &[usize])> =
+                    vec![(0, &sel[..]), (0, &next_sel[..]), (1, &sel[..])];
+                for i in 0..extras.len() {
+                    jobs.push((3 + i, &sel[..]));
+                }
+                let arrays: Vec<ArrayRef> = jobs
+                    .par_iter()
+                    .map(|&(s, idx)| {
+                        gather(
+                            &windows[s],
+                            idx,
+                            streams[s].elem,
+                            streams[s].header.row_elems(),
+                        )
+                    })
+                    .collect();
+                let mut arrays = arrays.into_iter();
+                cols.push(arrays.next().unwrap());
+                cols.push(arrays.next().unwrap());
+                cols.push(arrays.next().unwrap());
+                cols.push(Arc::new(BooleanArray::from(terminal)));
+                if compact {
+                    cols.push(Arc::new(BooleanArray::from(valid)));
+                }
+                cols.extend(arrays);
+                let batch = RecordBatch::try_new(out_schema.clone(), cols).map_err(|e| {
+                    ArtifactError::Arrow {
+                        path: dest.clone(),
+                        source: e,
+                    }
+                })?;
+                writer.write(&batch)?;
+                written_any = true;
+            }
+            progress.set_position(read_rows);
+            if last_done {
+                break;
+            }
+            for w in &mut windows {
+                w.carry();
+            }
+        }
+        if !written_any {
+            return Err(IngestError::NoTransitions {
+                file: input.to_path_buf(),
+            });
+        }
+        Ok(())
+    })?;
+    let summary = writer.finish()?;
+    Ok(Outcome::Written(summary))
+}

@@ -1,0 +1,12 @@
+//! gas-etl: Graph-Assisted Stitching (GAS, ICML 2025) for offline goal-conditioned hierarchical RL, as
+//! columnar pipelines around graph artifacts.
+//!
+//! One module per paper stage over a shared artifact layer; stages talk to each other only through
+//! tables on disk (see `schemas/` and `../shared/DESIGN.md`).
+
+pub mod artifact;
+pub mod ingest;
+pub mod npz;
+pub mod schema;
+pub mod table;
+pub mod validate;

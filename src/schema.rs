@@ -1,0 +1,155 @@
+//! The Rust side of `schemas/*.json`: the one place that builds each table's Arrow schema.
+//! A test (`tests/schemas.rs`) checks that these match the JSON files column by column.
+
+use std::sync::Arc;
+
+use arrow_schema::{DataType, Field, Schema, SchemaRef};
+
+pub const TRANSITIONS: &str = "transitions.v1";
+pub const EMBEDDINGS: &str = "embeddings.v1";
+pub const TE: &str = "te.v1";
+pub const NODES: &str = "nodes.v1";
+pub const MEMBERS: &str = "members.v1";
+pub const EDGES: &str = "edges.v1";
+pub const PATHS: &str = "paths.v1";
+
+/// FixedSizeList<child, n> with a non-nullable `item` child.
+pub fn fixed_list(child: DataType, n: usize) -> DataType {
+    DataType::FixedSizeList(Arc::new(Field::new("item", child, false)), n as i32)
+}
+
+/// Element type of a vector column.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Elem {
+    F32,
+    U8,
+    I64,
+}
+
+impl Elem {
+    pub fn data_type(self) -> DataType {
+        match self {
+            Elem::F32 => DataType::Float32,
+            Elem::U8 => DataType::UInt8,
+            Elem::I64 => DataType::Int64,
+        }
+    }
+    pub fn size(self) -> usize {
+        match self {
+            Elem::F32 => 4,
+            Elem::U8 => 1,
+            Elem::I64 => 8,
+        }
+    }
+}
+
+/// An optional per-state column copied from the dataset (`qpos`, `qvel`, `button_states`).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ExtraColumn {
+    pub name: String,
+    pub elem: Elem,
+    pub width: usize,
+}
+
+/// transitions.v1: one row per transition, in dataset order.
+pub fn transitions(
+    obs: Elem,
+    obs_dim: usize,
+    action_dim: usize,
+    extras: &[ExtraColumn],
+    compact: bool,
+) -> SchemaRef {
+    let mut fields = vec![
+        Field::new("episode", DataType::UInt32, false),
+        Field::new("t", DataType::UInt32, false),
+        Field::new("observation", fixed_list(obs.data_type(), obs_dim), false),
+        Field::new(
+            "next_observation",
+            fixed_list(obs.data_type(), obs_dim),
+            false,
+        ),
+        Field::new("action", fixed_list(DataType::Float32, action_dim), false),
+        Field::new("terminal", DataType::Boolean, false),
+    ];
+    if compact {
+        fields.push(Field::new("valid", DataType::Boolean, false));
+    }
+    for e in extras {
+        fields.push(Field::new(
+            &e.name,
+            fixed_list(e.elem.data_type(), e.width),
+            false,
+        ));
+    }
+    Arc::new(Schema::new(fields))
+}
+
+/// embeddings.v1: ψ of every state, in dataset order.
+pub fn embeddings(dim: usize) -> SchemaRef {
+    Arc::new(Schema::new(vec![
+        Field::new("episode", DataType::UInt32, false),
+        Field::new("t", DataType::UInt32, false),
+        Field::new("psi", fixed_list(DataType::Float32, dim), false),
+    ]))
+}
+
+/// te.v1: Temporal Efficiency score and keep mask per state.
+pub fn te() -> SchemaRef {
+    Arc::new(Schema::new(vec![
+        Field::new("episode", DataType::UInt32, false),
+        Field::new("t", DataType::UInt32, false),
+        Field::new("te", DataType::Float64, true),
+        Field::new("kept", DataType::Boolean, false),
+    ]))
+}
+
+/// nodes.v1: graph nodes (cluster means).
+pub fn nodes(dim: usize) -> SchemaRef {
+    Arc::new(Schema::new(vec![
+        Field::new("node_id", DataType::UInt32, false),
+        Field::new("psi", fixed_list(DataType::Float32, dim), false),
+        Field::new("n_members", DataType::UInt32, false),
+        Field::new("seed_episode", DataType::UInt32, false),
+        Field::new("seed_t", DataType::UInt32, false),
+        Field::new("n_episodes", DataType::UInt32, false),
+    ]))
+}
+
+/// members.v1: which node each clustered state belongs to.
+pub fn members() -> SchemaRef {
+    Arc::new(Schema::new(vec![
+        Field::new("episode", DataType::UInt32, false),
+        Field::new("t", DataType::UInt32, false),
+        Field::new("node_id", DataType::UInt32, false),
+    ]))
+}
+
+/// edges.v1: undirected edges, src < dst.
+pub fn edges() -> SchemaRef {
+    Arc::new(Schema::new(vec![
+        Field::new("src", DataType::UInt32, false),
+        Field::new("dst", DataType::UInt32, false),
+        Field::new("weight", DataType::Float32, false),
+        Field::new("bridge", DataType::Boolean, false),
+        Field::new("stitch", DataType::Boolean, false),
+    ]))
+}
+
+/// paths.v1: shortest path from every node to an inserted goal.
+pub fn paths() -> SchemaRef {
+    Arc::new(Schema::new(vec![
+        Field::new("node_id", DataType::UInt32, false),
+        Field::new("dist_to_goal", DataType::Float64, true),
+        Field::new("next_hop", DataType::UInt32, true),
+    ]))
+}
+
+/// Short textual form of a data type as used in `schemas/*.json` (`FixedSizeList<Float32, D>`).
+pub fn type_name(dt: &DataType) -> String {
+    match dt {
+        DataType::FixedSizeList(f, n) => {
+            format!("FixedSizeList<{}, {}>", type_name(f.data_type()), n)
+        }
+        other => format!("{other}"),
+    }
+}

@@ -1,0 +1,244 @@
+//! `gas-etl inspect` and `gas-etl validate`: what a table is, and whether its invariants hold.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use arrow_array::cast::AsArray;
+use arrow_array::types::{Float32Type, Float64Type};
+use arrow_array::{Array, RecordBatch};
+use arrow_schema::DataType;
+
+use crate::artifact::{self, ArtifactError};
+use crate::schema;
+use crate::table::{self, OrderChecker};
+
+#[derive(Debug, thiserror::Error)]
+pub enum ValidateError {
+    #[error("{path}: row {row}: {msg}")]
+    Violation {
+        path: PathBuf,
+        row: u64,
+        msg: String,
+    },
+    #[error("{path}: {source}; fix: the table does not follow its schema in schemas/")]
+    Column {
+        path: PathBuf,
+        #[source]
+        source: table::ColumnError,
+    },
+    #[error(transparent)]
+    Artifact(#[from] ArtifactError),
+}
+
+/// Human-readable description of a table: schema, rows, row groups, gas metadata.
+pub fn inspect(path: &Path) -> Result<String, ArtifactError> {
+    let info = artifact::table_info(path)?;
+    let mut s = String::new();
+    let _ = writeln!(s, "{}", path.display());
+    let _ = writeln!(s, "rows: {}  row groups: {}", info.rows, info.row_groups);
+    let _ = writeln!(s, "columns:");
+    for f in info.schema.fields() {
+        let _ = writeln!(
+            s,
+            "  {:<18} {}{}",
+            f.name(),
+            schema::type_name(f.data_type()),
+            if f.is_nullable() { " (nullable)" } else { "" }
+        );
+    }
+    let _ = writeln!(s, "metadata:");
+    for (k, v) in &info.key_values {
+        if k.starts_with("gas.") {
+            let _ = writeln!(s, "  {k}: {v}");
+        }
+    }
+    Ok(s)
+}
+
+/// Summary of a valid table.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ValidReport {
+    pub rows: u64,
+    pub trajectories: u64,
+}
+
+fn first_nonfinite(col: &dyn Array) -> Option<usize> {
+    match col.data_type() {
+        DataType::Float32 => col
+            .as_primitive::<Float32Type>()
+            .iter()
+            .position(|v| v.is_some_and(|x| !x.is_finite())),
+        DataType::Float64 => col
+            .as_primitive::<Float64Type>()
+            .iter()
+            .position(|v| v.is_some_and(|x| !x.is_finite())),
+        DataType::FixedSizeList(f, n) if f.data_type() == &DataType::Float32 => {
+            let l = col.as_fixed_size_list();
+            let n = *n as usize;
+            let vals = l.values().as_primitive::<Float32Type>().values();
+            let start = l.offset() * n;
+            vals[start..start + l.len() * n]
+                .iter()
+                .position(|x| !x.is_finite())
+                .map(|i| i / n)
+        }
+        _ => None,
+    }
+}
+
+/// Check a table's invariants; the first violation is an error naming the row.
+///
+/// - rows with `episode`/`t` come trajectory by trajectory (contiguous runs, t = 0, 1, …);
+/// - `terminal` (when present) is true exactly on each trajectory's last row;
+/// - `next_observation[t] == observation[t + 1]` inside a trajectory (transitions tables, valid rows);
+/// - every float is finite, unless the table was written with `allow_nonfinite`;
+/// - `src < dst` in edge tables.
+pub fn validate(path: &Path) -> Result<ValidReport, ValidateError> {
+    let info = artifact::table_info(path)?;
+    let allow_nonfinite = info
+        .provenance()
+        .and_then(|p| serde_json::from_str::<serde_json::Value>(&p.config).ok())
+        .and_then(|c| c.get("allow_nonfinite").and_then(|v| v.as_bool()))
+        .unwrap_or(false);
+    let has = |n: &str| info.schema.field_with_name(n).is_ok();
+    let ordered = has("episode") && has("t");
+    let has_terminal = has("terminal");
+    let has_next = has("observation") && has("next_observation");
+    let is_edges = has("src") && has("dst");
+    let col_err = |e| ValidateError::Column {
+        path: path.to_path_buf(),
+        source: e,
+    };
+    let violation = |row: u64, msg: String| ValidateError::Violation {
+        path: path.to_path_buf(),
+        row,
+        msg,
+    };
+
+    let mut order = OrderChecker::default();
+    let mut trajectories = 0u64;
+    let mut row0 = 0u64;
+    // Carried from the previous batch: (episode, terminal, observation row) of the last row.
+    let mut prev: Option<(u32, bool, Option<Vec<u8>>)> = None;
+    let reader = artifact::open_batches(path, 65536)?;
+    for batch in reader {
+        let batch: RecordBatch = batch.map_err(|e| ArtifactError::Arrow {
+            path: path.to_path_buf(),
+            source: e,
+        })?;
+        let n = batch.num_rows();
+        if !allow_nonfinite {
+            for (i, f) in batch.schema().fields().iter().enumerate() {
+                if let Some(r) = first_nonfinite(batch.column(i).as_ref()) {
+                    return Err(violation(
+                        row0 + r as u64,
+                        format!("column `{}` holds a non-finite value", f.name()),
+                    ));
+                }
+            }
+        }
+        if is_edges {
+            let (mut s, mut d) = (Vec::new(), Vec::new());
+            table::extend_u32(&batch, "src", &mut s).map_err(col_err)?;
+            table::extend_u32(&batch, "dst", &mut d).map_err(col_err)?;
+            if let Some(i) = s.iter().zip(&d).position(|(a, b)| a >= b) {
+                return Err(violation(
+                    row0 + i as u64,
+                    format!("edge src {} ≥ dst {}", s[i], d[i]),
+                ));
+            }
+        }
+        if ordered {
+            let (mut eps, mut ts) = (Vec::with_capacity(n), Vec::with_capacity(n));
+            table::extend_u32(&batch, "episode", &mut eps).map_err(col_err)?;
+            table::extend_u32(&batch, "t", &mut ts).map_err(col_err)?;
+            let mut term = Vec::new();
+            if has_terminal {
+                table::extend_bool(&batch, "terminal", &mut term).map_err(col_err)?;
+            }
+            let mut valid = Vec::new();
+            if has("valid") {
+                table::extend_bool(&batch, "valid", &mut valid).map_err(col_err)?;
+            }
+            let obs_rows = |name: &str| -> Option<(Vec<u8>, usize)> {
+                let c = batch.column_by_name(name)?;
+                let l = c.as_fixed_size_list_opt()?;
+                let w = l.value_length() as usize;
+                let data = l.values().to_data();
+                let bytes_per = data.data_type().primitive_width()?;
+                let buf = &data.buffers()[0];
+                let start = (data.offset() + l.offset() * w) * bytes_per;
+                Some((
+                    buf.as_slice()[start..start + l.len() * w * bytes_per].to_vec(),
+                    w * bytes_per,
+                ))
+            };
+            let (obs, next) = if has_next {
+                (obs_rows("observation"), obs_rows("next_observation"))
+            } else {
+                (None, None)
+            };
+            for i in 0..n {
+                let row = row0 + i as u64;
+                order
+                    .push(eps[i], ts[i])
+                    .map_err(|v| violation(v.row, v.msg))?;
+                let new_traj = prev.as_ref().is_none_or(|(pe, _, _)| *pe != eps[i]);
+                if new_traj {
+                    trajectories += 1;
+                }
+                if has_terminal && let Some((pe, pterm, pobs)) = &prev {
+                    if *pe == eps[i] && *pterm {
+                        return Err(violation(
+                            row - 1,
+                            format!(
+                                "`terminal` is true inside episode {pe} (at t = {})",
+                                ts[i] - 1
+                            ),
+                        ));
+                    }
+                    if *pe != eps[i] && !*pterm {
+                        return Err(violation(
+                            row - 1,
+                            format!("episode {pe} ends without `terminal`"),
+                        ));
+                    }
+                    // previous row's next_observation must equal this row's observation
+                    if *pe == eps[i]
+                        && let (Some(pn), Some((o, w))) = (pobs, &obs)
+                        && pn.as_slice() != &o[i * w..(i + 1) * w]
+                    {
+                        return Err(violation(
+                            row - 1,
+                            "`next_observation` differs from the next row's `observation`".into(),
+                        ));
+                    }
+                }
+                let cur_next = match &next {
+                    Some((nb, w)) if valid.get(i).copied().unwrap_or(true) => {
+                        Some(nb[i * w..(i + 1) * w].to_vec())
+                    }
+                    _ => None,
+                };
+                prev = Some((eps[i], term.get(i).copied().unwrap_or(false), cur_next));
+            }
+        }
+        row0 += n as u64;
+    }
+    if has_terminal
+        && let Some((pe, pterm, _)) = &prev
+        && !*pterm
+    {
+        return Err(violation(
+            row0 - 1,
+            format!("episode {pe} ends without `terminal` (last row)"),
+        ));
+    }
+    if row0 == 0 {
+        return Err(violation(0, "the table is empty".into()));
+    }
+    Ok(ValidReport {
+        rows: row0,
+        trajectories,
+    })
+}
