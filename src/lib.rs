@@ -5,8 +5,13 @@
 //! tables on disk (see `schemas/` and `../shared/DESIGN.md`).
 
 pub mod artifact;
+pub mod cluster;
+pub mod embeddings;
+pub mod graph;
+pub mod index;
 pub mod ingest;
 pub mod npz;
 pub mod schema;
 pub mod table;
+pub mod te;
 pub mod validate;

@@ -1,0 +1,676 @@
+//! TD-aware clustering (SPEC §5) and the paper's node-selection ablations.
+//!
+//! Leader clustering: one pass over the kept states in dataset order; the first state is seed 0; each next
+//! state joins its nearest seed (ties: lowest seed id) unless that seed is farther than H/2, in which case it
+//! becomes a new seed. Seeds stay at the state that created them; nodes are the means of their members.
+//! Ablations: `fps` (farthest-point sampling of K centres) and `kmeans++` (k-means++ seeding plus Lloyd
+//! iterations), both over the same state set, members assigned to their nearest centre.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use arrow_array::{ArrayRef, FixedSizeListArray, Float32Array, RecordBatch, UInt32Array};
+use arrow_schema::{DataType, Field};
+use rand_chacha::ChaCha8Rng;
+use rand_core::{Rng, SeedableRng};
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::artifact::{self, ArtifactError, Provenance, TableSummary};
+use crate::embeddings::{self, Embeddings, EmbeddingsError, dist, dist2};
+use crate::index::{Grid, Projection};
+use crate::schema;
+use crate::table::{self, ColumnError};
+
+pub const NODES: &str = "nodes.parquet";
+pub const MEMBERS: &str = "members.parquet";
+
+#[derive(Debug, thiserror::Error)]
+pub enum ClusterError {
+    #[error("--way-steps must be > 0 (got {0}); fix: pass e.g. --way-steps 8")]
+    WaySteps(f64),
+    #[error("unknown selector `{0}`; fix: use --selector leader (GAS), fps or kmeans++")]
+    Selector(String),
+    #[error(
+        "--selector {0} needs --nodes K ≥ 1; fix: pass the node count to select (e.g. the leader clustering's)"
+    )]
+    NodeCount(String),
+    #[error(
+        "--te is required unless --all-states is given; fix: run `gas-etl te-filter` first or pass --all-states"
+    )]
+    NoTe,
+    #[error(
+        "{path}: {msg}; fix: rebuild the TE table from this embeddings table with `gas-etl te-filter`"
+    )]
+    TeMismatch { path: PathBuf, msg: String },
+    #[error("{path}: {source}; fix: the table must follow schemas/te.v1.json")]
+    TeColumn {
+        path: PathBuf,
+        #[source]
+        source: ColumnError,
+    },
+    #[error("{path}: no state is kept; fix: lower the TE threshold or pass --all-states")]
+    NothingKept { path: PathBuf },
+    #[error(transparent)]
+    Embeddings(#[from] EmbeddingsError),
+    #[error(transparent)]
+    Artifact(#[from] ArtifactError),
+}
+
+/// Node selection method.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub enum Selector {
+    /// TD-aware leader clustering (GAS).
+    #[serde(rename = "leader")]
+    Leader,
+    /// Farthest-point sampling (ablation).
+    #[serde(rename = "fps")]
+    Fps,
+    /// k-means++ seeding + Lloyd iterations (ablation).
+    #[serde(rename = "kmeans++")]
+    KmeansPp,
+}
+
+/// Unchecked parameters.
+#[derive(Debug, Clone)]
+pub struct ClusterParams {
+    /// H_TD: states join a seed within H/2.
+    pub way_steps: f64,
+    /// Cluster every state (the "no TE filter" ablation).
+    pub all_states: bool,
+    /// `leader`, `fps` or `kmeans++`.
+    pub selector: String,
+    /// Node count for fps / kmeans++.
+    pub nodes: Option<usize>,
+    /// RNG seed (kmeans++).
+    pub seed: u64,
+    /// Lloyd iterations after k-means++ seeding.
+    pub kmeans_iters: usize,
+}
+
+impl Default for ClusterParams {
+    fn default() -> Self {
+        Self {
+            way_steps: 8.0,
+            all_states: false,
+            selector: "leader".into(),
+            nodes: None,
+            seed: 0,
+            kmeans_iters: 10,
+        }
+    }
+}
+
+/// Checked configuration (written into `gas.config`).
+#[derive(Debug, Clone, Serialize)]
+pub struct ClusterConfig {
+    pub way_steps: f64,
+    pub all_states: bool,
+    pub selector: Selector,
+    pub nodes: Option<usize>,
+    pub seed: u64,
+    pub kmeans_iters: usize,
+}
+
+impl ClusterParams {
+    pub fn check(&self) -> Result<ClusterConfig, ClusterError> {
+        if !(self.way_steps.is_finite() && self.way_steps > 0.0) {
+            return Err(ClusterError::WaySteps(self.way_steps));
+        }
+        let selector = match self.selector.as_str() {
+            "leader" => Selector::Leader,
+            "fps" => Selector::Fps,
+            "kmeans++" | "kmeanspp" => Selector::KmeansPp,
+            other => return Err(ClusterError::Selector(other.into())),
+        };
+        let nodes = match selector {
+            Selector::Leader => None,
+            _ => match self.nodes {
+                Some(k) if k >= 1 => Some(k),
+                _ => return Err(ClusterError::NodeCount(self.selector.clone())),
+            },
+        };
+        Ok(ClusterConfig {
+            way_steps: self.way_steps,
+            all_states: self.all_states,
+            selector,
+            nodes,
+            seed: self.seed,
+            kmeans_iters: if selector == Selector::KmeansPp {
+                self.kmeans_iters
+            } else {
+                0
+            },
+        })
+    }
+}
+
+/// The result of a clustering over a list of states.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Assignment {
+    /// Node of each clustered state (same order as the input list).
+    pub node: Vec<u32>,
+    /// For each node, the position (in the input list) of the state that created it.
+    pub seed: Vec<usize>,
+}
+
+/// Leader clustering of rows `rows` (indices into `emb`, in dataset order) with join radius `radius` (= H/2).
+pub fn leader(emb: &Embeddings, rows: &[usize], radius: f64) -> Assignment {
+    let proj = Projection::principal(&gather(emb, rows), emb.dim);
+    let mut grid = Grid::new(proj, radius);
+    let mut seed_rows: Vec<usize> = Vec::new();
+    let mut seed = Vec::new();
+    let mut node = Vec::with_capacity(rows.len());
+    for (pos, &r) in rows.iter().enumerate() {
+        let x = emb.row(r);
+        let mut best = (f64::INFINITY, u32::MAX);
+        grid.candidates(x, |id| {
+            let d = dist(x, emb.row(seed_rows[id as usize]));
+            if d < best.0 || (d == best.0 && id < best.1) {
+                best = (d, id);
+            }
+        });
+        if best.1 != u32::MAX && best.0 <= radius {
+            node.push(best.1);
+        } else {
+            let id = grid.insert(x);
+            seed_rows.push(r);
+            seed.push(pos);
+            node.push(id);
+        }
+    }
+    Assignment { node, seed }
+}
+
+/// Brute-force twin of [`leader`]: scans every seed for every state. For tests.
+pub fn leader_brute_force(emb: &Embeddings, rows: &[usize], radius: f64) -> Assignment {
+    let mut seed_rows: Vec<usize> = Vec::new();
+    let mut seed = Vec::new();
+    let mut node = Vec::with_capacity(rows.len());
+    for (pos, &r) in rows.iter().enumerate() {
+        let x = emb.row(r);
+        let mut best = (f64::INFINITY, u32::MAX);
+        for (id, &s) in seed_rows.iter().enumerate() {
+            let d = dist(x, emb.row(s));
+            if d < best.0 {
+                best = (d, id as u32);
+            }
+        }
+        if best.1 != u32::MAX && best.0 <= radius {
+            node.push(best.1);
+        } else {
+            node.push(seed_rows.len() as u32);
+            seed_rows.push(r);
+            seed.push(pos);
+        }
+    }
+    Assignment { node, seed }
+}
+
+fn gather(emb: &Embeddings, rows: &[usize]) -> Vec<f32> {
+    let mut v = Vec::with_capacity(rows.len() * emb.dim);
+    for &r in rows {
+        v.extend_from_slice(emb.row(r));
+    }
+    v
+}
+
+/// Farthest-point sampling of `k` centres (the first state first; ties: lowest position), members assigned
+/// to their nearest centre (ties: lowest centre id).
+pub fn fps(emb: &Embeddings, rows: &[usize], k: usize) -> Assignment {
+    let k = k.min(rows.len());
+    let mut mind = vec![f64::INFINITY; rows.len()];
+    let mut node = vec![0u32; rows.len()];
+    let mut seed = Vec::with_capacity(k);
+    let mut next = 0usize;
+    for c in 0..k {
+        seed.push(next);
+        let cx = emb.row(rows[next]);
+        mind.par_iter_mut()
+            .zip(node.par_iter_mut())
+            .zip(rows.par_iter())
+            .for_each(|((m, n), &r)| {
+                let d = dist2(cx, emb.row(r));
+                if d < *m {
+                    *m = d;
+                    *n = c as u32;
+                }
+            });
+        next = argmax(&mind);
+    }
+    Assignment { node, seed }
+}
+
+/// Position of the largest value (ties: lowest position).
+fn argmax(v: &[f64]) -> usize {
+    v.par_iter()
+        .enumerate()
+        .map(|(i, &x)| (x, i))
+        .reduce(
+            || (f64::NEG_INFINITY, usize::MAX),
+            |a, b| {
+                if b.0 > a.0 || (b.0 == a.0 && b.1 < a.1) {
+                    b
+                } else {
+                    a
+                }
+            },
+        )
+        .1
+}
+
+/// k-means++ seeding (ChaCha8 from `seed`) then `iters` Lloyd iterations; empty clusters are dropped.
+pub fn kmeans_pp(
+    emb: &Embeddings,
+    rows: &[usize],
+    k: usize,
+    seed: u64,
+    iters: usize,
+) -> Assignment {
+    let k = k.min(rows.len());
+    let dim = emb.dim;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let uniform = |rng: &mut ChaCha8Rng| (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
+    let mut seeds = Vec::with_capacity(k);
+    let first = (uniform(&mut rng) * rows.len() as f64) as usize;
+    seeds.push(first.min(rows.len() - 1));
+    let mut mind: Vec<f64> = rows
+        .par_iter()
+        .map(|&r| dist2(emb.row(rows[seeds[0]]), emb.row(r)))
+        .collect();
+    while seeds.len() < k {
+        let total: f64 = mind.iter().sum();
+        let pick = if total > 0.0 {
+            let target = uniform(&mut rng) * total;
+            let mut acc = 0.0;
+            let mut p = mind.len() - 1;
+            for (i, &m) in mind.iter().enumerate() {
+                acc += m;
+                if acc > target {
+                    p = i;
+                    break;
+                }
+            }
+            p
+        } else {
+            argmax(&mind)
+        };
+        seeds.push(pick);
+        let cx = emb.row(rows[pick]);
+        mind.par_iter_mut()
+            .zip(rows.par_iter())
+            .for_each(|(m, &r)| {
+                let d = dist2(cx, emb.row(r));
+                if d < *m {
+                    *m = d;
+                }
+            });
+    }
+    let mut centres: Vec<f32> = seeds
+        .iter()
+        .flat_map(|&s| emb.row(rows[s]).to_vec())
+        .collect();
+    let assign = |centres: &[f32]| -> Vec<u32> {
+        rows.par_iter()
+            .map(|&r| {
+                let x = emb.row(r);
+                let mut best = (f64::INFINITY, 0u32);
+                for c in 0..centres.len() / dim {
+                    let d = dist2(x, &centres[c * dim..(c + 1) * dim]);
+                    if d < best.0 {
+                        best = (d, c as u32);
+                    }
+                }
+                best.1
+            })
+            .collect()
+    };
+    let mut node = assign(&centres);
+    for _ in 0..iters {
+        let means = node_means(emb, rows, &node, centres.len() / dim);
+        for (c, m) in means.iter().enumerate() {
+            if let Some(m) = m {
+                for k in 0..dim {
+                    centres[c * dim + k] = m[k] as f32;
+                }
+            }
+        }
+        let next = assign(&centres);
+        if next == node {
+            break;
+        }
+        node = next;
+    }
+    // Drop empty clusters, renumbering in order of centre id.
+    let mut counts = vec![0usize; seeds.len()];
+    for &n in &node {
+        counts[n as usize] += 1;
+    }
+    let mut remap = vec![u32::MAX; seeds.len()];
+    let mut kept_seeds = Vec::new();
+    for (c, &cnt) in counts.iter().enumerate() {
+        if cnt > 0 {
+            remap[c] = kept_seeds.len() as u32;
+            kept_seeds.push(seeds[c]);
+        }
+    }
+    Assignment {
+        node: node.iter().map(|&n| remap[n as usize]).collect(),
+        seed: kept_seeds,
+    }
+}
+
+/// Mean ψ (f64) of each node's members; None for empty nodes.
+fn node_means(emb: &Embeddings, rows: &[usize], node: &[u32], k: usize) -> Vec<Option<Vec<f64>>> {
+    let dim = emb.dim;
+    let mut sums = vec![0.0f64; k * dim];
+    let mut counts = vec![0usize; k];
+    for (&r, &n) in rows.iter().zip(node) {
+        let n = n as usize;
+        counts[n] += 1;
+        for (s, v) in sums[n * dim..(n + 1) * dim].iter_mut().zip(emb.row(r)) {
+            *s += *v as f64;
+        }
+    }
+    (0..k)
+        .map(|n| {
+            (counts[n] > 0).then(|| {
+                sums[n * dim..(n + 1) * dim]
+                    .iter()
+                    .map(|s| s / counts[n] as f64)
+                    .collect()
+            })
+        })
+        .collect()
+}
+
+/// Read the keep mask of a TE table and check that it matches the embeddings row for row.
+pub fn read_kept(
+    te_path: &Path,
+    emb: &Embeddings,
+    emb_sha: &str,
+) -> Result<Vec<bool>, ClusterError> {
+    let mismatch = |msg: String| ClusterError::TeMismatch {
+        path: te_path.to_path_buf(),
+        msg,
+    };
+    let info = artifact::table_info(te_path)?;
+    if let Some(p) = info.provenance()
+        && let Some(h) = p.inputs.get("embeddings")
+        && h != emb_sha
+    {
+        return Err(mismatch(format!(
+            "it was computed from another embeddings table (sha256 {}…, this one is {}…)",
+            &h[..12.min(h.len())],
+            &emb_sha[..12]
+        )));
+    }
+    let col = |source| ClusterError::TeColumn {
+        path: te_path.to_path_buf(),
+        source,
+    };
+    let (mut ep, mut t, mut kept) = (Vec::new(), Vec::new(), Vec::new());
+    for batch in artifact::open_batches(te_path, 65536)? {
+        let batch = batch.map_err(|source| ArtifactError::Arrow {
+            path: te_path.to_path_buf(),
+            source,
+        })?;
+        table::extend_u32(&batch, "episode", &mut ep).map_err(col)?;
+        table::extend_u32(&batch, "t", &mut t).map_err(col)?;
+        table::extend_bool(&batch, "kept", &mut kept).map_err(col)?;
+    }
+    if ep.len() != emb.len() {
+        return Err(mismatch(format!(
+            "it has {} rows, the embeddings table has {}",
+            ep.len(),
+            emb.len()
+        )));
+    }
+    if let Some(i) = (0..ep.len()).find(|&i| ep[i] != emb.episode[i] || t[i] != emb.t[i]) {
+        return Err(mismatch(format!(
+            "row {i} is (episode {}, t {}), the embeddings have (episode {}, t {})",
+            ep[i], t[i], emb.episode[i], emb.t[i]
+        )));
+    }
+    Ok(kept)
+}
+
+/// What `cluster` did.
+#[derive(Debug)]
+pub enum Outcome {
+    Written {
+        nodes: TableSummary,
+        members: TableSummary,
+    },
+    UpToDate(PathBuf),
+}
+
+/// `gas-etl cluster`: embeddings (+ TE) → DIR/nodes.parquet and DIR/members.parquet.
+pub fn run(
+    emb_path: &Path,
+    te_path: Option<&Path>,
+    out_dir: &Path,
+    cfg: &ClusterConfig,
+    force: bool,
+) -> Result<Outcome, ClusterError> {
+    let emb_sha = artifact::file_sha256(emb_path)?;
+    let mut inputs = BTreeMap::new();
+    inputs.insert("embeddings".to_string(), emb_sha.clone());
+    let te_path = if cfg.all_states {
+        None
+    } else {
+        Some(te_path.ok_or(ClusterError::NoTe)?)
+    };
+    if let Some(p) = te_path {
+        inputs.insert("te".to_string(), artifact::file_sha256(p)?);
+    }
+    let nodes_prov = Provenance::new(schema::NODES, cfg, inputs.clone());
+    let members_prov = Provenance::new(schema::MEMBERS, cfg, inputs);
+    let (nodes_path, members_path) = (out_dir.join(NODES), out_dir.join(MEMBERS));
+    if !force
+        && artifact::up_to_date(&nodes_path, &nodes_prov.content_hash).is_some()
+        && artifact::up_to_date(&members_path, &members_prov.content_hash).is_some()
+    {
+        return Ok(Outcome::UpToDate(out_dir.to_path_buf()));
+    }
+    let emb = embeddings::read(emb_path)?;
+    let rows: Vec<usize> = match te_path {
+        None => (0..emb.len()).collect(),
+        Some(p) => {
+            let kept = read_kept(p, &emb, &emb_sha)?;
+            (0..emb.len()).filter(|&i| kept[i]).collect()
+        }
+    };
+    if rows.is_empty() {
+        return Err(ClusterError::NothingKept {
+            path: te_path.unwrap_or(emb_path).to_path_buf(),
+        });
+    }
+    let a = assign(&emb, &rows, cfg);
+    let (nodes_batch, members_batch) = tables(&emb, &rows, &a, out_dir)?;
+    let nodes = artifact::write_table(
+        &nodes_path,
+        nodes_batch.schema(),
+        &[nodes_batch],
+        nodes_prov,
+    )?;
+    let members = artifact::write_table(
+        &members_path,
+        members_batch.schema(),
+        &[members_batch],
+        members_prov,
+    )?;
+    Ok(Outcome::Written { nodes, members })
+}
+
+/// Run the configured selector.
+pub fn assign(emb: &Embeddings, rows: &[usize], cfg: &ClusterConfig) -> Assignment {
+    match cfg.selector {
+        Selector::Leader => leader(emb, rows, cfg.way_steps / 2.0),
+        Selector::Fps => fps(emb, rows, cfg.nodes.unwrap_or(1)),
+        Selector::KmeansPp => kmeans_pp(
+            emb,
+            rows,
+            cfg.nodes.unwrap_or(1),
+            cfg.seed,
+            cfg.kmeans_iters,
+        ),
+    }
+}
+
+/// Build the nodes and members tables of an assignment.
+pub fn tables(
+    emb: &Embeddings,
+    rows: &[usize],
+    a: &Assignment,
+    out_dir: &Path,
+) -> Result<(RecordBatch, RecordBatch), ArtifactError> {
+    let k = a.seed.len();
+    let dim = emb.dim;
+    let means = node_means(emb, rows, &a.node, k);
+    let mut n_members = vec![0u32; k];
+    let mut n_episodes = vec![0u32; k];
+    let mut last_ep = vec![u32::MAX; k];
+    for (&r, &n) in rows.iter().zip(&a.node) {
+        let n = n as usize;
+        n_members[n] += 1;
+        // rows come in dataset order, so a node's member episodes are non-decreasing
+        if last_ep[n] != emb.episode[r] {
+            last_ep[n] = emb.episode[r];
+            n_episodes[n] += 1;
+        }
+    }
+    let psi: Vec<f32> = means
+        .iter()
+        .flat_map(|m| {
+            m.as_ref()
+                .expect("every node has a member")
+                .iter()
+                .map(|v| *v as f32)
+        })
+        .collect();
+    let arrow_err = |source| ArtifactError::Arrow {
+        path: out_dir.to_path_buf(),
+        source,
+    };
+    let item = Arc::new(Field::new("item", DataType::Float32, false));
+    let nodes_cols: Vec<ArrayRef> = vec![
+        Arc::new(UInt32Array::from((0..k as u32).collect::<Vec<_>>())),
+        Arc::new(FixedSizeListArray::new(
+            item,
+            dim as i32,
+            Arc::new(Float32Array::from(psi)),
+            None,
+        )),
+        Arc::new(UInt32Array::from(n_members)),
+        Arc::new(UInt32Array::from(
+            a.seed
+                .iter()
+                .map(|&p| emb.episode[rows[p]])
+                .collect::<Vec<_>>(),
+        )),
+        Arc::new(UInt32Array::from(
+            a.seed.iter().map(|&p| emb.t[rows[p]]).collect::<Vec<_>>(),
+        )),
+        Arc::new(UInt32Array::from(n_episodes)),
+    ];
+    let nodes = RecordBatch::try_new(schema::nodes(dim), nodes_cols).map_err(arrow_err)?;
+    let members_cols: Vec<ArrayRef> = vec![
+        Arc::new(UInt32Array::from(
+            rows.iter().map(|&r| emb.episode[r]).collect::<Vec<_>>(),
+        )),
+        Arc::new(UInt32Array::from(
+            rows.iter().map(|&r| emb.t[r]).collect::<Vec<_>>(),
+        )),
+        Arc::new(UInt32Array::from(a.node.clone())),
+    ];
+    let members = RecordBatch::try_new(schema::members(), members_cols).map_err(arrow_err)?;
+    Ok((nodes, members))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn line(n: usize) -> Embeddings {
+        Embeddings {
+            episode: vec![0; n],
+            t: (0..n as u32).collect(),
+            psi: (0..n).flat_map(|i| [i as f32, 0.0]).collect(),
+            dim: 2,
+        }
+    }
+
+    #[test]
+    fn leader_on_a_line_makes_a_seed_every_radius() {
+        let e = line(10);
+        let rows: Vec<usize> = (0..10).collect();
+        let a = leader(&e, &rows, 2.0);
+        // seeds at x = 0, 3, 6, 9: x = 1, 2 join 0 (2 ≤ 2), x = 3 is 3 > 2 away
+        assert_eq!(a.seed, vec![0, 3, 6, 9]);
+        assert_eq!(a.node, vec![0, 0, 0, 1, 1, 1, 2, 2, 2, 3]);
+        assert_eq!(a, leader_brute_force(&e, &rows, 2.0));
+    }
+
+    #[test]
+    fn ties_go_to_the_lowest_seed() {
+        // seeds at 0 and 4 (radius 3); x = 2 is 2 from both → seed 0
+        let e = Embeddings {
+            episode: vec![0; 3],
+            t: vec![0, 1, 2],
+            psi: vec![0.0, 0.0, 4.0, 0.0, 2.0, 0.0],
+            dim: 2,
+        };
+        let a = leader(&e, &[0, 1, 2], 3.0);
+        assert_eq!(a.node, vec![0, 1, 0]);
+    }
+
+    #[test]
+    fn fps_picks_extremes_first() {
+        let e = line(11);
+        let rows: Vec<usize> = (0..11).collect();
+        let a = fps(&e, &rows, 3);
+        assert_eq!(a.seed, vec![0, 10, 5]);
+        assert_eq!(a.node[2], 0);
+        assert_eq!(a.node[9], 1);
+    }
+
+    #[test]
+    fn kmeans_is_reproducible() {
+        let e = line(50);
+        let rows: Vec<usize> = (0..50).collect();
+        let a = kmeans_pp(&e, &rows, 5, 7, 10);
+        assert_eq!(a, kmeans_pp(&e, &rows, 5, 7, 10));
+        assert_eq!(a.seed.len(), 5);
+    }
+
+    #[test]
+    fn params_are_checked() {
+        assert!(
+            ClusterParams {
+                selector: "fps".into(),
+                ..Default::default()
+            }
+            .check()
+            .is_err()
+        );
+        assert!(
+            ClusterParams {
+                selector: "nope".into(),
+                ..Default::default()
+            }
+            .check()
+            .is_err()
+        );
+        assert!(
+            ClusterParams {
+                way_steps: -1.0,
+                ..Default::default()
+            }
+            .check()
+            .is_err()
+        );
+        assert!(ClusterParams::default().check().is_ok());
+    }
+}

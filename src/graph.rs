@@ -1,0 +1,691 @@
+//! Graph edges with connectivity repair (SPEC §6), goal insertion and shortest paths (SPEC §7).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use arrow_array::{ArrayRef, BooleanArray, Float32Array, Float64Array, RecordBatch, UInt32Array};
+use petgraph::graph::{NodeIndex, UnGraph};
+use petgraph::unionfind::UnionFind;
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::artifact::{self, ArtifactError, Provenance, TableSummary};
+use crate::embeddings::dist;
+use crate::index::{Grid, Projection};
+use crate::schema;
+use crate::table::{self, ColumnError};
+
+pub const EDGES: &str = "edges.parquet";
+
+#[derive(Debug, thiserror::Error)]
+pub enum GraphError {
+    #[error("--way-steps must be > 0 (got {0}); fix: pass e.g. --way-steps 8")]
+    WaySteps(f64),
+    #[error("{path}: {source}; fix: the table must follow its schema in schemas/")]
+    Column {
+        path: PathBuf,
+        #[source]
+        source: ColumnError,
+    },
+    #[error("{path}: {msg}")]
+    Invalid { path: PathBuf, msg: String },
+    #[error(
+        "goal ψ has width {found} but the graph's ψ has width {expected}; fix: embed the goal with the TDR that built the graph"
+    )]
+    GoalWidth { found: usize, expected: usize },
+    #[error("goal ψ holds a non-finite value; fix: check the goal observation and the TDR")]
+    GoalNonFinite,
+    #[error(
+        "the goal is unreachable from every node (the graph has no edges to it); fix: rebuild the graph with `gas-etl graph`"
+    )]
+    Unreachable,
+    #[error(transparent)]
+    Artifact(#[from] ArtifactError),
+}
+
+/// Unchecked parameters.
+#[derive(Debug, Clone)]
+pub struct GraphParams {
+    /// H_TD: nodes within ψ-distance H are linked.
+    pub way_steps: f64,
+}
+
+/// Checked configuration.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct GraphConfig {
+    pub way_steps: f64,
+}
+
+impl GraphParams {
+    pub fn check(&self) -> Result<GraphConfig, GraphError> {
+        if !(self.way_steps.is_finite() && self.way_steps > 0.0) {
+            return Err(GraphError::WaySteps(self.way_steps));
+        }
+        Ok(GraphConfig {
+            way_steps: self.way_steps,
+        })
+    }
+}
+
+/// One undirected edge, `src < dst`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Edge {
+    pub src: u32,
+    pub dst: u32,
+    pub weight: f64,
+    pub bridge: bool,
+}
+
+/// All pairs u < v with d(u, v) ≤ h, sorted by (src, dst).
+pub fn near_pairs(psi: &[f32], dim: usize, h: f64) -> Vec<Edge> {
+    let k = psi.len() / dim;
+    let row = |i: usize| &psi[i * dim..(i + 1) * dim];
+    let mut grid = Grid::new(Projection::principal(psi, dim), h);
+    for i in 0..k {
+        grid.insert(row(i));
+    }
+    let per: Vec<Vec<Edge>> = (0..k)
+        .into_par_iter()
+        .map(|u| {
+            let mut out = Vec::new();
+            grid.candidates(row(u), |v| {
+                let v = v as usize;
+                if v > u {
+                    let d = dist(row(u), row(v));
+                    if d <= h {
+                        out.push(Edge {
+                            src: u as u32,
+                            dst: v as u32,
+                            weight: d,
+                            bridge: false,
+                        });
+                    }
+                }
+            });
+            out.sort_by_key(|e| e.dst);
+            out
+        })
+        .collect();
+    per.into_iter().flatten().collect()
+}
+
+/// Connectivity repair: while several components remain, link the closest pair (a in the component of node
+/// 0, b outside; ties: lowest (a, b)) and merge b's component. Returns the bridge edges in the order added.
+pub fn repair(psi: &[f32], dim: usize, edges: &[Edge]) -> Vec<Edge> {
+    let k = psi.len() / dim;
+    if k == 0 {
+        return Vec::new();
+    }
+    let row = |i: usize| &psi[i * dim..(i + 1) * dim];
+    let mut uf = UnionFind::<u32>::new(k);
+    for e in edges {
+        uf.union(e.src, e.dst);
+    }
+    let labels = uf.into_labeling();
+    let mut members: BTreeMap<u32, Vec<usize>> = BTreeMap::new();
+    for (i, &l) in labels.iter().enumerate() {
+        members.entry(l).or_default().push(i);
+    }
+    if members.len() <= 1 {
+        return Vec::new();
+    }
+    let mut in_main = vec![false; k];
+    let mut new_main: Vec<usize> = members.remove(&labels[0]).unwrap_or_default();
+    // best[b] = (distance, a) to the closest main node, for every b outside main
+    let mut best = vec![(f64::INFINITY, u32::MAX); k];
+    let mut bridges = Vec::new();
+    loop {
+        for &a in &new_main {
+            in_main[a] = true;
+        }
+        let newly = std::mem::take(&mut new_main);
+        best.par_iter_mut().enumerate().for_each(|(b, slot)| {
+            if in_main[b] {
+                return;
+            }
+            for &a in &newly {
+                let d = dist(row(a), row(b));
+                if d < slot.0 || (d == slot.0 && (a as u32) < slot.1) {
+                    *slot = (d, a as u32);
+                }
+            }
+        });
+        // global closest pair among non-main b: (d, a, b) lexicographic
+        let pick = (0..k)
+            .into_par_iter()
+            .filter(|&b| !in_main[b])
+            .map(|b| (best[b].0, best[b].1, b))
+            .reduce_with(|x, y| {
+                if (y.0, y.1, y.2) < (x.0, x.1, x.2) || (y.0 == x.0 && (y.1, y.2) < (x.1, x.2)) {
+                    y
+                } else {
+                    x
+                }
+            });
+        let Some((d, a, b)) = pick else { break };
+        let (src, dst) = if (a as usize) < b {
+            (a, b as u32)
+        } else {
+            (b as u32, a)
+        };
+        bridges.push(Edge {
+            src,
+            dst,
+            weight: d,
+            bridge: true,
+        });
+        new_main = members.remove(&labels[b]).unwrap_or_default();
+    }
+    bridges
+}
+
+/// Brute-force twin of [`near_pairs`] + [`repair`]: all pairs, then the repair loop over every (a, b). For tests.
+pub fn edges_brute_force(psi: &[f32], dim: usize, h: f64) -> Vec<Edge> {
+    let k = psi.len() / dim;
+    let row = |i: usize| &psi[i * dim..(i + 1) * dim];
+    let mut edges = Vec::new();
+    for u in 0..k {
+        for v in u + 1..k {
+            let d = dist(row(u), row(v));
+            if d <= h {
+                edges.push(Edge {
+                    src: u as u32,
+                    dst: v as u32,
+                    weight: d,
+                    bridge: false,
+                });
+            }
+        }
+    }
+    let mut comp: Vec<usize> = (0..k).collect();
+    fn find(c: &mut [usize], x: usize) -> usize {
+        let mut r = x;
+        while c[r] != r {
+            r = c[r];
+        }
+        c[x] = r;
+        r
+    }
+    for e in &edges {
+        let (a, b) = (
+            find(&mut comp, e.src as usize),
+            find(&mut comp, e.dst as usize),
+        );
+        comp[a.max(b)] = a.min(b);
+    }
+    loop {
+        let main = find(&mut comp, 0);
+        let mut best: Option<(f64, usize, usize)> = None;
+        for a in 0..k {
+            if find(&mut comp, a) != main {
+                continue;
+            }
+            for b in 0..k {
+                if find(&mut comp, b) == main {
+                    continue;
+                }
+                let d = dist(row(a), row(b));
+                if best.is_none_or(|(bd, _, _)| d < bd) {
+                    best = Some((d, a, b));
+                }
+            }
+        }
+        let Some((d, a, b)) = best else { break };
+        edges.push(Edge {
+            src: a.min(b) as u32,
+            dst: a.max(b) as u32,
+            weight: d,
+            bridge: true,
+        });
+        let rb = find(&mut comp, b);
+        comp[rb] = main;
+    }
+    sort_edges(&mut edges);
+    edges
+}
+
+fn sort_edges(edges: &mut [Edge]) {
+    edges.sort_by(|x, y| (x.src, x.dst).cmp(&(y.src, y.dst)));
+}
+
+/// Nodes read back from a nodes table.
+#[derive(Debug, Clone)]
+pub struct Nodes {
+    pub psi: Vec<f32>,
+    pub dim: usize,
+}
+
+impl Nodes {
+    pub fn len(&self) -> usize {
+        self.psi.len() / self.dim
+    }
+    pub fn is_empty(&self) -> bool {
+        self.psi.is_empty()
+    }
+    pub fn row(&self, i: usize) -> &[f32] {
+        &self.psi[i * self.dim..(i + 1) * self.dim]
+    }
+}
+
+fn column_err(path: &Path) -> impl Fn(ColumnError) -> GraphError + '_ {
+    move |source| GraphError::Column {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+fn arrow_err(path: &Path) -> impl Fn(arrow_schema::ArrowError) -> ArtifactError + '_ {
+    move |source| ArtifactError::Arrow {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// Read a nodes table (node ids must be 0..K in order).
+pub fn read_nodes(path: &Path) -> Result<Nodes, GraphError> {
+    let (mut ids, mut psi, mut dim) = (Vec::new(), Vec::new(), 0);
+    for batch in artifact::open_batches(path, 65536)? {
+        let batch = batch.map_err(arrow_err(path))?;
+        table::extend_u32(&batch, "node_id", &mut ids).map_err(column_err(path))?;
+        dim = table::extend_f32_list(&batch, "psi", &mut psi).map_err(column_err(path))?;
+    }
+    if ids.is_empty() {
+        return Err(GraphError::Invalid {
+            path: path.to_path_buf(),
+            msg: "the nodes table is empty; fix: run `gas-etl cluster` on a non-empty state set"
+                .into(),
+        });
+    }
+    if let Some(i) = ids.iter().enumerate().position(|(i, &id)| id as usize != i) {
+        return Err(GraphError::Invalid {
+            path: path.to_path_buf(),
+            msg: format!(
+                "row {i} has node_id {}, expected {i}; fix: node ids must be 0, 1, 2, … in order",
+                ids[i]
+            ),
+        });
+    }
+    if psi.iter().any(|x| !x.is_finite()) {
+        return Err(GraphError::Invalid {
+            path: path.to_path_buf(),
+            msg: "`psi` holds a non-finite value; fix: rebuild the nodes from a finite embedding"
+                .into(),
+        });
+    }
+    Ok(Nodes { psi, dim })
+}
+
+/// Distinct member episodes of each node, sorted, from a members table.
+pub fn read_member_episodes(path: &Path, k: usize) -> Result<Vec<Vec<u32>>, GraphError> {
+    let mut eps: Vec<Vec<u32>> = vec![Vec::new(); k];
+    for batch in artifact::open_batches(path, 65536)? {
+        let batch = batch.map_err(arrow_err(path))?;
+        let (mut e, mut n) = (Vec::new(), Vec::new());
+        table::extend_u32(&batch, "episode", &mut e).map_err(column_err(path))?;
+        table::extend_u32(&batch, "node_id", &mut n).map_err(column_err(path))?;
+        for (e, n) in e.into_iter().zip(n) {
+            let list = eps.get_mut(n as usize).ok_or_else(|| GraphError::Invalid {
+                path: path.to_path_buf(),
+                msg: format!("member of node {n}, but the nodes table has {k} nodes; fix: use the members table written with these nodes"),
+            })?;
+            list.push(e);
+        }
+    }
+    for l in &mut eps {
+        l.sort_unstable();
+        l.dedup();
+    }
+    Ok(eps)
+}
+
+fn disjoint(a: &[u32], b: &[u32]) -> bool {
+    let (mut i, mut j) = (0, 0);
+    while i < a.len() && j < b.len() {
+        match a[i].cmp(&b[j]) {
+            std::cmp::Ordering::Less => i += 1,
+            std::cmp::Ordering::Greater => j += 1,
+            std::cmp::Ordering::Equal => return false,
+        }
+    }
+    true
+}
+
+/// All edges of the graph: near pairs plus bridges, sorted by (src, dst).
+pub fn build_edges(nodes: &Nodes, h: f64) -> Vec<Edge> {
+    let mut edges = near_pairs(&nodes.psi, nodes.dim, h);
+    let bridges = repair(&nodes.psi, nodes.dim, &edges);
+    edges.extend(bridges);
+    sort_edges(&mut edges);
+    edges
+}
+
+/// What `graph` did.
+#[derive(Debug)]
+pub enum Outcome {
+    Written {
+        summary: TableSummary,
+        bridges: usize,
+        stitches: usize,
+        nodes: usize,
+    },
+    UpToDate(PathBuf),
+}
+
+/// `gas-etl graph`: nodes (+ members beside them) → DIR/edges.parquet.
+pub fn run(
+    nodes_path: &Path,
+    out_dir: &Path,
+    cfg: &GraphConfig,
+    force: bool,
+) -> Result<Outcome, GraphError> {
+    let members_path = nodes_path.with_file_name(crate::cluster::MEMBERS);
+    let mut inputs = BTreeMap::new();
+    inputs.insert("nodes".to_string(), artifact::file_sha256(nodes_path)?);
+    inputs.insert("members".to_string(), artifact::file_sha256(&members_path)?);
+    let prov = Provenance::new(schema::EDGES, cfg, inputs);
+    let dest = out_dir.join(EDGES);
+    if !force && artifact::up_to_date(&dest, &prov.content_hash).is_some() {
+        return Ok(Outcome::UpToDate(dest));
+    }
+    let nodes = read_nodes(nodes_path)?;
+    let eps = read_member_episodes(&members_path, nodes.len())?;
+    let edges = build_edges(&nodes, cfg.way_steps);
+    let stitch: Vec<bool> = edges
+        .iter()
+        .map(|e| disjoint(&eps[e.src as usize], &eps[e.dst as usize]))
+        .collect();
+    let cols: Vec<ArrayRef> = vec![
+        Arc::new(UInt32Array::from(
+            edges.iter().map(|e| e.src).collect::<Vec<_>>(),
+        )),
+        Arc::new(UInt32Array::from(
+            edges.iter().map(|e| e.dst).collect::<Vec<_>>(),
+        )),
+        Arc::new(Float32Array::from(
+            edges.iter().map(|e| e.weight as f32).collect::<Vec<_>>(),
+        )),
+        Arc::new(BooleanArray::from(
+            edges.iter().map(|e| e.bridge).collect::<Vec<_>>(),
+        )),
+        Arc::new(BooleanArray::from(stitch.clone())),
+    ];
+    let batch = RecordBatch::try_new(schema::edges(), cols).map_err(arrow_err(&dest))?;
+    let summary = artifact::write_table(&dest, schema::edges(), &[batch], prov)?;
+    Ok(Outcome::Written {
+        summary,
+        bridges: edges.iter().filter(|e| e.bridge).count(),
+        stitches: stitch.iter().filter(|s| **s).count(),
+        nodes: nodes.len(),
+    })
+}
+
+/// A loaded graph for planning: node ψ and weighted undirected adjacency.
+#[derive(Debug, Clone)]
+pub struct Graph {
+    pub nodes: Nodes,
+    pub graph: UnGraph<(), f64>,
+    /// Content hash of the edges table it was loaded from (planners check it against their ψ).
+    pub content_hash: Option<String>,
+}
+
+/// Shortest paths from every node to one inserted goal.
+#[derive(Debug, Clone)]
+pub struct GoalPaths {
+    /// Nodes linked to the goal and their distances.
+    pub goal_edges: Vec<(u32, f64)>,
+    /// dist(v → g); infinite when unreachable.
+    pub dist: Vec<f64>,
+    /// Next node on v's path; `Some(K)` (K = number of nodes) means the goal itself.
+    pub next_hop: Vec<Option<u32>>,
+}
+
+impl GoalPaths {
+    /// The node sequence from `v` to the goal (excluding the goal), or None when unreachable.
+    pub fn path(&self, v: u32) -> Option<Vec<u32>> {
+        let k = self.dist.len() as u32;
+        if !self.dist.get(v as usize)?.is_finite() {
+            return None;
+        }
+        let mut out = vec![v];
+        let mut cur = v;
+        while let Some(n) = self.next_hop[cur as usize] {
+            if n == k {
+                break;
+            }
+            out.push(n);
+            cur = n;
+        }
+        Some(out)
+    }
+}
+
+impl Graph {
+    /// Load `DIR/nodes.parquet` and `DIR/edges.parquet`.
+    pub fn load(dir: &Path) -> Result<Self, GraphError> {
+        let nodes = read_nodes(&dir.join(crate::cluster::NODES))?;
+        let path = dir.join(EDGES);
+        let mut g = UnGraph::<(), f64>::with_capacity(nodes.len() + 1, 0);
+        for _ in 0..nodes.len() {
+            g.add_node(());
+        }
+        for batch in artifact::open_batches(&path, 65536)? {
+            let batch = batch.map_err(arrow_err(&path))?;
+            let (mut s, mut d) = (Vec::new(), Vec::new());
+            table::extend_u32(&batch, "src", &mut s).map_err(column_err(&path))?;
+            table::extend_u32(&batch, "dst", &mut d).map_err(column_err(&path))?;
+            let w = batch
+                .column_by_name("weight")
+                .and_then(|c| c.as_any().downcast_ref::<Float32Array>().cloned())
+                .ok_or_else(|| {
+                    column_err(&path)(ColumnError::Type {
+                        name: "weight".into(),
+                        found: "?".into(),
+                        expected: "Float32".into(),
+                    })
+                })?;
+            for i in 0..s.len() {
+                if s[i] as usize >= nodes.len() || d[i] as usize >= nodes.len() {
+                    return Err(GraphError::Invalid {
+                        path: path.clone(),
+                        msg: format!(
+                            "edge row {i} names node {} beyond the {} nodes; fix: rebuild edges from these nodes",
+                            s[i].max(d[i]),
+                            nodes.len()
+                        ),
+                    });
+                }
+                g.add_edge(
+                    NodeIndex::new(s[i] as usize),
+                    NodeIndex::new(d[i] as usize),
+                    w.value(i) as f64,
+                );
+            }
+        }
+        let content_hash = artifact::table_info(&path)?
+            .provenance()
+            .map(|p| p.content_hash);
+        Ok(Self {
+            nodes,
+            graph: g,
+            content_hash,
+        })
+    }
+
+    /// Build from nodes and edges in memory.
+    pub fn from_edges(nodes: Nodes, edges: &[Edge]) -> Self {
+        let mut g = UnGraph::<(), f64>::with_capacity(nodes.len() + 1, edges.len());
+        for _ in 0..nodes.len() {
+            g.add_node(());
+        }
+        for e in edges {
+            g.add_edge(
+                NodeIndex::new(e.src as usize),
+                NodeIndex::new(e.dst as usize),
+                e.weight as f32 as f64,
+            );
+        }
+        Self {
+            nodes,
+            graph: g,
+            content_hash: None,
+        }
+    }
+
+    /// Insert goal ψ as a fresh node linked to every v with d(g, v) < max(H, 1.2 · min_v d(g, v)), run
+    /// Dijkstra from it, and derive each node's next hop. The graph itself is left unchanged.
+    pub fn goal_paths(&self, goal: &[f32], h: f64) -> Result<GoalPaths, GraphError> {
+        let k = self.nodes.len();
+        if goal.len() != self.nodes.dim {
+            return Err(GraphError::GoalWidth {
+                found: goal.len(),
+                expected: self.nodes.dim,
+            });
+        }
+        if goal.iter().any(|x| !x.is_finite()) {
+            return Err(GraphError::GoalNonFinite);
+        }
+        let d: Vec<f64> = (0..k).map(|v| dist(goal, self.nodes.row(v))).collect();
+        let dmin = d.iter().copied().fold(f64::INFINITY, f64::min);
+        let thr = h.max(1.2 * dmin);
+        let goal_edges: Vec<(u32, f64)> = (0..k)
+            .filter(|&v| d[v] < thr || d[v] == dmin)
+            .map(|v| (v as u32, d[v]))
+            .collect();
+        let mut g = self.graph.clone();
+        let gi = g.add_node(());
+        for &(v, w) in &goal_edges {
+            g.add_edge(gi, NodeIndex::new(v as usize), w);
+        }
+        let scores = petgraph::algo::dijkstra(&g, gi, None, |e| *e.weight());
+        let mut dist_to = vec![f64::INFINITY; k + 1];
+        for (n, s) in scores {
+            dist_to[n.index()] = s;
+        }
+        if dist_to[..k].iter().all(|x| !x.is_finite()) {
+            return Err(GraphError::Unreachable);
+        }
+        // Next hop: among neighbours settled before v (ordered by (dist, id)), the one minimising w + dist(u).
+        let rank_key = |v: usize| (dist_to[v], if v == k { 0 } else { v + 1 });
+        let next_hop: Vec<Option<u32>> = (0..k)
+            .into_par_iter()
+            .map(|v| {
+                if !dist_to[v].is_finite() {
+                    return None;
+                }
+                let mut best: Option<(f64, (f64, usize), usize)> = None;
+                for e in g.edges(NodeIndex::new(v)) {
+                    let u = if e.source().index() == v {
+                        e.target().index()
+                    } else {
+                        e.source().index()
+                    };
+                    if u == v || !dist_to[u].is_finite() || rank_key(u) >= rank_key(v) {
+                        continue;
+                    }
+                    let c = *e.weight() + dist_to[u];
+                    let cand = (c, rank_key(u), u);
+                    if best.is_none_or(|b| (cand.0, cand.1) < (b.0, b.1)) {
+                        best = Some(cand);
+                    }
+                }
+                best.map(|b| b.2 as u32)
+            })
+            .collect();
+        dist_to.truncate(k);
+        Ok(GoalPaths {
+            goal_edges,
+            dist: dist_to,
+            next_hop,
+        })
+    }
+}
+
+use petgraph::visit::EdgeRef;
+
+/// `gas-etl paths`: the shortest-path table of one goal.
+pub fn write_paths(
+    graph: &Graph,
+    goal: &[f32],
+    h: f64,
+    out: &Path,
+    inputs: BTreeMap<String, String>,
+) -> Result<(TableSummary, GoalPaths), GraphError> {
+    let gp = graph.goal_paths(goal, h)?;
+    let k = graph.nodes.len();
+    #[derive(Serialize)]
+    struct PathsConfig<'a> {
+        way_steps: f64,
+        goal_psi: &'a [f32],
+    }
+    let prov = Provenance::new(
+        schema::PATHS,
+        &PathsConfig {
+            way_steps: h,
+            goal_psi: goal,
+        },
+        inputs,
+    );
+    let dist: Float64Array = gp
+        .dist
+        .iter()
+        .map(|d| d.is_finite().then_some(*d))
+        .collect();
+    let next: UInt32Array = gp.next_hop.iter().copied().collect();
+    let cols: Vec<ArrayRef> = vec![
+        Arc::new(UInt32Array::from((0..k as u32).collect::<Vec<_>>())),
+        Arc::new(dist),
+        Arc::new(next),
+    ];
+    let batch = RecordBatch::try_new(schema::paths(), cols).map_err(arrow_err(out))?;
+    let summary = artifact::write_table(out, schema::paths(), &[batch], prov)?;
+    Ok((summary, gp))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn two_clusters_get_one_bridge() {
+        // 0,1,2 on a line (spacing 1), 3,4 far away (spacing 1); H = 1.5
+        let psi = vec![0.0f32, 0.0, 1.0, 0.0, 2.0, 0.0, 10.0, 0.0, 11.0, 0.0];
+        let edges = build_edges(
+            &Nodes {
+                psi: psi.clone(),
+                dim: 2,
+            },
+            1.5,
+        );
+        let bridges: Vec<_> = edges.iter().filter(|e| e.bridge).collect();
+        assert_eq!(bridges.len(), 1);
+        assert_eq!((bridges[0].src, bridges[0].dst), (2, 3));
+        assert_eq!(bridges[0].weight, 8.0);
+        assert_eq!(edges.len(), 4);
+        let bf = edges_brute_force(&psi, 2, 1.5);
+        assert_eq!(edges, bf);
+    }
+
+    #[test]
+    fn goal_paths_follow_the_line() {
+        let psi: Vec<f32> = (0..6).flat_map(|i| [i as f32, 0.0]).collect();
+        let nodes = Nodes { psi, dim: 2 };
+        let edges = build_edges(&nodes, 1.0);
+        let g = Graph::from_edges(nodes, &edges);
+        let gp = g.goal_paths(&[5.2, 0.0], 1.0).unwrap();
+        assert_eq!(
+            gp.goal_edges.iter().map(|e| e.0).collect::<Vec<_>>(),
+            vec![5]
+        );
+        assert_eq!(gp.path(0).unwrap(), vec![0, 1, 2, 3, 4, 5]);
+        assert!((gp.dist[0] - 5.2).abs() < 1e-6);
+        assert_eq!(gp.next_hop[5], Some(6));
+    }
+
+    #[test]
+    fn disjoint_episode_sets() {
+        assert!(disjoint(&[1, 3, 5], &[2, 4]));
+        assert!(!disjoint(&[1, 3, 5], &[5]));
+        assert!(disjoint(&[], &[1]));
+    }
+}
