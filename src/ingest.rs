@@ -599,6 +599,12 @@ pub fn ingest(
                 w.carry();
             }
         }
+        // Each reader ends by checking its member's CRC: wait for that verdict before committing anything.
+        for rx in &rxs {
+            while let Ok(msg) = rx.recv() {
+                msg.map_err(archive_err)?;
+            }
+        }
         if !written_any {
             return Err(IngestError::NoTransitions {
                 file: input.to_path_buf(),

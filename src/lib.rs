@@ -12,6 +12,8 @@ pub mod index;
 pub mod ingest;
 pub mod npz;
 pub mod schema;
+pub mod settings;
+pub mod synth;
 pub mod table;
 pub mod te;
 pub mod validate;

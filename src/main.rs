@@ -8,7 +8,7 @@ use anyhow::Result;
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
-use gas_etl::{ingest, validate};
+use gas_etl::{cluster, graph, ingest, settings, synth, te, validate};
 
 #[derive(Parser)]
 #[command(
@@ -41,6 +41,98 @@ enum Cmd {
         #[arg(long)]
         force: bool,
     },
+    /// Temporal Efficiency scores and keep mask of an embeddings table (SPEC §4).
+    TeFilter {
+        #[arg(long)]
+        embeddings: PathBuf,
+        /// H_TD; default from --dataset.
+        #[arg(long)]
+        way_steps: Option<f64>,
+        /// θ_TE: states with TE < θ are dropped; default from --dataset.
+        #[arg(long)]
+        thresh: Option<f64>,
+        /// Dataset name for defaults (SPEC §10), e.g. pointmaze-giant-stitch-v0.
+        #[arg(long)]
+        dataset: Option<String>,
+        /// Output table, e.g. te.parquet.
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long)]
+        force: bool,
+    },
+    /// TD-aware clustering of the kept states into graph nodes (SPEC §5).
+    Cluster {
+        #[arg(long)]
+        embeddings: PathBuf,
+        /// TE table from te-filter (not needed with --all-states).
+        #[arg(long)]
+        te: Option<PathBuf>,
+        #[arg(long)]
+        way_steps: Option<f64>,
+        #[arg(long)]
+        dataset: Option<String>,
+        /// Cluster every state (ablation: no TE filter).
+        #[arg(long)]
+        all_states: bool,
+        /// leader (GAS), fps or kmeans++ (ablations).
+        #[arg(long, default_value = "leader")]
+        selector: String,
+        /// Node count for fps / kmeans++.
+        #[arg(long)]
+        nodes: Option<usize>,
+        /// RNG seed (kmeans++).
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Lloyd iterations after k-means++ seeding.
+        #[arg(long, default_value_t = 10)]
+        kmeans_iters: usize,
+        /// Output directory (nodes.parquet, members.parquet).
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long)]
+        force: bool,
+    },
+    /// Graph edges between nodes within H, with connectivity repair (SPEC §6).
+    Graph {
+        /// DIR/nodes.parquet (members.parquet must lie beside it).
+        #[arg(long)]
+        nodes: PathBuf,
+        #[arg(long)]
+        way_steps: Option<f64>,
+        #[arg(long)]
+        dataset: Option<String>,
+        /// Output directory (edges.parquet).
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long)]
+        force: bool,
+    },
+    /// Shortest paths from every node to a goal ψ (SPEC §7), for inspection.
+    Paths {
+        /// Directory holding nodes.parquet and edges.parquet.
+        #[arg(long)]
+        graph: PathBuf,
+        /// JSON array (or whitespace/comma separated list) of the goal's ψ.
+        #[arg(long)]
+        goal_psi: PathBuf,
+        #[arg(long)]
+        way_steps: Option<f64>,
+        #[arg(long)]
+        dataset: Option<String>,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// A fixed smooth random map of xy positions to ψ (a stand-in embedding for benchmarks and tests).
+    SynthEmbed {
+        #[arg(long)]
+        transitions: PathBuf,
+        #[arg(long, default_value_t = 32)]
+        dim: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Print a table's schema, row count and gas metadata.
     Inspect { path: PathBuf },
     /// Check a table's invariants; exits non-zero naming the first violation.
@@ -56,6 +148,45 @@ fn bar(len: u64, what: &str) -> ProgressBar {
     );
     pb.set_message(what.to_string());
     pb
+}
+
+fn need(flag: &str) -> anyhow::Error {
+    anyhow::anyhow!(
+        "{flag} is required; fix: pass {flag}, or --dataset NAME to use the paper's setting"
+    )
+}
+
+fn dataset_defaults(name: Option<&str>) -> Result<Option<settings::DatasetSettings>> {
+    match name {
+        None => Ok(None),
+        Some(n) => settings::for_dataset(n).map(Some).ok_or_else(|| {
+            anyhow::anyhow!("unknown dataset `{n}`; fix: use an OGBench name such as pointmaze-giant-stitch-v0, or pass the values explicitly")
+        }),
+    }
+}
+
+fn up_to_date(p: &std::path::Path) {
+    println!("{} is up to date; use --force to rewrite it", p.display());
+}
+
+/// A vector from a JSON array or a whitespace/comma separated list.
+fn read_vector(path: &std::path::Path) -> Result<Vec<f32>> {
+    let text =
+        std::fs::read_to_string(path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    if let Ok(v) = serde_json::from_str::<Vec<f32>>(&text) {
+        return Ok(v);
+    }
+    text.split(|c: char| c.is_whitespace() || c == ',')
+        .filter(|s| !s.is_empty())
+        .map(|s| {
+            s.parse::<f32>().map_err(|_| {
+                anyhow::anyhow!(
+                    "{}: `{s}` is not a number; fix: write the goal ψ as a JSON array",
+                    path.display()
+                )
+            })
+        })
+        .collect()
 }
 
 fn run(cli: Cli) -> Result<()> {
@@ -88,6 +219,151 @@ fn run(cli: Cli) -> Result<()> {
                     &prov.content_hash[..16]
                 ),
             }
+        }
+        Cmd::TeFilter {
+            embeddings,
+            way_steps,
+            thresh,
+            dataset,
+            out,
+            force,
+        } => {
+            let d = dataset_defaults(dataset.as_deref())?;
+            let cfg = te::TeParams {
+                way_steps: way_steps
+                    .or(d.map(|d| d.way_steps as f64))
+                    .ok_or_else(|| need("--way-steps"))?,
+                thresh: thresh
+                    .or(d.map(|d| d.te_thresh))
+                    .ok_or_else(|| need("--thresh"))?,
+            }
+            .check()?;
+            match te::run(&embeddings, &out, &cfg, force)? {
+                te::Outcome::Written(s, kept) => println!(
+                    "wrote {} ({} states, {} kept = {:.1} %)",
+                    s.path.display(),
+                    s.rows,
+                    kept,
+                    100.0 * kept as f64 / s.rows as f64
+                ),
+                te::Outcome::UpToDate(p) => up_to_date(&p),
+            }
+        }
+        Cmd::Cluster {
+            embeddings,
+            te,
+            way_steps,
+            dataset,
+            all_states,
+            selector,
+            nodes,
+            seed,
+            kmeans_iters,
+            out,
+            force,
+        } => {
+            let d = dataset_defaults(dataset.as_deref())?;
+            let cfg = cluster::ClusterParams {
+                way_steps: way_steps
+                    .or(d.map(|d| d.way_steps as f64))
+                    .ok_or_else(|| need("--way-steps"))?,
+                all_states,
+                selector,
+                nodes,
+                seed,
+                kmeans_iters,
+            }
+            .check()?;
+            match cluster::run(&embeddings, te.as_deref(), &out, &cfg, force)? {
+                cluster::Outcome::Written { nodes, members } => println!(
+                    "wrote {} ({} nodes) and {} ({} states)",
+                    nodes.path.display(),
+                    nodes.rows,
+                    members.path.display(),
+                    members.rows
+                ),
+                cluster::Outcome::UpToDate(p) => up_to_date(&p),
+            }
+        }
+        Cmd::Graph {
+            nodes,
+            way_steps,
+            dataset,
+            out,
+            force,
+        } => {
+            let d = dataset_defaults(dataset.as_deref())?;
+            let cfg = graph::GraphParams {
+                way_steps: way_steps
+                    .or(d.map(|d| d.way_steps as f64))
+                    .ok_or_else(|| need("--way-steps"))?,
+            }
+            .check()?;
+            match graph::run(&nodes, &out, &cfg, force)? {
+                graph::Outcome::Written {
+                    summary,
+                    bridges,
+                    stitches,
+                    nodes,
+                } => println!(
+                    "wrote {} ({} nodes, {} edges: {} bridges, {} stitch links)",
+                    summary.path.display(),
+                    nodes,
+                    summary.rows,
+                    bridges,
+                    stitches
+                ),
+                graph::Outcome::UpToDate(p) => up_to_date(&p),
+            }
+        }
+        Cmd::Paths {
+            graph: dir,
+            goal_psi,
+            way_steps,
+            dataset,
+            out,
+        } => {
+            let d = dataset_defaults(dataset.as_deref())?;
+            let h = graph::GraphParams {
+                way_steps: way_steps
+                    .or(d.map(|d| d.way_steps as f64))
+                    .ok_or_else(|| need("--way-steps"))?,
+            }
+            .check()?
+            .way_steps;
+            let goal = read_vector(&goal_psi)?;
+            let g = graph::Graph::load(&dir)?;
+            let mut inputs = std::collections::BTreeMap::new();
+            for t in [cluster::NODES, graph::EDGES] {
+                inputs.insert(t.to_string(), gas_etl::artifact::file_sha256(&dir.join(t))?);
+            }
+            let (s, gp) = graph::write_paths(&g, &goal, h, &out, inputs)?;
+            let reach = gp.dist.iter().filter(|d| d.is_finite()).count();
+            println!(
+                "wrote {} ({} nodes, {} reach the goal, goal linked to {} nodes)",
+                s.path.display(),
+                s.rows,
+                reach,
+                gp.goal_edges.len()
+            );
+        }
+        Cmd::SynthEmbed {
+            transitions,
+            dim,
+            seed,
+            out,
+        } => {
+            let cfg = synth::SynthConfig {
+                dim,
+                seed,
+                ..Default::default()
+            };
+            let s = synth::run(&transitions, &out, &cfg)?;
+            println!(
+                "wrote {} ({} states, synthetic ψ of width {dim})",
+                s.path.display(),
+                s.rows
+            );
         }
         Cmd::Inspect { path } => print!("{}", validate::inspect(&path)?),
         Cmd::Validate { path } => {
