@@ -230,6 +230,7 @@ pub fn write_atomic(dest: &Path, bytes: &[u8]) -> Result<()> {
 fn writer_properties(prov: &Provenance, max_row_group_rows: usize) -> WriterProperties {
     WriterProperties::builder()
         .set_compression(Compression::SNAPPY)
+        .set_dictionary_enabled(false)
         .set_created_by(format!("gas-etl {}", env!("CARGO_PKG_VERSION")))
         .set_max_row_group_row_count(Some(max_row_group_rows.max(1)))
         .set_statistics_enabled(EnabledStatistics::Chunk)
@@ -308,6 +309,9 @@ pub struct TableSummary {
     pub provenance: Provenance,
 }
 
+/// Row-group size of tables written in one call: small enough that readers can decode row groups in parallel.
+pub const WHOLE_TABLE_ROW_GROUP: usize = 1 << 17;
+
 /// Write a whole table (one call) atomically.
 pub fn write_table(
     dest: &Path,
@@ -315,7 +319,7 @@ pub fn write_table(
     batches: &[RecordBatch],
     prov: Provenance,
 ) -> Result<TableSummary> {
-    let mut w = TableWriter::create(dest, schema, prov, 1 << 20)?;
+    let mut w = TableWriter::create(dest, schema, prov, WHOLE_TABLE_ROW_GROUP)?;
     for b in batches {
         w.write(b)?;
     }
@@ -427,6 +431,38 @@ pub fn open_batches(path: &Path, batch_rows: usize) -> Result<ParquetRecordBatch
             path: path.to_path_buf(),
             source: e,
         })
+}
+
+/// Decode every row group of a table in parallel (rayon) and return the batches in file order.
+pub fn read_batches_parallel(path: &Path, batch_rows: usize) -> Result<Vec<RecordBatch>> {
+    use rayon::prelude::*;
+    let groups = builder(path)?.metadata().num_row_groups();
+    let per_group: Vec<Result<Vec<RecordBatch>>> = (0..groups)
+        .into_par_iter()
+        .map(|g| {
+            let reader = builder(path)?
+                .with_row_groups(vec![g])
+                .with_batch_size(batch_rows)
+                .build()
+                .map_err(|e| ArtifactError::Parquet {
+                    path: path.to_path_buf(),
+                    source: e,
+                })?;
+            reader
+                .map(|b| {
+                    b.map_err(|e| ArtifactError::Arrow {
+                        path: path.to_path_buf(),
+                        source: e,
+                    })
+                })
+                .collect()
+        })
+        .collect();
+    let mut out = Vec::new();
+    for g in per_group {
+        out.extend(g?);
+    }
+    Ok(out)
 }
 
 /// The provenance of an existing table when it is up to date for `content_hash`.

@@ -440,8 +440,8 @@ pub fn read_kept(
 #[derive(Debug)]
 pub enum Outcome {
     Written {
-        nodes: TableSummary,
-        members: TableSummary,
+        nodes: Box<TableSummary>,
+        members: Box<TableSummary>,
     },
     UpToDate(PathBuf),
 }
@@ -501,7 +501,10 @@ pub fn run(
         &[members_batch],
         members_prov,
     )?;
-    Ok(Outcome::Written { nodes, members })
+    Ok(Outcome::Written {
+        nodes: Box::new(nodes),
+        members: Box::new(members),
+    })
 }
 
 /// Run the configured selector.

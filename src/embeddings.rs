@@ -93,18 +93,20 @@ impl Embeddings {
             });
         }
         let mut oc = OrderChecker::default();
-        for (i, (&e, &t)) in self.episode.iter().zip(&self.t).enumerate() {
+        for (&e, &t) in self.episode.iter().zip(&self.t) {
             oc.push(e, t).map_err(|v| EmbeddingsError::Order {
                 path: path.to_path_buf(),
                 row: v.row,
                 msg: v.msg,
             })?;
-            if self.row(i).iter().any(|x| !x.is_finite()) {
-                return Err(EmbeddingsError::NonFinite {
-                    path: path.to_path_buf(),
-                    row: i as u64,
-                });
-            }
+        }
+        // a branch-free pass first; locate the row only when something is wrong
+        if !self.psi.iter().fold(true, |ok, x| ok & x.is_finite()) {
+            let i = self.psi.iter().position(|x| !x.is_finite()).unwrap_or(0) / self.dim;
+            return Err(EmbeddingsError::NonFinite {
+                path: path.to_path_buf(),
+                row: i as u64,
+            });
         }
         Ok(())
     }
@@ -128,11 +130,8 @@ pub fn read(path: &Path) -> Result<Embeddings, EmbeddingsError> {
         psi: Vec::with_capacity(n * dim),
         dim,
     };
-    for batch in artifact::open_batches(path, 65536)? {
-        let batch: RecordBatch = batch.map_err(|source| ArtifactError::Arrow {
-            path: path.to_path_buf(),
-            source,
-        })?;
+    for batch in artifact::read_batches_parallel(path, 1 << 17)? {
+        let batch: RecordBatch = batch;
         table::extend_u32(&batch, "episode", &mut e.episode).map_err(col)?;
         table::extend_u32(&batch, "t", &mut e.t).map_err(col)?;
         table::extend_f32_list(&batch, "psi", &mut e.psi).map_err(col)?;

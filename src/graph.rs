@@ -246,7 +246,7 @@ pub fn edges_brute_force(psi: &[f32], dim: usize, h: f64) -> Vec<Edge> {
 }
 
 fn sort_edges(edges: &mut [Edge]) {
-    edges.sort_by(|x, y| (x.src, x.dst).cmp(&(y.src, y.dst)));
+    edges.sort_by_key(|e| (e.src, e.dst));
 }
 
 /// Nodes read back from a nodes table.

@@ -101,7 +101,7 @@ fn parse_header(key: &str, r: &mut impl Read) -> Result<ArrayHeader, NpzError> {
     let h = NpyHeader::from_reader(r).map_err(|e| member_err(key, e))?;
     let descr = match h.dtype() {
         DType::Plain(ts) => ts.to_string(),
-        other => format!("{}", other.descr()),
+        other => other.descr().to_string(),
     };
     Ok(ArrayHeader {
         key: key.to_string(),

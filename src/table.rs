@@ -114,17 +114,39 @@ pub struct OrderViolation {
 
 /// Checks that rows come trajectory by trajectory: each episode value forms one contiguous run, episode
 /// values strictly increase from run to run, and t counts 0, 1, 2, … within a run.
+/// A sparse checker (for subsets such as the members table) only asks for strictly increasing (episode, t).
 #[derive(Debug, Default)]
 pub struct OrderChecker {
     row: u64,
     last: Option<(u32, u32)>,
+    sparse: bool,
 }
 
 impl OrderChecker {
+    /// A checker for a subset of states: (episode, t) strictly increasing, gaps allowed.
+    pub fn sparse() -> Self {
+        Self {
+            sparse: true,
+            ..Default::default()
+        }
+    }
+
     pub fn push(&mut self, episode: u32, t: u32) -> Result<(), OrderViolation> {
         let row = self.row;
         self.row += 1;
         let bad = |msg: String| Err(OrderViolation { row, msg });
+        if self.sparse {
+            if let Some(prev) = self.last
+                && (episode, t) <= prev
+            {
+                return bad(format!(
+                    "(episode {episode}, t {t}) follows (episode {}, t {}): rows are not in dataset order",
+                    prev.0, prev.1
+                ));
+            }
+            self.last = Some((episode, t));
+            return Ok(());
+        }
         match self.last {
             None if t != 0 => {
                 return bad(format!(

@@ -115,7 +115,11 @@ pub fn validate(path: &Path) -> Result<ValidReport, ValidateError> {
         msg,
     };
 
-    let mut order = OrderChecker::default();
+    // The members table holds a subset of the states (the kept ones): t may skip.
+    let mut order = match info.provenance() {
+        Some(p) if p.schema == schema::MEMBERS => OrderChecker::sparse(),
+        _ => OrderChecker::default(),
+    };
     let mut trajectories = 0u64;
     let mut row0 = 0u64;
     // Carried from the previous batch: (episode, terminal, observation row) of the last row.

@@ -1,0 +1,572 @@
+//! Graph ETL (`te-filter`, `cluster`, `graph`, `paths`): the fast paths equal brute-force twins on real
+//! trajectories, the CLI writes what the schemas say, and bad input is refused.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+
+use common::*;
+use gas_etl::artifact::Provenance;
+use gas_etl::embeddings::{self, Embeddings};
+use gas_etl::{cluster, graph, synth, te};
+
+/// Ingest + synthetic ψ of a dataset into `dir`; returns the embeddings path.
+fn embed(input: &Path, dir: &Path) -> PathBuf {
+    let (code, _, err) = run(&[
+        "ingest",
+        "--input",
+        input.to_str().unwrap(),
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let emb = dir.join("embeddings.parquet");
+    let (code, _, err) = run(&[
+        "synth-embed",
+        "--transitions",
+        dir.join("transitions.parquet").to_str().unwrap(),
+        "--out",
+        emb.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    emb
+}
+
+/// Full comparison of fast and brute-force stages on one embedding.
+fn check_exact(emb: &Embeddings, h: u32, thresh: f64, all_states_rows: usize) {
+    let cfg = te::TeParams {
+        way_steps: h as f64,
+        thresh,
+    }
+    .check()
+    .unwrap();
+    let fast = te::scores(emb, &cfg);
+    let slow = te::scores_brute_force(emb, &cfg);
+    assert!(fast == slow, "TE differs from brute force");
+    let kept: Vec<usize> = (0..emb.len()).filter(|&i| fast.kept[i]).collect();
+    assert!(
+        kept.len() < emb.len() && !kept.is_empty(),
+        "the filter should drop some states, kept {}",
+        kept.len()
+    );
+    let all: Vec<usize> = (0..all_states_rows.min(emb.len())).collect();
+    for rows in [&kept, &all] {
+        let a = cluster::leader(emb, rows, h as f64 / 2.0);
+        let b = cluster::leader_brute_force(emb, rows, h as f64 / 2.0);
+        assert!(
+            a == b,
+            "leader clustering differs from brute force ({} vs {} nodes)",
+            a.seed.len(),
+            b.seed.len()
+        );
+        let (nodes, _) = cluster::tables(emb, rows, &a, Path::new("mem")).unwrap();
+        let mut psi = Vec::new();
+        gas_etl::table::extend_f32_list(&nodes, "psi", &mut psi).unwrap();
+        let fast_edges = graph::build_edges(
+            &graph::Nodes {
+                psi: psi.clone(),
+                dim: emb.dim,
+            },
+            h as f64,
+        );
+        let slow_edges = graph::edges_brute_force(&psi, emb.dim, h as f64);
+        assert!(
+            fast_edges == slow_edges,
+            "edges differ from brute force ({} vs {})",
+            fast_edges.len(),
+            slow_edges.len()
+        );
+        println!(
+            "{} states → {} nodes, {} edges",
+            rows.len(),
+            a.seed.len(),
+            fast_edges.len()
+        );
+    }
+}
+
+#[test]
+fn exact_on_the_bundled_pointmaze_sample() {
+    let dir = tempfile::tempdir().unwrap();
+    let e = embeddings::read(&embed(
+        &sample("pointmaze-medium-stitch-100ep.npz"),
+        dir.path(),
+    ))
+    .unwrap();
+    check_exact(&e, 8, 0.99, usize::MAX);
+    // a smaller H gives more nodes and exercises more of the index
+    check_exact(&e, 3, 0.9, usize::MAX);
+}
+
+#[test]
+fn exact_on_pointmaze_giant_stitch() {
+    let Some(input) = shared("pointmaze-giant-stitch-v0.npz") else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let e = embeddings::read(&embed(&input, dir.path())).unwrap();
+    check_exact(&e, 8, 0.99, 300_000);
+}
+
+#[test]
+fn exact_with_repair_on_a_sparse_graph() {
+    // A scene-play sample with synthetic ψ over its first two dimensions: two trajectories far apart at H = 2
+    // need bridges.
+    let dir = tempfile::tempdir().unwrap();
+    let e = embeddings::read(&embed(&sample("scene-play-2ep.npz"), dir.path())).unwrap();
+    let rows: Vec<usize> = (0..e.len()).step_by(7).collect();
+    let a = cluster::leader(&e, &rows, 1.0);
+    let (nodes, _) = cluster::tables(&e, &rows, &a, Path::new("mem")).unwrap();
+    let mut psi = Vec::new();
+    gas_etl::table::extend_f32_list(&nodes, "psi", &mut psi).unwrap();
+    let fast = graph::build_edges(
+        &graph::Nodes {
+            psi: psi.clone(),
+            dim: e.dim,
+        },
+        0.7,
+    );
+    assert!(
+        fast.iter().any(|x| x.bridge),
+        "expected a disconnected graph to repair"
+    );
+    assert!(fast == graph::edges_brute_force(&psi, e.dim, 0.7));
+}
+
+#[test]
+fn cli_pipeline_writes_documented_tables_reproducibly() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let emb = embed(&sample("pointmaze-medium-stitch-100ep.npz"), d);
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    let te_path = d.join("te.parquet");
+    // H from --dataset, θ typed as users will
+    let (code, out, err) = run(&[
+        "te-filter",
+        "--embeddings",
+        &s(&emb),
+        "--dataset",
+        "pointmaze-medium-stitch-v0",
+        "--thresh",
+        "0.99",
+        "--out",
+        &s(&te_path),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("kept"), "{out}");
+    let g = d.join("graph");
+    let (code, _, err) = run(&[
+        "cluster",
+        "--embeddings",
+        &s(&emb),
+        "--te",
+        &s(&te_path),
+        "--way-steps",
+        "8",
+        "--out",
+        &s(&g),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let (code, out, err) = run(&[
+        "graph",
+        "--nodes",
+        &s(&g.join("nodes.parquet")),
+        "--way-steps",
+        "8",
+        "--out",
+        &s(&g),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("edges"), "{out}");
+    for (table, schema) in [
+        ("nodes.parquet", "nodes.v1"),
+        ("members.parquet", "members.v1"),
+        ("edges.parquet", "edges.v1"),
+    ] {
+        let info = gas_etl::artifact::table_info(&g.join(table)).unwrap();
+        let prov = info.provenance().unwrap();
+        assert_eq!(prov.schema, schema);
+        assert!(prov.config.contains("\"way_steps\":8"), "{}", prov.config);
+        let (code, _, err) = run(&["validate", &s(&g.join(table))]);
+        assert_eq!(code, 0, "{table}: {err}");
+    }
+    let manifest = std::fs::read_to_string(g.join("manifest.json")).unwrap();
+    for t in ["nodes.parquet", "members.parquet", "edges.parquet"] {
+        assert!(manifest.contains(t));
+    }
+    // second run: up to date; a fresh directory gives the same bytes
+    let (_, out, _) = run(&[
+        "graph",
+        "--nodes",
+        &s(&g.join("nodes.parquet")),
+        "--way-steps",
+        "8",
+        "--out",
+        &s(&g),
+    ]);
+    assert!(out.contains("up to date"), "{out}");
+    let g2 = d.join("graph2");
+    run(&[
+        "cluster",
+        "--embeddings",
+        &s(&emb),
+        "--te",
+        &s(&te_path),
+        "--way-steps",
+        "8",
+        "--out",
+        &s(&g2),
+    ]);
+    run(&[
+        "graph",
+        "--nodes",
+        &s(&g2.join("nodes.parquet")),
+        "--way-steps",
+        "8",
+        "--out",
+        &s(&g2),
+    ]);
+    for t in ["nodes.parquet", "members.parquet", "edges.parquet"] {
+        assert!(
+            std::fs::read(g.join(t)).unwrap() == std::fs::read(g2.join(t)).unwrap(),
+            "{t} differs"
+        );
+    }
+    // paths to a goal: the ψ of the last state of the dataset
+    let e = embeddings::read(&emb).unwrap();
+    let goal = d.join("goal.json");
+    std::fs::write(&goal, serde_json::to_string(&e.row(e.len() - 1)).unwrap()).unwrap();
+    let paths = d.join("paths.parquet");
+    let (code, out, err) = run(&[
+        "paths",
+        "--graph",
+        &s(&g),
+        "--goal-psi",
+        &s(&goal),
+        "--way-steps",
+        "8",
+        "--out",
+        &s(&paths),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let n_nodes = gas_etl::artifact::table_info(&g.join("nodes.parquet"))
+        .unwrap()
+        .rows;
+    assert!(out.contains(&format!("{n_nodes} reach the goal")), "{out}");
+    // following next hops from any node reaches the goal with decreasing distance
+    let gr = graph::Graph::load(&g).unwrap();
+    let gp = gr.goal_paths(e.row(e.len() - 1), 8.0).unwrap();
+    for v in 0..n_nodes as u32 {
+        let p = gp.path(v).unwrap();
+        for w in p.windows(2) {
+            assert!(gp.dist[w[1] as usize] <= gp.dist[w[0] as usize]);
+        }
+        let last = *p.last().unwrap();
+        assert!(
+            gp.goal_edges.iter().any(|(n, _)| *n == last),
+            "path of {v} ends at {last}, not linked to the goal"
+        );
+    }
+    // ablations run through the CLI too
+    let f = d.join("fps");
+    let (code, out, err) = run(&[
+        "cluster",
+        "--embeddings",
+        &s(&emb),
+        "--all-states",
+        "--selector",
+        "fps",
+        "--nodes",
+        "50",
+        "--way-steps",
+        "8",
+        "--out",
+        &s(&f),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("(50 nodes)"), "{out}");
+    let k = d.join("km");
+    let (code, out, err) = run(&[
+        "cluster",
+        "--embeddings",
+        &s(&emb),
+        "--all-states",
+        "--selector",
+        "kmeans++",
+        "--nodes",
+        "40",
+        "--way-steps",
+        "8",
+        "--out",
+        &s(&k),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("nodes)"), "{out}");
+}
+
+fn write_emb(path: &Path, e: &Embeddings) {
+    synth::write_embeddings(
+        e,
+        path,
+        Provenance::new("embeddings.v1", &(), Default::default()),
+    )
+    .unwrap();
+}
+
+fn refused(args: &[&str], needles: &[&str], out_path: &Path) {
+    let (code, stdout, err) = run(args);
+    assert_eq!(code, 2, "stdout {stdout} stderr {err}");
+    assert_eq!(err.lines().filter(|l| !l.is_empty()).count(), 1, "{err}");
+    for n in needles {
+        assert!(err.contains(n), "{n:?} not in {err}");
+    }
+    assert!(!out_path.exists(), "{} was written", out_path.display());
+}
+
+#[test]
+fn bad_input_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    let line = Embeddings {
+        episode: vec![0; 30],
+        t: (0..30).collect(),
+        psi: (0..30).flat_map(|i| [i as f32, 0.0]).collect(),
+        dim: 2,
+    };
+    let good = d.join("good.parquet");
+    write_emb(&good, &line);
+    let out = d.join("te.parquet");
+    refused(
+        &[
+            "te-filter",
+            "--embeddings",
+            &s(&good),
+            "--way-steps",
+            "0",
+            "--thresh",
+            "0.9",
+            "--out",
+            &s(&out),
+        ],
+        &["--way-steps"],
+        &out,
+    );
+    refused(
+        &[
+            "te-filter",
+            "--embeddings",
+            &s(&good),
+            "--way-steps",
+            "4",
+            "--thresh",
+            "1.5",
+            "--out",
+            &s(&out),
+        ],
+        &["--thresh", "[-1, 1]"],
+        &out,
+    );
+    refused(
+        &[
+            "te-filter",
+            "--embeddings",
+            &s(&good),
+            "--thresh",
+            "0.9",
+            "--out",
+            &s(&out),
+        ],
+        &["--way-steps is required"],
+        &out,
+    );
+    // NaN in ψ
+    let mut nan = line.clone();
+    nan.psi[11] = f32::NAN;
+    let p = d.join("nan.parquet");
+    write_emb(&p, &nan);
+    refused(
+        &[
+            "te-filter",
+            "--embeddings",
+            &s(&p),
+            "--way-steps",
+            "4",
+            "--thresh",
+            "0.9",
+            "--out",
+            &s(&out),
+        ],
+        &["nan.parquet", "row 5", "non-finite"],
+        &out,
+    );
+    // rows out of order
+    let mut swapped = line.clone();
+    swapped.t.swap(3, 4);
+    let p = d.join("order.parquet");
+    write_emb(&p, &swapped);
+    refused(
+        &[
+            "te-filter",
+            "--embeddings",
+            &s(&p),
+            "--way-steps",
+            "4",
+            "--thresh",
+            "0.9",
+            "--out",
+            &s(&out),
+        ],
+        &["order.parquet", "row 3", "dataset order"],
+        &out,
+    );
+    // empty table
+    let empty = Embeddings {
+        episode: vec![],
+        t: vec![],
+        psi: vec![],
+        dim: 2,
+    };
+    let p = d.join("empty.parquet");
+    write_emb(&p, &empty);
+    refused(
+        &[
+            "te-filter",
+            "--embeddings",
+            &s(&p),
+            "--way-steps",
+            "4",
+            "--thresh",
+            "0.9",
+            "--out",
+            &s(&out),
+        ],
+        &["empty.parquet", "empty"],
+        &out,
+    );
+    // a TE table that does not match the embeddings
+    let (code, _, err) = run(&[
+        "te-filter",
+        "--embeddings",
+        &s(&good),
+        "--way-steps",
+        "4",
+        "--thresh",
+        "0.9",
+        "--out",
+        &s(&out),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let other = Embeddings {
+        episode: vec![0; 20],
+        t: (0..20).collect(),
+        psi: (0..20).flat_map(|i| [0.0, i as f32]).collect(),
+        dim: 2,
+    };
+    let op = d.join("other.parquet");
+    write_emb(&op, &other);
+    let g = d.join("g");
+    refused(
+        &[
+            "cluster",
+            "--embeddings",
+            &s(&op),
+            "--te",
+            &s(&out),
+            "--way-steps",
+            "4",
+            "--out",
+            &s(&g),
+        ],
+        &["te.parquet", "another embeddings table"],
+        &g.join("nodes.parquet"),
+    );
+    // no state kept (a TE table from another tool with every state dropped)
+    let kept_none = d.join("none.parquet");
+    {
+        use arrow_array::{ArrayRef, BooleanArray, Float64Array, RecordBatch, UInt32Array};
+        use std::sync::Arc;
+        let cols: Vec<ArrayRef> = vec![
+            Arc::new(UInt32Array::from(line.episode.clone())),
+            Arc::new(UInt32Array::from(line.t.clone())),
+            Arc::new(Float64Array::from(vec![0.0; 30])),
+            Arc::new(BooleanArray::from(vec![false; 30])),
+        ];
+        let b = RecordBatch::try_new(gas_etl::schema::te(), cols).unwrap();
+        gas_etl::artifact::write_table(
+            &kept_none,
+            gas_etl::schema::te(),
+            &[b],
+            Provenance::new("te.v1", &(), Default::default()),
+        )
+        .unwrap();
+    }
+    refused(
+        &[
+            "cluster",
+            "--embeddings",
+            &s(&good),
+            "--te",
+            &s(&kept_none),
+            "--way-steps",
+            "4",
+            "--out",
+            &s(&g),
+        ],
+        &["no state is kept"],
+        &g.join("nodes.parquet"),
+    );
+    // D mismatch between the graph and a goal
+    let (code, _, err) = run(&[
+        "cluster",
+        "--embeddings",
+        &s(&good),
+        "--te",
+        &s(&out),
+        "--way-steps",
+        "4",
+        "--out",
+        &s(&g),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let (code, _, err) = run(&[
+        "graph",
+        "--nodes",
+        &s(&g.join("nodes.parquet")),
+        "--way-steps",
+        "4",
+        "--out",
+        &s(&g),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let goal = d.join("goal.json");
+    std::fs::write(&goal, "[1.0, 2.0, 3.0]").unwrap();
+    let paths = d.join("paths.parquet");
+    refused(
+        &[
+            "paths",
+            "--graph",
+            &s(&g),
+            "--goal-psi",
+            &s(&goal),
+            "--way-steps",
+            "4",
+            "--out",
+            &s(&paths),
+        ],
+        &["width 3", "width 2"],
+        &paths,
+    );
+    refused(
+        &[
+            "graph",
+            "--nodes",
+            &s(&g.join("nodes.parquet")),
+            "--way-steps=-1",
+            "--out",
+            &s(&d.join("g3")),
+        ],
+        &["--way-steps"],
+        &d.join("g3").join("edges.parquet"),
+    );
+}
