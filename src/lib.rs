@@ -15,5 +15,6 @@ pub mod schema;
 pub mod settings;
 pub mod synth;
 pub mod table;
+pub mod tdr;
 pub mod te;
 pub mod validate;

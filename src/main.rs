@@ -8,7 +8,7 @@ use anyhow::Result;
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
-use gas_etl::{cluster, graph, ingest, settings, synth, te, validate};
+use gas_etl::{cluster, graph, ingest, settings, synth, tdr, te, validate};
 
 #[derive(Parser)]
 #[command(
@@ -121,6 +121,56 @@ enum Cmd {
         dataset: Option<String>,
         #[arg(long)]
         out: PathBuf,
+    },
+    /// Train the temporal distance representation ψ (SPEC §2) into DIR (checkpoints, metrics, model).
+    TrainTdr {
+        /// transitions.parquet of the training set.
+        #[arg(long)]
+        transitions: PathBuf,
+        /// transitions.parquet of the -val set (validation loss).
+        #[arg(long)]
+        val: Option<PathBuf>,
+        /// Output directory.
+        #[arg(long)]
+        out: PathBuf,
+        /// Dataset name for γ and τ (SPEC §10).
+        #[arg(long)]
+        dataset: Option<String>,
+        /// JSON file with any TdrConfig fields (overridden by the flags below).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        #[arg(long)]
+        steps: Option<u64>,
+        #[arg(long)]
+        batch: Option<usize>,
+        /// Hidden widths, e.g. 512,512,512.
+        #[arg(long, value_delimiter = ',')]
+        hidden: Option<Vec<usize>>,
+        #[arg(long)]
+        seed: Option<u64>,
+        #[arg(long)]
+        lr: Option<f64>,
+        #[arg(long)]
+        gamma: Option<f64>,
+        #[arg(long)]
+        expectile: Option<f64>,
+        #[arg(long)]
+        checkpoint_every: Option<u64>,
+        /// Continue from the latest checkpoint in --out.
+        #[arg(long)]
+        resume: bool,
+    },
+    /// ψ₀ of every observation of a transitions table → embeddings table (SPEC §3).
+    Embed {
+        /// Directory written by train-tdr.
+        #[arg(long)]
+        tdr: PathBuf,
+        #[arg(long)]
+        transitions: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long)]
+        force: bool,
     },
     /// A fixed smooth random map of xy positions to ψ (a stand-in embedding for benchmarks and tests).
     SynthEmbed {
@@ -346,6 +396,42 @@ fn run(cli: Cli) -> Result<()> {
                 reach,
                 gp.goal_edges.len()
             );
+        }
+        Cmd::TrainTdr { transitions, val, out, dataset, config, steps, batch, hidden, seed, lr, gamma, expectile, checkpoint_every, resume } => {
+            let mut cfg = match &config {
+                Some(p) => serde_json::from_str::<tdr::TdrConfig>(&std::fs::read_to_string(p)?).map_err(|e| anyhow::anyhow!("{}: {e}; fix: use the field names of TdrConfig (see a checkpoint's config.json)", p.display()))?,
+                None => tdr::TdrConfig::default(),
+            };
+            if let Some(d) = dataset_defaults(dataset.as_deref())? {
+                cfg.gamma = d.gamma;
+                cfg.expectile = d.tdr_expectile;
+                cfg.batch = d.batch;
+                cfg.steps = d.tdr_steps;
+            }
+            if let Some(v) = steps { cfg.steps = v; }
+            if let Some(v) = batch { cfg.batch = v; }
+            if let Some(v) = hidden { cfg.hidden = v; }
+            if let Some(v) = seed { cfg.seed = v; }
+            if let Some(v) = lr { cfg.lr = v; }
+            if let Some(v) = gamma { cfg.gamma = v; }
+            if let Some(v) = expectile { cfg.expectile = v; }
+            if let Some(v) = checkpoint_every { cfg.checkpoint_every = v; }
+            let pb = ProgressBar::with_draw_target(Some(cfg.steps), ProgressDrawTarget::stderr());
+            pb.set_style(ProgressStyle::with_template("train-tdr [{bar:30}] {pos}/{len} steps, {msg} (eta {eta})").expect("valid template").progress_chars("=> "));
+            let r = tdr::train(&transitions, val.as_deref(), &out, &cfg, resume, &pb)?;
+            pb.finish_and_clear();
+            let last = r.last.map(|m| format!("loss {:.4}, mean distance {:.2}, {:.1} steps/s", m.loss, m.mean_distance, m.steps_per_s)).unwrap_or_default();
+            let resumed = r.resumed_from.map(|s| format!(" (resumed at step {s})")).unwrap_or_default();
+            println!("trained ψ for {} steps{resumed} in {:.1} s into {} [{} backend]: {last}", r.steps, r.wall_s, r.dir.display(), tdr::backend_name());
+        }
+        Cmd::Embed { tdr: dir, transitions, out, force } => {
+            let pb = bar(0, "embed");
+            let r = tdr::embed(&dir, &transitions, &out, force, &pb)?;
+            pb.finish_and_clear();
+            match r {
+                Some(s) => println!("wrote {} ({} states)", s.path.display(), s.rows),
+                None => up_to_date(&out),
+            }
         }
         Cmd::SynthEmbed {
             transitions,

@@ -1,0 +1,73 @@
+//! The ψ network (SPEC §2): an MLP whose hidden layers are Linear → GELU (tanh approximation) → LayerNorm, then
+//! a linear head; an ensemble of such members. Weights are Glorot-uniform and biases zero, drawn from our own
+//! ChaCha8 stream so that initialisation is the same on every backend.
+
+use burn::module::{Module, Param, ParamId};
+use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
+use burn::tensor::activation::gelu_approximate;
+use burn::tensor::{Device, Tensor, TensorData};
+use rand_chacha::ChaCha8Rng;
+use rand_core::Rng;
+
+/// One MLP member.
+#[derive(Module, Debug)]
+pub struct Mlp {
+    pub hidden: Vec<Linear>,
+    pub norms: Vec<LayerNorm>,
+    pub head: Linear,
+}
+
+/// Glorot-uniform weights [fan_in, fan_out] and zero bias.
+fn glorot_linear(fan_in: usize, fan_out: usize, rng: &mut ChaCha8Rng, device: &Device) -> Linear {
+    let mut lin = LinearConfig::new(fan_in, fan_out).init(device);
+    let a = (6.0 / (fan_in + fan_out) as f64).sqrt();
+    let w: Vec<f32> = (0..fan_in * fan_out)
+        .map(|_| {
+            let u = (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
+            ((2.0 * u - 1.0) * a) as f32
+        })
+        .collect();
+    lin.weight = Param::initialized(ParamId::new(), Tensor::from_data(TensorData::new(w, [fan_in, fan_out]), device));
+    lin.bias = Some(Param::initialized(ParamId::new(), Tensor::zeros([fan_out], device)));
+    lin
+}
+
+impl Mlp {
+    pub fn new(input: usize, hidden: &[usize], output: usize, ln_eps: f64, rng: &mut ChaCha8Rng, device: &Device) -> Self {
+        let mut layers = Vec::new();
+        let mut norms = Vec::new();
+        let mut d = input;
+        for &h in hidden {
+            layers.push(glorot_linear(d, h, rng, device));
+            norms.push(LayerNormConfig::new(h).with_epsilon(ln_eps).init(device));
+            d = h;
+        }
+        Self { hidden: layers, norms, head: glorot_linear(d, output, rng, device) }
+    }
+
+    pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
+        let mut h = x;
+        for (lin, ln) in self.hidden.iter().zip(&self.norms) {
+            h = ln.forward(gelu_approximate(lin.forward(h)));
+        }
+        self.head.forward(h)
+    }
+}
+
+/// The TDR ensemble.
+#[derive(Module, Debug)]
+pub struct Tdr {
+    pub members: Vec<Mlp>,
+}
+
+impl Tdr {
+    pub fn new(input: usize, hidden: &[usize], output: usize, ensemble: usize, ln_eps: f64, rng: &mut ChaCha8Rng, device: &Device) -> Self {
+        Self { members: (0..ensemble).map(|_| Mlp::new(input, hidden, output, ln_eps, rng, device)).collect() }
+    }
+}
+
+/// V(s, g) = −sqrt(max(‖ψ(s) − ψ(g)‖², 1e-6)), one value per row: [B, 1].
+pub fn value(psi_s: Tensor<2>, psi_g: Tensor<2>) -> Tensor<2> {
+    let d2 = (psi_s - psi_g).powi_scalar(2).sum_dim(1);
+    d2.clamp_min(1e-6).sqrt().neg()
+}
