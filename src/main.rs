@@ -172,6 +172,25 @@ enum Cmd {
         #[arg(long)]
         force: bool,
     },
+    /// Compare ‖ψ(s) − ψ(g)‖ with the true maze distance (and the straight-line baseline) on random state pairs.
+    TdrEval {
+        #[arg(long)]
+        tdr: PathBuf,
+        #[arg(long)]
+        transitions: PathBuf,
+        /// medium, large or giant (default: from --dataset).
+        #[arg(long)]
+        maze: Option<String>,
+        #[arg(long)]
+        dataset: Option<String>,
+        /// Random source states; each is paired with --goals random goal states.
+        #[arg(long, default_value_t = 200)]
+        sources: usize,
+        #[arg(long, default_value_t = 20)]
+        goals: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
     /// A fixed smooth random map of xy positions to ψ (a stand-in embedding for benchmarks and tests).
     SynthEmbed {
         #[arg(long)]
@@ -432,6 +451,17 @@ fn run(cli: Cli) -> Result<()> {
                 Some(s) => println!("wrote {} ({} states)", s.path.display(), s.rows),
                 None => up_to_date(&out),
             }
+        }
+        Cmd::TdrEval { tdr: dir, transitions, maze, dataset, sources, goals, seed } => {
+            let maze = maze
+                .or_else(|| dataset.as_deref().and_then(tdr::quality::maze_of_dataset).map(String::from))
+                .ok_or_else(|| need("--maze"))?;
+            let r = tdr::evaluate_quality(&dir, &transitions, &maze, sources, goals, seed)?;
+            println!("maze {maze}: {} pairs, {} wall comparisons", r.pairs, r.comparisons);
+            println!("{:<16} {:>10} {:>16}", "", "Spearman", "wall ordering");
+            println!("{:<16} {:>10.4} {:>15.1} %", "ψ", r.psi.spearman, 100.0 * r.psi.wall_order);
+            println!("{:<16} {:>10.4} {:>15.1} %", "straight line", r.straight_line.spearman, 100.0 * r.straight_line.wall_order);
+            println!("{}", serde_json::to_string(&r)?);
         }
         Cmd::SynthEmbed {
             transitions,

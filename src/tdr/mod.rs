@@ -4,6 +4,7 @@
 //! every checkpoint (the burn Config / Record split), and the weights as burnpack records.
 
 pub mod model;
+pub mod quality;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -633,4 +634,54 @@ pub fn embed(tdr_dir: &Path, transitions: &Path, out: &Path, force: bool, progre
     ];
     let batch = RecordBatch::try_new(schema::embeddings(emb.dim), cols).map_err(|source| ArtifactError::Arrow { path: out.to_path_buf(), source })?;
     Ok(Some(artifact::write_table(out, schema::embeddings(emb.dim), &[batch], prov)?))
+}
+
+/// xy positions of a transitions table's states: `qpos[0..2]` when present, else `observation[0..2]`.
+pub fn read_xy(path: &Path) -> Result<Vec<[f64; 2]>, TdrError> {
+    let col = |source| TdrError::Column { path: path.to_path_buf(), source };
+    let info = artifact::table_info(path)?;
+    let name = if info.schema.field_with_name("qpos").is_ok() { "qpos" } else { "observation" };
+    let mut v = Vec::new();
+    let mut w = 0;
+    for batch in artifact::read_batches_parallel(path, 1 << 16)? {
+        w = table::extend_f32_list(&batch, name, &mut v).map_err(col)?;
+    }
+    if w < 2 {
+        return Err(TdrError::Data { path: path.to_path_buf(), msg: format!("`{name}` has width {w}; fix: tdr-eval needs xy positions (a maze dataset)") });
+    }
+    Ok(v.chunks_exact(w).map(|r| [r[0] as f64, r[1] as f64]).collect())
+}
+
+/// `gas-etl tdr-eval`: ψ against the true maze distance on `sources × goals` random dataset state pairs.
+pub fn evaluate_quality(tdr_dir: &Path, transitions: &Path, maze: &str, sources: usize, goals: usize, seed: u64) -> Result<quality::Report, TdrError> {
+    let map = quality::maze_map(maze).ok_or_else(|| TdrError::Param(format!("unknown maze `{maze}`; use medium, large or giant")))?;
+    let model = TdrModel::load(tdr_dir)?;
+    let data = read_transitions(transitions)?;
+    let xy = read_xy(transitions)?;
+    let m = quality::Maze::new(&map);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let n = data.len();
+    let pick = |rng: &mut ChaCha8Rng| (uniform(rng) * n as f64) as usize % n;
+    let groups: Vec<(usize, Vec<usize>)> = (0..sources).map(|_| (pick(&mut rng), (0..goals).map(|_| pick(&mut rng)).collect())).collect();
+    let mut rows: Vec<usize> = Vec::new();
+    for (s, gs) in &groups {
+        rows.push(*s);
+        rows.extend(gs);
+    }
+    let obs: Vec<f32> = rows.iter().flat_map(|&r| data.row(r).to_vec()).collect();
+    let psi = model.embed_rows(&obs, &ProgressBar::hidden());
+    let k = model.config.out_dim;
+    let prow = |i: usize| &psi[i * k..(i + 1) * k];
+    let (mut md, mut ld, mut pd) = (Vec::new(), Vec::new(), Vec::new());
+    let mut at = 0;
+    for (s, gs) in &groups {
+        let si = at;
+        at += 1;
+        let gxy: Vec<[f64; 2]> = gs.iter().map(|&g| xy[g]).collect();
+        md.push(m.distances(xy[*s], &gxy));
+        ld.push(gxy.iter().map(|g| ((g[0] - xy[*s][0]).powi(2) + (g[1] - xy[*s][1]).powi(2)).sqrt()).collect());
+        pd.push((0..gs.len()).map(|j| crate::embeddings::dist(prow(si), prow(at + j))).collect());
+        at += gs.len();
+    }
+    Ok(quality::figures(&md, &ld, &pd))
 }

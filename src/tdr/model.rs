@@ -2,9 +2,8 @@
 //! a linear head; an ensemble of such members. Weights are Glorot-uniform and biases zero, drawn from our own
 //! ChaCha8 stream so that initialisation is the same on every backend.
 
-use burn::module::{Module, Param, ParamId};
+use burn::module::{Module, Param};
 use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
-use burn::tensor::activation::gelu_approximate;
 use burn::tensor::{Device, Tensor, TensorData};
 use rand_chacha::ChaCha8Rng;
 use rand_core::Rng;
@@ -27,8 +26,8 @@ fn glorot_linear(fan_in: usize, fan_out: usize, rng: &mut ChaCha8Rng, device: &D
             ((2.0 * u - 1.0) * a) as f32
         })
         .collect();
-    lin.weight = Param::initialized(ParamId::new(), Tensor::from_data(TensorData::new(w, [fan_in, fan_out]), device));
-    lin.bias = Some(Param::initialized(ParamId::new(), Tensor::zeros([fan_out], device)));
+    lin.weight = Param::from_tensor(Tensor::from_data(TensorData::new(w, [fan_in, fan_out]), device));
+    lin.bias = Some(Param::from_tensor(Tensor::zeros([fan_out], device)));
     lin
 }
 
@@ -48,10 +47,20 @@ impl Mlp {
     pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
         let mut h = x;
         for (lin, ln) in self.hidden.iter().zip(&self.norms) {
-            h = ln.forward(gelu_approximate(lin.forward(h)));
+            h = ln.forward(gelu_tanh(lin.forward(h)));
         }
         self.head.forward(h)
     }
+}
+
+/// GELU, tanh approximation: 0.5 x (1 + tanh(√(2/π) (x + 0.044715 x³))), computed through the identity
+/// 0.5 (1 + tanh z) = 1 / (1 + e^(−2z)) with multiplications and one `exp` (burn's `gelu_approximate` uses
+/// `powf` and `tanh`, several times slower on the CPU backends; the values agree to float rounding).
+pub fn gelu_tanh(x: Tensor<2>) -> Tensor<2> {
+    const C2: f64 = 2.0 * 0.797_884_560_802_865_4; // 2 sqrt(2/π)
+    let x2 = x.clone() * x.clone();
+    let z2 = x.clone() * (x2 * (0.044715 * C2) + C2);
+    x / (z2.neg().exp() + 1.0)
 }
 
 /// The TDR ensemble.
@@ -63,6 +72,23 @@ pub struct Tdr {
 impl Tdr {
     pub fn new(input: usize, hidden: &[usize], output: usize, ensemble: usize, ln_eps: f64, rng: &mut ChaCha8Rng, device: &Device) -> Self {
         Self { members: (0..ensemble).map(|_| Mlp::new(input, hidden, output, ln_eps, rng, device)).collect() }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gelu_matches_burns_tanh_approximation() {
+        let device = Device::default();
+        let v: Vec<f32> = (-60..=60).map(|i| i as f32 / 10.0).collect();
+        let x: Tensor<2> = Tensor::from_data(TensorData::new(v.clone(), [1, v.len()]), &device);
+        let a = gelu_tanh(x.clone()).into_data().try_to_vec::<f32>().unwrap();
+        let b = burn::tensor::activation::gelu_approximate(x).into_data().try_to_vec::<f32>().unwrap();
+        for (p, q) in a.iter().zip(&b) {
+            assert!((p - q).abs() < 1e-5, "{p} vs {q}");
+        }
     }
 }
 

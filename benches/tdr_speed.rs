@@ -1,0 +1,114 @@
+//! TDR training speed on this machine: steps/s of the full TDR update (2-member ensemble, target network,
+//! expectile loss, Adam, Polyak) at the paper's size (512×3, batch 1024) and at the CPU profile, plus the cost
+//! of the pieces of one MLP forward. `cargo bench --bench tdr_speed [-- quick]`. Compare with
+//! `benches/jax_tdr.py`, the same network and loss in JAX on CPU.
+
+use std::time::Instant;
+
+use burn::tensor::{Device, Tensor, TensorData};
+use gas_etl::tdr::{self, TdrConfig, TransitionData, model};
+use rand_chacha::ChaCha8Rng;
+use rand_core::SeedableRng;
+
+fn synthetic_data(n: usize, dim: usize) -> TransitionData {
+    let len = 200;
+    let obs: Vec<f32> = (0..n * dim).map(|i| ((i * 7919) % 1000) as f32 / 100.0).collect();
+    let mut next = obs.clone();
+    next.rotate_left(dim);
+    let episode: Vec<u32> = (0..n).map(|i| (i / len) as u32).collect();
+    let t: Vec<u32> = (0..n).map(|i| (i % len) as u32).collect();
+    let traj_end: Vec<u32> = (0..n).map(|i| ((i / len) * len + len - 1).min(n - 1) as u32).collect();
+    TransitionData { obs, next_obs: next, episode, t, traj_end, dim }
+}
+
+fn time_steps(cfg: &TdrConfig, steps: usize) -> f64 {
+    let data = synthetic_data(100_000, cfg.obs_dim);
+    let device = Device::default().autodiff();
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let dir = tempfile::tempdir().unwrap();
+    let _ = (&data, &device, &mut rng);
+    let mut c = cfg.clone();
+    c.steps = (steps + 3) as u64;
+    c.checkpoint_every = 1_000_000;
+    c.val_every = 0;
+    c.log_every = 1;
+    // Train through the public entry point on a table written to disk.
+    let path = dir.path().join("t.parquet");
+    write_transitions(&data, &path);
+    let pb = indicatif::ProgressBar::hidden();
+    let r = tdr::train(&path, None, dir.path(), &c, false, &pb).unwrap();
+    let _ = r;
+    // steps/s from the metrics table (skip the 3 warm-up steps)
+    let rows = metrics(&dir.path().join("metrics.parquet"));
+    let tail = &rows[3..];
+    tail.len() as f64 / tail.iter().map(|s| 1.0 / s).sum::<f64>()
+}
+
+fn write_transitions(d: &TransitionData, path: &std::path::Path) {
+    use arrow_array::{ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, RecordBatch, UInt32Array};
+    use std::sync::Arc;
+    let item = Arc::new(arrow_schema::Field::new("item", arrow_schema::DataType::Float32, false));
+    let n = d.len();
+    let schema = gas_etl::schema::transitions(gas_etl::schema::Elem::F32, d.dim, 2, &[], false);
+    let cols: Vec<ArrayRef> = vec![
+        Arc::new(UInt32Array::from(d.episode.clone())),
+        Arc::new(UInt32Array::from(d.t.clone())),
+        Arc::new(FixedSizeListArray::new(item.clone(), d.dim as i32, Arc::new(Float32Array::from(d.obs.clone())), None)),
+        Arc::new(FixedSizeListArray::new(item.clone(), d.dim as i32, Arc::new(Float32Array::from(d.next_obs.clone())), None)),
+        Arc::new(FixedSizeListArray::new(item, 2, Arc::new(Float32Array::from(vec![0.0f32; n * 2])), None)),
+        Arc::new(BooleanArray::from((0..n).map(|i| d.traj_end[i] as usize == i).collect::<Vec<_>>())),
+    ];
+    let b = RecordBatch::try_new(schema.clone(), cols).unwrap();
+    gas_etl::artifact::write_table(path, schema, &[b], gas_etl::artifact::Provenance::new("transitions.v1", &(), Default::default())).unwrap();
+}
+
+fn metrics(path: &std::path::Path) -> Vec<f64> {
+    let mut out = Vec::new();
+    for b in gas_etl::artifact::open_batches(path, 1 << 16).unwrap() {
+        let b = b.unwrap();
+        let c = b.column_by_name("steps_per_s").unwrap().as_any().downcast_ref::<arrow_array::Float64Array>().unwrap().clone();
+        out.extend(c.values().iter().copied());
+    }
+    out
+}
+
+fn pieces(batch: usize, width: usize) {
+    let device = Device::default();
+    let x: Tensor<2> = Tensor::from_data(TensorData::new(vec![0.1f32; batch * width], [batch, width]), &device);
+    let w: Tensor<2> = Tensor::from_data(TensorData::new(vec![0.01f32; width * width], [width, width]), &device);
+    let ln = burn::nn::LayerNormConfig::new(width).init(&device);
+    let reps = 20;
+    let time = |f: &dyn Fn() -> Tensor<2>| {
+        let _ = f().into_data();
+        let t = Instant::now();
+        for _ in 0..reps {
+            let _ = f().into_data();
+        }
+        t.elapsed().as_secs_f64() / reps as f64 * 1e3
+    };
+    let mm = time(&|| x.clone().matmul(w.clone()));
+    let ge = time(&|| model::gelu_tanh(x.clone()));
+    let ln_t = time(&|| ln.forward(x.clone()));
+    let add = time(&|| x.clone() + x.clone());
+    println!("  pieces at [{batch}×{width}]: matmul {mm:.2} ms, gelu {ge:.2} ms, layernorm {ln_t:.2} ms, add {add:.3} ms");
+}
+
+fn main() {
+    let quick = std::env::args().any(|a| a == "quick");
+    println!("TDR update speed, burn backend `{}`, {} rayon threads", tdr::backend_name(), rayon::current_num_threads());
+    pieces(1024, 512);
+    pieces(256, 256);
+    let profiles: Vec<(&str, Vec<usize>, usize)> = if quick {
+        vec![("cpu profile 256×2, batch 256", vec![256, 256], 256)]
+    } else {
+        vec![
+            ("paper 512×3, batch 1024", vec![512, 512, 512], 1024),
+            ("cpu profile 256×2, batch 256", vec![256, 256], 256),
+        ]
+    };
+    for (name, hidden, batch) in profiles {
+        let cfg = TdrConfig { obs_dim: 2, hidden, batch, ..TdrConfig::default() };
+        let sps = time_steps(&cfg, if batch >= 1024 { 10 } else { 40 });
+        println!("  {name:<32} {sps:>7.2} steps/s");
+    }
+}

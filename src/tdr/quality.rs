@@ -1,0 +1,290 @@
+//! Does ψ measure temporal distance? `gas-etl tdr-eval` compares ‖ψ(s) − ψ(g)‖ with the true shortest
+//! free-space distance through an OGBench maze, against the straight-line xy baseline.
+//!
+//! Ground truth is exact for the point agent: free space is the union of the maze's free cells (cell (i, j) of
+//! side 4 centred at (4j − 4, 4i − 4), maps from `ogbench/locomaze/maze.py`), and a shortest path between two
+//! points bends only at wall corners, so distances come from the visibility graph of the wall corners
+//! (Floyd–Warshall once) plus each point's visible corners.
+
+use serde::Serialize;
+
+/// OGBench maze maps (1 = wall), from ogbench 1.2.2 `locomaze/maze.py`.
+pub fn maze_map(name: &str) -> Option<Vec<Vec<u8>>> {
+    let rows: &[&str] = match name {
+        "medium" => &["11111111", "10011001", "10010001", "11000111", "10010001", "10100101", "10001001", "11111111"],
+        "large" => &[
+            "111111111111",
+            "100001000001",
+            "101101010101",
+            "100000010001",
+            "101111011101",
+            "100101000001",
+            "110101010111",
+            "100100010001",
+            "111111111111",
+        ],
+        "giant" => &[
+            "1111111111111111",
+            "1010000001100001",
+            "1010110101001101",
+            "1000100100010001",
+            "1011101111110101",
+            "1000100010000101",
+            "1110101001010111",
+            "1000100100010001",
+            "1010101111110101",
+            "1011100010001101",
+            "1000001000100001",
+            "1111111111111111",
+        ],
+        _ => return None,
+    };
+    Some(rows.iter().map(|r| r.bytes().map(|b| b - b'0').collect()).collect())
+}
+
+/// The maze name inside a dataset name (`pointmaze-giant-stitch-v0` → `giant`).
+pub fn maze_of_dataset(name: &str) -> Option<&'static str> {
+    ["medium", "large", "giant"].into_iter().find(|m| name.contains(&format!("maze-{m}")))
+}
+
+/// Exact shortest paths through a maze.
+pub struct Maze {
+    walls: Vec<[f64; 4]>, // x0, y0, x1, y1
+    corners: Vec<[f64; 2]>,
+    dist: Vec<f64>, // corner × corner
+}
+
+impl Maze {
+    pub fn new(map: &[Vec<u8>]) -> Self {
+        // Walls are grown by DELTA so that two walls sharing an edge leave no gap between them, and path
+        // vertices sit EPS off each wall corner, inside the free quadrant (distances change by O(EPS)).
+        const DELTA: f64 = 5e-5;
+        const EPS: f64 = 1e-4;
+        let mut walls = Vec::new();
+        let mut raw_corners: Vec<[f64; 2]> = Vec::new();
+        for (i, row) in map.iter().enumerate() {
+            for (j, &c) in row.iter().enumerate() {
+                if c == 1 {
+                    let (cx, cy) = (4.0 * j as f64 - 4.0, 4.0 * i as f64 - 4.0);
+                    walls.push([cx - 2.0 - DELTA, cy - 2.0 - DELTA, cx + 2.0 + DELTA, cy + 2.0 + DELTA]);
+                    for (dx, dy) in [(-2.0, -2.0), (-2.0, 2.0), (2.0, -2.0), (2.0, 2.0)] {
+                        let p = [cx + dx, cy + dy];
+                        if !raw_corners.iter().any(|q| q[0] == p[0] && q[1] == p[1]) {
+                            raw_corners.push(p);
+                        }
+                    }
+                }
+            }
+        }
+        let inside_wall = |q: [f64; 2]| walls.iter().any(|w| q[0] > w[0] && q[0] < w[2] && q[1] > w[1] && q[1] < w[3]);
+        let mut corners = Vec::new();
+        for p in &raw_corners {
+            for (dx, dy) in [(-1.0, -1.0), (-1.0, 1.0), (1.0, -1.0), (1.0, 1.0)] {
+                if !inside_wall([p[0] + 0.5 * dx, p[1] + 0.5 * dy]) {
+                    corners.push([p[0] + EPS * dx, p[1] + EPS * dy]);
+                }
+            }
+        }
+        let n = corners.len();
+        let mut m = Maze { walls, corners, dist: vec![f64::INFINITY; n * n] };
+        for a in 0..n {
+            m.dist[a * n + a] = 0.0;
+            for b in a + 1..n {
+                if m.visible(m.corners[a], m.corners[b]) {
+                    let d = euclid(m.corners[a], m.corners[b]);
+                    m.dist[a * n + b] = d;
+                    m.dist[b * n + a] = d;
+                }
+            }
+        }
+        for k in 0..n {
+            for a in 0..n {
+                let ak = m.dist[a * n + k];
+                if !ak.is_finite() {
+                    continue;
+                }
+                for b in 0..n {
+                    let v = ak + m.dist[k * n + b];
+                    if v < m.dist[a * n + b] {
+                        m.dist[a * n + b] = v;
+                    }
+                }
+            }
+        }
+        m
+    }
+
+    /// Does the segment p–q avoid every wall's open interior?
+    pub fn visible(&self, p: [f64; 2], q: [f64; 2]) -> bool {
+        !self.walls.iter().any(|w| crosses_interior(p, q, w))
+    }
+
+    fn visible_corners(&self, p: [f64; 2]) -> Vec<(usize, f64)> {
+        (0..self.corners.len()).filter(|&c| self.visible(p, self.corners[c])).map(|c| (c, euclid(p, self.corners[c]))).collect()
+    }
+
+    /// Shortest free-space distance from p to each of `goals`.
+    pub fn distances(&self, p: [f64; 2], goals: &[[f64; 2]]) -> Vec<f64> {
+        let n = self.corners.len();
+        let vp = self.visible_corners(p);
+        // distance from p to every corner
+        let mut to_corner = vec![f64::INFINITY; n];
+        for c in 0..n {
+            for &(a, da) in &vp {
+                let v = da + self.dist[a * n + c];
+                if v < to_corner[c] {
+                    to_corner[c] = v;
+                }
+            }
+        }
+        goals
+            .iter()
+            .map(|&g| {
+                if self.visible(p, g) {
+                    return euclid(p, g);
+                }
+                self.visible_corners(g).iter().map(|&(b, db)| to_corner[b] + db).fold(f64::INFINITY, f64::min)
+            })
+            .collect()
+    }
+}
+
+fn euclid(a: [f64; 2], b: [f64; 2]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
+}
+
+/// Liang–Barsky clip of p–q against the rectangle; true when the clipped part has its midpoint strictly inside.
+fn crosses_interior(p: [f64; 2], q: [f64; 2], w: &[f64; 4]) -> bool {
+    let (dx, dy) = (q[0] - p[0], q[1] - p[1]);
+    let (mut t0, mut t1) = (0.0f64, 1.0f64);
+    for (pk, qk) in [(-dx, p[0] - w[0]), (dx, w[2] - p[0]), (-dy, p[1] - w[1]), (dy, w[3] - p[1])] {
+        if pk == 0.0 {
+            if qk < 0.0 {
+                return false;
+            }
+        } else {
+            let r = qk / pk;
+            if pk < 0.0 {
+                t0 = t0.max(r);
+            } else {
+                t1 = t1.min(r);
+            }
+        }
+    }
+    if t0 >= t1 {
+        return false;
+    }
+    let tm = 0.5 * (t0 + t1);
+    let (x, y) = (p[0] + tm * dx, p[1] + tm * dy);
+    x > w[0] && x < w[2] && y > w[1] && y < w[3]
+}
+
+/// Spearman rank correlation (average ranks for ties).
+pub fn spearman(a: &[f64], b: &[f64]) -> f64 {
+    fn ranks(v: &[f64]) -> Vec<f64> {
+        let mut idx: Vec<usize> = (0..v.len()).collect();
+        idx.sort_by(|&i, &j| v[i].total_cmp(&v[j]));
+        let mut r = vec![0.0; v.len()];
+        let mut k = 0;
+        while k < idx.len() {
+            let mut e = k;
+            while e + 1 < idx.len() && v[idx[e + 1]] == v[idx[k]] {
+                e += 1;
+            }
+            let avg = (k + e) as f64 / 2.0;
+            for &i in &idx[k..=e] {
+                r[i] = avg;
+            }
+            k = e + 1;
+        }
+        r
+    }
+    let (ra, rb) = (ranks(a), ranks(b));
+    let n = a.len() as f64;
+    let (ma, mb) = (ra.iter().sum::<f64>() / n, rb.iter().sum::<f64>() / n);
+    let cov: f64 = ra.iter().zip(&rb).map(|(x, y)| (x - ma) * (y - mb)).sum();
+    let va: f64 = ra.iter().map(|x| (x - ma).powi(2)).sum();
+    let vb: f64 = rb.iter().map(|y| (y - mb).powi(2)).sum();
+    cov / (va * vb).sqrt()
+}
+
+/// The two figures for one distance function.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct Figures {
+    /// Spearman correlation with the maze distance.
+    pub spearman: f64,
+    /// Fraction of wall comparisons ordered correctly.
+    pub wall_order: f64,
+}
+
+/// A quality report.
+#[derive(Debug, Clone, Serialize)]
+pub struct Report {
+    pub pairs: usize,
+    pub comparisons: usize,
+    pub psi: Figures,
+    pub straight_line: Figures,
+}
+
+/// Figures of `dist` over groups of goals per source: `maze[s][k]`, `line[s][k]`, `dist[s][k]`.
+/// Comparisons (s, a, b): a closer than b through the maze by ≥ 20 % but farther in a straight line.
+pub fn figures(maze: &[Vec<f64>], line: &[Vec<f64>], psi: &[Vec<f64>]) -> Report {
+    let flat = |v: &[Vec<f64>]| v.iter().flatten().copied().collect::<Vec<f64>>();
+    let (fm, fl, fp) = (flat(maze), flat(line), flat(psi));
+    let mut comparisons = 0usize;
+    let (mut psi_ok, mut line_ok) = (0usize, 0usize);
+    for s in 0..maze.len() {
+        let k = maze[s].len();
+        for a in 0..k {
+            for b in 0..k {
+                if a != b && maze[s][a] <= 0.8 * maze[s][b] && line[s][a] > line[s][b] {
+                    comparisons += 1;
+                    psi_ok += (psi[s][a] < psi[s][b]) as usize;
+                    line_ok += (line[s][a] < line[s][b]) as usize;
+                }
+            }
+        }
+    }
+    let frac = |x: usize| if comparisons == 0 { f64::NAN } else { x as f64 / comparisons as f64 };
+    Report {
+        pairs: fm.len(),
+        comparisons,
+        psi: Figures { spearman: spearman(&fp, &fm), wall_order: frac(psi_ok) },
+        straight_line: Figures { spearman: spearman(&fl, &fm), wall_order: frac(line_ok) },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn maze_distance_goes_around_walls() {
+        // 3×3 free cells with a wall in the middle of a 5×5 map
+        let map: Vec<Vec<u8>> = ["11111", "10001", "10101", "10001", "11111"].iter().map(|r| r.bytes().map(|b| b - b'0').collect()).collect();
+        let m = Maze::new(&map);
+        // free cells centred at x, y ∈ {0, 4, 8}; the wall cell (2, 2) is centred at (4, 4)
+        let d = m.distances([0.0, 4.0], &[[8.0, 4.0], [0.0, 0.0]]);
+        assert!((d[1] - 4.0).abs() < 1e-9, "visible: {}", d[1]);
+        // two walls sharing an edge leave no gap: medium maze, (0, 0) → (20, 0) goes down and around
+        let medium = Maze::new(&maze_map("medium").unwrap());
+        let far = medium.distances([0.0, 0.0], &[[20.0, 0.0]])[0];
+        assert!(far > 23.0, "{far}");
+        // around the wall through corner (2, 2) and (6, 2): 2√8 + 4
+        let expect = 2.0 * 8f64.sqrt() + 4.0;
+        assert!((d[0] - expect).abs() < 1e-3, "{} vs {expect}", d[0]);
+    }
+
+    #[test]
+    fn spearman_of_monotone_is_one() {
+        assert!((spearman(&[1.0, 2.0, 3.0, 4.0], &[10.0, 20.0, 30.0, 41.0]) - 1.0).abs() < 1e-12);
+        assert!((spearman(&[1.0, 2.0, 3.0], &[3.0, 2.0, 1.0]) + 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn maps_parse() {
+        assert_eq!(maze_map("giant").unwrap().len(), 12);
+        assert_eq!(maze_map("medium").unwrap()[1], vec![1, 0, 0, 1, 1, 0, 0, 1]);
+        assert_eq!(maze_of_dataset("pointmaze-giant-stitch-v0"), Some("giant"));
+    }
+}
