@@ -12,13 +12,24 @@ use rand_core::SeedableRng;
 
 fn synthetic_data(n: usize, dim: usize) -> TransitionData {
     let len = 200;
-    let obs: Vec<f32> = (0..n * dim).map(|i| ((i * 7919) % 1000) as f32 / 100.0).collect();
+    let obs: Vec<f32> = (0..n * dim)
+        .map(|i| ((i * 7919) % 1000) as f32 / 100.0)
+        .collect();
     let mut next = obs.clone();
     next.rotate_left(dim);
     let episode: Vec<u32> = (0..n).map(|i| (i / len) as u32).collect();
     let t: Vec<u32> = (0..n).map(|i| (i % len) as u32).collect();
-    let traj_end: Vec<u32> = (0..n).map(|i| ((i / len) * len + len - 1).min(n - 1) as u32).collect();
-    TransitionData { obs, next_obs: next, episode, t, traj_end, dim }
+    let traj_end: Vec<u32> = (0..n)
+        .map(|i| ((i / len) * len + len - 1).min(n - 1) as u32)
+        .collect();
+    TransitionData {
+        obs,
+        next_obs: next,
+        episode,
+        t,
+        traj_end,
+        dim,
+    }
 }
 
 fn time_steps(cfg: &TdrConfig, steps: usize) -> f64 {
@@ -45,28 +56,65 @@ fn time_steps(cfg: &TdrConfig, steps: usize) -> f64 {
 }
 
 fn write_transitions(d: &TransitionData, path: &std::path::Path) {
-    use arrow_array::{ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, RecordBatch, UInt32Array};
+    use arrow_array::{
+        ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, RecordBatch, UInt32Array,
+    };
     use std::sync::Arc;
-    let item = Arc::new(arrow_schema::Field::new("item", arrow_schema::DataType::Float32, false));
+    let item = Arc::new(arrow_schema::Field::new(
+        "item",
+        arrow_schema::DataType::Float32,
+        false,
+    ));
     let n = d.len();
     let schema = gas_etl::schema::transitions(gas_etl::schema::Elem::F32, d.dim, 2, &[], false);
     let cols: Vec<ArrayRef> = vec![
         Arc::new(UInt32Array::from(d.episode.clone())),
         Arc::new(UInt32Array::from(d.t.clone())),
-        Arc::new(FixedSizeListArray::new(item.clone(), d.dim as i32, Arc::new(Float32Array::from(d.obs.clone())), None)),
-        Arc::new(FixedSizeListArray::new(item.clone(), d.dim as i32, Arc::new(Float32Array::from(d.next_obs.clone())), None)),
-        Arc::new(FixedSizeListArray::new(item, 2, Arc::new(Float32Array::from(vec![0.0f32; n * 2])), None)),
-        Arc::new(BooleanArray::from((0..n).map(|i| d.traj_end[i] as usize == i).collect::<Vec<_>>())),
+        Arc::new(FixedSizeListArray::new(
+            item.clone(),
+            d.dim as i32,
+            Arc::new(Float32Array::from(d.obs.clone())),
+            None,
+        )),
+        Arc::new(FixedSizeListArray::new(
+            item.clone(),
+            d.dim as i32,
+            Arc::new(Float32Array::from(d.next_obs.clone())),
+            None,
+        )),
+        Arc::new(FixedSizeListArray::new(
+            item,
+            2,
+            Arc::new(Float32Array::from(vec![0.0f32; n * 2])),
+            None,
+        )),
+        Arc::new(BooleanArray::from(
+            (0..n)
+                .map(|i| d.traj_end[i] as usize == i)
+                .collect::<Vec<_>>(),
+        )),
     ];
     let b = RecordBatch::try_new(schema.clone(), cols).unwrap();
-    gas_etl::artifact::write_table(path, schema, &[b], gas_etl::artifact::Provenance::new("transitions.v1", &(), Default::default())).unwrap();
+    gas_etl::artifact::write_table(
+        path,
+        schema,
+        &[b],
+        gas_etl::artifact::Provenance::new("transitions.v1", &(), Default::default()),
+    )
+    .unwrap();
 }
 
 fn metrics(path: &std::path::Path) -> Vec<f64> {
     let mut out = Vec::new();
     for b in gas_etl::artifact::open_batches(path, 1 << 16).unwrap() {
         let b = b.unwrap();
-        let c = b.column_by_name("steps_per_s").unwrap().as_any().downcast_ref::<arrow_array::Float64Array>().unwrap().clone();
+        let c = b
+            .column_by_name("steps_per_s")
+            .unwrap()
+            .as_any()
+            .downcast_ref::<arrow_array::Float64Array>()
+            .unwrap()
+            .clone();
         out.extend(c.values().iter().copied());
     }
     out
@@ -74,8 +122,14 @@ fn metrics(path: &std::path::Path) -> Vec<f64> {
 
 fn pieces(batch: usize, width: usize) {
     let device = Device::default();
-    let x: Tensor<2> = Tensor::from_data(TensorData::new(vec![0.1f32; batch * width], [batch, width]), &device);
-    let w: Tensor<2> = Tensor::from_data(TensorData::new(vec![0.01f32; width * width], [width, width]), &device);
+    let x: Tensor<2> = Tensor::from_data(
+        TensorData::new(vec![0.1f32; batch * width], [batch, width]),
+        &device,
+    );
+    let w: Tensor<2> = Tensor::from_data(
+        TensorData::new(vec![0.01f32; width * width], [width, width]),
+        &device,
+    );
     let ln = burn::nn::LayerNormConfig::new(width).init(&device);
     let reps = 20;
     let time = |f: &dyn Fn() -> Tensor<2>| {
@@ -90,12 +144,18 @@ fn pieces(batch: usize, width: usize) {
     let ge = time(&|| model::gelu_tanh(x.clone()));
     let ln_t = time(&|| ln.forward(x.clone()));
     let add = time(&|| x.clone() + x.clone());
-    println!("  pieces at [{batch}×{width}]: matmul {mm:.2} ms, gelu {ge:.2} ms, layernorm {ln_t:.2} ms, add {add:.3} ms");
+    println!(
+        "  pieces at [{batch}×{width}]: matmul {mm:.2} ms, gelu {ge:.2} ms, layernorm {ln_t:.2} ms, add {add:.3} ms"
+    );
 }
 
 fn main() {
     let quick = std::env::args().any(|a| a == "quick");
-    println!("TDR update speed, burn backend `{}`, {} rayon threads", tdr::backend_name(), rayon::current_num_threads());
+    println!(
+        "TDR update speed, burn backend `{}`, {} rayon threads",
+        tdr::backend_name(),
+        rayon::current_num_threads()
+    );
     pieces(1024, 512);
     pieces(256, 256);
     let profiles: Vec<(&str, Vec<usize>, usize)> = if quick {
@@ -107,7 +167,12 @@ fn main() {
         ]
     };
     for (name, hidden, batch) in profiles {
-        let cfg = TdrConfig { obs_dim: 2, hidden, batch, ..TdrConfig::default() };
+        let cfg = TdrConfig {
+            obs_dim: 2,
+            hidden,
+            batch,
+            ..TdrConfig::default()
+        };
         let sps = time_steps(&cfg, if batch >= 1024 { 10 } else { 40 });
         println!("  {name:<32} {sps:>7.2} steps/s");
     }

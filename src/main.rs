@@ -416,7 +416,22 @@ fn run(cli: Cli) -> Result<()> {
                 gp.goal_edges.len()
             );
         }
-        Cmd::TrainTdr { transitions, val, out, dataset, config, steps, batch, hidden, seed, lr, gamma, expectile, checkpoint_every, resume } => {
+        Cmd::TrainTdr {
+            transitions,
+            val,
+            out,
+            dataset,
+            config,
+            steps,
+            batch,
+            hidden,
+            seed,
+            lr,
+            gamma,
+            expectile,
+            checkpoint_every,
+            resume,
+        } => {
             let mut cfg = match &config {
                 Some(p) => serde_json::from_str::<tdr::TdrConfig>(&std::fs::read_to_string(p)?).map_err(|e| anyhow::anyhow!("{}: {e}; fix: use the field names of TdrConfig (see a checkpoint's config.json)", p.display()))?,
                 None => tdr::TdrConfig::default(),
@@ -427,23 +442,67 @@ fn run(cli: Cli) -> Result<()> {
                 cfg.batch = d.batch;
                 cfg.steps = d.tdr_steps;
             }
-            if let Some(v) = steps { cfg.steps = v; }
-            if let Some(v) = batch { cfg.batch = v; }
-            if let Some(v) = hidden { cfg.hidden = v; }
-            if let Some(v) = seed { cfg.seed = v; }
-            if let Some(v) = lr { cfg.lr = v; }
-            if let Some(v) = gamma { cfg.gamma = v; }
-            if let Some(v) = expectile { cfg.expectile = v; }
-            if let Some(v) = checkpoint_every { cfg.checkpoint_every = v; }
+            if let Some(v) = steps {
+                cfg.steps = v;
+            }
+            if let Some(v) = batch {
+                cfg.batch = v;
+            }
+            if let Some(v) = hidden {
+                cfg.hidden = v;
+            }
+            if let Some(v) = seed {
+                cfg.seed = v;
+            }
+            if let Some(v) = lr {
+                cfg.lr = v;
+            }
+            if let Some(v) = gamma {
+                cfg.gamma = v;
+            }
+            if let Some(v) = expectile {
+                cfg.expectile = v;
+            }
+            if let Some(v) = checkpoint_every {
+                cfg.checkpoint_every = v;
+            }
             let pb = ProgressBar::with_draw_target(Some(cfg.steps), ProgressDrawTarget::stderr());
-            pb.set_style(ProgressStyle::with_template("train-tdr [{bar:30}] {pos}/{len} steps, {msg} (eta {eta})").expect("valid template").progress_chars("=> "));
+            pb.set_style(
+                ProgressStyle::with_template(
+                    "train-tdr [{bar:30}] {pos}/{len} steps, {msg} (eta {eta})",
+                )
+                .expect("valid template")
+                .progress_chars("=> "),
+            );
             let r = tdr::train(&transitions, val.as_deref(), &out, &cfg, resume, &pb)?;
             pb.finish_and_clear();
-            let last = r.last.map(|m| format!("loss {:.4}, mean distance {:.2}, {:.1} steps/s", m.loss, m.mean_distance, m.steps_per_s)).unwrap_or_default();
-            let resumed = r.resumed_from.map(|s| format!(" (resumed at step {s})")).unwrap_or_default();
-            println!("trained ψ for {} steps{resumed} in {:.1} s into {} [{} backend]: {last}", r.steps, r.wall_s, r.dir.display(), tdr::backend_name());
+            let last = r
+                .last
+                .map(|m| {
+                    format!(
+                        "loss {:.4}, mean distance {:.2}, {:.1} steps/s",
+                        m.loss, m.mean_distance, m.steps_per_s
+                    )
+                })
+                .unwrap_or_default();
+            let resumed = r
+                .resumed_from
+                .map(|s| format!(" (resumed at step {s})"))
+                .unwrap_or_default();
+            println!(
+                "trained ψ for {} steps{resumed} in {:.1} s into {} [{} backend]: {last}",
+                r.steps,
+                r.wall_s,
+                r.dir.display(),
+                tdr::backend_name()
+            );
         }
-        Cmd::Embed { tdr: dir, transitions, out, force } => {
+        Cmd::Embed {
+            tdr: dir,
+            transitions,
+            out,
+            force,
+        } => {
             let pb = bar(0, "embed");
             let r = tdr::embed(&dir, &transitions, &out, force, &pb)?;
             pb.finish_and_clear();
@@ -452,15 +511,41 @@ fn run(cli: Cli) -> Result<()> {
                 None => up_to_date(&out),
             }
         }
-        Cmd::TdrEval { tdr: dir, transitions, maze, dataset, sources, goals, seed } => {
+        Cmd::TdrEval {
+            tdr: dir,
+            transitions,
+            maze,
+            dataset,
+            sources,
+            goals,
+            seed,
+        } => {
             let maze = maze
-                .or_else(|| dataset.as_deref().and_then(tdr::quality::maze_of_dataset).map(String::from))
+                .or_else(|| {
+                    dataset
+                        .as_deref()
+                        .and_then(tdr::quality::maze_of_dataset)
+                        .map(String::from)
+                })
                 .ok_or_else(|| need("--maze"))?;
             let r = tdr::evaluate_quality(&dir, &transitions, &maze, sources, goals, seed)?;
-            println!("maze {maze}: {} pairs, {} wall comparisons", r.pairs, r.comparisons);
+            println!(
+                "maze {maze}: {} pairs, {} wall comparisons",
+                r.pairs, r.comparisons
+            );
             println!("{:<16} {:>10} {:>16}", "", "Spearman", "wall ordering");
-            println!("{:<16} {:>10.4} {:>15.1} %", "ψ", r.psi.spearman, 100.0 * r.psi.wall_order);
-            println!("{:<16} {:>10.4} {:>15.1} %", "straight line", r.straight_line.spearman, 100.0 * r.straight_line.wall_order);
+            println!(
+                "{:<16} {:>10.4} {:>15.1} %",
+                "ψ",
+                r.psi.spearman,
+                100.0 * r.psi.wall_order
+            );
+            println!(
+                "{:<16} {:>10.4} {:>15.1} %",
+                "straight line",
+                r.straight_line.spearman,
+                100.0 * r.straight_line.wall_order
+            );
             println!("{}", serde_json::to_string(&r)?);
         }
         Cmd::SynthEmbed {

@@ -11,7 +11,9 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
 
-use arrow_array::{ArrayRef, FixedSizeListArray, Float32Array, Float64Array, RecordBatch, UInt32Array, UInt64Array};
+use arrow_array::{
+    ArrayRef, FixedSizeListArray, Float32Array, Float64Array, RecordBatch, UInt32Array, UInt64Array,
+};
 use arrow_schema::{DataType, Field, Schema};
 use burn::module::{Module, ModuleMapper, ModuleVisitor, Param, ParamId};
 use burn::optim::{AdamConfig, GradientsParams};
@@ -32,7 +34,9 @@ use model::{Tdr, value};
 pub enum TdrError {
     #[error("invalid TDR parameter: {0}")]
     Param(String),
-    #[error("{path}: {source}; fix: pass a transitions table written by `gas-etl ingest` (schemas/transitions.v1.json)")]
+    #[error(
+        "{path}: {source}; fix: pass a transitions table written by `gas-etl ingest` (schemas/transitions.v1.json)"
+    )]
     Column {
         path: PathBuf,
         #[source]
@@ -41,8 +45,14 @@ pub enum TdrError {
     #[error("{path}: {msg}")]
     Data { path: PathBuf, msg: String },
     #[error("{path}: {msg}; fix: {fix}")]
-    Checkpoint { path: PathBuf, msg: String, fix: String },
-    #[error("the loss became non-finite at step {step}; the last good checkpoint ({last}) is kept; fix: lower the learning rate or check the data")]
+    Checkpoint {
+        path: PathBuf,
+        msg: String,
+        fix: String,
+    },
+    #[error(
+        "the loss became non-finite at step {step}; the last good checkpoint ({last}) is kept; fix: lower the learning rate or check the data"
+    )]
     NonFiniteLoss { step: u64, last: String },
     #[error(transparent)]
     Artifact(#[from] ArtifactError),
@@ -128,10 +138,13 @@ impl TdrConfig {
         if !(0.0 < self.expectile && self.expectile < 1.0) {
             return bad("expectile must lie in (0, 1)");
         }
-        if !(self.lr > 0.0 && self.lr.is_finite()) || !(0.0 < self.polyak && self.polyak <= 1.0) {
+        if !(self.lr > 0.0 && self.lr.is_finite() && 0.0 < self.polyak && self.polyak <= 1.0) {
             return bad("lr must be > 0 and polyak in (0, 1]");
         }
-        if (self.p_traj_goal + self.p_random_goal - 1.0).abs() > 1e-9 || self.p_traj_goal < 0.0 || self.p_random_goal < 0.0 {
+        if (self.p_traj_goal + self.p_random_goal - 1.0).abs() > 1e-9
+            || self.p_traj_goal < 0.0
+            || self.p_random_goal < 0.0
+        {
             return bad("p_traj_goal + p_random_goal must be 1");
         }
         if self.checkpoint_every == 0 || self.log_every == 0 {
@@ -172,7 +185,10 @@ impl TransitionData {
 
 /// Read observations (and next observations) of a transitions table.
 pub fn read_transitions(path: &Path) -> Result<TransitionData, TdrError> {
-    let col = |source| TdrError::Column { path: path.to_path_buf(), source };
+    let col = |source| TdrError::Column {
+        path: path.to_path_buf(),
+        source,
+    };
     let (mut obs, mut next, mut episode, mut t) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let mut dim = 0;
     for batch in artifact::read_batches_parallel(path, 1 << 16)? {
@@ -182,7 +198,10 @@ pub fn read_transitions(path: &Path) -> Result<TransitionData, TdrError> {
         table::extend_f32_list(&batch, "next_observation", &mut next).map_err(col)?;
     }
     if episode.is_empty() {
-        return Err(TdrError::Data { path: path.to_path_buf(), msg: "the transitions table is empty; fix: ingest a non-empty dataset".into() });
+        return Err(TdrError::Data {
+            path: path.to_path_buf(),
+            msg: "the transitions table is empty; fix: ingest a non-empty dataset".into(),
+        });
     }
     if obs.iter().chain(&next).any(|x| !x.is_finite()) {
         return Err(TdrError::Data { path: path.to_path_buf(), msg: "observations hold non-finite values; fix: ingest without --allow-nonfinite or clean the data".into() });
@@ -194,7 +213,14 @@ pub fn read_transitions(path: &Path) -> Result<TransitionData, TdrError> {
             *e = (w[1] - 1) as u32;
         }
     }
-    Ok(TransitionData { obs, next_obs: next, episode, t, traj_end, dim })
+    Ok(TransitionData {
+        obs,
+        next_obs: next,
+        episode,
+        t,
+        traj_end,
+        dim,
+    })
 }
 
 fn uniform(rng: &mut ChaCha8Rng) -> f64 {
@@ -216,7 +242,13 @@ pub fn sample_batch(data: &TransitionData, cfg: &TdrConfig, rng: &mut ChaCha8Rng
     let n = data.len();
     let d = data.dim;
     let b = cfg.batch;
-    let mut out = Batch { s: Vec::with_capacity(b * d), s_next: Vec::with_capacity(b * d), g: Vec::with_capacity(b * d), reward: Vec::with_capacity(b), mask: Vec::with_capacity(b) };
+    let mut out = Batch {
+        s: Vec::with_capacity(b * d),
+        s_next: Vec::with_capacity(b * d),
+        g: Vec::with_capacity(b * d),
+        reward: Vec::with_capacity(b),
+        mask: Vec::with_capacity(b),
+    };
     let ln_gamma = cfg.gamma.ln();
     for _ in 0..b {
         let i = (uniform(rng) * n as f64) as usize % n;
@@ -229,7 +261,8 @@ pub fn sample_batch(data: &TransitionData, cfg: &TdrConfig, rng: &mut ChaCha8Rng
             (uniform(rng) * n as f64) as usize % n
         };
         out.s.extend_from_slice(data.row(i));
-        out.s_next.extend_from_slice(&data.next_obs[i * d..(i + 1) * d]);
+        out.s_next
+            .extend_from_slice(&data.next_obs[i * d..(i + 1) * d]);
         out.g.extend_from_slice(data.row(goal));
         let hit = goal == i;
         out.reward.push(if hit { 0.0 } else { -1.0 });
@@ -243,7 +276,13 @@ fn tensor2(v: &[f32], rows: usize, cols: usize, device: &Device) -> Tensor<2> {
 }
 
 /// The expectile value loss of SPEC §2 for one batch; returns (loss, mean ψ-distance of member 0).
-pub fn loss(online: &Tdr, target: &Tdr, batch: &Batch, cfg: &TdrConfig, device: &Device) -> (Tensor<1>, Tensor<1>) {
+pub fn loss(
+    online: &Tdr,
+    target: &Tdr,
+    batch: &Batch,
+    cfg: &TdrConfig,
+    device: &Device,
+) -> (Tensor<1>, Tensor<1>) {
     let b = batch.reward.len();
     let d = cfg.obs_dim;
     let s = tensor2(&batch.s, b, d, device);
@@ -257,24 +296,32 @@ pub fn loss(online: &Tdr, target: &Tdr, batch: &Batch, cfg: &TdrConfig, device: 
     let mut v_cur = Vec::new();
     for m in &target.members {
         let p = m.forward(stacked.clone()).detach();
-        let pn = p.clone().slice([0..b]);
-        let ps = p.clone().slice([b..2 * b]);
-        let pg = p.slice([2 * b..3 * b]);
+        let pn = p.clone().narrow(0, 0, b);
+        let ps = p.clone().narrow(0, b, b);
+        let pg = p.narrow(0, 2 * b, b);
         v_next.push(value(pn, pg.clone()));
         v_cur.push(value(ps, pg));
     }
     let k = v_next.len();
-    let min_next = v_next.iter().skip(1).fold(v_next[0].clone(), |a, x| a.min_pair(x.clone()));
-    let mean_cur = v_cur.iter().skip(1).fold(v_cur[0].clone(), |a, x| a + x.clone()) / k as f64;
+    let min_next = v_next
+        .iter()
+        .skip(1)
+        .fold(v_next[0].clone(), |a, x| a.min_pair(x.clone()));
+    let mean_cur = v_cur
+        .iter()
+        .skip(1)
+        .fold(v_cur[0].clone(), |a, x| a + x.clone())
+        / k as f64;
     let adv = r.clone() + mask.clone() * min_next * cfg.gamma - mean_cur;
-    let w = adv.greater_equal_elem(0.0).float() * (2.0 * cfg.expectile - 1.0) + (1.0 - cfg.expectile);
+    let w =
+        adv.greater_equal_elem(0.0).float() * (2.0 * cfg.expectile - 1.0) + (1.0 - cfg.expectile);
     let online_in = Tensor::cat(vec![s, g], 0);
     let mut total: Option<Tensor<1>> = None;
     let mut dist0: Option<Tensor<1>> = None;
     for (m, vn) in online.members.iter().zip(&v_next) {
         let p = m.forward(online_in.clone());
-        let ps = p.clone().slice([0..b]);
-        let pg = p.slice([b..2 * b]);
+        let ps = p.clone().narrow(0, 0, b);
+        let pg = p.narrow(0, b, b);
         let v = value(ps, pg);
         if dist0.is_none() {
             dist0 = Some(v.clone().detach().neg().mean());
@@ -309,7 +356,9 @@ struct Polyak {
 impl ModuleMapper for Polyak {
     fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
         let id = param.id;
-        let Some(on) = self.online.get(&id).cloned() else { return param };
+        let Some(on) = self.online.get(&id).cloned() else {
+            return param;
+        };
         param.map(|t| {
             let shape = t.shape();
             (t.detach() * (1.0 - self.tau) + on.reshape(shape) * self.tau).detach()
@@ -320,7 +369,10 @@ impl ModuleMapper for Polyak {
 fn polyak(online: &Tdr, target: Tdr, tau: f64) -> Tdr {
     let mut c = Collect(Vec::new());
     online.visit(&mut c);
-    target.map(&mut Polyak { online: c.0.into_iter().collect(), tau })
+    target.map(&mut Polyak {
+        online: c.0.into_iter().collect(),
+        tau,
+    })
 }
 
 /// Training state saved in `state.json` of each checkpoint.
@@ -364,12 +416,23 @@ fn io(path: &Path) -> impl Fn(std::io::Error) -> TdrError + '_ {
 fn rec_err(path: &Path, fix: &str) -> impl Fn(burn::store::RecordError) -> TdrError {
     let path = path.to_path_buf();
     let fix = fix.to_string();
-    move |e| TdrError::Checkpoint { path: path.clone(), msg: e.to_string(), fix: fix.clone() }
+    move |e| TdrError::Checkpoint {
+        path: path.clone(),
+        msg: e.to_string(),
+        fix: fix.clone(),
+    }
 }
 
 /// Write a checkpoint into a temporary directory and rename it into place; `latest` is replaced atomically.
 /// A failure (e.g. disk full) leaves the previous checkpoint and `latest` untouched.
-fn save_checkpoint(dir: &Path, cfg: &TdrConfig, online: &Tdr, target: &Tdr, optim: &burn::optim::ModuleOptimizer, state: &TrainState) -> Result<PathBuf, TdrError> {
+fn save_checkpoint(
+    dir: &Path,
+    cfg: &TdrConfig,
+    online: &Tdr,
+    target: &Tdr,
+    optim: &burn::optim::ModuleOptimizer,
+    state: &TrainState,
+) -> Result<PathBuf, TdrError> {
     let root = ckpt_root(dir);
     std::fs::create_dir_all(&root).map_err(io(&root))?;
     let name = format!("step-{:010}", state.step);
@@ -377,21 +440,48 @@ fn save_checkpoint(dir: &Path, cfg: &TdrConfig, online: &Tdr, target: &Tdr, opti
     let _ = std::fs::remove_dir_all(&tmp);
     std::fs::create_dir_all(&tmp).map_err(io(&tmp))?;
     let fix = "free disk space and resume";
-    online.clone().into_record().save(tmp.join("model.bpk")).map_err(rec_err(&tmp, fix))?;
-    target.clone().into_record().save(tmp.join("target.bpk")).map_err(rec_err(&tmp, fix))?;
-    optim.save(tmp.join("optim.bpk")).map_err(rec_err(&tmp, fix))?;
+    online
+        .clone()
+        .into_record()
+        .save(tmp.join("model.bpk"))
+        .map_err(rec_err(&tmp, fix))?;
+    target
+        .clone()
+        .into_record()
+        .save(tmp.join("target.bpk"))
+        .map_err(rec_err(&tmp, fix))?;
+    optim
+        .save(tmp.join("optim.bpk"))
+        .map_err(rec_err(&tmp, fix))?;
     let cfg_json = serde_json::to_string_pretty(cfg).expect("config serialises");
     std::fs::write(tmp.join("config.json"), cfg_json).map_err(io(&tmp))?;
-    std::fs::write(tmp.join("state.json"), serde_json::to_string(state).expect("state serialises")).map_err(io(&tmp))?;
-    for f in ["model.bpk", "target.bpk", "optim.bpk", "config.json", "state.json"] {
-        std::fs::File::open(tmp.join(f)).and_then(|f| f.sync_all()).map_err(io(&tmp))?;
+    std::fs::write(
+        tmp.join("state.json"),
+        serde_json::to_string(state).expect("state serialises"),
+    )
+    .map_err(io(&tmp))?;
+    for f in [
+        "model.bpk",
+        "target.bpk",
+        "optim.bpk",
+        "config.json",
+        "state.json",
+    ] {
+        std::fs::File::open(tmp.join(f))
+            .and_then(|f| f.sync_all())
+            .map_err(io(&tmp))?;
     }
     let final_dir = root.join(&name);
     let _ = std::fs::remove_dir_all(&final_dir);
     std::fs::rename(&tmp, &final_dir).map_err(io(&final_dir))?;
     artifact::write_atomic(&root.join("latest"), name.as_bytes())?;
     // keep the two newest checkpoints
-    let mut all: Vec<_> = std::fs::read_dir(&root).map_err(io(&root))?.filter_map(|e| e.ok()).map(|e| e.file_name().to_string_lossy().into_owned()).filter(|n| n.starts_with("step-")).collect();
+    let mut all: Vec<_> = std::fs::read_dir(&root)
+        .map_err(io(&root))?
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with("step-"))
+        .collect();
     all.sort();
     for old in all.iter().rev().skip(2) {
         let _ = std::fs::remove_dir_all(root.join(old));
@@ -412,25 +502,54 @@ impl TdrModel {
     /// Load the exported model of a run directory (`DIR/model.bpk` + `DIR/config.json`), or a checkpoint dir.
     pub fn load(dir: &Path) -> Result<Self, TdrError> {
         let cfg_path = dir.join("config.json");
-        let text = std::fs::read_to_string(&cfg_path).map_err(|e| TdrError::Checkpoint { path: cfg_path.clone(), msg: e.to_string(), fix: "point --tdr at a directory written by `gas-etl train-tdr`".into() })?;
-        let config: TdrConfig = serde_json::from_str(&text).map_err(|e| TdrError::Checkpoint { path: cfg_path.clone(), msg: format!("not a TDR config ({e})"), fix: "point --tdr at a directory written by `gas-etl train-tdr`".into() })?;
+        let text = std::fs::read_to_string(&cfg_path).map_err(|e| TdrError::Checkpoint {
+            path: cfg_path.clone(),
+            msg: e.to_string(),
+            fix: "point --tdr at a directory written by `gas-etl train-tdr`".into(),
+        })?;
+        let config: TdrConfig = serde_json::from_str(&text).map_err(|e| TdrError::Checkpoint {
+            path: cfg_path.clone(),
+            msg: format!("not a TDR config ({e})"),
+            fix: "point --tdr at a directory written by `gas-etl train-tdr`".into(),
+        })?;
         let state_path = dir.join("state.json");
         if let Ok(s) = std::fs::read_to_string(&state_path)
             && let Ok(st) = serde_json::from_str::<TrainState>(&s)
             && st.backend != backend_name()
         {
-            return Err(TdrError::Checkpoint { path: state_path, msg: format!("written by the `{}` backend, this build runs `{}`", st.backend, backend_name()), fix: "use a build with that backend feature, or retrain".into() });
+            return Err(TdrError::Checkpoint {
+                path: state_path,
+                msg: format!(
+                    "written by the `{}` backend, this build runs `{}`",
+                    st.backend,
+                    backend_name()
+                ),
+                fix: "use a build with that backend feature, or retrain".into(),
+            });
         }
         let device = Device::default();
         let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
-        let net = Tdr::new(config.obs_dim, &config.hidden, config.out_dim, config.ensemble, config.ln_eps, &mut rng, &device);
+        let net = Tdr::new(
+            config.obs_dim,
+            &config.hidden,
+            config.out_dim,
+            config.ensemble,
+            config.ln_eps,
+            &mut rng,
+            &device,
+        );
         let wpath = dir.join("model.bpk");
         let fix = "the checkpoint does not match its config.json (another config?); retrain or restore the directory";
         let record = burn::store::ModuleRecord::load(&wpath).map_err(rec_err(&wpath, fix))?;
         let net = net.try_load_record(record).map_err(rec_err(&wpath, fix))?;
         let weights_sha256 = artifact::file_sha256(&wpath)?;
         let net = net.members.into_iter().next().expect("ensemble ≥ 1");
-        Ok(Self { config, net, device, weights_sha256 })
+        Ok(Self {
+            config,
+            net,
+            device,
+            weights_sha256,
+        })
     }
 
     /// ψ₀ of rows of observations (row-major), in batches.
@@ -462,7 +581,11 @@ pub struct TrainOutcome {
     pub wall_s: f64,
 }
 
-fn metrics_table(rows: &[MetricRow], path: &Path, prov: Provenance) -> Result<TableSummary, ArtifactError> {
+fn metrics_table(
+    rows: &[MetricRow],
+    path: &Path,
+    prov: Provenance,
+) -> Result<TableSummary, ArtifactError> {
     let schema = Arc::new(Schema::new(vec![
         Field::new("step", DataType::UInt64, false),
         Field::new("loss", DataType::Float64, false),
@@ -471,19 +594,38 @@ fn metrics_table(rows: &[MetricRow], path: &Path, prov: Provenance) -> Result<Ta
         Field::new("steps_per_s", DataType::Float64, false),
     ]));
     let cols: Vec<ArrayRef> = vec![
-        Arc::new(UInt64Array::from(rows.iter().map(|r| r.step).collect::<Vec<_>>())),
-        Arc::new(Float64Array::from(rows.iter().map(|r| r.loss).collect::<Vec<_>>())),
-        Arc::new(Float64Array::from(rows.iter().map(|r| r.mean_distance).collect::<Vec<_>>())),
+        Arc::new(UInt64Array::from(
+            rows.iter().map(|r| r.step).collect::<Vec<_>>(),
+        )),
+        Arc::new(Float64Array::from(
+            rows.iter().map(|r| r.loss).collect::<Vec<_>>(),
+        )),
+        Arc::new(Float64Array::from(
+            rows.iter().map(|r| r.mean_distance).collect::<Vec<_>>(),
+        )),
         Arc::new(rows.iter().map(|r| r.val_loss).collect::<Float64Array>()),
-        Arc::new(Float64Array::from(rows.iter().map(|r| r.steps_per_s).collect::<Vec<_>>())),
+        Arc::new(Float64Array::from(
+            rows.iter().map(|r| r.steps_per_s).collect::<Vec<_>>(),
+        )),
     ];
-    let batch = RecordBatch::try_new(schema.clone(), cols).map_err(|source| ArtifactError::Arrow { path: path.to_path_buf(), source })?;
+    let batch =
+        RecordBatch::try_new(schema.clone(), cols).map_err(|source| ArtifactError::Arrow {
+            path: path.to_path_buf(),
+            source,
+        })?;
     artifact::write_table(path, schema, &[batch], prov)
 }
 
 /// `gas-etl train-tdr`: train ψ on a transitions table, checkpointing into `out`; `resume` continues from the
 /// latest checkpoint exactly (same weights, optimiser state and batch RNG as an uninterrupted run).
-pub fn train(transitions: &Path, val: Option<&Path>, out: &Path, cfg: &TdrConfig, resume: bool, progress: &ProgressBar) -> Result<TrainOutcome, TdrError> {
+pub fn train(
+    transitions: &Path,
+    val: Option<&Path>,
+    out: &Path,
+    cfg: &TdrConfig,
+    resume: bool,
+    progress: &ProgressBar,
+) -> Result<TrainOutcome, TdrError> {
     let started = Instant::now();
     let data = read_transitions(transitions)?;
     let val_data = match val {
@@ -496,36 +638,93 @@ pub fn train(transitions: &Path, val: Option<&Path>, out: &Path, cfg: &TdrConfig
     if let Some(v) = &val_data
         && v.dim != data.dim
     {
-        return Err(TdrError::Data { path: val.unwrap().to_path_buf(), msg: format!("observation width {} differs from the training table's {}; fix: pass the -val file of the same dataset", v.dim, data.dim) });
+        return Err(TdrError::Data {
+            path: val.unwrap().to_path_buf(),
+            msg: format!(
+                "observation width {} differs from the training table's {}; fix: pass the -val file of the same dataset",
+                v.dim, data.dim
+            ),
+        });
     }
     let transitions_sha256 = artifact::file_sha256(transitions)?;
     let device = Device::default().autodiff();
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
-    let mut online = Tdr::new(cfg.obs_dim, &cfg.hidden, cfg.out_dim, cfg.ensemble, cfg.ln_eps, &mut rng, &device);
+    let mut online = Tdr::new(
+        cfg.obs_dim,
+        &cfg.hidden,
+        cfg.out_dim,
+        cfg.ensemble,
+        cfg.ln_eps,
+        &mut rng,
+        &device,
+    );
     let mut target = online.clone().no_grad();
-    let mut optim = AdamConfig::new().with_beta_1(0.9).with_beta_2(0.999).with_epsilon(1e-8).init();
+    let mut optim = AdamConfig::new()
+        .with_beta_1(0.9)
+        .with_beta_2(0.999)
+        .with_epsilon(1e-8)
+        .init();
     let mut batch_rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x9e37_79b9_7f4a_7c15);
     let mut step = 0u64;
     let mut metrics: Vec<MetricRow> = Vec::new();
     let mut resumed_from = None;
     if resume && let Some(ck) = latest_checkpoint(out) {
         let cfg_path = ck.join("config.json");
-        let saved: TdrConfig = serde_json::from_str(&std::fs::read_to_string(&cfg_path).map_err(io(&cfg_path))?).map_err(|e| TdrError::Checkpoint { path: cfg_path.clone(), msg: e.to_string(), fix: "remove the run directory or drop --resume".into() })?;
-        let same = TdrConfig { steps: cfg.steps, ..saved.clone() } == cfg;
+        let saved: TdrConfig =
+            serde_json::from_str(&std::fs::read_to_string(&cfg_path).map_err(io(&cfg_path))?)
+                .map_err(|e| TdrError::Checkpoint {
+                    path: cfg_path.clone(),
+                    msg: e.to_string(),
+                    fix: "remove the run directory or drop --resume".into(),
+                })?;
+        let same = TdrConfig {
+            steps: cfg.steps,
+            ..saved.clone()
+        } == cfg;
         if !same {
             return Err(TdrError::Checkpoint { path: cfg_path, msg: "the checkpoint was trained with another config".into(), fix: "resume with the same settings (only --steps may grow), or train into a new directory".into() });
         }
-        let state: TrainState = serde_json::from_str(&std::fs::read_to_string(ck.join("state.json")).map_err(io(&ck))?).map_err(|e| TdrError::Checkpoint { path: ck.clone(), msg: e.to_string(), fix: "restore the checkpoint or retrain".into() })?;
+        let state: TrainState =
+            serde_json::from_str(&std::fs::read_to_string(ck.join("state.json")).map_err(io(&ck))?)
+                .map_err(|e| TdrError::Checkpoint {
+                    path: ck.clone(),
+                    msg: e.to_string(),
+                    fix: "restore the checkpoint or retrain".into(),
+                })?;
         if state.backend != backend_name() {
-            return Err(TdrError::Checkpoint { path: ck.clone(), msg: format!("written by the `{}` backend, this build runs `{}`", state.backend, backend_name()), fix: "resume with a build of that backend".into() });
+            return Err(TdrError::Checkpoint {
+                path: ck.clone(),
+                msg: format!(
+                    "written by the `{}` backend, this build runs `{}`",
+                    state.backend,
+                    backend_name()
+                ),
+                fix: "resume with a build of that backend".into(),
+            });
         }
         if state.transitions_sha256 != transitions_sha256 {
-            return Err(TdrError::Checkpoint { path: ck.clone(), msg: "the checkpoint was trained on another transitions table".into(), fix: "resume with the same --transitions".into() });
+            return Err(TdrError::Checkpoint {
+                path: ck.clone(),
+                msg: "the checkpoint was trained on another transitions table".into(),
+                fix: "resume with the same --transitions".into(),
+            });
         }
         let fix = "restore the checkpoint or retrain";
-        online = online.try_load_record(burn::store::ModuleRecord::load(ck.join("model.bpk")).map_err(rec_err(&ck, fix))?).map_err(rec_err(&ck, fix))?;
-        target = target.try_load_record(burn::store::ModuleRecord::load(ck.join("target.bpk")).map_err(rec_err(&ck, fix))?).map_err(rec_err(&ck, fix))?.no_grad();
-        optim = optim.load(ck.join("optim.bpk")).map_err(rec_err(&ck, fix))?;
+        online = online
+            .try_load_record(
+                burn::store::ModuleRecord::load(ck.join("model.bpk")).map_err(rec_err(&ck, fix))?,
+            )
+            .map_err(rec_err(&ck, fix))?;
+        target = target
+            .try_load_record(
+                burn::store::ModuleRecord::load(ck.join("target.bpk"))
+                    .map_err(rec_err(&ck, fix))?,
+            )
+            .map_err(rec_err(&ck, fix))?
+            .no_grad();
+        optim = optim
+            .load(ck.join("optim.bpk"))
+            .map_err(rec_err(&ck, fix))?;
         batch_rng.set_word_pos(state.rng_word_pos);
         step = state.step;
         metrics = state.metrics;
@@ -534,13 +733,27 @@ pub fn train(transitions: &Path, val: Option<&Path>, out: &Path, cfg: &TdrConfig
     }
     progress.set_length(cfg.steps);
     progress.set_position(step);
-    let mut last_ckpt = latest_checkpoint(out).map(|p| p.display().to_string()).unwrap_or_else(|| "none".into());
+    let mut last_ckpt = latest_checkpoint(out)
+        .map(|p| p.display().to_string())
+        .unwrap_or_else(|| "none".into());
     let mut window_start = Instant::now();
     let mut window_steps = 0u64;
     let mut acc_loss = 0.0;
     let mut acc_dist = 0.0;
-    let save = |online: &Tdr, target: &Tdr, optim: &burn::optim::ModuleOptimizer, step: u64, rng: &ChaCha8Rng, metrics: &[MetricRow]| {
-        let state = TrainState { step, rng_word_pos: rng.get_word_pos(), backend: backend_name().into(), tool_version: artifact::tool_version(), transitions_sha256: transitions_sha256.clone(), metrics: metrics.to_vec() };
+    let save = |online: &Tdr,
+                target: &Tdr,
+                optim: &burn::optim::ModuleOptimizer,
+                step: u64,
+                rng: &ChaCha8Rng,
+                metrics: &[MetricRow]| {
+        let state = TrainState {
+            step,
+            rng_word_pos: rng.get_word_pos(),
+            backend: backend_name().into(),
+            tool_version: artifact::tool_version(),
+            transitions_sha256: transitions_sha256.clone(),
+            metrics: metrics.to_vec(),
+        };
         save_checkpoint(out, &cfg, online, target, optim, &state)
     };
     while step < cfg.steps {
@@ -548,7 +761,10 @@ pub fn train(transitions: &Path, val: Option<&Path>, out: &Path, cfg: &TdrConfig
         let (l, dist) = loss(&online, &target, &batch, &cfg, &device);
         let lv: f64 = l.clone().into_scalar_f64();
         if !lv.is_finite() {
-            return Err(TdrError::NonFiniteLoss { step: step + 1, last: last_ckpt });
+            return Err(TdrError::NonFiniteLoss {
+                step: step + 1,
+                last: last_ckpt,
+            });
         }
         let grads = GradientsParams::from_grads(l.backward(), &online);
         online = optim.step(cfg.lr, online, grads);
@@ -563,13 +779,28 @@ pub fn train(transitions: &Path, val: Option<&Path>, out: &Path, cfg: &TdrConfig
                 (Some(v), e) if e > 0 && (step % e == 0 || step == cfg.steps) => {
                     let mut vr = ChaCha8Rng::seed_from_u64(cfg.seed.wrapping_add(step));
                     let vb = sample_batch(v, &cfg, &mut vr);
-                    let (vl, _) = loss(&online.valid(), &target.valid(), &vb, &cfg, &device.clone().inner());
+                    let (vl, _) = loss(
+                        &online.valid(),
+                        &target.valid(),
+                        &vb,
+                        &cfg,
+                        &device.clone().inner(),
+                    );
                     Some(vl.into_scalar_f64())
                 }
                 _ => None,
             };
-            let row = MetricRow { step, loss: acc_loss / window_steps as f64, mean_distance: acc_dist / window_steps as f64, val_loss, steps_per_s: sps };
-            progress.set_message(format!("loss {:.4} dist {:.2} {:.1} steps/s", row.loss, row.mean_distance, sps));
+            let row = MetricRow {
+                step,
+                loss: acc_loss / window_steps as f64,
+                mean_distance: acc_dist / window_steps as f64,
+                val_loss,
+                steps_per_s: sps,
+            };
+            progress.set_message(format!(
+                "loss {:.4} dist {:.2} {:.1} steps/s",
+                row.loss, row.mean_distance, sps
+            ));
             metrics.push(row);
             window_start = Instant::now();
             window_steps = 0;
@@ -577,12 +808,18 @@ pub fn train(transitions: &Path, val: Option<&Path>, out: &Path, cfg: &TdrConfig
             acc_dist = 0.0;
         }
         if step % cfg.checkpoint_every == 0 || step == cfg.steps {
-            last_ckpt = save(&online, &target, &optim, step, &batch_rng, &metrics)?.display().to_string();
+            last_ckpt = save(&online, &target, &optim, step, &batch_rng, &metrics)?
+                .display()
+                .to_string();
         }
         progress.set_position(step);
     }
     // Export member 0 of the final checkpoint as the run's model (config.json + model.bpk + state.json).
-    let ck = latest_checkpoint(out).ok_or_else(|| TdrError::Checkpoint { path: out.to_path_buf(), msg: "no checkpoint was written".into(), fix: "rerun".into() })?;
+    let ck = latest_checkpoint(out).ok_or_else(|| TdrError::Checkpoint {
+        path: out.to_path_buf(),
+        msg: "no checkpoint was written".into(),
+        fix: "rerun".into(),
+    })?;
     for f in ["model.bpk", "config.json", "state.json"] {
         let bytes = std::fs::read(ck.join(f)).map_err(io(&ck))?;
         artifact::write_atomic(&out.join(f), &bytes)?;
@@ -591,7 +828,13 @@ pub fn train(transitions: &Path, val: Option<&Path>, out: &Path, cfg: &TdrConfig
     inputs.insert("transitions".into(), transitions_sha256.clone());
     let prov = Provenance::new("tdr_metrics.v1", &cfg, inputs);
     metrics_table(&metrics, &out.join("metrics.parquet"), prov)?;
-    Ok(TrainOutcome { dir: out.to_path_buf(), steps: step, resumed_from, last: metrics.last().cloned(), wall_s: started.elapsed().as_secs_f64() })
+    Ok(TrainOutcome {
+        dir: out.to_path_buf(),
+        steps: step,
+        resumed_from,
+        last: metrics.last().cloned(),
+        wall_s: started.elapsed().as_secs_f64(),
+    })
 }
 
 trait ScalarF64 {
@@ -600,61 +843,129 @@ trait ScalarF64 {
 
 impl ScalarF64 for Tensor<1> {
     fn into_scalar_f64(self) -> f64 {
-        self.into_data().try_to_vec::<f32>().map(|v| v[0] as f64).unwrap_or(f64::NAN)
+        self.into_data()
+            .try_to_vec::<f32>()
+            .map(|v| v[0] as f64)
+            .unwrap_or(f64::NAN)
     }
 }
 
 /// `gas-etl embed`: ψ₀ of every observation of a transitions table → embeddings table.
-pub fn embed(tdr_dir: &Path, transitions: &Path, out: &Path, force: bool, progress: &ProgressBar) -> Result<Option<TableSummary>, TdrError> {
+pub fn embed(
+    tdr_dir: &Path,
+    transitions: &Path,
+    out: &Path,
+    force: bool,
+    progress: &ProgressBar,
+) -> Result<Option<TableSummary>, TdrError> {
     let model = TdrModel::load(tdr_dir)?;
     let mut inputs = BTreeMap::new();
     inputs.insert("tdr".to_string(), model.weights_sha256.clone());
-    inputs.insert("transitions".to_string(), artifact::file_sha256(transitions)?);
+    inputs.insert(
+        "transitions".to_string(),
+        artifact::file_sha256(transitions)?,
+    );
     #[derive(Serialize)]
     struct EmbedConfig<'a> {
         tdr: &'a TdrConfig,
         member: usize,
     }
-    let prov = Provenance::new(schema::EMBEDDINGS, &EmbedConfig { tdr: &model.config, member: 0 }, inputs);
+    let prov = Provenance::new(
+        schema::EMBEDDINGS,
+        &EmbedConfig {
+            tdr: &model.config,
+            member: 0,
+        },
+        inputs,
+    );
     if !force && artifact::up_to_date(out, &prov.content_hash).is_some() {
         return Ok(None);
     }
     let data = read_transitions(transitions)?;
     if data.dim != model.config.obs_dim {
-        return Err(TdrError::Data { path: transitions.to_path_buf(), msg: format!("observation width {} but the TDR was trained on width {}; fix: embed the dataset the TDR was trained on", data.dim, model.config.obs_dim) });
+        return Err(TdrError::Data {
+            path: transitions.to_path_buf(),
+            msg: format!(
+                "observation width {} but the TDR was trained on width {}; fix: embed the dataset the TDR was trained on",
+                data.dim, model.config.obs_dim
+            ),
+        });
     }
     progress.set_length(data.len() as u64);
     let psi = model.embed_rows(&data.obs, progress);
-    let emb = Embeddings { episode: data.episode, t: data.t, psi, dim: model.config.out_dim };
+    let emb = Embeddings {
+        episode: data.episode,
+        t: data.t,
+        psi,
+        dim: model.config.out_dim,
+    };
     let item = Arc::new(Field::new("item", DataType::Float32, false));
     let cols: Vec<ArrayRef> = vec![
         Arc::new(UInt32Array::from(emb.episode.clone())),
         Arc::new(UInt32Array::from(emb.t.clone())),
-        Arc::new(FixedSizeListArray::new(item, emb.dim as i32, Arc::new(Float32Array::from(emb.psi)), None)),
+        Arc::new(FixedSizeListArray::new(
+            item,
+            emb.dim as i32,
+            Arc::new(Float32Array::from(emb.psi)),
+            None,
+        )),
     ];
-    let batch = RecordBatch::try_new(schema::embeddings(emb.dim), cols).map_err(|source| ArtifactError::Arrow { path: out.to_path_buf(), source })?;
-    Ok(Some(artifact::write_table(out, schema::embeddings(emb.dim), &[batch], prov)?))
+    let batch = RecordBatch::try_new(schema::embeddings(emb.dim), cols).map_err(|source| {
+        ArtifactError::Arrow {
+            path: out.to_path_buf(),
+            source,
+        }
+    })?;
+    Ok(Some(artifact::write_table(
+        out,
+        schema::embeddings(emb.dim),
+        &[batch],
+        prov,
+    )?))
 }
 
 /// xy positions of a transitions table's states: `qpos[0..2]` when present, else `observation[0..2]`.
 pub fn read_xy(path: &Path) -> Result<Vec<[f64; 2]>, TdrError> {
-    let col = |source| TdrError::Column { path: path.to_path_buf(), source };
+    let col = |source| TdrError::Column {
+        path: path.to_path_buf(),
+        source,
+    };
     let info = artifact::table_info(path)?;
-    let name = if info.schema.field_with_name("qpos").is_ok() { "qpos" } else { "observation" };
+    let name = if info.schema.field_with_name("qpos").is_ok() {
+        "qpos"
+    } else {
+        "observation"
+    };
     let mut v = Vec::new();
     let mut w = 0;
     for batch in artifact::read_batches_parallel(path, 1 << 16)? {
         w = table::extend_f32_list(&batch, name, &mut v).map_err(col)?;
     }
     if w < 2 {
-        return Err(TdrError::Data { path: path.to_path_buf(), msg: format!("`{name}` has width {w}; fix: tdr-eval needs xy positions (a maze dataset)") });
+        return Err(TdrError::Data {
+            path: path.to_path_buf(),
+            msg: format!(
+                "`{name}` has width {w}; fix: tdr-eval needs xy positions (a maze dataset)"
+            ),
+        });
     }
-    Ok(v.chunks_exact(w).map(|r| [r[0] as f64, r[1] as f64]).collect())
+    Ok(v.chunks_exact(w)
+        .map(|r| [r[0] as f64, r[1] as f64])
+        .collect())
 }
 
 /// `gas-etl tdr-eval`: ψ against the true maze distance on `sources × goals` random dataset state pairs.
-pub fn evaluate_quality(tdr_dir: &Path, transitions: &Path, maze: &str, sources: usize, goals: usize, seed: u64) -> Result<quality::Report, TdrError> {
-    let map = quality::maze_map(maze).ok_or_else(|| TdrError::Param(format!("unknown maze `{maze}`; use medium, large or giant")))?;
+pub fn evaluate_quality(
+    tdr_dir: &Path,
+    transitions: &Path,
+    maze: &str,
+    sources: usize,
+    goals: usize,
+    seed: u64,
+) -> Result<quality::Report, TdrError> {
+    let map = quality::maze_map(maze).ok_or_else(|| {
+        TdrError::Param(format!("unknown maze `{maze}`; use medium, large or giant"))
+    })?;
     let model = TdrModel::load(tdr_dir)?;
     let data = read_transitions(transitions)?;
     let xy = read_xy(transitions)?;
@@ -662,7 +973,9 @@ pub fn evaluate_quality(tdr_dir: &Path, transitions: &Path, maze: &str, sources:
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let n = data.len();
     let pick = |rng: &mut ChaCha8Rng| (uniform(rng) * n as f64) as usize % n;
-    let groups: Vec<(usize, Vec<usize>)> = (0..sources).map(|_| (pick(&mut rng), (0..goals).map(|_| pick(&mut rng)).collect())).collect();
+    let groups: Vec<(usize, Vec<usize>)> = (0..sources)
+        .map(|_| (pick(&mut rng), (0..goals).map(|_| pick(&mut rng)).collect()))
+        .collect();
     let mut rows: Vec<usize> = Vec::new();
     for (s, gs) in &groups {
         rows.push(*s);
@@ -679,8 +992,16 @@ pub fn evaluate_quality(tdr_dir: &Path, transitions: &Path, maze: &str, sources:
         at += 1;
         let gxy: Vec<[f64; 2]> = gs.iter().map(|&g| xy[g]).collect();
         md.push(m.distances(xy[*s], &gxy));
-        ld.push(gxy.iter().map(|g| ((g[0] - xy[*s][0]).powi(2) + (g[1] - xy[*s][1]).powi(2)).sqrt()).collect());
-        pd.push((0..gs.len()).map(|j| crate::embeddings::dist(prow(si), prow(at + j))).collect());
+        ld.push(
+            gxy.iter()
+                .map(|g| ((g[0] - xy[*s][0]).powi(2) + (g[1] - xy[*s][1]).powi(2)).sqrt())
+                .collect(),
+        );
+        pd.push(
+            (0..gs.len())
+                .map(|j| crate::embeddings::dist(prow(si), prow(at + j)))
+                .collect(),
+        );
         at += gs.len();
     }
     Ok(quality::figures(&md, &ld, &pd))

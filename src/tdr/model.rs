@@ -2,7 +2,7 @@
 //! a linear head; an ensemble of such members. Weights are Glorot-uniform and biases zero, drawn from our own
 //! ChaCha8 stream so that initialisation is the same on every backend.
 
-use burn::module::{Module, Param};
+use burn::module::{Module, ModuleMapper, Param, ParamId};
 use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::tensor::{Device, Tensor, TensorData};
 use rand_chacha::ChaCha8Rng;
@@ -26,13 +26,23 @@ fn glorot_linear(fan_in: usize, fan_out: usize, rng: &mut ChaCha8Rng, device: &D
             ((2.0 * u - 1.0) * a) as f32
         })
         .collect();
-    lin.weight = Param::from_tensor(Tensor::from_data(TensorData::new(w, [fan_in, fan_out]), device));
+    lin.weight = Param::from_tensor(Tensor::from_data(
+        TensorData::new(w, [fan_in, fan_out]),
+        device,
+    ));
     lin.bias = Some(Param::from_tensor(Tensor::zeros([fan_out], device)));
     lin
 }
 
 impl Mlp {
-    pub fn new(input: usize, hidden: &[usize], output: usize, ln_eps: f64, rng: &mut ChaCha8Rng, device: &Device) -> Self {
+    pub fn new(
+        input: usize,
+        hidden: &[usize],
+        output: usize,
+        ln_eps: f64,
+        rng: &mut ChaCha8Rng,
+        device: &Device,
+    ) -> Self {
         let mut layers = Vec::new();
         let mut norms = Vec::new();
         let mut d = input;
@@ -41,7 +51,11 @@ impl Mlp {
             norms.push(LayerNormConfig::new(h).with_epsilon(ln_eps).init(device));
             d = h;
         }
-        Self { hidden: layers, norms, head: glorot_linear(d, output, rng, device) }
+        Self {
+            hidden: layers,
+            norms,
+            head: glorot_linear(d, output, rng, device),
+        }
     }
 
     pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
@@ -70,9 +84,41 @@ pub struct Tdr {
 }
 
 impl Tdr {
-    pub fn new(input: usize, hidden: &[usize], output: usize, ensemble: usize, ln_eps: f64, rng: &mut ChaCha8Rng, device: &Device) -> Self {
-        Self { members: (0..ensemble).map(|_| Mlp::new(input, hidden, output, ln_eps, rng, device)).collect() }
+    pub fn new(
+        input: usize,
+        hidden: &[usize],
+        output: usize,
+        ensemble: usize,
+        ln_eps: f64,
+        rng: &mut ChaCha8Rng,
+        device: &Device,
+    ) -> Self {
+        let t = Self {
+            members: (0..ensemble)
+                .map(|_| Mlp::new(input, hidden, output, ln_eps, rng, device))
+                .collect(),
+        };
+        t.map(&mut SequentialIds(1))
     }
+}
+
+/// Gives parameters the ids 1, 2, 3, … in visiting order (burn draws random ids), so that two runs with the
+/// same seed write byte-identical records and optimiser states.
+struct SequentialIds(u64);
+
+impl ModuleMapper for SequentialIds {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let (_, value, mapper) = param.consume();
+        let id = ParamId::from(self.0);
+        self.0 += 1;
+        Param::from_mapped_value(id, value, mapper)
+    }
+}
+
+/// V(s, g) = −sqrt(max(‖ψ(s) − ψ(g)‖², 1e-6)), one value per row: [B, 1].
+pub fn value(psi_s: Tensor<2>, psi_g: Tensor<2>) -> Tensor<2> {
+    let d2 = (psi_s - psi_g).powi_scalar(2).sum_dim(1);
+    d2.clamp_min(1e-6).sqrt().neg()
 }
 
 #[cfg(test)]
@@ -84,16 +130,16 @@ mod tests {
         let device = Device::default();
         let v: Vec<f32> = (-60..=60).map(|i| i as f32 / 10.0).collect();
         let x: Tensor<2> = Tensor::from_data(TensorData::new(v.clone(), [1, v.len()]), &device);
-        let a = gelu_tanh(x.clone()).into_data().try_to_vec::<f32>().unwrap();
-        let b = burn::tensor::activation::gelu_approximate(x).into_data().try_to_vec::<f32>().unwrap();
+        let a = gelu_tanh(x.clone())
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
+        let b = burn::tensor::activation::gelu_approximate(x)
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
         for (p, q) in a.iter().zip(&b) {
             assert!((p - q).abs() < 1e-5, "{p} vs {q}");
         }
     }
-}
-
-/// V(s, g) = −sqrt(max(‖ψ(s) − ψ(g)‖², 1e-6)), one value per row: [B, 1].
-pub fn value(psi_s: Tensor<2>, psi_g: Tensor<2>) -> Tensor<2> {
-    let d2 = (psi_s - psi_g).powi_scalar(2).sum_dim(1);
-    d2.clamp_min(1e-6).sqrt().neg()
 }

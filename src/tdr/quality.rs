@@ -11,7 +11,10 @@ use serde::Serialize;
 /// OGBench maze maps (1 = wall), from ogbench 1.2.2 `locomaze/maze.py`.
 pub fn maze_map(name: &str) -> Option<Vec<Vec<u8>>> {
     let rows: &[&str] = match name {
-        "medium" => &["11111111", "10011001", "10010001", "11000111", "10010001", "10100101", "10001001", "11111111"],
+        "medium" => &[
+            "11111111", "10011001", "10010001", "11000111", "10010001", "10100101", "10001001",
+            "11111111",
+        ],
         "large" => &[
             "111111111111",
             "100001000001",
@@ -39,12 +42,18 @@ pub fn maze_map(name: &str) -> Option<Vec<Vec<u8>>> {
         ],
         _ => return None,
     };
-    Some(rows.iter().map(|r| r.bytes().map(|b| b - b'0').collect()).collect())
+    Some(
+        rows.iter()
+            .map(|r| r.bytes().map(|b| b - b'0').collect())
+            .collect(),
+    )
 }
 
 /// The maze name inside a dataset name (`pointmaze-giant-stitch-v0` → `giant`).
 pub fn maze_of_dataset(name: &str) -> Option<&'static str> {
-    ["medium", "large", "giant"].into_iter().find(|m| name.contains(&format!("maze-{m}")))
+    ["medium", "large", "giant"]
+        .into_iter()
+        .find(|m| name.contains(&format!("maze-{m}")))
 }
 
 /// Exact shortest paths through a maze.
@@ -66,7 +75,12 @@ impl Maze {
             for (j, &c) in row.iter().enumerate() {
                 if c == 1 {
                     let (cx, cy) = (4.0 * j as f64 - 4.0, 4.0 * i as f64 - 4.0);
-                    walls.push([cx - 2.0 - DELTA, cy - 2.0 - DELTA, cx + 2.0 + DELTA, cy + 2.0 + DELTA]);
+                    walls.push([
+                        cx - 2.0 - DELTA,
+                        cy - 2.0 - DELTA,
+                        cx + 2.0 + DELTA,
+                        cy + 2.0 + DELTA,
+                    ]);
                     for (dx, dy) in [(-2.0, -2.0), (-2.0, 2.0), (2.0, -2.0), (2.0, 2.0)] {
                         let p = [cx + dx, cy + dy];
                         if !raw_corners.iter().any(|q| q[0] == p[0] && q[1] == p[1]) {
@@ -76,7 +90,11 @@ impl Maze {
                 }
             }
         }
-        let inside_wall = |q: [f64; 2]| walls.iter().any(|w| q[0] > w[0] && q[0] < w[2] && q[1] > w[1] && q[1] < w[3]);
+        let inside_wall = |q: [f64; 2]| {
+            walls
+                .iter()
+                .any(|w| q[0] > w[0] && q[0] < w[2] && q[1] > w[1] && q[1] < w[3])
+        };
         let mut corners = Vec::new();
         for p in &raw_corners {
             for (dx, dy) in [(-1.0, -1.0), (-1.0, 1.0), (1.0, -1.0), (1.0, 1.0)] {
@@ -86,7 +104,11 @@ impl Maze {
             }
         }
         let n = corners.len();
-        let mut m = Maze { walls, corners, dist: vec![f64::INFINITY; n * n] };
+        let mut m = Maze {
+            walls,
+            corners,
+            dist: vec![f64::INFINITY; n * n],
+        };
         for a in 0..n {
             m.dist[a * n + a] = 0.0;
             for b in a + 1..n {
@@ -120,7 +142,10 @@ impl Maze {
     }
 
     fn visible_corners(&self, p: [f64; 2]) -> Vec<(usize, f64)> {
-        (0..self.corners.len()).filter(|&c| self.visible(p, self.corners[c])).map(|c| (c, euclid(p, self.corners[c]))).collect()
+        (0..self.corners.len())
+            .filter(|&c| self.visible(p, self.corners[c]))
+            .map(|c| (c, euclid(p, self.corners[c])))
+            .collect()
     }
 
     /// Shortest free-space distance from p to each of `goals`.
@@ -129,11 +154,11 @@ impl Maze {
         let vp = self.visible_corners(p);
         // distance from p to every corner
         let mut to_corner = vec![f64::INFINITY; n];
-        for c in 0..n {
+        for (c, best) in to_corner.iter_mut().enumerate() {
             for &(a, da) in &vp {
                 let v = da + self.dist[a * n + c];
-                if v < to_corner[c] {
-                    to_corner[c] = v;
+                if v < *best {
+                    *best = v;
                 }
             }
         }
@@ -143,7 +168,10 @@ impl Maze {
                 if self.visible(p, g) {
                     return euclid(p, g);
                 }
-                self.visible_corners(g).iter().map(|&(b, db)| to_corner[b] + db).fold(f64::INFINITY, f64::min)
+                self.visible_corners(g)
+                    .iter()
+                    .map(|&(b, db)| to_corner[b] + db)
+                    .fold(f64::INFINITY, f64::min)
             })
             .collect()
     }
@@ -157,7 +185,12 @@ fn euclid(a: [f64; 2], b: [f64; 2]) -> f64 {
 fn crosses_interior(p: [f64; 2], q: [f64; 2], w: &[f64; 4]) -> bool {
     let (dx, dy) = (q[0] - p[0], q[1] - p[1]);
     let (mut t0, mut t1) = (0.0f64, 1.0f64);
-    for (pk, qk) in [(-dx, p[0] - w[0]), (dx, w[2] - p[0]), (-dy, p[1] - w[1]), (dy, w[3] - p[1])] {
+    for (pk, qk) in [
+        (-dx, p[0] - w[0]),
+        (dx, w[2] - p[0]),
+        (-dy, p[1] - w[1]),
+        (dy, w[3] - p[1]),
+    ] {
         if pk == 0.0 {
             if qk < 0.0 {
                 return false;
@@ -245,12 +278,24 @@ pub fn figures(maze: &[Vec<f64>], line: &[Vec<f64>], psi: &[Vec<f64>]) -> Report
             }
         }
     }
-    let frac = |x: usize| if comparisons == 0 { f64::NAN } else { x as f64 / comparisons as f64 };
+    let frac = |x: usize| {
+        if comparisons == 0 {
+            f64::NAN
+        } else {
+            x as f64 / comparisons as f64
+        }
+    };
     Report {
         pairs: fm.len(),
         comparisons,
-        psi: Figures { spearman: spearman(&fp, &fm), wall_order: frac(psi_ok) },
-        straight_line: Figures { spearman: spearman(&fl, &fm), wall_order: frac(line_ok) },
+        psi: Figures {
+            spearman: spearman(&fp, &fm),
+            wall_order: frac(psi_ok),
+        },
+        straight_line: Figures {
+            spearman: spearman(&fl, &fm),
+            wall_order: frac(line_ok),
+        },
     }
 }
 
@@ -261,7 +306,10 @@ mod tests {
     #[test]
     fn maze_distance_goes_around_walls() {
         // 3×3 free cells with a wall in the middle of a 5×5 map
-        let map: Vec<Vec<u8>> = ["11111", "10001", "10101", "10001", "11111"].iter().map(|r| r.bytes().map(|b| b - b'0').collect()).collect();
+        let map: Vec<Vec<u8>> = ["11111", "10001", "10101", "10001", "11111"]
+            .iter()
+            .map(|r| r.bytes().map(|b| b - b'0').collect())
+            .collect();
         let m = Maze::new(&map);
         // free cells centred at x, y ∈ {0, 4, 8}; the wall cell (2, 2) is centred at (4, 4)
         let d = m.distances([0.0, 4.0], &[[8.0, 4.0], [0.0, 0.0]]);

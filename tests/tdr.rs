@@ -1,0 +1,282 @@
+//! The TDR: it learns temporal order on a chain, resumes exactly, embeds into the graph stages, and refuses
+//! bad input.
+
+mod common;
+
+use std::path::Path;
+
+use common::*;
+use gas_etl::tdr::{self, TdrConfig};
+
+/// A chain dataset: `episodes` trajectories walking from x = 0 to x = len − 1 in unit steps.
+fn chain(dir: &Path, episodes: usize, len: usize) -> std::path::PathBuf {
+    let n = episodes * len;
+    let obs: Vec<f32> = (0..n)
+        .flat_map(|i| [(i % len) as f32 / len as f32, 0.5])
+        .collect();
+    let act = vec![0.0f32; n * 2];
+    let term: Vec<bool> = (0..n).map(|i| i % len == len - 1).collect();
+    let npz = dir.join("chain.npz");
+    write_npz(
+        &npz,
+        &[
+            ("observations", npy(&[n as u64, 2], &obs)),
+            ("actions", npy(&[n as u64, 2], &act)),
+            ("terminals", npy(&[n as u64], &term)),
+        ],
+    );
+    let (code, _, err) = run(&[
+        "ingest",
+        "--input",
+        npz.to_str().unwrap(),
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    dir.join("transitions.parquet")
+}
+
+fn small(steps: u64) -> TdrConfig {
+    TdrConfig {
+        hidden: vec![64, 64],
+        out_dim: 8,
+        batch: 128,
+        steps,
+        lr: 1e-3,
+        checkpoint_every: 1000,
+        val_every: 0,
+        log_every: 10,
+        gamma: 0.97,
+        expectile: 0.9,
+        ..TdrConfig::default()
+    }
+}
+
+#[test]
+fn learns_the_order_of_a_chain() {
+    let dir = tempfile::tempdir().unwrap();
+    let t = chain(dir.path(), 20, 21);
+    let out = dir.path().join("tdr");
+    let r = tdr::train(
+        &t,
+        None,
+        &out,
+        &small(800),
+        false,
+        &indicatif::ProgressBar::hidden(),
+    )
+    .unwrap();
+    assert_eq!(r.steps, 800);
+    let m = tdr::TdrModel::load(&out).unwrap();
+    // states 0, 2, 4, …, 20 of one trajectory: ψ-distance from state 0 must grow along the chain
+    let obs: Vec<f32> = (0..=20)
+        .step_by(2)
+        .flat_map(|k| [k as f32 / 21.0, 0.5])
+        .collect();
+    let psi = m.embed_rows(&obs, &indicatif::ProgressBar::hidden());
+    let d = |i: usize| gas_etl::embeddings::dist(&psi[0..8], &psi[i * 8..(i + 1) * 8]);
+    let ds: Vec<f64> = (1..11).map(d).collect();
+    println!("distances from state 0: {ds:?}");
+    let ordered = ds.windows(2).filter(|w| w[1] > w[0]).count();
+    assert!(
+        ordered >= 8,
+        "distances not increasing along the chain: {ds:?}"
+    );
+    assert!(ds[9] > 2.0 * ds[0], "far states not farther: {ds:?}");
+    // the metrics table is written with the run
+    let info = gas_etl::artifact::table_info(&out.join("metrics.parquet")).unwrap();
+    assert_eq!(info.rows, 80);
+}
+
+#[test]
+fn resume_gives_the_weights_of_an_uninterrupted_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let t = chain(dir.path(), 5, 11);
+    let pb = indicatif::ProgressBar::hidden();
+    let a = dir.path().join("a");
+    let mut cfg = small(12);
+    cfg.checkpoint_every = 6;
+    tdr::train(&t, None, &a, &cfg, false, &pb).unwrap();
+    let b = dir.path().join("b");
+    tdr::train(
+        &t,
+        None,
+        &b,
+        &TdrConfig {
+            steps: 6,
+            ..cfg.clone()
+        },
+        false,
+        &pb,
+    )
+    .unwrap();
+    let r = tdr::train(&t, None, &b, &cfg, true, &pb).unwrap();
+    assert_eq!(r.resumed_from, Some(6));
+    assert!(
+        std::fs::read(a.join("model.bpk")).unwrap() == std::fs::read(b.join("model.bpk")).unwrap(),
+        "resumed weights differ"
+    );
+    // another config cannot resume this run
+    let other = TdrConfig {
+        hidden: vec![32, 32],
+        steps: 20,
+        ..cfg
+    };
+    let e = tdr::train(&t, None, &b, &other, true, &pb)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("another config"), "{e}");
+}
+
+#[test]
+fn nan_loss_stops_and_keeps_the_last_checkpoint() {
+    let dir = tempfile::tempdir().unwrap();
+    let t = chain(dir.path(), 5, 11);
+    let out = dir.path().join("tdr");
+    let pb = indicatif::ProgressBar::hidden();
+    tdr::train(
+        &t,
+        None,
+        &out,
+        &TdrConfig {
+            checkpoint_every: 5,
+            ..small(5)
+        },
+        false,
+        &pb,
+    )
+    .unwrap();
+    let before = std::fs::read(out.join("checkpoints/latest")).unwrap();
+    let cfg = TdrConfig {
+        lr: 1e30,
+        steps: 50,
+        checkpoint_every: 5,
+        ..small(50)
+    };
+    let e = tdr::train(&t, None, &out, &cfg, false, &pb);
+    // a fresh run into the same directory with an absurd learning rate must diverge
+    let msg = e.unwrap_err().to_string();
+    assert!(
+        msg.contains("non-finite") && msg.contains("checkpoint"),
+        "{msg}"
+    );
+    assert!(
+        out.join("checkpoints")
+            .join(String::from_utf8(before).unwrap())
+            .join("model.bpk")
+            .exists()
+    );
+}
+
+#[test]
+fn embed_feeds_the_graph_stages() {
+    let dir = tempfile::tempdir().unwrap();
+    let t = chain(dir.path(), 10, 21);
+    let out = dir.path().join("tdr");
+    let (code, o, err) = run(&[
+        "train-tdr",
+        "--transitions",
+        t.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--steps",
+        "30",
+        "--batch",
+        "64",
+        "--hidden",
+        "32,32",
+        "--checkpoint-every",
+        "30",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(o.contains("flex backend"), "{o}");
+    let cfg: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("config.json")).unwrap()).unwrap();
+    assert_eq!(cfg["hidden"], serde_json::json!([32, 32]));
+    let e = dir.path().join("embeddings.parquet");
+    let (code, _, err) = run(&[
+        "embed",
+        "--tdr",
+        out.to_str().unwrap(),
+        "--transitions",
+        t.to_str().unwrap(),
+        "--out",
+        e.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let info = gas_etl::artifact::table_info(&e).unwrap();
+    assert_eq!(info.rows, 200);
+    assert_eq!(info.provenance().unwrap().schema, "embeddings.v1");
+    let (_, o, _) = run(&[
+        "embed",
+        "--tdr",
+        out.to_str().unwrap(),
+        "--transitions",
+        t.to_str().unwrap(),
+        "--out",
+        e.to_str().unwrap(),
+    ]);
+    assert!(o.contains("up to date"), "{o}");
+    let (code, _, err) = run(&[
+        "te-filter",
+        "--embeddings",
+        e.to_str().unwrap(),
+        "--way-steps",
+        "4",
+        "--thresh",
+        "0.5",
+        "--out",
+        dir.path().join("te.parquet").to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    // a TDR for another observation width is refused before any work
+    let other = tempfile::tempdir().unwrap();
+    let s = sample("scene-play-2ep.npz");
+    run(&[
+        "ingest",
+        "--input",
+        s.to_str().unwrap(),
+        "--out",
+        other.path().to_str().unwrap(),
+    ]);
+    let bad = other.path().join("e.parquet");
+    let (code, _, err) = run(&[
+        "embed",
+        "--tdr",
+        out.to_str().unwrap(),
+        "--transitions",
+        other.path().join("transitions.parquet").to_str().unwrap(),
+        "--out",
+        bad.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 2);
+    assert!(
+        err.contains("observation width 40") && err.contains("width 2"),
+        "{err}"
+    );
+    assert!(!bad.exists());
+    // a directory that is not a TDR
+    let (code, _, err) = run(&[
+        "embed",
+        "--tdr",
+        other.path().to_str().unwrap(),
+        "--transitions",
+        t.to_str().unwrap(),
+        "--out",
+        bad.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 2);
+    assert!(err.contains("config.json"), "{err}");
+    // a missing transitions table
+    let (code, _, err) = run(&[
+        "train-tdr",
+        "--transitions",
+        "/nonexistent/t.parquet",
+        "--out",
+        dir.path().join("x").to_str().unwrap(),
+        "--steps",
+        "1",
+    ]);
+    assert_eq!(code, 2);
+    assert!(err.contains("/nonexistent/t.parquet"), "{err}");
+}
