@@ -11,6 +11,7 @@ pub mod graph;
 pub mod index;
 pub mod ingest;
 pub mod npz;
+pub mod plan;
 pub mod schema;
 pub mod settings;
 pub mod synth;

@@ -1,0 +1,192 @@
+//! Per-step subgoal selection over a loaded graph (SPEC §8, execution).
+//!
+//! Every environment step, with h = ψ(obs): candidates are the nodes with a path to the goal and d(h, v) ≤ H;
+//! pick v* = argmin d(h, v) + dist(v → g) and take its path. With no candidate the previous path is kept (the
+//! first step of an episode takes the nearest node). The subgoal is the furthest node on the path within H of
+//! h (else the path's first node). When the chosen path has at most `final_goal_nodes` nodes the planner
+//! switches, for the rest of the episode, to the true goal ψ(g).
+
+use crate::embeddings::dist;
+use crate::graph::{GoalPaths, Graph, GraphError};
+use crate::index::{Grid, Projection};
+
+/// What the actor should aim at this step.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Target {
+    /// A graph node's ψ.
+    Node(u32),
+    /// The episode's goal ψ.
+    Goal,
+}
+
+/// Planner settings.
+#[derive(Debug, Clone, Copy)]
+pub struct PlannerConfig {
+    /// H_TD.
+    pub way_steps: f64,
+    /// Switch to the true goal when the chosen path has at most this many nodes (2; kitchen 1).
+    pub final_goal_nodes: usize,
+}
+
+/// A graph prepared for planning: the graph plus a radius-H index over its nodes.
+pub struct Planner<'g> {
+    pub graph: &'g Graph,
+    pub cfg: PlannerConfig,
+    grid: Grid,
+}
+
+impl<'g> Planner<'g> {
+    pub fn new(graph: &'g Graph, cfg: PlannerConfig) -> Self {
+        let nodes = &graph.nodes;
+        let mut grid = Grid::new(Projection::principal(&nodes.psi, nodes.dim), cfg.way_steps);
+        for v in 0..nodes.len() {
+            grid.insert(nodes.row(v));
+        }
+        Self { graph, cfg, grid }
+    }
+
+    /// Start an episode towards `goal` (its ψ): goal insertion + Dijkstra once.
+    pub fn episode(&self, goal: &[f32]) -> Result<EpisodePlan<'_, 'g>, GraphError> {
+        let paths = self.graph.goal_paths(goal, self.cfg.way_steps)?;
+        Ok(EpisodePlan {
+            planner: self,
+            paths,
+            goal: goal.to_vec(),
+            path: Vec::new(),
+            switched: false,
+        })
+    }
+}
+
+/// The planning state of one episode.
+pub struct EpisodePlan<'p, 'g> {
+    planner: &'p Planner<'g>,
+    pub paths: GoalPaths,
+    goal: Vec<f32>,
+    path: Vec<u32>,
+    switched: bool,
+}
+
+impl EpisodePlan<'_, '_> {
+    /// The current path (node ids, the goal excluded).
+    pub fn path(&self) -> &[u32] {
+        &self.path
+    }
+
+    /// Whether the planner has switched to the true goal.
+    pub fn switched(&self) -> bool {
+        self.switched
+    }
+
+    /// One decision for the state embedding `h`.
+    pub fn step(&mut self, h: &[f32]) -> Target {
+        if self.switched {
+            return Target::Goal;
+        }
+        let p = self.planner;
+        let nodes = &p.graph.nodes;
+        let hd = p.cfg.way_steps;
+        let mut best: Option<(f64, u32)> = None;
+        p.grid.candidates(h, |v| {
+            let dv = self.paths.dist[v as usize];
+            if !dv.is_finite() {
+                return;
+            }
+            let d = dist(h, nodes.row(v as usize));
+            if d <= hd {
+                let score = d + dv;
+                if best.is_none_or(|(s, b)| score < s || (score == s && v < b)) {
+                    best = Some((score, v));
+                }
+            }
+        });
+        match best {
+            Some((_, v)) => self.path = self.paths.path(v).unwrap_or_default(),
+            None if self.path.is_empty() => {
+                // first step with nothing within H: the nearest reachable node
+                let nearest = (0..nodes.len())
+                    .filter(|&v| self.paths.dist[v].is_finite())
+                    .map(|v| (dist(h, nodes.row(v)), v as u32))
+                    .min_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+                if let Some((_, v)) = nearest {
+                    self.path = self.paths.path(v).unwrap_or_default();
+                }
+            }
+            None => {}
+        }
+        if self.path.len() <= p.cfg.final_goal_nodes {
+            self.switched = true;
+            return Target::Goal;
+        }
+        // furthest node on the path within H of h, else the path's first node
+        let sub = self
+            .path
+            .iter()
+            .rev()
+            .find(|&&v| dist(h, nodes.row(v as usize)) <= hd)
+            .copied()
+            .unwrap_or(self.path[0]);
+        Target::Node(sub)
+    }
+
+    /// ψ of a target.
+    pub fn target_psi<'a>(&'a self, t: &Target) -> &'a [f32] {
+        match t {
+            Target::Node(v) => self.planner.graph.nodes.row(*v as usize),
+            Target::Goal => &self.goal,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::graph::{Nodes, build_edges};
+
+    fn line_graph(n: usize) -> Graph {
+        let psi: Vec<f32> = (0..n).flat_map(|i| [i as f32 * 2.0, 0.0]).collect();
+        let nodes = Nodes { psi, dim: 2 };
+        let edges = build_edges(&nodes, 2.5);
+        Graph::from_edges(nodes, &edges)
+    }
+
+    #[test]
+    fn walks_the_path_then_switches_to_the_goal() {
+        let g = line_graph(10); // nodes at x = 0, 2, …, 18
+        let planner = Planner::new(
+            &g,
+            PlannerConfig {
+                way_steps: 2.5,
+                final_goal_nodes: 2,
+            },
+        );
+        let mut ep = planner.episode(&[18.5, 0.0]).unwrap();
+        // at x = 0.1: candidates 0 (d 0.1) and 1 (d 1.9); both lead along the line; subgoal = furthest within H
+        let t = ep.step(&[0.1, 0.0]);
+        assert_eq!(t, Target::Node(1));
+        assert_eq!(ep.path().last(), Some(&9));
+        // near the end the path is short: sticky switch to the goal
+        assert_eq!(ep.step(&[17.0, 0.0]), Target::Goal);
+        assert!(ep.switched());
+        assert_eq!(ep.step(&[0.0, 0.0]), Target::Goal);
+    }
+
+    #[test]
+    fn far_from_every_node_takes_the_nearest_then_keeps_the_path() {
+        let g = line_graph(10);
+        let planner = Planner::new(
+            &g,
+            PlannerConfig {
+                way_steps: 2.5,
+                final_goal_nodes: 2,
+            },
+        );
+        let mut ep = planner.episode(&[18.0, 0.0]).unwrap();
+        let t = ep.step(&[4.0, 10.0]); // nothing within H: nearest node is 2
+        assert_eq!(ep.path()[0], 2);
+        assert_eq!(t, Target::Node(2));
+        let kept = ep.path().to_vec();
+        ep.step(&[4.0, 20.0]); // still nothing within H: keep the previous path
+        assert_eq!(ep.path(), &kept[..]);
+    }
+}
