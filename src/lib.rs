@@ -7,6 +7,7 @@
 pub mod artifact;
 pub mod cluster;
 pub mod embeddings;
+pub mod env;
 pub mod graph;
 pub mod index;
 pub mod ingest;

@@ -1,0 +1,127 @@
+//! The OGBench bridge: the real environment through `python/ogbench_bridge.py`, and the client's handling of a
+//! bridge that hangs, dies or speaks another protocol.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Duration;
+
+use gas_etl::env::{Bridge, EnvError, bridge_script};
+
+fn python_with_ogbench() -> Option<PathBuf> {
+    let mut c: Vec<PathBuf> = Vec::new();
+    if let Ok(p) = std::env::var("GAS_TEST_PYTHON") {
+        c.push(p.into());
+    }
+    c.push(common::repo().join(".venv-ogbench/bin/python"));
+    for p in c {
+        if Command::new(&p)
+            .args(["-c", "import ogbench"])
+            .output()
+            .map(|o| o.status.success())
+            .unwrap_or(false)
+        {
+            return Some(p);
+        }
+    }
+    println!(
+        "SKIP: no python with ogbench (run .ci/run, which installs python/requirements-ogbench.txt)"
+    );
+    None
+}
+
+#[test]
+fn real_pointmaze_episode_through_the_bridge() {
+    let Some(py) = python_with_ogbench() else {
+        return;
+    };
+    let mut b = Bridge::start(
+        &py,
+        &bridge_script(),
+        "pointmaze-medium-navigate-v0",
+        Duration::from_secs(120),
+    )
+    .unwrap();
+    assert_eq!(
+        (b.info.obs_dim, b.info.action_dim, b.info.num_tasks),
+        (2, 2, 5)
+    );
+    assert_eq!(b.info.max_episode_steps, 1000);
+    assert_eq!(b.info.ogbench, "1.2.2");
+    let r = b.reset(1, 0).unwrap();
+    assert_eq!((r.obs.len(), r.goal.len()), (2, 2));
+    // same seed, same start
+    let again = b.reset(1, 0).unwrap();
+    assert_eq!(r.obs, again.obs);
+    // walk straight at the goal for a few steps: the distance must shrink
+    let d0 = ((r.goal[0] - r.obs[0]).powi(2) + (r.goal[1] - r.obs[1]).powi(2)).sqrt();
+    let mut obs = r.obs.clone();
+    for _ in 0..20 {
+        let dir = [r.goal[0] - obs[0], r.goal[1] - obs[1]];
+        let n = (dir[0].powi(2) + dir[1].powi(2)).sqrt().max(1e-6);
+        let s = b.step(&[dir[0] / n, dir[1] / n]).unwrap();
+        assert!(!s.success);
+        obs = s.obs;
+    }
+    let d1 = ((r.goal[0] - obs[0]).powi(2) + (r.goal[1] - obs[1]).powi(2)).sqrt();
+    assert!(
+        d1 < d0,
+        "moving towards the goal did not bring it closer: {d0} → {d1}"
+    );
+    // a wrong action size is reported by the bridge, which keeps serving
+    let e = b.step(&[0.0; 5]).unwrap_err();
+    assert!(matches!(e, EnvError::Remote { .. }), "{e}");
+    assert!(b.step(&[0.0, 0.0]).is_ok());
+}
+
+fn fake(dir: &Path, name: &str, body: &str) -> PathBuf {
+    let p = dir.join(name);
+    std::fs::write(&p, body).unwrap();
+    p
+}
+
+const HELLO: &str = r#"import sys, json, time
+print(json.dumps({"protocol": "gas-bridge/1", "env": sys.argv[1], "obs_dim": 2, "action_dim": 2, "num_tasks": 5, "max_episode_steps": 10, "ogbench": "fake"}), flush=True)
+"#;
+
+#[test]
+fn a_hung_bridge_times_out_and_a_dead_one_is_reported() {
+    let dir = tempfile::tempdir().unwrap();
+    let py = PathBuf::from("python3");
+    let hang = fake(
+        dir.path(),
+        "hang.py",
+        &format!("{HELLO}\nsys.stdin.readline()\ntime.sleep(60)\n"),
+    );
+    let mut b = Bridge::start(&py, &hang, "fake-v0", Duration::from_millis(500)).unwrap();
+    let e = b.reset(1, 0).unwrap_err();
+    assert!(matches!(e, EnvError::Timeout { .. }), "{e}");
+    assert!(e.to_string().contains("did not answer"), "{e}");
+    let die = fake(
+        dir.path(),
+        "die.py",
+        &format!("{HELLO}\nsys.stdin.readline()\nsys.exit(3)\n"),
+    );
+    let mut b = Bridge::start(&py, &die, "fake-v0", Duration::from_secs(10)).unwrap();
+    let e = b.reset(1, 0).unwrap_err();
+    assert!(matches!(e, EnvError::Died { .. }), "{e}");
+    let other = fake(
+        dir.path(),
+        "other.py",
+        "import json\nprint(json.dumps({'protocol': 'other/9'}), flush=True)\n",
+    );
+    let e = Bridge::start(&py, &other, "fake-v0", Duration::from_secs(10))
+        .err()
+        .unwrap();
+    assert!(matches!(e, EnvError::Protocol { .. }), "{e}");
+    let e = Bridge::start(
+        Path::new("/nonexistent/python"),
+        &die,
+        "fake-v0",
+        Duration::from_secs(1),
+    )
+    .err()
+    .unwrap();
+    assert!(e.to_string().contains("--python"), "{e}");
+}
