@@ -457,6 +457,14 @@ pub fn run(
     let emb_sha = artifact::file_sha256(emb_path)?;
     let mut inputs = BTreeMap::new();
     inputs.insert("embeddings".to_string(), emb_sha.clone());
+    // Carry the ψ's identity (the TDR weights' sha256, recorded by `embed`) so planners can refuse a graph
+    // built with another ψ.
+    if let Some(tdr) = artifact::table_info(emb_path)?
+        .provenance()
+        .and_then(|p| p.inputs.get("tdr").cloned())
+    {
+        inputs.insert("tdr".to_string(), tdr);
+    }
     let te_path = if cfg.all_states {
         None
     } else {

@@ -172,6 +172,25 @@ enum Cmd {
         #[arg(long)]
         force: bool,
     },
+    /// Print the subgoal sequence the planner follows from a start to a goal observation (SPEC §8).
+    Plan {
+        /// Directory holding nodes.parquet and edges.parquet.
+        #[arg(long)]
+        graph: PathBuf,
+        /// TDR directory (the ψ the graph was built with).
+        #[arg(long)]
+        tdr: PathBuf,
+        /// Start observation, comma separated.
+        #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+        start: Vec<f32>,
+        /// Goal observation, comma separated.
+        #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+        goal: Vec<f32>,
+        #[arg(long)]
+        way_steps: Option<f64>,
+        #[arg(long)]
+        dataset: Option<String>,
+    },
     /// Compare ‖ψ(s) − ψ(g)‖ with the true maze distance (and the straight-line baseline) on random state pairs.
     TdrEval {
         #[arg(long)]
@@ -509,6 +528,81 @@ fn run(cli: Cli) -> Result<()> {
             match r {
                 Some(s) => println!("wrote {} ({} states)", s.path.display(), s.rows),
                 None => up_to_date(&out),
+            }
+        }
+        Cmd::Plan {
+            graph: dir,
+            tdr: tdr_dir,
+            start,
+            goal,
+            way_steps,
+            dataset,
+        } => {
+            let d = dataset_defaults(dataset.as_deref())?;
+            let h = way_steps
+                .or(d.map(|d| d.way_steps as f64))
+                .ok_or_else(|| need("--way-steps"))?;
+            let final_goal_nodes = d.map(|d| d.final_goal_nodes).unwrap_or(2);
+            let model = tdr::TdrModel::load(&tdr_dir)?;
+            let nodes_info = gas_etl::artifact::table_info(&dir.join(cluster::NODES))?;
+            if let Some(built) = nodes_info
+                .provenance()
+                .and_then(|p| p.inputs.get("tdr").cloned())
+                && built != model.weights_sha256
+            {
+                anyhow::bail!(
+                    "{}: the graph was built with another ψ (TDR sha256 {}…, --tdr is {}…); fix: rebuild the graph from `gas-etl embed --tdr {}`",
+                    dir.display(),
+                    &built[..12],
+                    &model.weights_sha256[..12],
+                    tdr_dir.display()
+                );
+            }
+            let dim = model.config.obs_dim;
+            for (name, v) in [("--start", &start), ("--goal", &goal)] {
+                if v.len() != dim {
+                    anyhow::bail!(
+                        "{name} has {} values but the TDR takes observations of width {dim}; fix: pass {dim} comma-separated numbers",
+                        v.len()
+                    );
+                }
+            }
+            let psi = model.embed_rows(
+                &[start.clone(), goal.clone()].concat(),
+                &ProgressBar::hidden(),
+            );
+            let k = model.config.out_dim;
+            let g = graph::Graph::load(&dir)?;
+            let planner = gas_etl::plan::Planner::new(
+                &g,
+                gas_etl::plan::PlannerConfig {
+                    way_steps: h,
+                    final_goal_nodes,
+                },
+            );
+            let mut ep = planner.episode(&psi[k..])?;
+            let target = ep.step(&psi[..k]);
+            let dist_goal = gas_etl::embeddings::dist(&psi[..k], &psi[k..]);
+            println!(
+                "start → goal: ψ-distance {dist_goal:.2}, graph of {} nodes, goal linked to {} nodes",
+                g.nodes.len(),
+                ep.paths.goal_edges.len()
+            );
+            match target {
+                gas_etl::plan::Target::Goal => {
+                    println!("the goal is within reach: aim at the goal directly")
+                }
+                gas_etl::plan::Target::Node(v) => {
+                    println!("subgoal now: node {v}; path ({} nodes):", ep.path().len());
+                    println!("{:>8} {:>14} {:>12}", "node", "dist to goal", "d(start, ·)");
+                    for &n in ep.path() {
+                        println!(
+                            "{n:>8} {:>14.2} {:>12.2}",
+                            ep.paths.dist[n as usize],
+                            gas_etl::embeddings::dist(&psi[..k], g.nodes.row(n as usize))
+                        );
+                    }
+                }
             }
         }
         Cmd::TdrEval {

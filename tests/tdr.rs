@@ -280,3 +280,135 @@ fn embed_feeds_the_graph_stages() {
     assert_eq!(code, 2);
     assert!(err.contains("/nonexistent/t.parquet"), "{err}");
 }
+
+#[test]
+fn plan_follows_the_graph_and_refuses_another_psi() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let t = chain(d, 10, 41);
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    let train = |out: &Path, seed: &str| {
+        let (code, _, err) = run(&[
+            "train-tdr",
+            "--transitions",
+            &s(&t),
+            "--out",
+            &s(out),
+            "--steps",
+            "200",
+            "--batch",
+            "64",
+            "--hidden",
+            "32,32",
+            "--lr",
+            "0.001",
+            "--gamma",
+            "0.97",
+            "--expectile",
+            "0.9",
+            "--seed",
+            seed,
+            "--checkpoint-every",
+            "200",
+        ]);
+        assert_eq!(code, 0, "{err}");
+    };
+    let tdr_a = d.join("tdr-a");
+    train(&tdr_a, "0");
+    let e = d.join("e.parquet");
+    assert_eq!(
+        run(&[
+            "embed",
+            "--tdr",
+            &s(&tdr_a),
+            "--transitions",
+            &s(&t),
+            "--out",
+            &s(&e)
+        ])
+        .0,
+        0
+    );
+    let g = d.join("g");
+    let (code, _, err) = run(&[
+        "cluster",
+        "--embeddings",
+        &s(&e),
+        "--all-states",
+        "--way-steps",
+        "1",
+        "--out",
+        &s(&g),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let nodes = gas_etl::artifact::table_info(&g.join("nodes.parquet")).unwrap();
+    assert!(
+        nodes.provenance().unwrap().inputs.contains_key("tdr"),
+        "the nodes table records its ψ"
+    );
+    assert_eq!(
+        run(&[
+            "graph",
+            "--nodes",
+            &s(&g.join("nodes.parquet")),
+            "--way-steps",
+            "1",
+            "--out",
+            &s(&g)
+        ])
+        .0,
+        0
+    );
+    let (code, out, err) = run(&[
+        "plan",
+        "--graph",
+        &s(&g),
+        "--tdr",
+        &s(&tdr_a),
+        "--start",
+        "0.0,0.5",
+        "--goal",
+        "0.97,0.5",
+        "--way-steps",
+        "1",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        out.contains("subgoal now: node") || out.contains("within reach"),
+        "{out}"
+    );
+    // another ψ: refused
+    let tdr_b = d.join("tdr-b");
+    train(&tdr_b, "1");
+    let (code, _, err) = run(&[
+        "plan",
+        "--graph",
+        &s(&g),
+        "--tdr",
+        &s(&tdr_b),
+        "--start",
+        "0.0,0.5",
+        "--goal",
+        "0.97,0.5",
+        "--way-steps",
+        "1",
+    ]);
+    assert_eq!(code, 2);
+    assert!(err.contains("built with another ψ"), "{err}");
+    // wrong observation width
+    let (code, _, err) = run(&[
+        "plan",
+        "--graph",
+        &s(&g),
+        "--tdr",
+        &s(&tdr_a),
+        "--start",
+        "0.0",
+        "--goal",
+        "0.97,0.5",
+        "--way-steps",
+        "1",
+    ]);
+    assert_eq!(code, 2);
+    assert!(err.contains("--start has 1 values"), "{err}");
+}
