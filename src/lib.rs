@@ -4,10 +4,12 @@
 //! One module per paper stage over a shared artifact layer; stages talk to each other only through
 //! tables on disk (see `schemas/` and `../shared/DESIGN.md`).
 
+pub mod agent;
 pub mod artifact;
 pub mod cluster;
 pub mod embeddings;
 pub mod env;
+pub mod eval;
 pub mod graph;
 pub mod index;
 pub mod ingest;

@@ -8,7 +8,7 @@ use anyhow::Result;
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
-use gas_etl::{cluster, graph, ingest, settings, synth, tdr, te, validate};
+use gas_etl::{agent, cluster, eval, graph, ingest, settings, synth, tdr, te, validate};
 
 #[derive(Parser)]
 #[command(
@@ -171,6 +171,78 @@ enum Cmd {
         out: PathBuf,
         #[arg(long)]
         force: bool,
+    },
+    /// Train the low-level policy (value, critics, DDPG+BC actor) on a frozen ψ (SPEC §8).
+    TrainPolicy {
+        #[arg(long)]
+        transitions: PathBuf,
+        /// TDR directory (frozen ψ).
+        #[arg(long)]
+        tdr: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        /// Dataset name for γ, α, H, batch and steps (SPEC §10).
+        #[arg(long)]
+        dataset: Option<String>,
+        /// JSON file with any PolicyConfig fields.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// ref (default), paper, step:C or random.
+        #[arg(long)]
+        subgoal: Option<String>,
+        #[arg(long)]
+        steps: Option<u64>,
+        #[arg(long)]
+        batch: Option<usize>,
+        #[arg(long, value_delimiter = ',')]
+        hidden: Option<Vec<usize>>,
+        #[arg(long)]
+        alpha: Option<f64>,
+        #[arg(long)]
+        way_steps: Option<f64>,
+        #[arg(long)]
+        lr: Option<f64>,
+        #[arg(long)]
+        seed: Option<u64>,
+        #[arg(long)]
+        checkpoint_every: Option<u64>,
+        #[arg(long)]
+        resume: bool,
+    },
+    /// Evaluate GAS in the real OGBench environment (SPEC §11) and write eval.parquet.
+    Eval {
+        #[arg(long)]
+        policy: PathBuf,
+        #[arg(long)]
+        tdr: PathBuf,
+        /// Directory holding nodes.parquet and edges.parquet.
+        #[arg(long)]
+        graph: PathBuf,
+        /// OGBench environment, e.g. pointmaze-medium-navigate-v0.
+        #[arg(long)]
+        env: String,
+        #[arg(long, value_delimiter = ',', default_value = "1,2,3,4,5")]
+        tasks: Vec<usize>,
+        #[arg(long, default_value_t = 50)]
+        episodes: usize,
+        #[arg(long, default_value_t = 0)]
+        seed_offset: u64,
+        #[arg(long)]
+        way_steps: Option<f64>,
+        #[arg(long)]
+        dataset: Option<String>,
+        /// Step limit per episode (default: the environment's).
+        #[arg(long, default_value_t = 0)]
+        max_steps: usize,
+        /// Python with ogbench==1.2.2 (default: .venv-ogbench, else python3).
+        #[arg(long)]
+        python: Option<PathBuf>,
+        /// Seconds to wait for any reply of the environment bridge.
+        #[arg(long, default_value_t = 120)]
+        timeout_s: u64,
+        /// Output directory (eval.parquet).
+        #[arg(long)]
+        out: PathBuf,
     },
     /// Print the subgoal sequence the planner follows from a start to a goal observation (SPEC §8).
     Plan {
@@ -529,6 +601,57 @@ fn run(cli: Cli) -> Result<()> {
                 Some(s) => println!("wrote {} ({} states)", s.path.display(), s.rows),
                 None => up_to_date(&out),
             }
+        }
+        Cmd::TrainPolicy { transitions, tdr: tdr_dir, out, dataset, config, subgoal, steps, batch, hidden, alpha, way_steps, lr, seed, checkpoint_every, resume } => {
+            let mut cfg = match &config {
+                Some(p) => serde_json::from_str::<agent::PolicyConfig>(&std::fs::read_to_string(p)?).map_err(|e| anyhow::anyhow!("{}: {e}; fix: use the field names of PolicyConfig", p.display()))?,
+                None => agent::PolicyConfig::default(),
+            };
+            if let Some(d) = dataset_defaults(dataset.as_deref())? {
+                cfg.gamma = d.gamma;
+                cfg.alpha = d.alpha;
+                cfg.way_steps = d.way_steps as f64;
+                cfg.batch = d.batch;
+                cfg.steps = d.policy_steps;
+            }
+            if let Some(v) = subgoal { cfg.subgoal = v.parse().map_err(anyhow::Error::msg)?; }
+            if let Some(v) = steps { cfg.steps = v; }
+            if let Some(v) = batch { cfg.batch = v; }
+            if let Some(v) = hidden { cfg.hidden = v; }
+            if let Some(v) = alpha { cfg.alpha = v; }
+            if let Some(v) = way_steps { cfg.way_steps = v; }
+            if let Some(v) = lr { cfg.lr = v; }
+            if let Some(v) = seed { cfg.seed = v; }
+            if let Some(v) = checkpoint_every { cfg.checkpoint_every = v; }
+            let pb = ProgressBar::with_draw_target(Some(cfg.steps), ProgressDrawTarget::stderr());
+            pb.set_style(ProgressStyle::with_template("train-policy [{bar:30}] {pos}/{len} steps, {msg} (eta {eta})").expect("valid template").progress_chars("=> "));
+            let r = agent::train(&transitions, &tdr_dir, &out, &cfg, resume, &pb)?;
+            pb.finish_and_clear();
+            let last = r.last.map(|m| format!("loss {:.4} (V {:.4}, Q {:.4}, π {:.4})", m.1, m.2, m.3, m.4)).unwrap_or_default();
+            let resumed = r.resumed_from.map(|s| format!(" (resumed at step {s})")).unwrap_or_default();
+            println!("trained the policy for {} steps{resumed} in {:.1} s into {}: {last}", r.steps, r.wall_s, r.dir.display());
+        }
+        Cmd::Eval { policy, tdr: tdr_dir, graph: gdir, env, tasks, episodes, seed_offset, way_steps, dataset, max_steps, python, timeout_s, out } => {
+            let d = dataset_defaults(dataset.as_deref().or(Some(env.as_str())))?;
+            let way_steps = way_steps.or(d.map(|d| d.way_steps as f64)).ok_or_else(|| need("--way-steps"))?;
+            let cfg = eval::EvalConfig { env, tasks, episodes, seed_offset, way_steps, final_goal_nodes: d.map(|d| d.final_goal_nodes).unwrap_or(2), max_steps };
+            let python = python.unwrap_or_else(eval::default_python);
+            let pb = bar(0, "eval");
+            pb.set_style(ProgressStyle::with_template("eval [{bar:30}] {pos}/{len} episodes (eta {eta})").expect("valid template").progress_chars("=> "));
+            let results = eval::evaluate(&policy, &tdr_dir, &gdir, &python, &gas_etl::env::bridge_script(), &cfg, std::time::Duration::from_secs(timeout_s), &pb)?;
+            pb.finish_and_clear();
+            let mut inputs = std::collections::BTreeMap::new();
+            inputs.insert("policy".into(), gas_etl::artifact::file_sha256(&policy.join("model.bpk"))?);
+            inputs.insert("tdr".into(), gas_etl::artifact::file_sha256(&tdr_dir.join("model.bpk"))?);
+            inputs.insert("edges".into(), gas_etl::artifact::file_sha256(&gdir.join(graph::EDGES))?);
+            let s = eval::write_results(&results, &out.join("eval.parquet"), &cfg, inputs)?;
+            let (rows, mean) = eval::success_table(&results);
+            println!("{}: success per task ({} episodes each)", cfg.env, cfg.episodes);
+            for (t, pct, n) in rows {
+                println!("  task {t}: {pct:6.1} %  ({n} episodes)");
+            }
+            println!("  overall: {mean:6.1} %");
+            println!("wrote {}", s.path.display());
         }
         Cmd::Plan {
             graph: dir,

@@ -109,6 +109,43 @@ pub fn te_cos(origin: &[f32], reached: &[f32], opt: &[f32]) -> f64 {
     dot / ((nr.sqrt() + 1e-10) * (no.sqrt() + 1e-10))
 }
 
+/// F(i) for every state of one trajectory (rows `psi[0..T]`): the first j > i with d(ψ_i, ψ_j) ≥ `h`, else
+/// T − 1. The scan skips states that are provably closer than h: d(i, j') ≤ d(i, j) + (L[j'] − L[j]) with L
+/// the path-length prefix; the margin covers the rounding of L. Equal to the plain scan (see the tests).
+pub fn first_far(psi: &[f32], dim: usize, h: f64) -> Vec<usize> {
+    let n = psi.len() / dim;
+    let row = |k: usize| &psi[k * dim..(k + 1) * dim];
+    let mut len = Vec::with_capacity(n);
+    len.push(0.0f64);
+    for k in 1..n {
+        len.push(len[k - 1] + embeddings::dist(row(k - 1), row(k)));
+    }
+    let margin = 1e-9 * (1.0 + h + len.last().copied().unwrap_or(0.0));
+    (0..n)
+        .map(|i| {
+            let pi = row(i);
+            let mut j = i + 1;
+            loop {
+                if j >= n {
+                    break n.saturating_sub(1);
+                }
+                let d = embeddings::dist(pi, row(j));
+                if d >= h {
+                    break j;
+                }
+                let gap = h - d - margin;
+                if gap > 0.0 {
+                    // first j' > j with len[j'] − len[j] ≥ gap
+                    let target = len[j] + gap;
+                    j = j + 1 + len[j + 1..].partition_point(|&l| l < target);
+                } else {
+                    j += 1;
+                }
+            }
+        })
+        .collect()
+}
+
 /// Scores of one trajectory (rows `psi[0..T]`), written to `out` (NaN = not scored).
 fn score_trajectory(psi: &[f32], dim: usize, h: usize, out: &mut [f64]) {
     let n = out.len();
@@ -117,37 +154,9 @@ fn score_trajectory(psi: &[f32], dim: usize, h: usize, out: &mut [f64]) {
         return;
     }
     let row = |k: usize| &psi[k * dim..(k + 1) * dim];
-    let hd = h as f64;
-    // Path length prefix: d(i, j') ≤ d(i, j) + (L[j'] − L[j]) lets the scan for F(i) skip states that are
-    // provably closer than H. The margin covers the rounding of L.
-    let mut len = Vec::with_capacity(n);
-    len.push(0.0f64);
-    for k in 1..n {
-        len.push(len[k - 1] + embeddings::dist(row(k - 1), row(k)));
-    }
-    let margin = 1e-9 * (1.0 + hd + len[n - 1]);
+    let far = first_far(psi, dim, h as f64);
     for (i, o) in out.iter_mut().enumerate().take(n - h) {
-        let pi = row(i);
-        let mut j = i + 1;
-        let opt = loop {
-            if j >= n {
-                break n - 1;
-            }
-            let d = embeddings::dist(pi, row(j));
-            if d >= hd {
-                break j;
-            }
-            let gap = hd - d - margin;
-            if gap > 0.0 {
-                // first j' > j with len[j'] − len[j] ≥ gap
-                let target = len[j] + gap;
-                let skip = j + 1 + len[j + 1..].partition_point(|&l| l < target);
-                j = skip.max(j + 1);
-            } else {
-                j += 1;
-            }
-        };
-        *o = te_cos(pi, row(i + h), row(opt));
+        *o = te_cos(row(i), row(i + h), row(far[i]));
     }
 }
 

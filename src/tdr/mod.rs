@@ -223,7 +223,7 @@ pub fn read_transitions(path: &Path) -> Result<TransitionData, TdrError> {
     })
 }
 
-fn uniform(rng: &mut ChaCha8Rng) -> f64 {
+pub(crate) fn uniform(rng: &mut ChaCha8Rng) -> f64 {
     (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64
 }
 
@@ -271,7 +271,7 @@ pub fn sample_batch(data: &TransitionData, cfg: &TdrConfig, rng: &mut ChaCha8Rng
     out
 }
 
-fn tensor2(v: &[f32], rows: usize, cols: usize, device: &Device) -> Tensor<2> {
+pub(crate) fn tensor2(v: &[f32], rows: usize, cols: usize, device: &Device) -> Tensor<2> {
     Tensor::from_data(TensorData::new(v.to_vec(), [rows, cols]), device)
 }
 
@@ -366,7 +366,8 @@ impl ModuleMapper for Polyak {
     }
 }
 
-fn polyak(online: &Tdr, target: Tdr, tau: f64) -> Tdr {
+/// Polyak-average every parameter of `target` towards the parameter of `online` with the same id.
+pub(crate) fn polyak<M: Module, T: Module>(online: &M, target: T, tau: f64) -> T {
     let mut c = Collect(Vec::new());
     online.visit(&mut c);
     target.map(&mut Polyak {
@@ -403,17 +404,17 @@ fn ckpt_root(dir: &Path) -> PathBuf {
     dir.join("checkpoints")
 }
 
-fn latest_checkpoint(dir: &Path) -> Option<PathBuf> {
+pub(crate) fn latest_checkpoint(dir: &Path) -> Option<PathBuf> {
     let name = std::fs::read_to_string(ckpt_root(dir).join("latest")).ok()?;
     let p = ckpt_root(dir).join(name.trim());
     p.join("state.json").exists().then_some(p)
 }
 
-fn io(path: &Path) -> impl Fn(std::io::Error) -> TdrError + '_ {
+pub(crate) fn io(path: &Path) -> impl Fn(std::io::Error) -> TdrError + '_ {
     move |e| TdrError::Artifact(ArtifactError::io(path, e))
 }
 
-fn rec_err(path: &Path, fix: &str) -> impl Fn(burn::store::RecordError) -> TdrError {
+pub(crate) fn rec_err(path: &Path, fix: &str) -> impl Fn(burn::store::RecordError) -> TdrError {
     let path = path.to_path_buf();
     let fix = fix.to_string();
     move |e| TdrError::Checkpoint {
@@ -425,17 +426,18 @@ fn rec_err(path: &Path, fix: &str) -> impl Fn(burn::store::RecordError) -> TdrEr
 
 /// Write a checkpoint into a temporary directory and rename it into place; `latest` is replaced atomically.
 /// A failure (e.g. disk full) leaves the previous checkpoint and `latest` untouched.
-fn save_checkpoint(
+pub(crate) fn save_checkpoint<M: Module, T: Module, C: Serialize, S: Serialize>(
     dir: &Path,
-    cfg: &TdrConfig,
-    online: &Tdr,
-    target: &Tdr,
+    cfg: &C,
+    online: &M,
+    target: &T,
     optim: &burn::optim::ModuleOptimizer,
-    state: &TrainState,
+    state: &S,
+    step: u64,
 ) -> Result<PathBuf, TdrError> {
     let root = ckpt_root(dir);
     std::fs::create_dir_all(&root).map_err(io(&root))?;
-    let name = format!("step-{:010}", state.step);
+    let name = format!("step-{step:010}");
     let tmp = root.join(format!(".{name}.tmp"));
     let _ = std::fs::remove_dir_all(&tmp);
     std::fs::create_dir_all(&tmp).map_err(io(&tmp))?;
@@ -754,7 +756,7 @@ pub fn train(
             transitions_sha256: transitions_sha256.clone(),
             metrics: metrics.to_vec(),
         };
-        save_checkpoint(out, &cfg, online, target, optim, &state)
+        save_checkpoint(out, &cfg, online, target, optim, &state, step)
     };
     while step < cfg.steps {
         let batch = sample_batch(&data, &cfg, &mut batch_rng);
@@ -837,7 +839,7 @@ pub fn train(
     })
 }
 
-trait ScalarF64 {
+pub(crate) trait ScalarF64 {
     fn into_scalar_f64(self) -> f64;
 }
 

@@ -16,52 +16,49 @@ pub struct Mlp {
     pub head: Linear,
 }
 
-/// Glorot-uniform weights [fan_in, fan_out] and zero bias.
-fn glorot_linear(fan_in: usize, fan_out: usize, rng: &mut ChaCha8Rng, device: &Device) -> Linear {
+/// Glorot-uniform weights [fan_in, fan_out] (times `scale`) and zero bias.
+fn glorot_linear(fan_in: usize, fan_out: usize, scale: f64, rng: &mut ChaCha8Rng, device: &Device) -> Linear {
     let mut lin = LinearConfig::new(fan_in, fan_out).init(device);
     let a = (6.0 / (fan_in + fan_out) as f64).sqrt();
     let w: Vec<f32> = (0..fan_in * fan_out)
         .map(|_| {
             let u = (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
-            ((2.0 * u - 1.0) * a) as f32
+            ((2.0 * u - 1.0) * a * scale) as f32
         })
         .collect();
-    lin.weight = Param::from_tensor(Tensor::from_data(
-        TensorData::new(w, [fan_in, fan_out]),
-        device,
-    ));
+    lin.weight = Param::from_tensor(Tensor::from_data(TensorData::new(w, [fan_in, fan_out]), device));
     lin.bias = Some(Param::from_tensor(Tensor::zeros([fan_out], device)));
     lin
 }
 
 impl Mlp {
-    pub fn new(
-        input: usize,
-        hidden: &[usize],
-        output: usize,
-        ln_eps: f64,
-        rng: &mut ChaCha8Rng,
-        device: &Device,
-    ) -> Self {
+    /// Hidden layers Linear → GELU(tanh) → LayerNorm, then a linear head.
+    pub fn new(input: usize, hidden: &[usize], output: usize, ln_eps: f64, rng: &mut ChaCha8Rng, device: &Device) -> Self {
+        Self::build(input, hidden, output, Some(ln_eps), 1.0, rng, device)
+    }
+
+    /// `layer_norm: None` drops the LayerNorms (the actor); `head_scale` scales the head's initial weights.
+    pub fn build(input: usize, hidden: &[usize], output: usize, layer_norm: Option<f64>, head_scale: f64, rng: &mut ChaCha8Rng, device: &Device) -> Self {
         let mut layers = Vec::new();
         let mut norms = Vec::new();
         let mut d = input;
         for &h in hidden {
-            layers.push(glorot_linear(d, h, rng, device));
-            norms.push(LayerNormConfig::new(h).with_epsilon(ln_eps).init(device));
+            layers.push(glorot_linear(d, h, 1.0, rng, device));
+            if let Some(eps) = layer_norm {
+                norms.push(LayerNormConfig::new(h).with_epsilon(eps).init(device));
+            }
             d = h;
         }
-        Self {
-            hidden: layers,
-            norms,
-            head: glorot_linear(d, output, rng, device),
-        }
+        Self { hidden: layers, norms, head: glorot_linear(d, output, head_scale, rng, device) }
     }
 
     pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
         let mut h = x;
-        for (lin, ln) in self.hidden.iter().zip(&self.norms) {
-            h = ln.forward(gelu_tanh(lin.forward(h)));
+        for (i, lin) in self.hidden.iter().enumerate() {
+            h = gelu_tanh(lin.forward(h));
+            if let Some(ln) = self.norms.get(i) {
+                h = ln.forward(h);
+            }
         }
         self.head.forward(h)
     }
@@ -104,7 +101,7 @@ impl Tdr {
 
 /// Gives parameters the ids 1, 2, 3, … in visiting order (burn draws random ids), so that two runs with the
 /// same seed write byte-identical records and optimiser states.
-struct SequentialIds(u64);
+pub struct SequentialIds(pub u64);
 
 impl ModuleMapper for SequentialIds {
     fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {

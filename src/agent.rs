@@ -1,0 +1,448 @@
+//! The low-level agent (SPEC §8): value V(s, z), a 2-member critic Q(s, a, z) trained on random unit
+//! directions with reward ⟨ψ(s′) − ψ(s), z⟩, and a DDPG+BC actor on subgoal directions — `gas-etl train-policy`.
+//! ψ is the frozen TDR; all three losses share one Adam step; the target critic follows by Polyak averaging.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::tensor::{Device, Tensor};
+use indicatif::ProgressBar;
+use rand_chacha::ChaCha8Rng;
+use rand_core::SeedableRng;
+use serde::{Deserialize, Serialize};
+
+use crate::artifact;
+use crate::table;
+use crate::tdr::model::{Mlp, SequentialIds};
+use crate::tdr::{self, ScalarF64, TdrError, TdrModel, backend_name, io, latest_checkpoint, polyak, rec_err, tensor2, uniform};
+
+/// How the actor's subgoal is chosen for transition i (SPEC §8, §9).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Subgoal {
+    /// min(i + Geom(1 − γ), F_sub(i)) — the reference code (default).
+    Ref,
+    /// F_sub(i) exactly — the paper's text.
+    Paper,
+    /// min(i + c, trajectory end) — the step-based ablation.
+    Step(u32),
+    /// A random unit direction — the random ablation.
+    Random,
+}
+
+impl std::str::FromStr for Subgoal {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "ref" => Ok(Self::Ref),
+            "paper" => Ok(Self::Paper),
+            "random" => Ok(Self::Random),
+            _ => match s.strip_prefix("step:").and_then(|c| c.parse::<u32>().ok()) {
+                Some(c) if c >= 1 => Ok(Self::Step(c)),
+                _ => Err(format!("unknown subgoal rule `{s}`; fix: use ref, paper, step:C (C ≥ 1) or random")),
+            },
+        }
+    }
+}
+
+/// Every hyperparameter of the low-level agent.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PolicyConfig {
+    /// Observation width (from the data).
+    pub obs_dim: usize,
+    /// Action width (from the data).
+    pub action_dim: usize,
+    /// ψ width (from the TDR).
+    pub psi_dim: usize,
+    /// Hidden widths of value, critic and actor (paper: 512, 512, 512).
+    pub hidden: Vec<usize>,
+    /// Discount γ.
+    pub gamma: f64,
+    /// Expectile of the value loss.
+    pub value_expectile: f64,
+    /// BC weight α.
+    pub alpha: f64,
+    /// H_TD (F_sub threshold).
+    pub way_steps: f64,
+    /// Subgoal rule.
+    pub subgoal: Subgoal,
+    /// Adam learning rate.
+    pub lr: f64,
+    /// Polyak rate of the target critic.
+    pub polyak: f64,
+    /// Batch size.
+    pub batch: usize,
+    /// Training steps.
+    pub steps: u64,
+    /// RNG seed.
+    pub seed: u64,
+    /// Steps between checkpoints.
+    pub checkpoint_every: u64,
+    /// Steps between metric rows.
+    pub log_every: u64,
+}
+
+impl Default for PolicyConfig {
+    fn default() -> Self {
+        Self {
+            obs_dim: 0,
+            action_dim: 0,
+            psi_dim: 0,
+            hidden: vec![512, 512, 512],
+            gamma: 0.99,
+            value_expectile: 0.7,
+            alpha: 1.0,
+            way_steps: 8.0,
+            subgoal: Subgoal::Ref,
+            lr: 3e-4,
+            polyak: 0.005,
+            batch: 1024,
+            steps: 1_000_000,
+            seed: 0,
+            checkpoint_every: 10_000,
+            log_every: 100,
+        }
+    }
+}
+
+impl PolicyConfig {
+    pub fn check(&self) -> Result<(), TdrError> {
+        let bad = |m: &str| Err(TdrError::Param(m.to_string()));
+        if self.hidden.is_empty() || self.hidden.contains(&0) || self.batch == 0 || self.steps == 0 {
+            return bad("hidden widths, batch and steps must be ≥ 1");
+        }
+        if !(0.0 < self.gamma && self.gamma < 1.0 && 0.0 < self.value_expectile && self.value_expectile < 1.0) {
+            return bad("gamma and value_expectile must lie in (0, 1)");
+        }
+        if !(self.alpha >= 0.0 && self.way_steps > 0.0 && self.lr > 0.0 && 0.0 < self.polyak && self.polyak <= 1.0) {
+            return bad("alpha ≥ 0, way_steps > 0, lr > 0 and polyak in (0, 1] are required");
+        }
+        if self.checkpoint_every == 0 || self.log_every == 0 {
+            return bad("checkpoint_every and log_every must be ≥ 1");
+        }
+        Ok(())
+    }
+}
+
+/// Value, critic ensemble and actor, optimised together.
+#[derive(Module, Debug)]
+pub struct Agent {
+    pub value: Mlp,
+    pub critics: Vec<Mlp>,
+    pub actor: Mlp,
+}
+
+/// The target critic ensemble.
+#[derive(Module, Debug)]
+pub struct Critics {
+    pub members: Vec<Mlp>,
+}
+
+impl Agent {
+    pub fn new(cfg: &PolicyConfig, rng: &mut ChaCha8Rng, device: &Device) -> Self {
+        let (o, a, z) = (cfg.obs_dim, cfg.action_dim, cfg.psi_dim);
+        let value = Mlp::new(o + z, &cfg.hidden, 1, 1e-6, rng, device);
+        let critics = (0..2).map(|_| Mlp::new(o + a + z, &cfg.hidden, 1, 1e-6, rng, device)).collect();
+        let actor = Mlp::build(o + z, &cfg.hidden, a, None, 1e-2, rng, device);
+        Self { value, critics, actor }.map(&mut SequentialIds(1))
+    }
+
+    /// clip(actor mean(obs, z), −1, 1) for rows of observations and unit directions.
+    pub fn act(&self, obs: Tensor<2>, z: Tensor<2>) -> Tensor<2> {
+        self.actor.forward(Tensor::cat(vec![obs, z], 1)).clamp(-1.0, 1.0)
+    }
+}
+
+/// Training data: transitions with ψ of every observation and next observation, and F_sub.
+pub struct PolicyData {
+    pub obs: Vec<f32>,
+    pub next_obs: Vec<f32>,
+    pub actions: Vec<f32>,
+    pub psi: Vec<f32>,
+    pub next_psi: Vec<f32>,
+    pub traj_end: Vec<u32>,
+    pub f_sub: Vec<u32>,
+    pub obs_dim: usize,
+    pub action_dim: usize,
+    pub psi_dim: usize,
+}
+
+/// Load transitions and embed them with the frozen TDR; F_sub(i) = first j ≥ i with d(i, j) ≥ H (else the end).
+pub fn load_data(transitions: &Path, model: &TdrModel, h: f64, progress: &ProgressBar) -> Result<PolicyData, TdrError> {
+    let data = tdr::read_transitions(transitions)?;
+    if data.dim != model.config.obs_dim {
+        return Err(TdrError::Data { path: transitions.to_path_buf(), msg: format!("observation width {} but the TDR takes {}; fix: train the policy on the TDR's dataset", data.dim, model.config.obs_dim) });
+    }
+    let mut actions = Vec::new();
+    let mut a_dim = 0;
+    for b in artifact::read_batches_parallel(transitions, 1 << 16)? {
+        a_dim = table::extend_f32_list(&b, "action", &mut actions).map_err(|source| TdrError::Column { path: transitions.to_path_buf(), source })?;
+    }
+    progress.set_length(2 * data.len() as u64);
+    let psi = model.embed_rows(&data.obs, progress);
+    let next_psi = model.embed_rows(&data.next_obs, progress);
+    let k = model.config.out_dim;
+    let mut f_sub = vec![0u32; data.len()];
+    for w in table::trajectory_starts(&data.episode).windows(2) {
+        let far = crate::te::first_far(&psi[w[0] * k..w[1] * k], k, h);
+        for (i, f) in far.into_iter().enumerate() {
+            f_sub[w[0] + i] = (w[0] + f) as u32;
+        }
+    }
+    Ok(PolicyData { obs: data.obs, next_obs: data.next_obs, actions, psi, next_psi, traj_end: data.traj_end, f_sub, obs_dim: data.dim, action_dim: a_dim, psi_dim: k })
+}
+
+fn unit(v: &mut [f32]) {
+    let n: f32 = v.iter().map(|x| x * x).sum::<f32>().sqrt();
+    for x in v {
+        *x /= n + 1e-10;
+    }
+}
+
+fn random_unit(rng: &mut ChaCha8Rng, k: usize) -> Vec<f32> {
+    let mut v: Vec<f32> = (0..k)
+        .map(|_| {
+            let (a, b) = (1.0 - uniform(rng), uniform(rng));
+            ((-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()) as f32
+        })
+        .collect();
+    unit(&mut v);
+    v
+}
+
+/// The index of transition i's actor subgoal under `rule` (None for the random rule).
+pub fn subgoal_index(d: &PolicyData, i: usize, rule: Subgoal, gamma: f64, rng: &mut ChaCha8Rng) -> Option<usize> {
+    match rule {
+        Subgoal::Ref => {
+            let off = ((1.0 - uniform(rng)).ln() / gamma.ln()).floor() as usize + 1;
+            Some((i + off).min(d.f_sub[i] as usize))
+        }
+        Subgoal::Paper => Some(d.f_sub[i] as usize),
+        Subgoal::Step(c) => Some((i + c as usize).min(d.traj_end[i] as usize)),
+        Subgoal::Random => None,
+    }
+}
+
+struct PolicyBatch {
+    s: Vec<f32>,
+    s_next: Vec<f32>,
+    a: Vec<f32>,
+    z: Vec<f32>,
+    z_actor: Vec<f32>,
+    r: Vec<f32>,
+}
+
+fn sample(d: &PolicyData, cfg: &PolicyConfig, rng: &mut ChaCha8Rng) -> PolicyBatch {
+    let n = d.traj_end.len();
+    let (o, ad, k) = (d.obs_dim, d.action_dim, d.psi_dim);
+    let mut b = PolicyBatch { s: Vec::new(), s_next: Vec::new(), a: Vec::new(), z: Vec::new(), z_actor: Vec::new(), r: Vec::new() };
+    for _ in 0..cfg.batch {
+        let i = (uniform(rng) * n as f64) as usize % n;
+        b.s.extend_from_slice(&d.obs[i * o..(i + 1) * o]);
+        b.s_next.extend_from_slice(&d.next_obs[i * o..(i + 1) * o]);
+        b.a.extend_from_slice(&d.actions[i * ad..(i + 1) * ad]);
+        let z = random_unit(rng, k);
+        let p = &d.psi[i * k..(i + 1) * k];
+        let pn = &d.next_psi[i * k..(i + 1) * k];
+        b.r.push(pn.iter().zip(p).zip(&z).map(|((x, y), w)| (x - y) * w).sum());
+        b.z.extend(z);
+        let za = match subgoal_index(d, i, cfg.subgoal, cfg.gamma, rng) {
+            Some(j) => {
+                let mut v: Vec<f32> = d.psi[j * k..(j + 1) * k].iter().zip(p).map(|(x, y)| x - y).collect();
+                unit(&mut v);
+                v
+            }
+            None => random_unit(rng, k),
+        };
+        b.z_actor.extend(za);
+    }
+    b
+}
+
+fn min_pair(qs: Vec<Tensor<2>>) -> Tensor<2> {
+    let mut it = qs.into_iter();
+    let first = it.next().expect("two critics");
+    it.fold(first, |a, b| a.min_pair(b))
+}
+
+/// The three losses of SPEC §8 (their sum, and each part for the metrics).
+fn losses(agent: &Agent, target: &Critics, b: &PolicyBatch, cfg: &PolicyConfig, device: &Device) -> (Tensor<1>, [Tensor<1>; 3]) {
+    let n = b.r.len();
+    let (o, ad, k) = (cfg.obs_dim, cfg.action_dim, cfg.psi_dim);
+    let s = tensor2(&b.s, n, o, device);
+    let s_next = tensor2(&b.s_next, n, o, device);
+    let a = tensor2(&b.a, n, ad, device);
+    let z = tensor2(&b.z, n, k, device);
+    let za = tensor2(&b.z_actor, n, k, device);
+    let r = tensor2(&b.r, n, 1, device);
+    let saz = Tensor::cat(vec![s.clone(), a.clone(), z.clone()], 1);
+    // value: expectile regression towards min_k Q̄_k(s, a, z)
+    let q_target = min_pair(target.members.iter().map(|m| m.forward(saz.clone()).detach()).collect());
+    let v = agent.value.forward(Tensor::cat(vec![s.clone(), z.clone()], 1));
+    let diff = q_target - v;
+    let w = diff.clone().greater_equal_elem(0.0).float() * (2.0 * cfg.value_expectile - 1.0) + (1.0 - cfg.value_expectile);
+    let l_v = (w * diff.powi_scalar(2)).mean();
+    // critic: r + γ V(s′, z)
+    let y = (r + agent.value.forward(Tensor::cat(vec![s_next, z], 1)).detach() * cfg.gamma).detach();
+    let mut l_q: Option<Tensor<1>> = None;
+    for c in &agent.critics {
+        let l = (c.forward(saz.clone()) - y.clone()).powi_scalar(2).mean();
+        l_q = Some(match l_q {
+            None => l,
+            Some(t) => t + l,
+        });
+    }
+    let l_q = l_q.expect("two critics");
+    // actor: DDPG on the clipped mean (critic frozen for this loss) + BC log-likelihood with σ = 1
+    let mean = agent.actor.forward(Tensor::cat(vec![s.clone(), za.clone()], 1));
+    let a_pi = mean.clone().clamp(-1.0, 1.0);
+    let frozen: Vec<Mlp> = agent.critics.iter().map(|c| c.clone().no_grad()).collect();
+    let sapz = Tensor::cat(vec![s, a_pi, za], 1);
+    let q = min_pair(frozen.iter().map(|c| c.forward(sapz.clone())).collect());
+    let scale = q.clone().abs().mean().detach() + 1e-6;
+    let log_prob = ((a - mean).powi_scalar(2) * -0.5 - 0.5 * (std::f64::consts::TAU).ln()).sum_dim(1);
+    let l_pi = q.mean().neg() / scale - log_prob.mean() * cfg.alpha;
+    let total = l_v.clone() + l_q.clone() + l_pi.clone();
+    (total, [l_v, l_q, l_pi])
+}
+
+/// Training state of a policy checkpoint.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct PolicyState {
+    pub step: u64,
+    pub rng_word_pos: u128,
+    pub backend: String,
+    pub tool_version: String,
+    pub transitions_sha256: String,
+    /// sha256 of the frozen TDR's weights.
+    pub tdr_sha256: String,
+    /// (step, total, value, critic, actor) losses.
+    pub metrics: Vec<(u64, f64, f64, f64, f64)>,
+}
+
+/// What `train-policy` did.
+pub struct PolicyOutcome {
+    pub dir: PathBuf,
+    pub steps: u64,
+    pub resumed_from: Option<u64>,
+    pub last: Option<(u64, f64, f64, f64, f64)>,
+    pub wall_s: f64,
+}
+
+/// `gas-etl train-policy`.
+pub fn train(transitions: &Path, tdr_dir: &Path, out: &Path, cfg: &PolicyConfig, resume: bool, progress: &ProgressBar) -> Result<PolicyOutcome, TdrError> {
+    let started = Instant::now();
+    let model = TdrModel::load(tdr_dir)?;
+    let data = load_data(transitions, &model, cfg.way_steps, progress)?;
+    let mut cfg = cfg.clone();
+    cfg.obs_dim = data.obs_dim;
+    cfg.action_dim = data.action_dim;
+    cfg.psi_dim = data.psi_dim;
+    cfg.check()?;
+    let transitions_sha256 = artifact::file_sha256(transitions)?;
+    let device = Device::default().autodiff();
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+    let mut agent = Agent::new(&cfg, &mut rng, &device);
+    let mut target = Critics { members: agent.critics.clone() }.no_grad();
+    let mut optim = AdamConfig::new().init();
+    let mut batch_rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x5851_f42d_4c95_7f2d);
+    let mut step = 0;
+    let mut metrics = Vec::new();
+    let mut resumed_from = None;
+    if resume && let Some(ck) = latest_checkpoint(out) {
+        let fix = "resume with the same settings (only --steps may grow), or train into a new directory";
+        let saved: PolicyConfig = serde_json::from_str(&std::fs::read_to_string(ck.join("config.json")).map_err(io(&ck))?).map_err(|e| TdrError::Checkpoint { path: ck.clone(), msg: e.to_string(), fix: fix.into() })?;
+        if (PolicyConfig { steps: cfg.steps, ..saved }) != cfg {
+            return Err(TdrError::Checkpoint { path: ck, msg: "the checkpoint was trained with another config".into(), fix: fix.into() });
+        }
+        let st: PolicyState = serde_json::from_str(&std::fs::read_to_string(ck.join("state.json")).map_err(io(&ck))?).map_err(|e| TdrError::Checkpoint { path: ck.clone(), msg: e.to_string(), fix: fix.into() })?;
+        if st.backend != backend_name() || st.transitions_sha256 != transitions_sha256 || st.tdr_sha256 != model.weights_sha256 {
+            return Err(TdrError::Checkpoint { path: ck, msg: "the checkpoint was trained with another backend, dataset or ψ".into(), fix: fix.into() });
+        }
+        let fix = "restore the checkpoint or retrain";
+        agent = agent.try_load_record(burn::store::ModuleRecord::load(ck.join("model.bpk")).map_err(rec_err(&ck, fix))?).map_err(rec_err(&ck, fix))?;
+        target = target.try_load_record(burn::store::ModuleRecord::load(ck.join("target.bpk")).map_err(rec_err(&ck, fix))?).map_err(rec_err(&ck, fix))?.no_grad();
+        optim = optim.load(ck.join("optim.bpk")).map_err(rec_err(&ck, fix))?;
+        batch_rng.set_word_pos(st.rng_word_pos);
+        step = st.step;
+        metrics = st.metrics;
+        resumed_from = Some(step);
+    }
+    progress.set_length(cfg.steps);
+    progress.set_position(step);
+    let mut last_ckpt = latest_checkpoint(out).map(|p| p.display().to_string()).unwrap_or_else(|| "none".into());
+    let mut acc = [0.0f64; 4];
+    let mut window = 0u64;
+    let mut window_start = Instant::now();
+    while step < cfg.steps {
+        let b = sample(&data, &cfg, &mut batch_rng);
+        let (total, parts) = losses(&agent, &target, &b, &cfg, &device);
+        let lv = total.clone().into_scalar_f64();
+        if !lv.is_finite() {
+            return Err(TdrError::NonFiniteLoss { step: step + 1, last: last_ckpt });
+        }
+        let grads = GradientsParams::from_grads(total.backward(), &agent);
+        agent = optim.step(cfg.lr, agent, grads);
+        target = polyak(&agent, target, cfg.polyak);
+        step += 1;
+        window += 1;
+        acc[0] += lv;
+        for (k, p) in parts.into_iter().enumerate() {
+            acc[k + 1] += p.into_scalar_f64();
+        }
+        if step % cfg.log_every == 0 || step == cfg.steps {
+            let w = window as f64;
+            metrics.push((step, acc[0] / w, acc[1] / w, acc[2] / w, acc[3] / w));
+            progress.set_message(format!("loss {:.4} (V {:.4} Q {:.4} π {:.4}) {:.1} steps/s", acc[0] / w, acc[1] / w, acc[2] / w, acc[3] / w, w / window_start.elapsed().as_secs_f64().max(1e-9)));
+            acc = [0.0; 4];
+            window = 0;
+            window_start = Instant::now();
+        }
+        if step % cfg.checkpoint_every == 0 || step == cfg.steps {
+            let st = PolicyState { step, rng_word_pos: batch_rng.get_word_pos(), backend: backend_name().into(), tool_version: artifact::tool_version(), transitions_sha256: transitions_sha256.clone(), tdr_sha256: model.weights_sha256.clone(), metrics: metrics.clone() };
+            last_ckpt = tdr::save_checkpoint(out, &cfg, &agent, &target, &optim, &st, step)?.display().to_string();
+        }
+        progress.set_position(step);
+    }
+    let ck = latest_checkpoint(out).ok_or_else(|| TdrError::Checkpoint { path: out.to_path_buf(), msg: "no checkpoint was written".into(), fix: "rerun".into() })?;
+    for f in ["model.bpk", "config.json", "state.json"] {
+        let bytes = std::fs::read(ck.join(f)).map_err(io(&ck))?;
+        artifact::write_atomic(&out.join(f), &bytes)?;
+    }
+    Ok(PolicyOutcome { dir: out.to_path_buf(), steps: step, resumed_from, last: metrics.last().copied(), wall_s: started.elapsed().as_secs_f64() })
+}
+
+/// A trained policy for execution: the actor and its config.
+pub struct Policy {
+    pub config: PolicyConfig,
+    pub agent: Agent,
+    pub device: Device,
+    pub tdr_sha256: String,
+}
+
+impl Policy {
+    pub fn load(dir: &Path) -> Result<Self, TdrError> {
+        let cfg_path = dir.join("config.json");
+        let fix = "point --policy at a directory written by `gas-etl train-policy`";
+        let config: PolicyConfig = serde_json::from_str(&std::fs::read_to_string(&cfg_path).map_err(|e| TdrError::Checkpoint { path: cfg_path.clone(), msg: e.to_string(), fix: fix.into() })?).map_err(|e| TdrError::Checkpoint { path: cfg_path.clone(), msg: format!("not a policy config ({e})"), fix: fix.into() })?;
+        let st: PolicyState = serde_json::from_str(&std::fs::read_to_string(dir.join("state.json")).map_err(io(dir))?).map_err(|e| TdrError::Checkpoint { path: dir.to_path_buf(), msg: e.to_string(), fix: fix.into() })?;
+        let device = Device::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
+        let agent = Agent::new(&config, &mut rng, &device);
+        let w = dir.join("model.bpk");
+        let agent = agent.try_load_record(burn::store::ModuleRecord::load(&w).map_err(rec_err(&w, fix))?).map_err(rec_err(&w, fix))?;
+        Ok(Self { config, agent, device, tdr_sha256: st.tdr_sha256 })
+    }
+
+    /// clip(actor mean(obs, unit(target − h)), −1, 1) for one observation.
+    pub fn action(&self, obs: &[f32], h: &[f32], target: &[f32]) -> Vec<f32> {
+        let mut z: Vec<f32> = target.iter().zip(h).map(|(t, x)| t - x).collect();
+        unit(&mut z);
+        let o = tensor2(obs, 1, obs.len(), &self.device);
+        let zt = tensor2(&z, 1, z.len(), &self.device);
+        self.agent.act(o, zt).into_data().try_to_vec::<f32>().unwrap_or_default()
+    }
+}
