@@ -70,7 +70,8 @@ impl Mlp {
 pub fn gelu_tanh(x: Tensor<2>) -> Tensor<2> {
     const C2: f64 = 2.0 * 0.797_884_560_802_865_4; // 2 sqrt(2/π)
     let x2 = x.clone() * x.clone();
-    let z2 = x.clone() * (x2 * (0.044715 * C2) + C2);
+    // |2z| > 30 saturates the sigmoid in f32 anyway; the clamp keeps exp and its gradient finite
+    let z2 = (x.clone() * (x2 * (0.044715 * C2) + C2)).clamp(-30.0, 30.0);
     x / (z2.neg().exp() + 1.0)
 }
 
@@ -121,6 +122,16 @@ pub fn value(psi_s: Tensor<2>, psi_g: Tensor<2>) -> Tensor<2> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn gelu_gradient_is_finite_for_large_inputs() {
+        let device = Device::default().autodiff();
+        let x: Tensor<2> = Tensor::from_data(TensorData::new(vec![-500.0f32, -60.0, -5.0, 0.0, 5.0, 60.0, 500.0], [1, 7]), &device).require_grad();
+        let y = gelu_tanh(x.clone()).sum();
+        let g = x.grad(&y.backward()).unwrap().into_data().try_to_vec::<f32>().unwrap();
+        assert!(g.iter().all(|v| v.is_finite()), "{g:?}");
+        assert!((g[6] - 1.0).abs() < 1e-6 && g[0].abs() < 1e-6, "{g:?}");
+    }
 
     #[test]
     fn gelu_matches_burns_tanh_approximation() {
