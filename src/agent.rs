@@ -16,7 +16,10 @@ use serde::{Deserialize, Serialize};
 use crate::artifact;
 use crate::table;
 use crate::tdr::model::{Mlp, SequentialIds};
-use crate::tdr::{self, ScalarF64, TdrError, TdrModel, backend_name, io, latest_checkpoint, polyak, rec_err, tensor2, uniform};
+use crate::tdr::{
+    self, ScalarF64, TdrError, TdrModel, backend_name, io, latest_checkpoint, polyak, rec_err,
+    tensor2, uniform,
+};
 
 /// How the actor's subgoal is chosen for transition i (SPEC §8, §9).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -41,7 +44,9 @@ impl std::str::FromStr for Subgoal {
             "random" => Ok(Self::Random),
             _ => match s.strip_prefix("step:").and_then(|c| c.parse::<u32>().ok()) {
                 Some(c) if c >= 1 => Ok(Self::Step(c)),
-                _ => Err(format!("unknown subgoal rule `{s}`; fix: use ref, paper, step:C (C ≥ 1) or random")),
+                _ => Err(format!(
+                    "unknown subgoal rule `{s}`; fix: use ref, paper, step:C (C ≥ 1) or random"
+                )),
             },
         }
     }
@@ -111,13 +116,23 @@ impl Default for PolicyConfig {
 impl PolicyConfig {
     pub fn check(&self) -> Result<(), TdrError> {
         let bad = |m: &str| Err(TdrError::Param(m.to_string()));
-        if self.hidden.is_empty() || self.hidden.contains(&0) || self.batch == 0 || self.steps == 0 {
+        if self.hidden.is_empty() || self.hidden.contains(&0) || self.batch == 0 || self.steps == 0
+        {
             return bad("hidden widths, batch and steps must be ≥ 1");
         }
-        if !(0.0 < self.gamma && self.gamma < 1.0 && 0.0 < self.value_expectile && self.value_expectile < 1.0) {
+        if !(0.0 < self.gamma
+            && self.gamma < 1.0
+            && 0.0 < self.value_expectile
+            && self.value_expectile < 1.0)
+        {
             return bad("gamma and value_expectile must lie in (0, 1)");
         }
-        if !(self.alpha >= 0.0 && self.way_steps > 0.0 && self.lr > 0.0 && 0.0 < self.polyak && self.polyak <= 1.0) {
+        if !(self.alpha >= 0.0
+            && self.way_steps > 0.0
+            && self.lr > 0.0
+            && 0.0 < self.polyak
+            && self.polyak <= 1.0)
+        {
             return bad("alpha ≥ 0, way_steps > 0, lr > 0 and polyak in (0, 1] are required");
         }
         if self.checkpoint_every == 0 || self.log_every == 0 {
@@ -145,14 +160,23 @@ impl Agent {
     pub fn new(cfg: &PolicyConfig, rng: &mut ChaCha8Rng, device: &Device) -> Self {
         let (o, a, z) = (cfg.obs_dim, cfg.action_dim, cfg.psi_dim);
         let value = Mlp::new(o + z, &cfg.hidden, 1, 1e-6, rng, device);
-        let critics = (0..2).map(|_| Mlp::new(o + a + z, &cfg.hidden, 1, 1e-6, rng, device)).collect();
+        let critics = (0..2)
+            .map(|_| Mlp::new(o + a + z, &cfg.hidden, 1, 1e-6, rng, device))
+            .collect();
         let actor = Mlp::build(o + z, &cfg.hidden, a, None, 1e-2, rng, device);
-        Self { value, critics, actor }.map(&mut SequentialIds(1))
+        Self {
+            value,
+            critics,
+            actor,
+        }
+        .map(&mut SequentialIds(1))
     }
 
     /// clip(actor mean(obs, z), −1, 1) for rows of observations and unit directions.
     pub fn act(&self, obs: Tensor<2>, z: Tensor<2>) -> Tensor<2> {
-        self.actor.forward(Tensor::cat(vec![obs, z], 1)).clamp(-1.0, 1.0)
+        self.actor
+            .forward(Tensor::cat(vec![obs, z], 1))
+            .clamp(-1.0, 1.0)
     }
 }
 
@@ -171,15 +195,31 @@ pub struct PolicyData {
 }
 
 /// Load transitions and embed them with the frozen TDR; F_sub(i) = first j ≥ i with d(i, j) ≥ H (else the end).
-pub fn load_data(transitions: &Path, model: &TdrModel, h: f64, progress: &ProgressBar) -> Result<PolicyData, TdrError> {
+pub fn load_data(
+    transitions: &Path,
+    model: &TdrModel,
+    h: f64,
+    progress: &ProgressBar,
+) -> Result<PolicyData, TdrError> {
     let data = tdr::read_transitions(transitions)?;
     if data.dim != model.config.obs_dim {
-        return Err(TdrError::Data { path: transitions.to_path_buf(), msg: format!("observation width {} but the TDR takes {}; fix: train the policy on the TDR's dataset", data.dim, model.config.obs_dim) });
+        return Err(TdrError::Data {
+            path: transitions.to_path_buf(),
+            msg: format!(
+                "observation width {} but the TDR takes {}; fix: train the policy on the TDR's dataset",
+                data.dim, model.config.obs_dim
+            ),
+        });
     }
     let mut actions = Vec::new();
     let mut a_dim = 0;
     for b in artifact::read_batches_parallel(transitions, 1 << 16)? {
-        a_dim = table::extend_f32_list(&b, "action", &mut actions).map_err(|source| TdrError::Column { path: transitions.to_path_buf(), source })?;
+        a_dim = table::extend_f32_list(&b, "action", &mut actions).map_err(|source| {
+            TdrError::Column {
+                path: transitions.to_path_buf(),
+                source,
+            }
+        })?;
     }
     progress.set_length(2 * data.len() as u64);
     let psi = model.embed_rows(&data.obs, progress);
@@ -192,7 +232,18 @@ pub fn load_data(transitions: &Path, model: &TdrModel, h: f64, progress: &Progre
             f_sub[w[0] + i] = (w[0] + f) as u32;
         }
     }
-    Ok(PolicyData { obs: data.obs, next_obs: data.next_obs, actions, psi, next_psi, traj_end: data.traj_end, f_sub, obs_dim: data.dim, action_dim: a_dim, psi_dim: k })
+    Ok(PolicyData {
+        obs: data.obs,
+        next_obs: data.next_obs,
+        actions,
+        psi,
+        next_psi,
+        traj_end: data.traj_end,
+        f_sub,
+        obs_dim: data.dim,
+        action_dim: a_dim,
+        psi_dim: k,
+    })
 }
 
 fn unit(v: &mut [f32]) {
@@ -214,7 +265,13 @@ fn random_unit(rng: &mut ChaCha8Rng, k: usize) -> Vec<f32> {
 }
 
 /// The index of transition i's actor subgoal under `rule` (None for the random rule).
-pub fn subgoal_index(d: &PolicyData, i: usize, rule: Subgoal, gamma: f64, rng: &mut ChaCha8Rng) -> Option<usize> {
+pub fn subgoal_index(
+    d: &PolicyData,
+    i: usize,
+    rule: Subgoal,
+    gamma: f64,
+    rng: &mut ChaCha8Rng,
+) -> Option<usize> {
     match rule {
         Subgoal::Ref => {
             let off = ((1.0 - uniform(rng)).ln() / gamma.ln()).floor() as usize + 1;
@@ -238,7 +295,14 @@ struct PolicyBatch {
 fn sample(d: &PolicyData, cfg: &PolicyConfig, rng: &mut ChaCha8Rng) -> PolicyBatch {
     let n = d.traj_end.len();
     let (o, ad, k) = (d.obs_dim, d.action_dim, d.psi_dim);
-    let mut b = PolicyBatch { s: Vec::new(), s_next: Vec::new(), a: Vec::new(), z: Vec::new(), z_actor: Vec::new(), r: Vec::new() };
+    let mut b = PolicyBatch {
+        s: Vec::new(),
+        s_next: Vec::new(),
+        a: Vec::new(),
+        z: Vec::new(),
+        z_actor: Vec::new(),
+        r: Vec::new(),
+    };
     for _ in 0..cfg.batch {
         let i = (uniform(rng) * n as f64) as usize % n;
         b.s.extend_from_slice(&d.obs[i * o..(i + 1) * o]);
@@ -247,11 +311,21 @@ fn sample(d: &PolicyData, cfg: &PolicyConfig, rng: &mut ChaCha8Rng) -> PolicyBat
         let z = random_unit(rng, k);
         let p = &d.psi[i * k..(i + 1) * k];
         let pn = &d.next_psi[i * k..(i + 1) * k];
-        b.r.push(pn.iter().zip(p).zip(&z).map(|((x, y), w)| (x - y) * w).sum());
+        b.r.push(
+            pn.iter()
+                .zip(p)
+                .zip(&z)
+                .map(|((x, y), w)| (x - y) * w)
+                .sum(),
+        );
         b.z.extend(z);
         let za = match subgoal_index(d, i, cfg.subgoal, cfg.gamma, rng) {
             Some(j) => {
-                let mut v: Vec<f32> = d.psi[j * k..(j + 1) * k].iter().zip(p).map(|(x, y)| x - y).collect();
+                let mut v: Vec<f32> = d.psi[j * k..(j + 1) * k]
+                    .iter()
+                    .zip(p)
+                    .map(|(x, y)| x - y)
+                    .collect();
                 unit(&mut v);
                 v
             }
@@ -269,7 +343,13 @@ fn min_pair(qs: Vec<Tensor<2>>) -> Tensor<2> {
 }
 
 /// The three losses of SPEC §8 (their sum, and each part for the metrics).
-fn losses(agent: &Agent, target: &Critics, b: &PolicyBatch, cfg: &PolicyConfig, device: &Device) -> (Tensor<1>, [Tensor<1>; 3]) {
+fn losses(
+    agent: &Agent,
+    target: &Critics,
+    b: &PolicyBatch,
+    cfg: &PolicyConfig,
+    device: &Device,
+) -> (Tensor<1>, [Tensor<1>; 3]) {
     let n = b.r.len();
     let (o, ad, k) = (cfg.obs_dim, cfg.action_dim, cfg.psi_dim);
     let s = tensor2(&b.s, n, o, device);
@@ -280,13 +360,27 @@ fn losses(agent: &Agent, target: &Critics, b: &PolicyBatch, cfg: &PolicyConfig, 
     let r = tensor2(&b.r, n, 1, device);
     let saz = Tensor::cat(vec![s.clone(), a.clone(), z.clone()], 1);
     // value: expectile regression towards min_k Q̄_k(s, a, z)
-    let q_target = min_pair(target.members.iter().map(|m| m.forward(saz.clone()).detach()).collect());
-    let v = agent.value.forward(Tensor::cat(vec![s.clone(), z.clone()], 1));
+    let q_target = min_pair(
+        target
+            .members
+            .iter()
+            .map(|m| m.forward(saz.clone()).detach())
+            .collect(),
+    );
+    let v = agent
+        .value
+        .forward(Tensor::cat(vec![s.clone(), z.clone()], 1));
     let diff = q_target - v;
-    let w = diff.clone().greater_equal_elem(0.0).float() * (2.0 * cfg.value_expectile - 1.0) + (1.0 - cfg.value_expectile);
+    let w = diff.clone().greater_equal_elem(0.0).float() * (2.0 * cfg.value_expectile - 1.0)
+        + (1.0 - cfg.value_expectile);
     let l_v = (w * diff.powi_scalar(2)).mean();
     // critic: r + γ V(s′, z)
-    let y = (r + agent.value.forward(Tensor::cat(vec![s_next, z], 1)).detach() * cfg.gamma).detach();
+    let y = (r + agent
+        .value
+        .forward(Tensor::cat(vec![s_next, z], 1))
+        .detach()
+        * cfg.gamma)
+        .detach();
     let mut l_q: Option<Tensor<1>> = None;
     for c in &agent.critics {
         let l = (c.forward(saz.clone()) - y.clone()).powi_scalar(2).mean();
@@ -297,13 +391,16 @@ fn losses(agent: &Agent, target: &Critics, b: &PolicyBatch, cfg: &PolicyConfig, 
     }
     let l_q = l_q.expect("two critics");
     // actor: DDPG on the clipped mean (critic frozen for this loss) + BC log-likelihood with σ = 1
-    let mean = agent.actor.forward(Tensor::cat(vec![s.clone(), za.clone()], 1));
+    let mean = agent
+        .actor
+        .forward(Tensor::cat(vec![s.clone(), za.clone()], 1));
     let a_pi = mean.clone().clamp(-1.0, 1.0);
     let frozen: Vec<Mlp> = agent.critics.iter().map(|c| c.clone().no_grad()).collect();
     let sapz = Tensor::cat(vec![s, a_pi, za], 1);
     let q = min_pair(frozen.iter().map(|c| c.forward(sapz.clone())).collect());
     let scale = q.clone().abs().mean().detach() + 1e-6;
-    let log_prob = ((a - mean).powi_scalar(2) * -0.5 - 0.5 * (std::f64::consts::TAU).ln()).sum_dim(1);
+    let log_prob =
+        ((a - mean).powi_scalar(2) * -0.5 - 0.5 * (std::f64::consts::TAU).ln()).sum_dim(1);
     let l_pi = q.mean().neg() / scale - log_prob.mean() * cfg.alpha;
     let total = l_v.clone() + l_q.clone() + l_pi.clone();
     (total, [l_v, l_q, l_pi])
@@ -333,7 +430,14 @@ pub struct PolicyOutcome {
 }
 
 /// `gas-etl train-policy`.
-pub fn train(transitions: &Path, tdr_dir: &Path, out: &Path, cfg: &PolicyConfig, resume: bool, progress: &ProgressBar) -> Result<PolicyOutcome, TdrError> {
+pub fn train(
+    transitions: &Path,
+    tdr_dir: &Path,
+    out: &Path,
+    cfg: &PolicyConfig,
+    resume: bool,
+    progress: &ProgressBar,
+) -> Result<PolicyOutcome, TdrError> {
     let started = Instant::now();
     let model = TdrModel::load(tdr_dir)?;
     let data = load_data(transitions, &model, cfg.way_steps, progress)?;
@@ -346,26 +450,70 @@ pub fn train(transitions: &Path, tdr_dir: &Path, out: &Path, cfg: &PolicyConfig,
     let device = Device::default().autodiff();
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     let mut agent = Agent::new(&cfg, &mut rng, &device);
-    let mut target = Critics { members: agent.critics.clone() }.no_grad();
+    let mut target = Critics {
+        members: agent.critics.clone(),
+    }
+    .no_grad();
     let mut optim = AdamConfig::new().init();
     let mut batch_rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x5851_f42d_4c95_7f2d);
     let mut step = 0;
     let mut metrics = Vec::new();
     let mut resumed_from = None;
     if resume && let Some(ck) = latest_checkpoint(out) {
-        let fix = "resume with the same settings (only --steps may grow), or train into a new directory";
-        let saved: PolicyConfig = serde_json::from_str(&std::fs::read_to_string(ck.join("config.json")).map_err(io(&ck))?).map_err(|e| TdrError::Checkpoint { path: ck.clone(), msg: e.to_string(), fix: fix.into() })?;
-        if (PolicyConfig { steps: cfg.steps, ..saved }) != cfg {
-            return Err(TdrError::Checkpoint { path: ck, msg: "the checkpoint was trained with another config".into(), fix: fix.into() });
+        let fix =
+            "resume with the same settings (only --steps may grow), or train into a new directory";
+        let saved: PolicyConfig = serde_json::from_str(
+            &std::fs::read_to_string(ck.join("config.json")).map_err(io(&ck))?,
+        )
+        .map_err(|e| TdrError::Checkpoint {
+            path: ck.clone(),
+            msg: e.to_string(),
+            fix: fix.into(),
+        })?;
+        if (PolicyConfig {
+            steps: cfg.steps,
+            ..saved
+        }) != cfg
+        {
+            return Err(TdrError::Checkpoint {
+                path: ck,
+                msg: "the checkpoint was trained with another config".into(),
+                fix: fix.into(),
+            });
         }
-        let st: PolicyState = serde_json::from_str(&std::fs::read_to_string(ck.join("state.json")).map_err(io(&ck))?).map_err(|e| TdrError::Checkpoint { path: ck.clone(), msg: e.to_string(), fix: fix.into() })?;
-        if st.backend != backend_name() || st.transitions_sha256 != transitions_sha256 || st.tdr_sha256 != model.weights_sha256 {
-            return Err(TdrError::Checkpoint { path: ck, msg: "the checkpoint was trained with another backend, dataset or ψ".into(), fix: fix.into() });
+        let st: PolicyState =
+            serde_json::from_str(&std::fs::read_to_string(ck.join("state.json")).map_err(io(&ck))?)
+                .map_err(|e| TdrError::Checkpoint {
+                    path: ck.clone(),
+                    msg: e.to_string(),
+                    fix: fix.into(),
+                })?;
+        if st.backend != backend_name()
+            || st.transitions_sha256 != transitions_sha256
+            || st.tdr_sha256 != model.weights_sha256
+        {
+            return Err(TdrError::Checkpoint {
+                path: ck,
+                msg: "the checkpoint was trained with another backend, dataset or ψ".into(),
+                fix: fix.into(),
+            });
         }
         let fix = "restore the checkpoint or retrain";
-        agent = agent.try_load_record(burn::store::ModuleRecord::load(ck.join("model.bpk")).map_err(rec_err(&ck, fix))?).map_err(rec_err(&ck, fix))?;
-        target = target.try_load_record(burn::store::ModuleRecord::load(ck.join("target.bpk")).map_err(rec_err(&ck, fix))?).map_err(rec_err(&ck, fix))?.no_grad();
-        optim = optim.load(ck.join("optim.bpk")).map_err(rec_err(&ck, fix))?;
+        agent = agent
+            .try_load_record(
+                burn::store::ModuleRecord::load(ck.join("model.bpk")).map_err(rec_err(&ck, fix))?,
+            )
+            .map_err(rec_err(&ck, fix))?;
+        target = target
+            .try_load_record(
+                burn::store::ModuleRecord::load(ck.join("target.bpk"))
+                    .map_err(rec_err(&ck, fix))?,
+            )
+            .map_err(rec_err(&ck, fix))?
+            .no_grad();
+        optim = optim
+            .load(ck.join("optim.bpk"))
+            .map_err(rec_err(&ck, fix))?;
         batch_rng.set_word_pos(st.rng_word_pos);
         step = st.step;
         metrics = st.metrics;
@@ -373,7 +521,9 @@ pub fn train(transitions: &Path, tdr_dir: &Path, out: &Path, cfg: &PolicyConfig,
     }
     progress.set_length(cfg.steps);
     progress.set_position(step);
-    let mut last_ckpt = latest_checkpoint(out).map(|p| p.display().to_string()).unwrap_or_else(|| "none".into());
+    let mut last_ckpt = latest_checkpoint(out)
+        .map(|p| p.display().to_string())
+        .unwrap_or_else(|| "none".into());
     let mut acc = [0.0f64; 4];
     let mut window = 0u64;
     let mut window_start = Instant::now();
@@ -382,7 +532,10 @@ pub fn train(transitions: &Path, tdr_dir: &Path, out: &Path, cfg: &PolicyConfig,
         let (total, parts) = losses(&agent, &target, &b, &cfg, &device);
         let lv = total.clone().into_scalar_f64();
         if !lv.is_finite() {
-            return Err(TdrError::NonFiniteLoss { step: step + 1, last: last_ckpt });
+            return Err(TdrError::NonFiniteLoss {
+                step: step + 1,
+                last: last_ckpt,
+            });
         }
         let grads = GradientsParams::from_grads(total.backward(), &agent);
         agent = optim.step(cfg.lr, agent, grads);
@@ -396,23 +549,50 @@ pub fn train(transitions: &Path, tdr_dir: &Path, out: &Path, cfg: &PolicyConfig,
         if step % cfg.log_every == 0 || step == cfg.steps {
             let w = window as f64;
             metrics.push((step, acc[0] / w, acc[1] / w, acc[2] / w, acc[3] / w));
-            progress.set_message(format!("loss {:.4} (V {:.4} Q {:.4} π {:.4}) {:.1} steps/s", acc[0] / w, acc[1] / w, acc[2] / w, acc[3] / w, w / window_start.elapsed().as_secs_f64().max(1e-9)));
+            progress.set_message(format!(
+                "loss {:.4} (V {:.4} Q {:.4} π {:.4}) {:.1} steps/s",
+                acc[0] / w,
+                acc[1] / w,
+                acc[2] / w,
+                acc[3] / w,
+                w / window_start.elapsed().as_secs_f64().max(1e-9)
+            ));
             acc = [0.0; 4];
             window = 0;
             window_start = Instant::now();
         }
         if step % cfg.checkpoint_every == 0 || step == cfg.steps {
-            let st = PolicyState { step, rng_word_pos: batch_rng.get_word_pos(), backend: backend_name().into(), tool_version: artifact::tool_version(), transitions_sha256: transitions_sha256.clone(), tdr_sha256: model.weights_sha256.clone(), metrics: metrics.clone() };
-            last_ckpt = tdr::save_checkpoint(out, &cfg, &agent, &target, &optim, &st, step)?.display().to_string();
+            let st = PolicyState {
+                step,
+                rng_word_pos: batch_rng.get_word_pos(),
+                backend: backend_name().into(),
+                tool_version: artifact::tool_version(),
+                transitions_sha256: transitions_sha256.clone(),
+                tdr_sha256: model.weights_sha256.clone(),
+                metrics: metrics.clone(),
+            };
+            last_ckpt = tdr::save_checkpoint(out, &cfg, &agent, &target, &optim, &st, step)?
+                .display()
+                .to_string();
         }
         progress.set_position(step);
     }
-    let ck = latest_checkpoint(out).ok_or_else(|| TdrError::Checkpoint { path: out.to_path_buf(), msg: "no checkpoint was written".into(), fix: "rerun".into() })?;
+    let ck = latest_checkpoint(out).ok_or_else(|| TdrError::Checkpoint {
+        path: out.to_path_buf(),
+        msg: "no checkpoint was written".into(),
+        fix: "rerun".into(),
+    })?;
     for f in ["model.bpk", "config.json", "state.json"] {
         let bytes = std::fs::read(ck.join(f)).map_err(io(&ck))?;
         artifact::write_atomic(&out.join(f), &bytes)?;
     }
-    Ok(PolicyOutcome { dir: out.to_path_buf(), steps: step, resumed_from, last: metrics.last().copied(), wall_s: started.elapsed().as_secs_f64() })
+    Ok(PolicyOutcome {
+        dir: out.to_path_buf(),
+        steps: step,
+        resumed_from,
+        last: metrics.last().copied(),
+        wall_s: started.elapsed().as_secs_f64(),
+    })
 }
 
 /// A trained policy for execution: the actor and its config.
@@ -427,14 +607,40 @@ impl Policy {
     pub fn load(dir: &Path) -> Result<Self, TdrError> {
         let cfg_path = dir.join("config.json");
         let fix = "point --policy at a directory written by `gas-etl train-policy`";
-        let config: PolicyConfig = serde_json::from_str(&std::fs::read_to_string(&cfg_path).map_err(|e| TdrError::Checkpoint { path: cfg_path.clone(), msg: e.to_string(), fix: fix.into() })?).map_err(|e| TdrError::Checkpoint { path: cfg_path.clone(), msg: format!("not a policy config ({e})"), fix: fix.into() })?;
-        let st: PolicyState = serde_json::from_str(&std::fs::read_to_string(dir.join("state.json")).map_err(io(dir))?).map_err(|e| TdrError::Checkpoint { path: dir.to_path_buf(), msg: e.to_string(), fix: fix.into() })?;
+        let config: PolicyConfig =
+            serde_json::from_str(&std::fs::read_to_string(&cfg_path).map_err(|e| {
+                TdrError::Checkpoint {
+                    path: cfg_path.clone(),
+                    msg: e.to_string(),
+                    fix: fix.into(),
+                }
+            })?)
+            .map_err(|e| TdrError::Checkpoint {
+                path: cfg_path.clone(),
+                msg: format!("not a policy config ({e})"),
+                fix: fix.into(),
+            })?;
+        let st: PolicyState = serde_json::from_str(
+            &std::fs::read_to_string(dir.join("state.json")).map_err(io(dir))?,
+        )
+        .map_err(|e| TdrError::Checkpoint {
+            path: dir.to_path_buf(),
+            msg: e.to_string(),
+            fix: fix.into(),
+        })?;
         let device = Device::default();
         let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
         let agent = Agent::new(&config, &mut rng, &device);
         let w = dir.join("model.bpk");
-        let agent = agent.try_load_record(burn::store::ModuleRecord::load(&w).map_err(rec_err(&w, fix))?).map_err(rec_err(&w, fix))?;
-        Ok(Self { config, agent, device, tdr_sha256: st.tdr_sha256 })
+        let agent = agent
+            .try_load_record(burn::store::ModuleRecord::load(&w).map_err(rec_err(&w, fix))?)
+            .map_err(rec_err(&w, fix))?;
+        Ok(Self {
+            config,
+            agent,
+            device,
+            tdr_sha256: st.tdr_sha256,
+        })
     }
 
     /// clip(actor mean(obs, unit(target − h)), −1, 1) for one observation.
@@ -443,6 +649,10 @@ impl Policy {
         unit(&mut z);
         let o = tensor2(obs, 1, obs.len(), &self.device);
         let zt = tensor2(&z, 1, z.len(), &self.device);
-        self.agent.act(o, zt).into_data().try_to_vec::<f32>().unwrap_or_default()
+        self.agent
+            .act(o, zt)
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap_or_default()
     }
 }

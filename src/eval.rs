@@ -71,22 +71,50 @@ pub struct EpisodeResult {
 
 /// Run every episode. `python` and `script` start the bridge.
 #[allow(clippy::too_many_arguments)]
-pub fn evaluate(policy_dir: &Path, tdr_dir: &Path, graph_dir: &Path, python: &Path, script: &Path, cfg: &EvalConfig, timeout: Duration, progress: &ProgressBar) -> Result<Vec<EpisodeResult>, EvalError> {
+pub fn evaluate(
+    policy_dir: &Path,
+    tdr_dir: &Path,
+    graph_dir: &Path,
+    python: &Path,
+    script: &Path,
+    cfg: &EvalConfig,
+    timeout: Duration,
+    progress: &ProgressBar,
+) -> Result<Vec<EpisodeResult>, EvalError> {
     let model = TdrModel::load(tdr_dir)?;
     let policy = Policy::load(policy_dir)?;
     if policy.tdr_sha256 != model.weights_sha256 {
-        return Err(EvalError::Refused(format!("{}: the policy was trained with another ψ than {}; fix: pass the --tdr it was trained with", policy_dir.display(), tdr_dir.display())));
+        return Err(EvalError::Refused(format!(
+            "{}: the policy was trained with another ψ than {}; fix: pass the --tdr it was trained with",
+            policy_dir.display(),
+            tdr_dir.display()
+        )));
     }
     let nodes_info = artifact::table_info(&graph_dir.join(crate::cluster::NODES))?;
-    if let Some(built) = nodes_info.provenance().and_then(|p| p.inputs.get("tdr").cloned())
+    if let Some(built) = nodes_info
+        .provenance()
+        .and_then(|p| p.inputs.get("tdr").cloned())
         && built != model.weights_sha256
     {
-        return Err(EvalError::Refused(format!("{}: the graph was built with another ψ; fix: rebuild it from `gas-etl embed --tdr {}`", graph_dir.display(), tdr_dir.display())));
+        return Err(EvalError::Refused(format!(
+            "{}: the graph was built with another ψ; fix: rebuild it from `gas-etl embed --tdr {}`",
+            graph_dir.display(),
+            tdr_dir.display()
+        )));
     }
     let graph = Graph::load(graph_dir)?;
-    let planner = Planner::new(&graph, PlannerConfig { way_steps: cfg.way_steps, final_goal_nodes: cfg.final_goal_nodes });
-    let mut bridge = Bridge::start(python, script, &cfg.env, timeout).map_err(EvalError::StartEnv)?;
-    if bridge.info.obs_dim != policy.config.obs_dim || bridge.info.action_dim != policy.config.action_dim {
+    let planner = Planner::new(
+        &graph,
+        PlannerConfig {
+            way_steps: cfg.way_steps,
+            final_goal_nodes: cfg.final_goal_nodes,
+        },
+    );
+    let mut bridge =
+        Bridge::start(python, script, &cfg.env, timeout).map_err(EvalError::StartEnv)?;
+    if bridge.info.obs_dim != policy.config.obs_dim
+        || bridge.info.action_dim != policy.config.action_dim
+    {
         return Err(EvalError::Refused(format!(
             "{}: the policy takes observations of width {} and actions of width {}, {} has {} and {}; fix: evaluate on the environment of the training dataset",
             policy_dir.display(),
@@ -97,14 +125,22 @@ pub fn evaluate(policy_dir: &Path, tdr_dir: &Path, graph_dir: &Path, python: &Pa
             bridge.info.action_dim
         )));
     }
-    let limit = if cfg.max_steps > 0 { cfg.max_steps } else { bridge.info.max_episode_steps.max(1) };
+    let limit = if cfg.max_steps > 0 {
+        cfg.max_steps
+    } else {
+        bridge.info.max_episode_steps.max(1)
+    };
     progress.set_length((cfg.tasks.len() * cfg.episodes) as u64);
     let embed = |obs: &[f32]| model.embed_rows(obs, &ProgressBar::hidden());
     let mut out = Vec::new();
     for &task in &cfg.tasks {
         for e in 0..cfg.episodes {
             let seed = cfg.seed_offset + e as u64;
-            let env_err = |source| EvalError::Env { task, episode: e, source };
+            let env_err = |source| EvalError::Env {
+                task,
+                episode: e,
+                source,
+            };
             let r = bridge.reset(task, seed).map_err(env_err)?;
             let goal = embed(&r.goal);
             let mut plan = planner.episode(&goal)?;
@@ -126,7 +162,14 @@ pub fn evaluate(policy_dir: &Path, tdr_dir: &Path, graph_dir: &Path, python: &Pa
                     break;
                 }
             }
-            out.push(EpisodeResult { task, episode: e, seed, success, steps, ret });
+            out.push(EpisodeResult {
+                task,
+                episode: e,
+                seed,
+                success,
+                steps,
+                ret,
+            });
             progress.inc(1);
         }
     }
@@ -134,7 +177,12 @@ pub fn evaluate(policy_dir: &Path, tdr_dir: &Path, graph_dir: &Path, python: &Pa
 }
 
 /// Write `eval.parquet`.
-pub fn write_results(results: &[EpisodeResult], out: &Path, cfg: &EvalConfig, inputs: BTreeMap<String, String>) -> Result<TableSummary, ArtifactError> {
+pub fn write_results(
+    results: &[EpisodeResult],
+    out: &Path,
+    cfg: &EvalConfig,
+    inputs: BTreeMap<String, String>,
+) -> Result<TableSummary, ArtifactError> {
     let schema = Arc::new(Schema::new(vec![
         Field::new("task", DataType::UInt32, false),
         Field::new("episode", DataType::UInt32, false),
@@ -144,15 +192,36 @@ pub fn write_results(results: &[EpisodeResult], out: &Path, cfg: &EvalConfig, in
         Field::new("return", DataType::Float64, false),
     ]));
     let cols: Vec<ArrayRef> = vec![
-        Arc::new(UInt32Array::from(results.iter().map(|r| r.task as u32).collect::<Vec<_>>())),
-        Arc::new(UInt32Array::from(results.iter().map(|r| r.episode as u32).collect::<Vec<_>>())),
-        Arc::new(UInt64Array::from(results.iter().map(|r| r.seed).collect::<Vec<_>>())),
-        Arc::new(BooleanArray::from(results.iter().map(|r| r.success).collect::<Vec<_>>())),
-        Arc::new(UInt64Array::from(results.iter().map(|r| r.steps).collect::<Vec<_>>())),
-        Arc::new(Float64Array::from(results.iter().map(|r| r.ret).collect::<Vec<_>>())),
+        Arc::new(UInt32Array::from(
+            results.iter().map(|r| r.task as u32).collect::<Vec<_>>(),
+        )),
+        Arc::new(UInt32Array::from(
+            results.iter().map(|r| r.episode as u32).collect::<Vec<_>>(),
+        )),
+        Arc::new(UInt64Array::from(
+            results.iter().map(|r| r.seed).collect::<Vec<_>>(),
+        )),
+        Arc::new(BooleanArray::from(
+            results.iter().map(|r| r.success).collect::<Vec<_>>(),
+        )),
+        Arc::new(UInt64Array::from(
+            results.iter().map(|r| r.steps).collect::<Vec<_>>(),
+        )),
+        Arc::new(Float64Array::from(
+            results.iter().map(|r| r.ret).collect::<Vec<_>>(),
+        )),
     ];
-    let batch = RecordBatch::try_new(schema.clone(), cols).map_err(|source| ArtifactError::Arrow { path: out.to_path_buf(), source })?;
-    artifact::write_table(out, schema, &[batch], Provenance::new("eval.v1", cfg, inputs))
+    let batch =
+        RecordBatch::try_new(schema.clone(), cols).map_err(|source| ArtifactError::Arrow {
+            path: out.to_path_buf(),
+            source,
+        })?;
+    artifact::write_table(
+        out,
+        schema,
+        &[batch],
+        Provenance::new("eval.v1", cfg, inputs),
+    )
 }
 
 /// Per-task success rates (%), in task order, and their mean.
@@ -163,7 +232,10 @@ pub fn success_table(results: &[EpisodeResult]) -> (Vec<(usize, f64, usize)>, f6
         e.0 += r.success as usize;
         e.1 += 1;
     }
-    let rows: Vec<(usize, f64, usize)> = by.into_iter().map(|(t, (s, n))| (t, 100.0 * s as f64 / n.max(1) as f64, n)).collect();
+    let rows: Vec<(usize, f64, usize)> = by
+        .into_iter()
+        .map(|(t, (s, n))| (t, 100.0 * s as f64 / n.max(1) as f64, n))
+        .collect();
     let mean = rows.iter().map(|r| r.1).sum::<f64>() / rows.len().max(1) as f64;
     (rows, mean)
 }
@@ -171,5 +243,9 @@ pub fn success_table(results: &[EpisodeResult]) -> (Vec<(usize, f64, usize)>, f6
 /// The default python for the bridge: the project's venv when present.
 pub fn default_python() -> PathBuf {
     let venv = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(".venv-ogbench/bin/python");
-    if venv.exists() { venv } else { PathBuf::from("python3") }
+    if venv.exists() {
+        venv
+    } else {
+        PathBuf::from("python3")
+    }
 }

@@ -602,9 +602,33 @@ fn run(cli: Cli) -> Result<()> {
                 None => up_to_date(&out),
             }
         }
-        Cmd::TrainPolicy { transitions, tdr: tdr_dir, out, dataset, config, subgoal, steps, batch, hidden, alpha, way_steps, lr, seed, checkpoint_every, resume } => {
+        Cmd::TrainPolicy {
+            transitions,
+            tdr: tdr_dir,
+            out,
+            dataset,
+            config,
+            subgoal,
+            steps,
+            batch,
+            hidden,
+            alpha,
+            way_steps,
+            lr,
+            seed,
+            checkpoint_every,
+            resume,
+        } => {
             let mut cfg = match &config {
-                Some(p) => serde_json::from_str::<agent::PolicyConfig>(&std::fs::read_to_string(p)?).map_err(|e| anyhow::anyhow!("{}: {e}; fix: use the field names of PolicyConfig", p.display()))?,
+                Some(p) => {
+                    serde_json::from_str::<agent::PolicyConfig>(&std::fs::read_to_string(p)?)
+                        .map_err(|e| {
+                            anyhow::anyhow!(
+                                "{}: {e}; fix: use the field names of PolicyConfig",
+                                p.display()
+                            )
+                        })?
+                }
                 None => agent::PolicyConfig::default(),
             };
             if let Some(d) = dataset_defaults(dataset.as_deref())? {
@@ -614,39 +638,123 @@ fn run(cli: Cli) -> Result<()> {
                 cfg.batch = d.batch;
                 cfg.steps = d.policy_steps;
             }
-            if let Some(v) = subgoal { cfg.subgoal = v.parse().map_err(anyhow::Error::msg)?; }
-            if let Some(v) = steps { cfg.steps = v; }
-            if let Some(v) = batch { cfg.batch = v; }
-            if let Some(v) = hidden { cfg.hidden = v; }
-            if let Some(v) = alpha { cfg.alpha = v; }
-            if let Some(v) = way_steps { cfg.way_steps = v; }
-            if let Some(v) = lr { cfg.lr = v; }
-            if let Some(v) = seed { cfg.seed = v; }
-            if let Some(v) = checkpoint_every { cfg.checkpoint_every = v; }
+            if let Some(v) = subgoal {
+                cfg.subgoal = v.parse().map_err(anyhow::Error::msg)?;
+            }
+            if let Some(v) = steps {
+                cfg.steps = v;
+            }
+            if let Some(v) = batch {
+                cfg.batch = v;
+            }
+            if let Some(v) = hidden {
+                cfg.hidden = v;
+            }
+            if let Some(v) = alpha {
+                cfg.alpha = v;
+            }
+            if let Some(v) = way_steps {
+                cfg.way_steps = v;
+            }
+            if let Some(v) = lr {
+                cfg.lr = v;
+            }
+            if let Some(v) = seed {
+                cfg.seed = v;
+            }
+            if let Some(v) = checkpoint_every {
+                cfg.checkpoint_every = v;
+            }
             let pb = ProgressBar::with_draw_target(Some(cfg.steps), ProgressDrawTarget::stderr());
-            pb.set_style(ProgressStyle::with_template("train-policy [{bar:30}] {pos}/{len} steps, {msg} (eta {eta})").expect("valid template").progress_chars("=> "));
+            pb.set_style(
+                ProgressStyle::with_template(
+                    "train-policy [{bar:30}] {pos}/{len} steps, {msg} (eta {eta})",
+                )
+                .expect("valid template")
+                .progress_chars("=> "),
+            );
             let r = agent::train(&transitions, &tdr_dir, &out, &cfg, resume, &pb)?;
             pb.finish_and_clear();
-            let last = r.last.map(|m| format!("loss {:.4} (V {:.4}, Q {:.4}, π {:.4})", m.1, m.2, m.3, m.4)).unwrap_or_default();
-            let resumed = r.resumed_from.map(|s| format!(" (resumed at step {s})")).unwrap_or_default();
-            println!("trained the policy for {} steps{resumed} in {:.1} s into {}: {last}", r.steps, r.wall_s, r.dir.display());
+            let last = r
+                .last
+                .map(|m| format!("loss {:.4} (V {:.4}, Q {:.4}, π {:.4})", m.1, m.2, m.3, m.4))
+                .unwrap_or_default();
+            let resumed = r
+                .resumed_from
+                .map(|s| format!(" (resumed at step {s})"))
+                .unwrap_or_default();
+            println!(
+                "trained the policy for {} steps{resumed} in {:.1} s into {}: {last}",
+                r.steps,
+                r.wall_s,
+                r.dir.display()
+            );
         }
-        Cmd::Eval { policy, tdr: tdr_dir, graph: gdir, env, tasks, episodes, seed_offset, way_steps, dataset, max_steps, python, timeout_s, out } => {
+        Cmd::Eval {
+            policy,
+            tdr: tdr_dir,
+            graph: gdir,
+            env,
+            tasks,
+            episodes,
+            seed_offset,
+            way_steps,
+            dataset,
+            max_steps,
+            python,
+            timeout_s,
+            out,
+        } => {
             let d = dataset_defaults(dataset.as_deref().or(Some(env.as_str())))?;
-            let way_steps = way_steps.or(d.map(|d| d.way_steps as f64)).ok_or_else(|| need("--way-steps"))?;
-            let cfg = eval::EvalConfig { env, tasks, episodes, seed_offset, way_steps, final_goal_nodes: d.map(|d| d.final_goal_nodes).unwrap_or(2), max_steps };
+            let way_steps = way_steps
+                .or(d.map(|d| d.way_steps as f64))
+                .ok_or_else(|| need("--way-steps"))?;
+            let cfg = eval::EvalConfig {
+                env,
+                tasks,
+                episodes,
+                seed_offset,
+                way_steps,
+                final_goal_nodes: d.map(|d| d.final_goal_nodes).unwrap_or(2),
+                max_steps,
+            };
             let python = python.unwrap_or_else(eval::default_python);
             let pb = bar(0, "eval");
-            pb.set_style(ProgressStyle::with_template("eval [{bar:30}] {pos}/{len} episodes (eta {eta})").expect("valid template").progress_chars("=> "));
-            let results = eval::evaluate(&policy, &tdr_dir, &gdir, &python, &gas_etl::env::bridge_script(), &cfg, std::time::Duration::from_secs(timeout_s), &pb)?;
+            pb.set_style(
+                ProgressStyle::with_template("eval [{bar:30}] {pos}/{len} episodes (eta {eta})")
+                    .expect("valid template")
+                    .progress_chars("=> "),
+            );
+            let results = eval::evaluate(
+                &policy,
+                &tdr_dir,
+                &gdir,
+                &python,
+                &gas_etl::env::bridge_script(),
+                &cfg,
+                std::time::Duration::from_secs(timeout_s),
+                &pb,
+            )?;
             pb.finish_and_clear();
             let mut inputs = std::collections::BTreeMap::new();
-            inputs.insert("policy".into(), gas_etl::artifact::file_sha256(&policy.join("model.bpk"))?);
-            inputs.insert("tdr".into(), gas_etl::artifact::file_sha256(&tdr_dir.join("model.bpk"))?);
-            inputs.insert("edges".into(), gas_etl::artifact::file_sha256(&gdir.join(graph::EDGES))?);
+            inputs.insert(
+                "policy".into(),
+                gas_etl::artifact::file_sha256(&policy.join("model.bpk"))?,
+            );
+            inputs.insert(
+                "tdr".into(),
+                gas_etl::artifact::file_sha256(&tdr_dir.join("model.bpk"))?,
+            );
+            inputs.insert(
+                "edges".into(),
+                gas_etl::artifact::file_sha256(&gdir.join(graph::EDGES))?,
+            );
             let s = eval::write_results(&results, &out.join("eval.parquet"), &cfg, inputs)?;
             let (rows, mean) = eval::success_table(&results);
-            println!("{}: success per task ({} episodes each)", cfg.env, cfg.episodes);
+            println!(
+                "{}: success per task ({} episodes each)",
+                cfg.env, cfg.episodes
+            );
             for (t, pct, n) in rows {
                 println!("  task {t}: {pct:6.1} %  ({n} episodes)");
             }

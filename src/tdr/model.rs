@@ -17,7 +17,13 @@ pub struct Mlp {
 }
 
 /// Glorot-uniform weights [fan_in, fan_out] (times `scale`) and zero bias.
-fn glorot_linear(fan_in: usize, fan_out: usize, scale: f64, rng: &mut ChaCha8Rng, device: &Device) -> Linear {
+fn glorot_linear(
+    fan_in: usize,
+    fan_out: usize,
+    scale: f64,
+    rng: &mut ChaCha8Rng,
+    device: &Device,
+) -> Linear {
     let mut lin = LinearConfig::new(fan_in, fan_out).init(device);
     let a = (6.0 / (fan_in + fan_out) as f64).sqrt();
     let w: Vec<f32> = (0..fan_in * fan_out)
@@ -26,19 +32,37 @@ fn glorot_linear(fan_in: usize, fan_out: usize, scale: f64, rng: &mut ChaCha8Rng
             ((2.0 * u - 1.0) * a * scale) as f32
         })
         .collect();
-    lin.weight = Param::from_tensor(Tensor::from_data(TensorData::new(w, [fan_in, fan_out]), device));
+    lin.weight = Param::from_tensor(Tensor::from_data(
+        TensorData::new(w, [fan_in, fan_out]),
+        device,
+    ));
     lin.bias = Some(Param::from_tensor(Tensor::zeros([fan_out], device)));
     lin
 }
 
 impl Mlp {
     /// Hidden layers Linear → GELU(tanh) → LayerNorm, then a linear head.
-    pub fn new(input: usize, hidden: &[usize], output: usize, ln_eps: f64, rng: &mut ChaCha8Rng, device: &Device) -> Self {
+    pub fn new(
+        input: usize,
+        hidden: &[usize],
+        output: usize,
+        ln_eps: f64,
+        rng: &mut ChaCha8Rng,
+        device: &Device,
+    ) -> Self {
         Self::build(input, hidden, output, Some(ln_eps), 1.0, rng, device)
     }
 
     /// `layer_norm: None` drops the LayerNorms (the actor); `head_scale` scales the head's initial weights.
-    pub fn build(input: usize, hidden: &[usize], output: usize, layer_norm: Option<f64>, head_scale: f64, rng: &mut ChaCha8Rng, device: &Device) -> Self {
+    pub fn build(
+        input: usize,
+        hidden: &[usize],
+        output: usize,
+        layer_norm: Option<f64>,
+        head_scale: f64,
+        rng: &mut ChaCha8Rng,
+        device: &Device,
+    ) -> Self {
         let mut layers = Vec::new();
         let mut norms = Vec::new();
         let mut d = input;
@@ -49,7 +73,11 @@ impl Mlp {
             }
             d = h;
         }
-        Self { hidden: layers, norms, head: glorot_linear(d, output, head_scale, rng, device) }
+        Self {
+            hidden: layers,
+            norms,
+            head: glorot_linear(d, output, head_scale, rng, device),
+        }
     }
 
     pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
@@ -126,9 +154,18 @@ mod tests {
     #[test]
     fn gelu_gradient_is_finite_for_large_inputs() {
         let device = Device::default().autodiff();
-        let x: Tensor<2> = Tensor::from_data(TensorData::new(vec![-500.0f32, -60.0, -5.0, 0.0, 5.0, 60.0, 500.0], [1, 7]), &device).require_grad();
+        let x: Tensor<2> = Tensor::from_data(
+            TensorData::new(vec![-500.0f32, -60.0, -5.0, 0.0, 5.0, 60.0, 500.0], [1, 7]),
+            &device,
+        )
+        .require_grad();
         let y = gelu_tanh(x.clone()).sum();
-        let g = x.grad(&y.backward()).unwrap().into_data().try_to_vec::<f32>().unwrap();
+        let g = x
+            .grad(&y.backward())
+            .unwrap()
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
         assert!(g.iter().all(|v| v.is_finite()), "{g:?}");
         assert!((g[6] - 1.0).abs() < 1e-6 && g[0].abs() < 1e-6, "{g:?}");
     }

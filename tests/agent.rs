@@ -1,0 +1,427 @@
+//! The low-level agent and the evaluation loop: training runs and resumes exactly, the subgoal rules, and the
+//! evaluation refuses mismatched artifacts, survives nothing half-written when the bridge dies, and runs real
+//! OGBench episodes.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use common::*;
+use gas_etl::agent::{self, PolicyConfig, Subgoal};
+use gas_etl::eval::{self, EvalConfig};
+
+fn s(p: &Path) -> String {
+    p.to_str().unwrap().to_string()
+}
+
+/// A pointmaze-shaped world: 2-d observations moving by their 2-d actions; ψ trained briefly; graph built.
+struct World {
+    _dir: tempfile::TempDir,
+    transitions: PathBuf,
+    tdr: PathBuf,
+    graph: PathBuf,
+    root: PathBuf,
+}
+
+fn world() -> World {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path().to_path_buf();
+    let (eps, len) = (12usize, 30usize);
+    let n = eps * len;
+    let mut obs = Vec::new();
+    let mut act = Vec::new();
+    for e in 0..eps {
+        let (mut x, mut y) = (e as f32 * 0.5, 0.0f32);
+        for t in 0..len {
+            let a = [((e + t) % 3) as f32 * 0.5 - 0.5, 0.8];
+            obs.extend([x, y]);
+            act.extend(a);
+            x += 0.1 * a[0];
+            y += 0.1 * a[1];
+        }
+    }
+    let term: Vec<bool> = (0..n).map(|i| i % len == len - 1).collect();
+    let npz = d.join("w.npz");
+    write_npz(
+        &npz,
+        &[
+            ("observations", npy(&[n as u64, 2], &obs)),
+            ("actions", npy(&[n as u64, 2], &act)),
+            ("terminals", npy(&[n as u64], &term)),
+        ],
+    );
+    assert_eq!(run(&["ingest", "--input", &s(&npz), "--out", &s(&d)]).0, 0);
+    let t = d.join("transitions.parquet");
+    let tdr = d.join("tdr");
+    let (code, _, err) = run(&[
+        "train-tdr",
+        "--transitions",
+        &s(&t),
+        "--out",
+        &s(&tdr),
+        "--steps",
+        "60",
+        "--batch",
+        "64",
+        "--hidden",
+        "32,32",
+        "--lr",
+        "0.001",
+        "--checkpoint-every",
+        "60",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let e = d.join("e.parquet");
+    assert_eq!(
+        run(&[
+            "embed",
+            "--tdr",
+            &s(&tdr),
+            "--transitions",
+            &s(&t),
+            "--out",
+            &s(&e)
+        ])
+        .0,
+        0
+    );
+    let g = d.join("g");
+    assert_eq!(
+        run(&[
+            "cluster",
+            "--embeddings",
+            &s(&e),
+            "--all-states",
+            "--way-steps",
+            "2",
+            "--out",
+            &s(&g)
+        ])
+        .0,
+        0
+    );
+    assert_eq!(
+        run(&[
+            "graph",
+            "--nodes",
+            &s(&g.join("nodes.parquet")),
+            "--way-steps",
+            "2",
+            "--out",
+            &s(&g)
+        ])
+        .0,
+        0
+    );
+    World {
+        _dir: dir,
+        transitions: t,
+        tdr,
+        graph: g,
+        root: d,
+    }
+}
+
+fn small(steps: u64) -> PolicyConfig {
+    PolicyConfig {
+        hidden: vec![32, 32],
+        batch: 64,
+        steps,
+        way_steps: 2.0,
+        checkpoint_every: 1000,
+        log_every: 5,
+        ..PolicyConfig::default()
+    }
+}
+
+#[test]
+fn trains_resumes_exactly_and_checks_its_config() {
+    let w = world();
+    let pb = indicatif::ProgressBar::hidden();
+    let a = w.root.join("pa");
+    let cfg = PolicyConfig {
+        checkpoint_every: 10,
+        ..small(20)
+    };
+    let r = agent::train(&w.transitions, &w.tdr, &a, &cfg, false, &pb).unwrap();
+    assert_eq!(r.steps, 20);
+    assert!(r.last.unwrap().1.is_finite());
+    let b = w.root.join("pb");
+    agent::train(
+        &w.transitions,
+        &w.tdr,
+        &b,
+        &PolicyConfig {
+            steps: 10,
+            ..cfg.clone()
+        },
+        false,
+        &pb,
+    )
+    .unwrap();
+    let r = agent::train(&w.transitions, &w.tdr, &b, &cfg, true, &pb).unwrap();
+    assert_eq!(r.resumed_from, Some(10));
+    assert!(
+        std::fs::read(a.join("model.bpk")).unwrap() == std::fs::read(b.join("model.bpk")).unwrap(),
+        "resumed weights differ"
+    );
+    let e = agent::train(
+        &w.transitions,
+        &w.tdr,
+        &b,
+        &PolicyConfig {
+            alpha: 3.0,
+            steps: 30,
+            ..cfg
+        },
+        true,
+        &pb,
+    )
+    .err()
+    .unwrap()
+    .to_string();
+    assert!(e.contains("another config"), "{e}");
+    // every subgoal rule trains
+    for rule in ["paper", "step:5", "random"] {
+        let (code, _, err) = run(&[
+            "train-policy",
+            "--transitions",
+            &s(&w.transitions),
+            "--tdr",
+            &s(&w.tdr),
+            "--out",
+            &s(&w.root.join(rule.replace(':', "-"))),
+            "--subgoal",
+            rule,
+            "--steps",
+            "5",
+            "--batch",
+            "32",
+            "--hidden",
+            "16,16",
+            "--way-steps",
+            "2",
+        ]);
+        assert_eq!(code, 0, "{rule}: {err}");
+    }
+    let (code, _, err) = run(&[
+        "train-policy",
+        "--transitions",
+        &s(&w.transitions),
+        "--tdr",
+        &s(&w.tdr),
+        "--out",
+        &s(&w.root.join("x")),
+        "--subgoal",
+        "sideways",
+        "--steps",
+        "5",
+    ]);
+    assert_eq!(code, 2);
+    assert!(err.contains("unknown subgoal rule"), "{err}");
+}
+
+#[test]
+fn subgoal_rules_follow_the_spec() {
+    let w = world();
+    let m = gas_etl::tdr::TdrModel::load(&w.tdr).unwrap();
+    let d = agent::load_data(&w.transitions, &m, 2.0, &indicatif::ProgressBar::hidden()).unwrap();
+    let mut rng = <rand_chacha::ChaCha8Rng as rand_core::SeedableRng>::seed_from_u64(0);
+    for i in [0usize, 7, 29, 31, 200] {
+        let f = d.f_sub[i] as usize;
+        assert!(f >= i && f <= d.traj_end[i] as usize);
+        assert_eq!(
+            agent::subgoal_index(&d, i, Subgoal::Paper, 0.99, &mut rng),
+            Some(f)
+        );
+        let r = agent::subgoal_index(&d, i, Subgoal::Ref, 0.99, &mut rng).unwrap();
+        assert!(r > i.min(f) || r == f, "ref subgoal {r} for {i}");
+        assert!(r <= f);
+        assert_eq!(
+            agent::subgoal_index(&d, i, Subgoal::Step(3), 0.99, &mut rng),
+            Some((i + 3).min(d.traj_end[i] as usize))
+        );
+        assert_eq!(
+            agent::subgoal_index(&d, i, Subgoal::Random, 0.99, &mut rng),
+            None
+        );
+    }
+}
+
+fn python_with_ogbench() -> Option<PathBuf> {
+    let mut c: Vec<PathBuf> = Vec::new();
+    if let Ok(p) = std::env::var("GAS_TEST_PYTHON") {
+        c.push(p.into());
+    }
+    c.push(repo().join(".venv-ogbench/bin/python"));
+    c.into_iter()
+        .find(|p| {
+            std::process::Command::new(p)
+                .args(["-c", "import ogbench"])
+                .output()
+                .map(|o| o.status.success())
+                .unwrap_or(false)
+        })
+        .or_else(|| {
+            println!("SKIP: no python with ogbench");
+            None
+        })
+}
+
+fn cfg(env: &str) -> EvalConfig {
+    EvalConfig {
+        env: env.into(),
+        tasks: vec![1, 2],
+        episodes: 2,
+        seed_offset: 0,
+        way_steps: 2.0,
+        final_goal_nodes: 2,
+        max_steps: 15,
+    }
+}
+
+#[test]
+fn evaluates_real_ogbench_episodes_and_refuses_mismatches() {
+    let w = world();
+    let pb = indicatif::ProgressBar::hidden();
+    let p = w.root.join("policy");
+    agent::train(&w.transitions, &w.tdr, &p, &small(10), false, &pb).unwrap();
+    if let Some(py) = python_with_ogbench() {
+        let out = w.root.join("eval");
+        let (code, o, err) = run(&[
+            "eval",
+            "--policy",
+            &s(&p),
+            "--tdr",
+            &s(&w.tdr),
+            "--graph",
+            &s(&w.graph),
+            "--env",
+            "pointmaze-medium-navigate-v0",
+            "--tasks",
+            "1,3",
+            "--episodes",
+            "2",
+            "--max-steps",
+            "15",
+            "--way-steps",
+            "2",
+            "--python",
+            &s(&py),
+            "--out",
+            &s(&out),
+        ]);
+        assert_eq!(code, 0, "{err}");
+        assert!(
+            o.contains("task 1:") && o.contains("task 3:") && o.contains("overall:"),
+            "{o}"
+        );
+        let info = gas_etl::artifact::table_info(&out.join("eval.parquet")).unwrap();
+        assert_eq!(info.rows, 4);
+        let r = eval::evaluate(
+            &p,
+            &w.tdr,
+            &w.graph,
+            &py,
+            &gas_etl::env::bridge_script(),
+            &cfg("pointmaze-medium-navigate-v0"),
+            Duration::from_secs(120),
+            &pb,
+        )
+        .unwrap();
+        assert!(
+            r.iter()
+                .all(|e| e.steps <= 15 && (e.success || e.steps == 15)),
+            "{r:?}"
+        );
+        // same seeds → same episodes
+        let again = eval::evaluate(
+            &p,
+            &w.tdr,
+            &w.graph,
+            &py,
+            &gas_etl::env::bridge_script(),
+            &cfg("pointmaze-medium-navigate-v0"),
+            Duration::from_secs(120),
+            &pb,
+        )
+        .unwrap();
+        assert_eq!(
+            r.iter()
+                .map(|e| (e.steps, e.success, e.ret.to_bits()))
+                .collect::<Vec<_>>(),
+            again
+                .iter()
+                .map(|e| (e.steps, e.success, e.ret.to_bits()))
+                .collect::<Vec<_>>()
+        );
+        // an environment whose observations differ from the policy's: refused before the first episode
+        let e = eval::evaluate(
+            &p,
+            &w.tdr,
+            &w.graph,
+            &py,
+            &gas_etl::env::bridge_script(),
+            &cfg("scene-play-v0"),
+            Duration::from_secs(120),
+            &pb,
+        )
+        .err()
+        .unwrap()
+        .to_string();
+        assert!(
+            e.contains("observations of width 2") && e.contains("40"),
+            "{e}"
+        );
+    }
+    // a policy trained with another ψ: refused
+    let other = w.root.join("tdr2");
+    let (code, _, err) = run(&[
+        "train-tdr",
+        "--transitions",
+        &s(&w.transitions),
+        "--out",
+        &s(&other),
+        "--steps",
+        "5",
+        "--batch",
+        "32",
+        "--hidden",
+        "32,32",
+        "--seed",
+        "9",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let e = eval::evaluate(
+        &p,
+        &other,
+        &w.graph,
+        Path::new("python3"),
+        &gas_etl::env::bridge_script(),
+        &cfg("x"),
+        Duration::from_secs(5),
+        &pb,
+    )
+    .err()
+    .unwrap()
+    .to_string();
+    assert!(e.contains("another ψ"), "{e}");
+    // a bridge that dies mid-episode: an error naming task and episode, and no results table
+    let fake = w.root.join("die.py");
+    std::fs::write(&fake, "import sys, json\nprint(json.dumps({'protocol': 'gas-bridge/1', 'env': 'x', 'obs_dim': 2, 'action_dim': 2, 'num_tasks': 5, 'max_episode_steps': 50, 'ogbench': 'fake'}), flush=True)\nsys.stdin.readline()\nprint(json.dumps({'ok': True, 'obs': [0.0, 0.0], 'goal': [1.0, 1.0]}), flush=True)\nsys.stdin.readline()\nsys.exit(1)\n").unwrap();
+    let e = eval::evaluate(
+        &p,
+        &w.tdr,
+        &w.graph,
+        Path::new("python3"),
+        &fake,
+        &cfg("x"),
+        Duration::from_secs(10),
+        &pb,
+    )
+    .err()
+    .unwrap()
+    .to_string();
+    assert!(e.contains("task 1, episode 0") && e.contains("died"), "{e}");
+}
