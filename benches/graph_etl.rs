@@ -163,7 +163,7 @@ fn cli_case(data: &Path) {
     let dir = work_dir();
     let emb_path = dir.join("emb.parquet");
     let e = embedding(data, 1_000_000);
-    synth::write_embeddings(
+    gas_etl::embeddings::write(
         &e,
         &emb_path,
         gas_etl::artifact::Provenance::new("embeddings.v1", &(), Default::default()),

@@ -3,9 +3,13 @@
 
 use std::path::{Path, PathBuf};
 
-use arrow_array::RecordBatch;
+use std::sync::Arc;
 
-use crate::artifact::{self, ArtifactError};
+use arrow_array::{ArrayRef, FixedSizeListArray, Float32Array, RecordBatch, UInt32Array};
+use arrow_schema::{DataType, Field};
+
+use crate::artifact::{self, ArtifactError, Provenance, TableSummary};
+use crate::schema;
 use crate::table::{self, ColumnError, OrderChecker};
 
 /// Errors reading a ψ table.
@@ -138,6 +142,32 @@ pub fn read(path: &Path) -> Result<Embeddings, EmbeddingsError> {
     }
     e.check(path)?;
     Ok(e)
+}
+
+/// Write an embeddings table (`embeddings.v1`).
+pub fn write(
+    emb: &Embeddings,
+    out: &Path,
+    prov: Provenance,
+) -> Result<TableSummary, ArtifactError> {
+    let item = Arc::new(Field::new("item", DataType::Float32, false));
+    let cols: Vec<ArrayRef> = vec![
+        Arc::new(UInt32Array::from(emb.episode.clone())),
+        Arc::new(UInt32Array::from(emb.t.clone())),
+        Arc::new(FixedSizeListArray::new(
+            item,
+            emb.dim as i32,
+            Arc::new(Float32Array::from(emb.psi.clone())),
+            None,
+        )),
+    ];
+    let batch = RecordBatch::try_new(schema::embeddings(emb.dim), cols).map_err(|source| {
+        ArtifactError::Arrow {
+            path: out.to_path_buf(),
+            source,
+        }
+    })?;
+    artifact::write_table(out, schema::embeddings(emb.dim), &[batch], prov)
 }
 
 /// The distance every graph decision is made with: Euclidean, in f64 arithmetic on the f32 inputs. The sum

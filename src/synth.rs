@@ -7,10 +7,7 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 
-use arrow_array::{ArrayRef, FixedSizeListArray, Float32Array, RecordBatch, UInt32Array};
-use arrow_schema::{DataType, Field};
 use rand_chacha::ChaCha8Rng;
 use rand_core::{Rng, SeedableRng};
 use serde::Serialize;
@@ -158,32 +155,6 @@ pub fn embed(transitions: &Path, cfg: &SynthConfig) -> Result<Embeddings, SynthE
     })
 }
 
-/// Write an embeddings table (`embeddings.v1`).
-pub fn write_embeddings(
-    emb: &Embeddings,
-    out: &Path,
-    prov: Provenance,
-) -> Result<TableSummary, ArtifactError> {
-    let item = Arc::new(Field::new("item", DataType::Float32, false));
-    let cols: Vec<ArrayRef> = vec![
-        Arc::new(UInt32Array::from(emb.episode.clone())),
-        Arc::new(UInt32Array::from(emb.t.clone())),
-        Arc::new(FixedSizeListArray::new(
-            item,
-            emb.dim as i32,
-            Arc::new(Float32Array::from(emb.psi.clone())),
-            None,
-        )),
-    ];
-    let batch = RecordBatch::try_new(schema::embeddings(emb.dim), cols).map_err(|source| {
-        ArtifactError::Arrow {
-            path: out.to_path_buf(),
-            source,
-        }
-    })?;
-    artifact::write_table(out, schema::embeddings(emb.dim), &[batch], prov)
-}
-
 /// `gas-etl synth-embed`.
 pub fn run(transitions: &Path, out: &Path, cfg: &SynthConfig) -> Result<TableSummary, SynthError> {
     let emb = embed(transitions, cfg)?;
@@ -197,5 +168,5 @@ pub fn run(transitions: &Path, out: &Path, cfg: &SynthConfig) -> Result<TableSum
         synthetic: &'a SynthConfig,
     }
     let prov = Provenance::new(schema::EMBEDDINGS, &Cfg { synthetic: cfg }, inputs);
-    Ok(write_embeddings(&emb, out, prov)?)
+    Ok(crate::embeddings::write(&emb, out, prov)?)
 }

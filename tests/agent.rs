@@ -249,26 +249,6 @@ fn subgoal_rules_follow_the_spec() {
     }
 }
 
-fn python_with_ogbench() -> Option<PathBuf> {
-    let mut c: Vec<PathBuf> = Vec::new();
-    if let Ok(p) = std::env::var("GAS_TEST_PYTHON") {
-        c.push(p.into());
-    }
-    c.push(repo().join(".venv-ogbench/bin/python"));
-    c.into_iter()
-        .find(|p| {
-            std::process::Command::new(p)
-                .args(["-c", "import ogbench"])
-                .output()
-                .map(|o| o.status.success())
-                .unwrap_or(false)
-        })
-        .or_else(|| {
-            println!("SKIP: no python with ogbench");
-            None
-        })
-}
-
 fn cfg(env: &str) -> EvalConfig {
     EvalConfig {
         env: env.into(),

@@ -4,32 +4,10 @@
 mod common;
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 use std::time::Duration;
 
+use common::python_with_ogbench;
 use gas_etl::env::{Bridge, EnvError, bridge_script};
-
-fn python_with_ogbench() -> Option<PathBuf> {
-    let mut c: Vec<PathBuf> = Vec::new();
-    if let Ok(p) = std::env::var("GAS_TEST_PYTHON") {
-        c.push(p.into());
-    }
-    c.push(common::repo().join(".venv-ogbench/bin/python"));
-    for p in c {
-        if Command::new(&p)
-            .args(["-c", "import ogbench"])
-            .output()
-            .map(|o| o.status.success())
-            .unwrap_or(false)
-        {
-            return Some(p);
-        }
-    }
-    println!(
-        "SKIP: no python with ogbench (run .ci/run, which installs python/requirements-ogbench.txt)"
-    );
-    None
-}
 
 #[test]
 fn real_pointmaze_episode_through_the_bridge() {

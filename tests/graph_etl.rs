@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use common::*;
 use gas_etl::artifact::Provenance;
 use gas_etl::embeddings::{self, Embeddings};
-use gas_etl::{cluster, graph, synth, te};
+use gas_etl::{cluster, graph, te};
 
 /// Ingest + synthetic ψ of a dataset into `dir`; returns the embeddings path.
 fn embed(input: &Path, dir: &Path) -> PathBuf {
@@ -305,7 +305,7 @@ fn cli_pipeline_writes_documented_tables_reproducibly() {
 }
 
 fn write_emb(path: &Path, e: &Embeddings) {
-    synth::write_embeddings(
+    gas_etl::embeddings::write(
         e,
         path,
         Provenance::new("embeddings.v1", &(), Default::default()),

@@ -11,9 +11,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
 
-use arrow_array::{
-    ArrayRef, FixedSizeListArray, Float32Array, Float64Array, RecordBatch, UInt32Array, UInt64Array,
-};
+use arrow_array::{ArrayRef, Float64Array, RecordBatch, UInt64Array};
 use arrow_schema::{DataType, Field, Schema};
 use burn::module::{Module, ModuleMapper, ModuleVisitor, Param, ParamId};
 use burn::optim::{AdamConfig, GradientsParams};
@@ -901,29 +899,7 @@ pub fn embed(
         psi,
         dim: model.config.out_dim,
     };
-    let item = Arc::new(Field::new("item", DataType::Float32, false));
-    let cols: Vec<ArrayRef> = vec![
-        Arc::new(UInt32Array::from(emb.episode.clone())),
-        Arc::new(UInt32Array::from(emb.t.clone())),
-        Arc::new(FixedSizeListArray::new(
-            item,
-            emb.dim as i32,
-            Arc::new(Float32Array::from(emb.psi)),
-            None,
-        )),
-    ];
-    let batch = RecordBatch::try_new(schema::embeddings(emb.dim), cols).map_err(|source| {
-        ArtifactError::Arrow {
-            path: out.to_path_buf(),
-            source,
-        }
-    })?;
-    Ok(Some(artifact::write_table(
-        out,
-        schema::embeddings(emb.dim),
-        &[batch],
-        prov,
-    )?))
+    Ok(Some(crate::embeddings::write(&emb, out, prov)?))
 }
 
 /// xy positions of a transitions table's states: `qpos[0..2]` when present, else `observation[0..2]`.

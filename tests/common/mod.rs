@@ -149,3 +149,25 @@ pub fn python_with_pyarrow() -> Option<PathBuf> {
     );
     None
 }
+
+/// A Python with the pinned ogbench (GAS_TEST_PYTHON or the project's venv), or None with a reason.
+pub fn python_with_ogbench() -> Option<PathBuf> {
+    let mut cands: Vec<PathBuf> = Vec::new();
+    if let Ok(p) = std::env::var("GAS_TEST_PYTHON") {
+        cands.push(p.into());
+    }
+    cands.push(repo().join(".venv-ogbench/bin/python"));
+    let found = cands.into_iter().find(|p| {
+        Command::new(p)
+            .args(["-c", "import ogbench"])
+            .output()
+            .map(|o| o.status.success())
+            .unwrap_or(false)
+    });
+    if found.is_none() {
+        println!(
+            "SKIP: no python with ogbench (run .ci/run, which installs python/requirements-ogbench.txt)"
+        );
+    }
+    found
+}
