@@ -498,22 +498,7 @@ pub fn train(
                 fix: fix.into(),
             });
         }
-        let fix = "restore the checkpoint or retrain";
-        agent = agent
-            .try_load_record(
-                burn::store::ModuleRecord::load(ck.join("model.bpk")).map_err(rec_err(&ck, fix))?,
-            )
-            .map_err(rec_err(&ck, fix))?;
-        target = target
-            .try_load_record(
-                burn::store::ModuleRecord::load(ck.join("target.bpk"))
-                    .map_err(rec_err(&ck, fix))?,
-            )
-            .map_err(rec_err(&ck, fix))?
-            .no_grad();
-        optim = optim
-            .load(ck.join("optim.bpk"))
-            .map_err(rec_err(&ck, fix))?;
+        (agent, target, optim) = tdr::load_checkpoint(&ck, agent, target, optim)?;
         batch_rng.set_word_pos(st.rng_word_pos);
         step = st.step;
         metrics = st.metrics;

@@ -489,6 +489,26 @@ pub(crate) fn save_checkpoint<M: Module, T: Module, C: Serialize, S: Serialize>(
     Ok(final_dir)
 }
 
+/// Restore the weights, target network and optimiser state of checkpoint directory `ck`.
+pub(crate) fn load_checkpoint<M: Module, T: Module>(
+    ck: &Path,
+    online: M,
+    target: T,
+    optim: burn::optim::ModuleOptimizer,
+) -> Result<(M, T, burn::optim::ModuleOptimizer), TdrError> {
+    let fix = "restore the checkpoint or retrain";
+    let load = |f: &str| burn::store::ModuleRecord::load(ck.join(f)).map_err(rec_err(ck, fix));
+    let online = online
+        .try_load_record(load("model.bpk")?)
+        .map_err(rec_err(ck, fix))?;
+    let target = target
+        .try_load_record(load("target.bpk")?)
+        .map_err(rec_err(ck, fix))?
+        .no_grad();
+    let optim = optim.load(ck.join("optim.bpk")).map_err(rec_err(ck, fix))?;
+    Ok((online, target, optim))
+}
+
 /// A trained ψ, ready to embed: member 0 and its config.
 pub struct TdrModel {
     pub config: TdrConfig,
@@ -709,22 +729,7 @@ pub fn train(
                 fix: "resume with the same --transitions".into(),
             });
         }
-        let fix = "restore the checkpoint or retrain";
-        online = online
-            .try_load_record(
-                burn::store::ModuleRecord::load(ck.join("model.bpk")).map_err(rec_err(&ck, fix))?,
-            )
-            .map_err(rec_err(&ck, fix))?;
-        target = target
-            .try_load_record(
-                burn::store::ModuleRecord::load(ck.join("target.bpk"))
-                    .map_err(rec_err(&ck, fix))?,
-            )
-            .map_err(rec_err(&ck, fix))?
-            .no_grad();
-        optim = optim
-            .load(ck.join("optim.bpk"))
-            .map_err(rec_err(&ck, fix))?;
+        (online, target, optim) = load_checkpoint(&ck, online, target, optim)?;
         batch_rng.set_word_pos(state.rng_word_pos);
         step = state.step;
         metrics = state.metrics;
