@@ -5,22 +5,15 @@
 //! `cargo bench --bench graph_etl` (needs ../shared/data). Each case runs in a fresh child process so that its
 //! peak RSS (VmHWM) is its own. Prints one line per case.
 
+mod support;
+use support::peak_rss_mib;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
 
 use gas_etl::embeddings::Embeddings;
 use gas_etl::{cluster, graph, ingest, synth, te};
-
-fn peak_rss_mib() -> f64 {
-    let s = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
-    s.lines()
-        .find(|l| l.starts_with("VmHWM:"))
-        .and_then(|l| l.split_whitespace().nth(1))
-        .and_then(|v| v.parse::<f64>().ok())
-        .map(|kb| kb / 1024.0)
-        .unwrap_or(f64::NAN)
-}
 
 fn work_dir() -> PathBuf {
     let d = std::env::temp_dir().join("gas-etl-bench");

@@ -2,21 +2,14 @@
 //! 1M-row pointmaze-giant-stitch file and the 300-episode scene-play file. `cargo bench --bench ingest`.
 //! Each case runs in a fresh child process so that its peak RSS (VmHWM) is its own.
 
+mod support;
+use support::peak_rss_mib;
+
 use std::path::Path;
 use std::process::Command;
 use std::time::Instant;
 
 use gas_etl::{ingest, npz};
-
-fn peak_rss_mib() -> f64 {
-    let s = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
-    s.lines()
-        .find(|l| l.starts_with("VmHWM:"))
-        .and_then(|l| l.split_whitespace().nth(1))
-        .and_then(|v| v.parse::<f64>().ok())
-        .map(|kb| kb / 1024.0)
-        .unwrap_or(f64::NAN)
-}
 
 fn case(path: &Path, layout: &str) {
     let raw: u64 = npz::list_arrays(path)

@@ -562,15 +562,7 @@ pub fn train(
         }
         progress.set_position(step);
     }
-    let ck = latest_checkpoint(out).ok_or_else(|| TdrError::Checkpoint {
-        path: out.to_path_buf(),
-        msg: "no checkpoint was written".into(),
-        fix: "rerun".into(),
-    })?;
-    for f in ["model.bpk", "config.json", "state.json"] {
-        let bytes = std::fs::read(ck.join(f)).map_err(io(&ck))?;
-        artifact::write_atomic(&out.join(f), &bytes)?;
-    }
+    tdr::export_latest(out)?;
     Ok(PolicyOutcome {
         dir: out.to_path_buf(),
         steps: step,

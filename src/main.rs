@@ -349,6 +349,19 @@ fn read_vector(path: &std::path::Path) -> Result<Vec<f32>> {
         .collect()
 }
 
+/// A progress bar over training steps, showing the loss message.
+fn steps_bar(steps: u64, what: &str) -> ProgressBar {
+    let pb = ProgressBar::with_draw_target(Some(steps), ProgressDrawTarget::stderr());
+    pb.set_style(
+        ProgressStyle::with_template(&format!(
+            "{what} [{{bar:30}}] {{pos}}/{{len}} steps, {{msg}} (eta {{eta}})"
+        ))
+        .expect("valid template")
+        .progress_chars("=> "),
+    );
+    pb
+}
+
 fn run(cli: Cli) -> Result<()> {
     match cli.cmd {
         Cmd::Ingest {
@@ -557,14 +570,7 @@ fn run(cli: Cli) -> Result<()> {
             if let Some(v) = checkpoint_every {
                 cfg.checkpoint_every = v;
             }
-            let pb = ProgressBar::with_draw_target(Some(cfg.steps), ProgressDrawTarget::stderr());
-            pb.set_style(
-                ProgressStyle::with_template(
-                    "train-tdr [{bar:30}] {pos}/{len} steps, {msg} (eta {eta})",
-                )
-                .expect("valid template")
-                .progress_chars("=> "),
-            );
+            let pb = steps_bar(cfg.steps, "train-tdr");
             let r = tdr::train(&transitions, val.as_deref(), &out, &cfg, resume, &pb)?;
             pb.finish_and_clear();
             let last = r
@@ -665,14 +671,7 @@ fn run(cli: Cli) -> Result<()> {
             if let Some(v) = checkpoint_every {
                 cfg.checkpoint_every = v;
             }
-            let pb = ProgressBar::with_draw_target(Some(cfg.steps), ProgressDrawTarget::stderr());
-            pb.set_style(
-                ProgressStyle::with_template(
-                    "train-policy [{bar:30}] {pos}/{len} steps, {msg} (eta {eta})",
-                )
-                .expect("valid template")
-                .progress_chars("=> "),
-            );
+            let pb = steps_bar(cfg.steps, "train-policy");
             let r = agent::train(&transitions, &tdr_dir, &out, &cfg, resume, &pb)?;
             pb.finish_and_clear();
             let last = r

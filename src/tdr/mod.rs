@@ -489,6 +489,21 @@ pub(crate) fn save_checkpoint<M: Module, T: Module, C: Serialize, S: Serialize>(
     Ok(final_dir)
 }
 
+/// Copy the latest checkpoint's model, config and state to the run directory (what `TdrModel::load` and
+/// `Policy::load` read).
+pub(crate) fn export_latest(out: &Path) -> Result<(), TdrError> {
+    let ck = latest_checkpoint(out).ok_or_else(|| TdrError::Checkpoint {
+        path: out.to_path_buf(),
+        msg: "no checkpoint was written".into(),
+        fix: "rerun".into(),
+    })?;
+    for f in ["model.bpk", "config.json", "state.json"] {
+        let bytes = std::fs::read(ck.join(f)).map_err(io(&ck))?;
+        artifact::write_atomic(&out.join(f), &bytes)?;
+    }
+    Ok(())
+}
+
 /// Restore the weights, target network and optimiser state of checkpoint directory `ck`.
 pub(crate) fn load_checkpoint<M: Module, T: Module>(
     ck: &Path,
@@ -819,16 +834,7 @@ pub fn train(
         }
         progress.set_position(step);
     }
-    // Export member 0 of the final checkpoint as the run's model (config.json + model.bpk + state.json).
-    let ck = latest_checkpoint(out).ok_or_else(|| TdrError::Checkpoint {
-        path: out.to_path_buf(),
-        msg: "no checkpoint was written".into(),
-        fix: "rerun".into(),
-    })?;
-    for f in ["model.bpk", "config.json", "state.json"] {
-        let bytes = std::fs::read(ck.join(f)).map_err(io(&ck))?;
-        artifact::write_atomic(&out.join(f), &bytes)?;
-    }
+    export_latest(out)?;
     let mut inputs = BTreeMap::new();
     inputs.insert("transitions".into(), transitions_sha256.clone());
     let prov = Provenance::new("tdr_metrics.v1", &cfg, inputs);
