@@ -73,7 +73,8 @@ pub enum Selector {
 }
 
 /// Unchecked parameters.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct ClusterParams {
     /// H_TD: states join a seed within H/2.
     pub way_steps: f64,

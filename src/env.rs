@@ -12,13 +12,170 @@ use serde::Deserialize;
 
 pub const PROTOCOL: &str = "gas-bridge/1";
 
-/// The bridge script shipped with the crate.
+/// The bridge script shipped with the crate, embedded so that an installed binary can still find it.
+const BRIDGE_PY: &str = include_str!("../python/ogbench_bridge.py");
+
+/// The pinned Python requirements of the bridge (ogbench 1.2.2 and everything it imports, frozen).
+pub const REQUIREMENTS: &str = include_str!("../python/requirements-ogbench.txt");
+
+/// The ogbench version the bridge is pinned to.
+pub const OGBENCH_VERSION: &str = "1.2.2";
+
+/// The bridge script: the source checkout's copy when it exists, else the embedded copy written to a
+/// per-version temporary directory.
 pub fn bridge_script() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("python/ogbench_bridge.py")
+    let src = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("python/ogbench_bridge.py");
+    if src.exists() {
+        return src;
+    }
+    let dir = std::env::temp_dir().join(format!("gas-etl-{}", env!("CARGO_PKG_VERSION")));
+    let dest = dir.join("ogbench_bridge.py");
+    if std::fs::read_to_string(&dest).ok().as_deref() != Some(BRIDGE_PY) {
+        let _ = std::fs::create_dir_all(&dir);
+        let _ = crate::artifact::write_atomic(&dest, BRIDGE_PY.as_bytes());
+    }
+    dest
+}
+
+/// Where gas-etl keeps its Python: `$GAS_ETL_VENV`, else `.venv-ogbench` in the source checkout (or in the
+/// current directory for an installed binary).
+pub fn default_venv() -> PathBuf {
+    if let Some(v) = std::env::var_os("GAS_ETL_VENV") {
+        return PathBuf::from(v);
+    }
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    if root.join("Cargo.toml").exists() {
+        root.join(".venv-ogbench")
+    } else {
+        PathBuf::from(".venv-ogbench")
+    }
+}
+
+/// The ogbench version importable by `python`, if any.
+pub fn ogbench_version(python: &Path) -> Option<String> {
+    let out = Command::new(python)
+        .args([
+            "-c",
+            "import ogbench, importlib.metadata as m; print(m.version('ogbench'))",
+        ])
+        .stdin(Stdio::null())
+        .stderr(Stdio::null())
+        .output()
+        .ok()?;
+    out.status
+        .success()
+        .then(|| String::from_utf8_lossy(&out.stdout).trim().to_string())
+}
+
+/// Marker file of a venv that gas-etl created (and may therefore rebuild).
+const VENV_MARKER: &str = "gas-etl-venv.txt";
+
+/// The python of the venv `dir`, created with the pinned requirements on first use. `say` reports each
+/// step (creation takes a minute or two: it downloads mujoco, jax and ogbench).
+pub fn ensure_venv(dir: &Path, say: &dyn Fn(&str)) -> Result<PathBuf, EnvError> {
+    let python = dir.join("bin/python");
+    if let Some(v) = ogbench_version(&python) {
+        if v == OGBENCH_VERSION {
+            return Ok(python);
+        }
+        return Err(EnvError::Setup {
+            dir: dir.to_path_buf(),
+            detail: format!("it has ogbench {v}, not {OGBENCH_VERSION}"),
+            fix: "remove it, or pass --python PATH to a python with ogbench==1.2.2".into(),
+        });
+    }
+    if dir.exists() {
+        if !dir.join(VENV_MARKER).exists() {
+            return Err(EnvError::Setup {
+                dir: dir.to_path_buf(),
+                detail: "it exists but has no working ogbench, and gas-etl did not create it".into(),
+                fix: "remove it, or pass --python PATH to a python with ogbench==1.2.2".into(),
+            });
+        }
+        say(&format!("{}: an unfinished gas-etl venv; rebuilding it", dir.display()));
+        std::fs::remove_dir_all(dir).map_err(|e| EnvError::Setup {
+            dir: dir.to_path_buf(),
+            detail: format!("cannot remove it: {e}"),
+            fix: "remove it by hand".into(),
+        })?;
+    }
+    let base = std::env::var_os("GAS_ETL_PYTHON3").unwrap_or_else(|| "python3".into());
+    say(&format!(
+        "setting up the OGBench environment (first use): {} -m venv {}",
+        Path::new(&base).display(),
+        dir.display()
+    ));
+    let run = |cmd: &mut Command, what: &str| -> Result<(), EnvError> {
+        let out = cmd
+            .stdin(Stdio::null())
+            .output()
+            .map_err(|e| EnvError::Setup {
+                dir: dir.to_path_buf(),
+                detail: format!("{what}: {e}"),
+                fix: "install python3 with the venv module (Debian: apt install python3-venv), or pass --python PATH".into(),
+            })?;
+        if out.status.success() {
+            return Ok(());
+        }
+        let err = String::from_utf8_lossy(&out.stderr);
+        let tail: Vec<&str> = err.lines().rev().take(3).collect();
+        Err(EnvError::Setup {
+            dir: dir.to_path_buf(),
+            detail: format!(
+                "{what} failed ({}): {}",
+                out.status,
+                tail.into_iter().rev().collect::<Vec<_>>().join(" | ")
+            ),
+            fix: "check the network access to PyPI and python3-venv, or pass --python PATH to a python with ogbench==1.2.2".into(),
+        })
+    };
+    run(Command::new(&base).arg("-m").arg("venv").arg(dir), "python3 -m venv")?;
+    let marker = format!(
+        "created by gas-etl {} with the pinned requirements below\n{REQUIREMENTS}",
+        env!("CARGO_PKG_VERSION")
+    );
+    std::fs::write(dir.join(VENV_MARKER), &marker).map_err(|e| EnvError::Setup {
+        dir: dir.to_path_buf(),
+        detail: e.to_string(),
+        fix: "check that the directory is writable".into(),
+    })?;
+    let req = dir.join("requirements-ogbench.txt");
+    std::fs::write(&req, REQUIREMENTS).map_err(|e| EnvError::Setup {
+        dir: dir.to_path_buf(),
+        detail: e.to_string(),
+        fix: "check that the directory is writable".into(),
+    })?;
+    say(&format!(
+        "installing ogbench=={OGBENCH_VERSION} and its pinned dependencies into {} (a minute or two)",
+        dir.display()
+    ));
+    run(
+        Command::new(&python)
+            .args(["-m", "pip", "install", "--quiet", "--disable-pip-version-check", "-r"])
+            .arg(&req),
+        "pip install -r requirements-ogbench.txt",
+    )?;
+    match ogbench_version(&python) {
+        Some(v) if v == OGBENCH_VERSION => {
+            say(&format!("OGBench environment ready: {}", python.display()));
+            Ok(python)
+        }
+        other => Err(EnvError::Setup {
+            dir: dir.to_path_buf(),
+            detail: format!("after installing, ogbench is {other:?}"),
+            fix: "remove the directory and retry, or pass --python PATH".into(),
+        }),
+    }
 }
 
 #[derive(Debug, thiserror::Error)]
 pub enum EnvError {
+    #[error("cannot set up the OGBench python in {dir}: {detail}; fix: {fix}")]
+    Setup {
+        dir: PathBuf,
+        detail: String,
+        fix: String,
+    },
     #[error(
         "cannot start the OGBench bridge with {python}: {source}; fix: pass --python PATH to a python with ogbench==1.2.2"
     )]

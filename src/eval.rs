@@ -5,10 +5,10 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::time::Duration;
 
 use arrow_array::{ArrayRef, BooleanArray, Float64Array, RecordBatch, UInt32Array, UInt64Array};
-use arrow_schema::{DataType, Field, Schema};
 use indicatif::ProgressBar;
 use serde::Serialize;
 
@@ -16,7 +16,7 @@ use crate::agent::Policy;
 use crate::artifact::{self, ArtifactError, Provenance, TableSummary};
 use crate::env::{Bridge, EnvError};
 use crate::graph::{Graph, GraphError};
-use crate::plan::{Planner, PlannerConfig};
+use crate::plan::{Planner, PlannerConfig, Target};
 use crate::tdr::{TdrError, TdrModel};
 
 #[derive(Debug, thiserror::Error)]
@@ -67,20 +67,54 @@ pub struct EpisodeResult {
     pub success: bool,
     pub steps: u64,
     pub ret: f64,
+    /// Per-step rows, when trajectories are recorded.
+    #[serde(skip)]
+    pub trajectory: Option<Trajectory>,
 }
 
-/// Run every episode. `python` and `script` start the bridge.
-#[allow(clippy::too_many_arguments)]
-pub fn evaluate(
+/// What the actor aimed at in one step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Aim {
+    Node(u32),
+    Goal,
+    /// The final position (no action taken).
+    End,
+}
+
+/// The positions and subgoals of one episode (x, y = the first two observation values).
+#[derive(Debug, Clone, Default)]
+pub struct Trajectory {
+    pub goal_xy: [f32; 2],
+    pub rows: Vec<([f32; 2], Aim)>,
+}
+
+/// How to run the episodes (none of this changes the results).
+#[derive(Debug, Clone)]
+pub struct EvalRun {
+    /// Python with ogbench==1.2.2, and the bridge script.
+    pub python: PathBuf,
+    pub script: PathBuf,
+    /// Seconds to wait for any reply of a bridge.
+    pub timeout: Duration,
+    /// Environment processes run in parallel (each with its own bridge); at least 1.
+    pub workers: usize,
+    /// Record per-step positions and subgoals.
+    pub trajectories: bool,
+}
+
+fn xy(obs: &[f32]) -> [f32; 2] {
+    [
+        obs.first().copied().unwrap_or(f32::NAN),
+        obs.get(1).copied().unwrap_or(f32::NAN),
+    ]
+}
+
+/// Check that policy, ψ and graph belong together; returns the loaded pieces.
+fn load_checked(
     policy_dir: &Path,
     tdr_dir: &Path,
     graph_dir: &Path,
-    python: &Path,
-    script: &Path,
-    cfg: &EvalConfig,
-    timeout: Duration,
-    progress: &ProgressBar,
-) -> Result<Vec<EpisodeResult>, EvalError> {
+) -> Result<(TdrModel, Policy, Graph), EvalError> {
     let model = TdrModel::load(tdr_dir)?;
     let policy = Policy::load(policy_dir)?;
     if policy.tdr_sha256 != model.weights_sha256 {
@@ -103,6 +137,20 @@ pub fn evaluate(
         )));
     }
     let graph = Graph::load(graph_dir)?;
+    Ok((model, policy, graph))
+}
+
+/// Run every episode, spread over `run.workers` bridge processes; results come back ordered by task (in
+/// `cfg.tasks` order) then episode, whatever the number of workers.
+pub fn evaluate(
+    policy_dir: &Path,
+    tdr_dir: &Path,
+    graph_dir: &Path,
+    cfg: &EvalConfig,
+    run: &EvalRun,
+    progress: &ProgressBar,
+) -> Result<Vec<EpisodeResult>, EvalError> {
+    let (model, policy, graph) = load_checked(policy_dir, tdr_dir, graph_dir)?;
     let planner = Planner::new(
         &graph,
         PlannerConfig {
@@ -110,10 +158,10 @@ pub fn evaluate(
             final_goal_nodes: cfg.final_goal_nodes,
         },
     );
-    let mut bridge =
-        Bridge::start(python, script, &cfg.env, timeout).map_err(EvalError::StartEnv)?;
-    if bridge.info.obs_dim != policy.config.obs_dim
-        || bridge.info.action_dim != policy.config.action_dim
+    let first = Bridge::start(&run.python, &run.script, &cfg.env, run.timeout)
+        .map_err(EvalError::StartEnv)?;
+    if first.info.obs_dim != policy.config.obs_dim
+        || first.info.action_dim != policy.config.action_dim
     {
         return Err(EvalError::Refused(format!(
             "{}: the policy takes observations of width {} and actions of width {}, {} has {} and {}; fix: evaluate on the environment of the training dataset",
@@ -121,59 +169,169 @@ pub fn evaluate(
             policy.config.obs_dim,
             policy.config.action_dim,
             cfg.env,
-            bridge.info.obs_dim,
-            bridge.info.action_dim
+            first.info.obs_dim,
+            first.info.action_dim
         )));
     }
     let limit = if cfg.max_steps > 0 {
         cfg.max_steps
     } else {
-        bridge.info.max_episode_steps.max(1)
+        first.info.max_episode_steps.max(1)
     };
-    progress.set_length((cfg.tasks.len() * cfg.episodes) as u64);
-    let embed = |obs: &[f32]| model.embed_rows(obs, &ProgressBar::hidden());
-    let mut out = Vec::new();
-    for &task in &cfg.tasks {
-        for e in 0..cfg.episodes {
-            let seed = cfg.seed_offset + e as u64;
-            let env_err = |source| EvalError::Env {
-                task,
-                episode: e,
-                source,
-            };
-            let r = bridge.reset(task, seed).map_err(env_err)?;
-            let goal = embed(&r.goal);
-            let mut plan = planner.episode(&goal)?;
-            let mut obs = r.obs;
-            let (mut success, mut steps, mut ret) = (false, 0u64, 0.0);
-            while (steps as usize) < limit {
-                let h = embed(&obs);
-                let target = plan.step(&h);
-                let action = policy.action(&obs, &h, plan.target_psi(&target));
-                let s = bridge.step(&action).map_err(env_err)?;
-                steps += 1;
-                ret += s.reward;
-                obs = s.obs;
-                if s.success {
-                    success = true;
-                    break;
-                }
-                if s.terminated || s.truncated {
-                    break;
+    let jobs: Vec<(usize, usize)> = cfg
+        .tasks
+        .iter()
+        .flat_map(|&t| (0..cfg.episodes).map(move |e| (t, e)))
+        .collect();
+    progress.set_length(jobs.len() as u64);
+    let workers = run.workers.clamp(1, jobs.len().max(1));
+    let next = AtomicUsize::new(0);
+    let abort = AtomicBool::new(false);
+    let ctx = Worker {
+        model: &model,
+        policy: &policy,
+        planner: &planner,
+        cfg,
+        limit,
+        record: run.trajectories,
+        jobs: &jobs,
+        next: &next,
+        abort: &abort,
+        progress,
+    };
+    let outcomes: Vec<Result<Vec<(usize, EpisodeResult)>, (usize, EvalError)>> =
+        std::thread::scope(|scope| {
+            let ctx = &ctx;
+            let mut handles = Vec::new();
+            let mut first = Some(first);
+            for _ in 0..workers {
+                let bridge = first.take();
+                handles.push(scope.spawn(move || {
+                    let bridge = match bridge {
+                        Some(b) => b,
+                        None => Bridge::start(&run.python, &run.script, &cfg.env, run.timeout)
+                            .map_err(|e| (0, EvalError::StartEnv(e)))?,
+                    };
+                    ctx.run(bridge)
+                }));
+            }
+            handles
+                .into_iter()
+                .map(|h| h.join().expect("evaluation worker panicked"))
+                .collect()
+        });
+    let mut done = Vec::with_capacity(jobs.len());
+    let mut failure: Option<(usize, EvalError)> = None;
+    for o in outcomes {
+        match o {
+            Ok(v) => done.extend(v),
+            Err((j, e)) => {
+                if failure.as_ref().is_none_or(|(k, _)| j < *k) {
+                    failure = Some((j, e));
                 }
             }
-            out.push(EpisodeResult {
-                task,
-                episode: e,
-                seed,
-                success,
-                steps,
-                ret,
-            });
-            progress.inc(1);
         }
     }
-    Ok(out)
+    if let Some((_, e)) = failure {
+        return Err(e);
+    }
+    done.sort_by_key(|(j, _)| *j);
+    Ok(done.into_iter().map(|(_, r)| r).collect())
+}
+
+/// What every worker shares: the models, the planner and the job queue.
+struct Worker<'a, 'g> {
+    model: &'a TdrModel,
+    policy: &'a Policy,
+    planner: &'a Planner<'g>,
+    cfg: &'a EvalConfig,
+    limit: usize,
+    record: bool,
+    jobs: &'a [(usize, usize)],
+    next: &'a AtomicUsize,
+    abort: &'a AtomicBool,
+    progress: &'a ProgressBar,
+}
+
+impl Worker<'_, '_> {
+    /// Take jobs until none is left (or another worker failed); a failure carries its job index.
+    #[allow(clippy::type_complexity)]
+    fn run(&self, mut bridge: Bridge) -> Result<Vec<(usize, EpisodeResult)>, (usize, EvalError)> {
+        let mut out = Vec::new();
+        loop {
+            if self.abort.load(Ordering::Relaxed) {
+                return Ok(out);
+            }
+            let j = self.next.fetch_add(1, Ordering::Relaxed);
+            let Some(&(task, e)) = self.jobs.get(j) else {
+                return Ok(out);
+            };
+            match self.episode(&mut bridge, task, e) {
+                Ok(r) => {
+                    out.push((j, r));
+                    self.progress.inc(1);
+                }
+                Err(err) => {
+                    self.abort.store(true, Ordering::Relaxed);
+                    return Err((j, err));
+                }
+            }
+        }
+    }
+
+    fn episode(&self, bridge: &mut Bridge, task: usize, e: usize) -> Result<EpisodeResult, EvalError> {
+        let seed = self.cfg.seed_offset + e as u64;
+        let env_err = |source| EvalError::Env {
+            task,
+            episode: e,
+            source,
+        };
+        let embed = |obs: &[f32]| self.model.embed_rows(obs, &ProgressBar::hidden());
+        let r = bridge.reset(task, seed).map_err(env_err)?;
+        let goal = embed(&r.goal);
+        let mut plan = self.planner.episode(&goal)?;
+        let mut traj = self.record.then(|| Trajectory {
+            goal_xy: xy(&r.goal),
+            rows: Vec::new(),
+        });
+        let mut obs = r.obs;
+        let (mut success, mut steps, mut ret) = (false, 0u64, 0.0);
+        while (steps as usize) < self.limit {
+            let h = embed(&obs);
+            let target = plan.step(&h);
+            if let Some(t) = traj.as_mut() {
+                let aim = match target {
+                    Target::Node(v) => Aim::Node(v),
+                    Target::Goal => Aim::Goal,
+                };
+                t.rows.push((xy(&obs), aim));
+            }
+            let action = self.policy.action(&obs, &h, plan.target_psi(&target));
+            let s = bridge.step(&action).map_err(env_err)?;
+            steps += 1;
+            ret += s.reward;
+            obs = s.obs;
+            if s.success {
+                success = true;
+                break;
+            }
+            if s.terminated || s.truncated {
+                break;
+            }
+        }
+        if let Some(t) = traj.as_mut() {
+            t.rows.push((xy(&obs), Aim::End));
+        }
+        Ok(EpisodeResult {
+            task,
+            episode: e,
+            seed,
+            success,
+            steps,
+            ret,
+            trajectory: traj,
+        })
+    }
 }
 
 /// Write `eval.parquet`.
@@ -183,14 +341,7 @@ pub fn write_results(
     cfg: &EvalConfig,
     inputs: BTreeMap<String, String>,
 ) -> Result<TableSummary, ArtifactError> {
-    let schema = Arc::new(Schema::new(vec![
-        Field::new("task", DataType::UInt32, false),
-        Field::new("episode", DataType::UInt32, false),
-        Field::new("seed", DataType::UInt64, false),
-        Field::new("success", DataType::Boolean, false),
-        Field::new("steps", DataType::UInt64, false),
-        Field::new("return", DataType::Float64, false),
-    ]));
+    let schema = crate::schema::eval();
     let cols: Vec<ArrayRef> = vec![
         Arc::new(UInt32Array::from(
             results.iter().map(|r| r.task as u32).collect::<Vec<_>>(),
@@ -220,7 +371,121 @@ pub fn write_results(
         out,
         schema,
         &[batch],
-        Provenance::new("eval.v1", cfg, inputs),
+        Provenance::new(crate::schema::EVAL, cfg, inputs),
+    )
+}
+
+/// The xy of every node's seed state (for trajectory plots), looked up in the transitions table the graph
+/// was built from.
+pub fn node_seed_xy(graph_dir: &Path, transitions: &Path) -> Result<Vec<[f32; 2]>, EvalError> {
+    let nodes = graph_dir.join(crate::cluster::NODES);
+    let (mut eps, mut ts) = (Vec::new(), Vec::new());
+    for b in artifact::read_batches_parallel(&nodes, 1 << 16)? {
+        let col = |e: crate::table::ColumnError| {
+            EvalError::Refused(format!("{}: {e}", nodes.display()))
+        };
+        crate::table::extend_u32(&b, "seed_episode", &mut eps).map_err(col)?;
+        crate::table::extend_u32(&b, "seed_t", &mut ts).map_err(col)?;
+    }
+    let data = crate::tdr::read_transitions(transitions)?;
+    let at: std::collections::HashMap<(u32, u32), usize> = (0..data.len())
+        .map(|i| ((data.episode[i], data.t[i]), i))
+        .collect();
+    eps.iter()
+        .zip(&ts)
+        .enumerate()
+        .map(|(v, (&ep, &t))| {
+            at.get(&(ep, t)).map(|&i| xy(data.row(i))).ok_or_else(|| {
+                EvalError::Refused(format!(
+                    "{}: node {v} was seeded at episode {ep}, t {t}, which is not a row; fix: pass the transitions the graph was built from",
+                    transitions.display()
+                ))
+            })
+        })
+        .collect()
+}
+
+/// Write `trajectories.parquet` (schema trajectories.v1) from results recorded with trajectories.
+pub fn write_trajectories(
+    results: &[EpisodeResult],
+    node_xy: Option<&[[f32; 2]]>,
+    out: &Path,
+    cfg: &EvalConfig,
+    inputs: BTreeMap<String, String>,
+) -> Result<TableSummary, ArtifactError> {
+    use arrow_array::builder::{Float32Builder, StringBuilder, UInt32Builder};
+    let (mut task, mut episode, mut step) =
+        (UInt32Builder::new(), UInt32Builder::new(), UInt32Builder::new());
+    let (mut x, mut y, mut gx, mut gy) = (
+        Float32Builder::new(),
+        Float32Builder::new(),
+        Float32Builder::new(),
+        Float32Builder::new(),
+    );
+    let (mut aim, mut node, mut sx, mut sy) = (
+        StringBuilder::new(),
+        UInt32Builder::new(),
+        Float32Builder::new(),
+        Float32Builder::new(),
+    );
+    for r in results {
+        let Some(t) = &r.trajectory else { continue };
+        for (i, (p, a)) in t.rows.iter().enumerate() {
+            task.append_value(r.task as u32);
+            episode.append_value(r.episode as u32);
+            step.append_value(i as u32);
+            x.append_value(p[0]);
+            y.append_value(p[1]);
+            gx.append_value(t.goal_xy[0]);
+            gy.append_value(t.goal_xy[1]);
+            match a {
+                Aim::Node(v) => {
+                    aim.append_value("node");
+                    node.append_value(*v);
+                    match node_xy.and_then(|n| n.get(*v as usize)) {
+                        Some(q) => {
+                            sx.append_value(q[0]);
+                            sy.append_value(q[1]);
+                        }
+                        None => {
+                            sx.append_null();
+                            sy.append_null();
+                        }
+                    }
+                }
+                Aim::Goal | Aim::End => {
+                    aim.append_value(if *a == Aim::Goal { "goal" } else { "end" });
+                    node.append_null();
+                    sx.append_null();
+                    sy.append_null();
+                }
+            }
+        }
+    }
+    let schema = crate::schema::trajectories();
+    let cols: Vec<ArrayRef> = vec![
+        Arc::new(task.finish()),
+        Arc::new(episode.finish()),
+        Arc::new(step.finish()),
+        Arc::new(x.finish()),
+        Arc::new(y.finish()),
+        Arc::new(aim.finish()),
+        Arc::new(node.finish()),
+        Arc::new(sx.finish()),
+        Arc::new(sy.finish()),
+        Arc::new(gx.finish()),
+        Arc::new(gy.finish()),
+    ];
+    let batch =
+        RecordBatch::try_new(schema.clone(), cols).map_err(|source| ArtifactError::Arrow {
+            path: out.to_path_buf(),
+            source,
+        })?;
+    artifact::write_table(
+        out,
+        schema,
+        &[batch],
+        Provenance::new(crate::schema::TRAJECTORIES, cfg, inputs),
     )
 }
 
@@ -240,12 +505,61 @@ pub fn success_table(results: &[EpisodeResult]) -> (Vec<(usize, f64, usize)>, f6
     (rows, mean)
 }
 
-/// The default python for the bridge: the project's venv when present.
-pub fn default_python() -> PathBuf {
-    let venv = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(".venv-ogbench/bin/python");
-    if venv.exists() {
-        venv
-    } else {
-        PathBuf::from("python3")
-    }
+/// What `evaluate_to_dir` wrote.
+pub struct EvalOutcome {
+    pub results: Vec<EpisodeResult>,
+    pub table: TableSummary,
+    pub trajectories: Option<TableSummary>,
 }
+
+/// Evaluate and write `out/eval.parquet` (and `out/trajectories.parquet` when `run.trajectories`; the
+/// subgoal positions need the `transitions` the graph was built from). Nothing is written unless every
+/// episode finished.
+pub fn evaluate_to_dir(
+    policy_dir: &Path,
+    tdr_dir: &Path,
+    graph_dir: &Path,
+    transitions: Option<&Path>,
+    cfg: &EvalConfig,
+    run: &EvalRun,
+    out: &Path,
+    progress: &ProgressBar,
+) -> Result<EvalOutcome, EvalError> {
+    let node_xy = match (run.trajectories, transitions) {
+        (true, Some(t)) => Some(node_seed_xy(graph_dir, t)?),
+        _ => None,
+    };
+    let results = evaluate(policy_dir, tdr_dir, graph_dir, cfg, run, progress)?;
+    let mut inputs = BTreeMap::new();
+    inputs.insert(
+        "policy".into(),
+        artifact::file_sha256(&policy_dir.join("model.bpk"))?,
+    );
+    inputs.insert("tdr".into(), artifact::file_sha256(&tdr_dir.join("model.bpk"))?);
+    inputs.insert(
+        "edges".into(),
+        artifact::file_sha256(&graph_dir.join(crate::graph::EDGES))?,
+    );
+    std::fs::create_dir_all(out).map_err(|e| ArtifactError::io(out, e))?;
+    let trajectories = if run.trajectories {
+        Some(write_trajectories(
+            &results,
+            node_xy.as_deref(),
+            &out.join(TRAJECTORIES),
+            cfg,
+            inputs.clone(),
+        )?)
+    } else {
+        None
+    };
+    let table = write_results(&results, &out.join(EVAL), cfg, inputs)?;
+    Ok(EvalOutcome {
+        results,
+        table,
+        trajectories,
+    })
+}
+
+/// File names of the evaluation tables.
+pub const EVAL: &str = "eval.parquet";
+pub const TRAJECTORIES: &str = "trajectories.parquet";

@@ -45,7 +45,8 @@ pub enum GraphError {
 }
 
 /// Unchecked parameters.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct GraphParams {
     /// H_TD: nodes within ψ-distance H are linked.
     pub way_steps: f64,

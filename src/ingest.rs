@@ -107,7 +107,8 @@ pub enum Layout {
 }
 
 /// Unchecked parameters, as typed on the command line or in a pipeline file.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct IngestParams {
     /// `regular` (GAS) or `compact` (keep every row, add `valid`).
     pub layout: String,

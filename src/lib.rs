@@ -14,6 +14,7 @@ pub mod graph;
 pub mod index;
 pub mod ingest;
 pub mod npz;
+pub mod pipeline;
 pub mod plan;
 pub mod schema;
 pub mod settings;

@@ -8,7 +8,9 @@ use anyhow::Result;
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
-use gas_etl::{agent, cluster, eval, graph, ingest, settings, synth, tdr, te, validate};
+use gas_etl::{
+    agent, cluster, eval, graph, ingest, pipeline, settings, synth, tdr, te, validate,
+};
 
 #[derive(Parser)]
 #[command(
@@ -23,6 +25,32 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Cmd {
+    /// Run a whole pipeline file (pipelines/<dataset>.toml): every stage, skipping those up to date.
+    Run {
+        /// The pipeline file.
+        file: PathBuf,
+        /// Apply [profile.NAME] of the file (e.g. demo, cpu, paper).
+        #[arg(long)]
+        profile: Option<String>,
+        /// Rerun this stage and every stage that depends on it.
+        #[arg(long)]
+        from: Option<String>,
+        /// Stop after this stage (only it and the stages it needs run).
+        #[arg(long)]
+        until: Option<String>,
+        /// Rerun this stage even when it is up to date (repeatable).
+        #[arg(long)]
+        force: Vec<String>,
+        /// Where NAME.npz and NAME-val.npz are read from (default: the file's data_dir).
+        #[arg(long)]
+        data_dir: Option<PathBuf>,
+        /// Root of the artifact tree.
+        #[arg(long, default_value = "artifacts")]
+        artifacts: PathBuf,
+        /// Python with ogbench==1.2.2 for the evaluation (default: gas-etl's venv, created on first use).
+        #[arg(long)]
+        python: Option<PathBuf>,
+    },
     /// Read an OGBench dataset (.npz) into DIR/transitions.parquet.
     Ingest {
         /// The dataset file, e.g. pointmaze-medium-stitch-v0.npz (or its -val file).
@@ -234,12 +262,21 @@ enum Cmd {
         /// Step limit per episode (default: the environment's).
         #[arg(long, default_value_t = 0)]
         max_steps: usize,
-        /// Python with ogbench==1.2.2 (default: .venv-ogbench, else python3).
+        /// Python with ogbench==1.2.2 (default: gas-etl's own venv, created on first use).
         #[arg(long)]
         python: Option<PathBuf>,
         /// Seconds to wait for any reply of the environment bridge.
         #[arg(long, default_value_t = 120)]
         timeout_s: u64,
+        /// Environment processes to run in parallel (default: one per core).
+        #[arg(long)]
+        workers: Option<usize>,
+        /// Also write trajectories.parquet: per-step positions and subgoals.
+        #[arg(long)]
+        save_trajectories: bool,
+        /// The transitions the graph was built from (gives subgoal positions in the trajectories).
+        #[arg(long)]
+        transitions: Option<PathBuf>,
         /// Output directory (eval.parquet).
         #[arg(long)]
         out: PathBuf,
@@ -362,8 +399,168 @@ fn steps_bar(steps: u64, what: &str) -> ProgressBar {
     pb
 }
 
+/// A progress bar over evaluation episodes.
+fn episodes_bar() -> ProgressBar {
+    let pb = ProgressBar::with_draw_target(Some(0), ProgressDrawTarget::stderr());
+    pb.set_style(
+        ProgressStyle::with_template("eval [{bar:30}] {pos}/{len} episodes (eta {eta})")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    pb
+}
+
+fn default_workers() -> usize {
+    std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1)
+}
+
+/// `--python`, else gas-etl's venv (created with the pinned ogbench on first use).
+fn resolve_python(python: Option<PathBuf>) -> Result<PathBuf> {
+    match python {
+        Some(p) => Ok(p),
+        None => Ok(gas_etl::env::ensure_venv(
+            &gas_etl::env::default_venv(),
+            &|m| eprintln!("{m}"),
+        )?),
+    }
+}
+
+fn print_success(cfg: &eval::EvalConfig, results: &[eval::EpisodeResult]) {
+    let (rows, mean) = eval::success_table(results);
+    println!(
+        "{}: success per task ({} episodes each)",
+        cfg.env, cfg.episodes
+    );
+    for (t, pct, n) in rows {
+        println!("  task {t}: {pct:6.1} %  ({n} episodes)");
+    }
+    println!("  overall: {mean:6.1} %");
+}
+
+/// Progress of `gas-etl run`: one bar per stage, in the style of the stage's own verb.
+struct CliReporter;
+
+impl pipeline::Reporter for CliReporter {
+    fn bar(&self, stage: pipeline::Stage) -> ProgressBar {
+        use pipeline::Stage::*;
+        match stage {
+            TrainTdr | TrainPolicy => steps_bar(0, stage.name()),
+            Eval => episodes_bar(),
+            _ => bar(0, stage.name()),
+        }
+    }
+    fn say(&self, msg: &str) {
+        eprintln!("{msg}");
+    }
+    fn done(&self, r: &pipeline::StageReport) {
+        eprintln!(
+            "{:<13} {:<11} {:>8}  {}",
+            r.stage.name(),
+            r.status.to_string(),
+            if r.wall_s > 0.0 {
+                format!("{:.1} s", r.wall_s)
+            } else {
+                String::new()
+            },
+            figures_line(&r.figures)
+        );
+    }
+}
+
+/// Key figures on one line, the per-task success left to the table.
+fn figures_line(f: &std::collections::BTreeMap<String, serde_json::Value>) -> String {
+    f.iter()
+        .filter(|(k, _)| k.as_str() != "success_per_task")
+        .map(|(k, v)| match v {
+            serde_json::Value::Number(n) if n.is_f64() => {
+                let x = n.as_f64().unwrap_or(f64::NAN);
+                if k == "success" {
+                    format!("{k} {x:.1} %")
+                } else if x.abs() < 1.0 {
+                    format!("{k} {x:.4}")
+                } else {
+                    format!("{k} {x:.2}")
+                }
+            }
+            serde_json::Value::String(s) => format!("{k} {s}"),
+            other => format!("{k} {other}"),
+        })
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+fn print_summary(s: &pipeline::Summary) {
+    println!(
+        "\n{} ({}{}): {:.1} s",
+        s.dataset,
+        s.pipeline.display(),
+        s.profile
+            .as_deref()
+            .map(|p| format!(", profile {p}"))
+            .unwrap_or_default(),
+        s.wall_s
+    );
+    println!("{:<13} {:<11} {:>9} {:>9}  figures", "stage", "status", "this run", "built in");
+    for r in &s.stages {
+        println!(
+            "{:<13} {:<11} {:>9} {:>9}  {}",
+            r.stage.name(),
+            r.status.to_string(),
+            format!("{:.1} s", r.wall_s),
+            r.built_s.map(|b| format!("{b:.1} s")).unwrap_or_default(),
+            figures_line(&r.figures)
+        );
+    }
+    if let Some(e) = &s.eval {
+        let env = e.get("env").and_then(|v| v.as_str()).unwrap_or("");
+        let n = e.get("episodes_per_task").cloned().unwrap_or_default();
+        println!("{env}: success per task ({n} episodes each)");
+        if let Some(t) = e.get("success_per_task").and_then(|v| v.as_object()) {
+            let mut tasks: Vec<(usize, f64)> = t
+                .iter()
+                .map(|(k, v)| (k.parse().unwrap_or(0), v.as_f64().unwrap_or(f64::NAN)))
+                .collect();
+            tasks.sort_by_key(|x| x.0);
+            for (k, v) in tasks {
+                println!("  task {k}: {v:6.1} %");
+            }
+        }
+        if let Some(m) = e.get("success").and_then(|v| v.as_f64()) {
+            println!("  overall: {m:6.1} %");
+        }
+    }
+}
+
 fn run(cli: Cli) -> Result<()> {
     match cli.cmd {
+        Cmd::Run {
+            file,
+            profile,
+            from,
+            until,
+            force,
+            data_dir,
+            artifacts,
+            python,
+        } => {
+            let stage = |s: &str| s.parse::<pipeline::Stage>().map_err(anyhow::Error::msg);
+            let opts = pipeline::RunOptions {
+                artifacts,
+                from: from.as_deref().map(stage).transpose()?,
+                until: until.as_deref().map(stage).transpose()?,
+                force: force.iter().map(|s| stage(s)).collect::<Result<_>>()?,
+                python,
+            };
+            let p = pipeline::Pipeline::load(&file, profile.as_deref(), data_dir.as_deref())?;
+            let summary = pipeline::run(&p, &opts, &CliReporter)?;
+            print_summary(&summary);
+            println!(
+                "wrote {}",
+                opts.artifacts.join(&p.file).join("summary.json").display()
+            );
+        }
         Cmd::Ingest {
             input,
             layout,
@@ -702,6 +899,9 @@ fn run(cli: Cli) -> Result<()> {
             max_steps,
             python,
             timeout_s,
+            workers,
+            save_trajectories,
+            transitions,
             out,
         } => {
             let d = dataset_defaults(dataset.as_deref().or(Some(env.as_str())))?;
@@ -717,48 +917,30 @@ fn run(cli: Cli) -> Result<()> {
                 final_goal_nodes: d.map(|d| d.final_goal_nodes).unwrap_or(2),
                 max_steps,
             };
-            let python = python.unwrap_or_else(eval::default_python);
-            let pb = bar(0, "eval");
-            pb.set_style(
-                ProgressStyle::with_template("eval [{bar:30}] {pos}/{len} episodes (eta {eta})")
-                    .expect("valid template")
-                    .progress_chars("=> "),
-            );
-            let results = eval::evaluate(
+            let run = eval::EvalRun {
+                python: resolve_python(python)?,
+                script: gas_etl::env::bridge_script(),
+                timeout: std::time::Duration::from_secs(timeout_s),
+                workers: workers.unwrap_or_else(default_workers),
+                trajectories: save_trajectories,
+            };
+            let pb = episodes_bar();
+            let o = eval::evaluate_to_dir(
                 &policy,
                 &tdr_dir,
                 &gdir,
-                &python,
-                &gas_etl::env::bridge_script(),
+                transitions.as_deref(),
                 &cfg,
-                std::time::Duration::from_secs(timeout_s),
+                &run,
+                &out,
                 &pb,
             )?;
             pb.finish_and_clear();
-            let mut inputs = std::collections::BTreeMap::new();
-            inputs.insert(
-                "policy".into(),
-                gas_etl::artifact::file_sha256(&policy.join("model.bpk"))?,
-            );
-            inputs.insert(
-                "tdr".into(),
-                gas_etl::artifact::file_sha256(&tdr_dir.join("model.bpk"))?,
-            );
-            inputs.insert(
-                "edges".into(),
-                gas_etl::artifact::file_sha256(&gdir.join(graph::EDGES))?,
-            );
-            let s = eval::write_results(&results, &out.join("eval.parquet"), &cfg, inputs)?;
-            let (rows, mean) = eval::success_table(&results);
-            println!(
-                "{}: success per task ({} episodes each)",
-                cfg.env, cfg.episodes
-            );
-            for (t, pct, n) in rows {
-                println!("  task {t}: {pct:6.1} %  ({n} episodes)");
+            print_success(&cfg, &o.results);
+            println!("wrote {}", o.table.path.display());
+            if let Some(t) = o.trajectories {
+                println!("wrote {} ({} rows)", t.path.display(), t.rows);
             }
-            println!("  overall: {mean:6.1} %");
-            println!("wrote {}", s.path.display());
         }
         Cmd::Plan {
             graph: dir,

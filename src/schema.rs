@@ -12,6 +12,8 @@ pub const NODES: &str = "nodes.v1";
 pub const MEMBERS: &str = "members.v1";
 pub const EDGES: &str = "edges.v1";
 pub const PATHS: &str = "paths.v1";
+pub const EVAL: &str = "eval.v1";
+pub const TRAJECTORIES: &str = "trajectories.v1";
 
 /// FixedSizeList<child, n> with a non-nullable `item` child.
 pub fn fixed_list(child: DataType, n: usize) -> DataType {
@@ -141,6 +143,35 @@ pub fn paths() -> SchemaRef {
         Field::new("node_id", DataType::UInt32, false),
         Field::new("dist_to_goal", DataType::Float64, true),
         Field::new("next_hop", DataType::UInt32, true),
+    ]))
+}
+
+/// eval.v1: one row per evaluation episode.
+pub fn eval() -> SchemaRef {
+    Arc::new(Schema::new(vec![
+        Field::new("task", DataType::UInt32, false),
+        Field::new("episode", DataType::UInt32, false),
+        Field::new("seed", DataType::UInt64, false),
+        Field::new("success", DataType::Boolean, false),
+        Field::new("steps", DataType::UInt64, false),
+        Field::new("return", DataType::Float64, false),
+    ]))
+}
+
+/// trajectories.v1: one row per decision of every evaluation episode, plus its final position.
+pub fn trajectories() -> SchemaRef {
+    Arc::new(Schema::new(vec![
+        Field::new("task", DataType::UInt32, false),
+        Field::new("episode", DataType::UInt32, false),
+        Field::new("step", DataType::UInt32, false),
+        Field::new("x", DataType::Float32, false),
+        Field::new("y", DataType::Float32, false),
+        Field::new("aim", DataType::Utf8, false),
+        Field::new("subgoal_node", DataType::UInt32, true),
+        Field::new("subgoal_x", DataType::Float32, true),
+        Field::new("subgoal_y", DataType::Float32, true),
+        Field::new("goal_x", DataType::Float32, false),
+        Field::new("goal_y", DataType::Float32, false),
     ]))
 }
 

@@ -38,7 +38,8 @@ pub enum TeError {
 }
 
 /// Unchecked parameters.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct TeParams {
     /// H_TD ("way steps"): a step count for `reached` and a ψ-distance for `opt`.
     pub way_steps: f64,

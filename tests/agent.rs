@@ -249,6 +249,62 @@ fn subgoal_rules_follow_the_spec() {
     }
 }
 
+fn read_steps(path: &Path) -> u64 {
+    let mut total = 0;
+    for b in gas_etl::artifact::read_batches_parallel(path, 1024).unwrap() {
+        let c = b
+            .column_by_name("steps")
+            .unwrap()
+            .as_any()
+            .downcast_ref::<arrow_array::UInt64Array>()
+            .unwrap()
+            .clone();
+        total += c.values().iter().sum::<u64>();
+    }
+    total
+}
+
+/// (rows, `end` rows, `node` rows with a subgoal position)
+fn read_trajectories(path: &Path) -> (usize, usize, usize) {
+    let (mut rows, mut ends, mut with_xy) = (0, 0, 0);
+    for b in gas_etl::artifact::read_batches_parallel(path, 1 << 16).unwrap() {
+        let aim = b
+            .column_by_name("aim")
+            .unwrap()
+            .as_any()
+            .downcast_ref::<arrow_array::StringArray>()
+            .unwrap()
+            .clone();
+        let sx = b
+            .column_by_name("subgoal_x")
+            .unwrap()
+            .as_any()
+            .downcast_ref::<arrow_array::Float32Array>()
+            .unwrap()
+            .clone();
+        for i in 0..b.num_rows() {
+            rows += 1;
+            match aim.value(i) {
+                "end" => ends += 1,
+                "node" => with_xy += usize::from(!arrow_array::Array::is_null(&sx, i)),
+                "goal" => assert!(arrow_array::Array::is_null(&sx, i)),
+                other => panic!("aim {other}"),
+            }
+        }
+    }
+    (rows, ends, with_xy)
+}
+
+fn er(python: &Path, script: &Path, timeout: Duration, workers: usize) -> eval::EvalRun {
+    eval::EvalRun {
+        python: python.to_path_buf(),
+        script: script.to_path_buf(),
+        timeout,
+        workers,
+        trajectories: false,
+    }
+}
+
 fn cfg(env: &str) -> EvalConfig {
     EvalConfig {
         env: env.into(),
@@ -289,10 +345,21 @@ fn evaluates_real_ogbench_episodes_and_refuses_mismatches() {
             "2",
             "--python",
             &s(&py),
+            "--workers",
+            "2",
+            "--save-trajectories",
+            "--transitions",
+            &s(&w.transitions),
             "--out",
             &s(&out),
         ]);
         assert_eq!(code, 0, "{err}");
+        let steps: u64 = read_steps(&out.join("eval.parquet"));
+        let traj = out.join("trajectories.parquet");
+        let (rows, ends, nodes_with_xy) = read_trajectories(&traj);
+        assert_eq!(ends, 4, "one end row per episode");
+        assert_eq!(rows as u64, steps + 4, "one row per step plus the end row");
+        assert!(nodes_with_xy > 0, "subgoal positions come from the transitions");
         assert!(
             o.contains("task 1:") && o.contains("task 3:") && o.contains("overall:"),
             "{o}"
@@ -303,10 +370,8 @@ fn evaluates_real_ogbench_episodes_and_refuses_mismatches() {
             &p,
             &w.tdr,
             &w.graph,
-            &py,
-            &gas_etl::env::bridge_script(),
             &cfg("pointmaze-medium-navigate-v0"),
-            Duration::from_secs(120),
+            &er(&py, &gas_etl::env::bridge_script(), Duration::from_secs(120), 1),
             &pb,
         )
         .unwrap();
@@ -315,15 +380,13 @@ fn evaluates_real_ogbench_episodes_and_refuses_mismatches() {
                 .all(|e| e.steps <= 15 && (e.success || e.steps == 15)),
             "{r:?}"
         );
-        // same seeds → same episodes
+        // same seeds → same episodes, with one environment process or two
         let again = eval::evaluate(
             &p,
             &w.tdr,
             &w.graph,
-            &py,
-            &gas_etl::env::bridge_script(),
             &cfg("pointmaze-medium-navigate-v0"),
-            Duration::from_secs(120),
+            &er(&py, &gas_etl::env::bridge_script(), Duration::from_secs(120), 2),
             &pb,
         )
         .unwrap();
@@ -341,10 +404,8 @@ fn evaluates_real_ogbench_episodes_and_refuses_mismatches() {
             &p,
             &w.tdr,
             &w.graph,
-            &py,
-            &gas_etl::env::bridge_script(),
             &cfg("scene-play-v0"),
-            Duration::from_secs(120),
+            &er(&py, &gas_etl::env::bridge_script(), Duration::from_secs(120), 1),
             &pb,
         )
         .err()
@@ -377,10 +438,8 @@ fn evaluates_real_ogbench_episodes_and_refuses_mismatches() {
         &p,
         &other,
         &w.graph,
-        Path::new("python3"),
-        &gas_etl::env::bridge_script(),
         &cfg("x"),
-        Duration::from_secs(5),
+        &er(Path::new("python3"), &gas_etl::env::bridge_script(), Duration::from_secs(5), 1),
         &pb,
     )
     .err()
@@ -394,10 +453,8 @@ fn evaluates_real_ogbench_episodes_and_refuses_mismatches() {
         &p,
         &w.tdr,
         &w.graph,
-        Path::new("python3"),
-        &fake,
         &cfg("x"),
-        Duration::from_secs(10),
+        &er(Path::new("python3"), &fake, Duration::from_secs(10), 2),
         &pb,
     )
     .err()

@@ -80,4 +80,6 @@ fn every_table_matches_its_json_schema() {
     same("members.v1", &schema::members(), &w);
     same("edges.v1", &schema::edges(), &w);
     same("paths.v1", &schema::paths(), &w);
+    same("eval.v1", &schema::eval(), &w);
+    same("trajectories.v1", &schema::trajectories(), &w);
 }
