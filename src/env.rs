@@ -88,11 +88,15 @@ pub fn ensure_venv(dir: &Path, say: &dyn Fn(&str)) -> Result<PathBuf, EnvError> 
         if !dir.join(VENV_MARKER).exists() {
             return Err(EnvError::Setup {
                 dir: dir.to_path_buf(),
-                detail: "it exists but has no working ogbench, and gas-etl did not create it".into(),
+                detail: "it exists but has no working ogbench, and gas-etl did not create it"
+                    .into(),
                 fix: "remove it, or pass --python PATH to a python with ogbench==1.2.2".into(),
             });
         }
-        say(&format!("{}: an unfinished gas-etl venv; rebuilding it", dir.display()));
+        say(&format!(
+            "{}: an unfinished gas-etl venv; rebuilding it",
+            dir.display()
+        ));
         std::fs::remove_dir_all(dir).map_err(|e| EnvError::Setup {
             dir: dir.to_path_buf(),
             detail: format!("cannot remove it: {e}"),
@@ -129,7 +133,10 @@ pub fn ensure_venv(dir: &Path, say: &dyn Fn(&str)) -> Result<PathBuf, EnvError> 
             fix: "check the network access to PyPI and python3-venv, or pass --python PATH to a python with ogbench==1.2.2".into(),
         })
     };
-    run(Command::new(&base).arg("-m").arg("venv").arg(dir), "python3 -m venv")?;
+    run(
+        Command::new(&base).arg("-m").arg("venv").arg(dir),
+        "python3 -m venv",
+    )?;
     let marker = format!(
         "created by gas-etl {} with the pinned requirements below\n{REQUIREMENTS}",
         env!("CARGO_PKG_VERSION")
@@ -151,7 +158,14 @@ pub fn ensure_venv(dir: &Path, say: &dyn Fn(&str)) -> Result<PathBuf, EnvError> 
     ));
     run(
         Command::new(&python)
-            .args(["-m", "pip", "install", "--quiet", "--disable-pip-version-check", "-r"])
+            .args([
+                "-m",
+                "pip",
+                "install",
+                "--quiet",
+                "--disable-pip-version-check",
+                "-r",
+            ])
             .arg(&req),
         "pip install -r requirements-ogbench.txt",
     )?;

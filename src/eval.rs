@@ -279,7 +279,12 @@ impl Worker<'_, '_> {
         }
     }
 
-    fn episode(&self, bridge: &mut Bridge, task: usize, e: usize) -> Result<EpisodeResult, EvalError> {
+    fn episode(
+        &self,
+        bridge: &mut Bridge,
+        task: usize,
+        e: usize,
+    ) -> Result<EpisodeResult, EvalError> {
         let seed = self.cfg.seed_offset + e as u64;
         let env_err = |source| EvalError::Env {
             task,
@@ -381,9 +386,8 @@ pub fn node_seed_xy(graph_dir: &Path, transitions: &Path) -> Result<Vec<[f32; 2]
     let nodes = graph_dir.join(crate::cluster::NODES);
     let (mut eps, mut ts) = (Vec::new(), Vec::new());
     for b in artifact::read_batches_parallel(&nodes, 1 << 16)? {
-        let col = |e: crate::table::ColumnError| {
-            EvalError::Refused(format!("{}: {e}", nodes.display()))
-        };
+        let col =
+            |e: crate::table::ColumnError| EvalError::Refused(format!("{}: {e}", nodes.display()));
         crate::table::extend_u32(&b, "seed_episode", &mut eps).map_err(col)?;
         crate::table::extend_u32(&b, "seed_t", &mut ts).map_err(col)?;
     }
@@ -414,8 +418,11 @@ pub fn write_trajectories(
     inputs: BTreeMap<String, String>,
 ) -> Result<TableSummary, ArtifactError> {
     use arrow_array::builder::{Float32Builder, StringBuilder, UInt32Builder};
-    let (mut task, mut episode, mut step) =
-        (UInt32Builder::new(), UInt32Builder::new(), UInt32Builder::new());
+    let (mut task, mut episode, mut step) = (
+        UInt32Builder::new(),
+        UInt32Builder::new(),
+        UInt32Builder::new(),
+    );
     let (mut x, mut y, mut gx, mut gy) = (
         Float32Builder::new(),
         Float32Builder::new(),
@@ -535,7 +542,10 @@ pub fn evaluate_to_dir(
         "policy".into(),
         artifact::file_sha256(&policy_dir.join("model.bpk"))?,
     );
-    inputs.insert("tdr".into(), artifact::file_sha256(&tdr_dir.join("model.bpk"))?);
+    inputs.insert(
+        "tdr".into(),
+        artifact::file_sha256(&tdr_dir.join("model.bpk"))?,
+    );
     inputs.insert(
         "edges".into(),
         artifact::file_sha256(&graph_dir.join(crate::graph::EDGES))?,

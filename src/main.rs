@@ -8,9 +8,7 @@ use anyhow::Result;
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
-use gas_etl::{
-    agent, cluster, eval, graph, ingest, pipeline, settings, synth, tdr, te, validate,
-};
+use gas_etl::{agent, cluster, eval, graph, ingest, pipeline, settings, synth, tdr, te, validate};
 
 #[derive(Parser)]
 #[command(
@@ -502,7 +500,10 @@ fn print_summary(s: &pipeline::Summary) {
             .unwrap_or_default(),
         s.wall_s
     );
-    println!("{:<13} {:<11} {:>9} {:>9}  figures", "stage", "status", "this run", "built in");
+    println!(
+        "{:<13} {:<11} {:>9} {:>9}  figures",
+        "stage", "status", "this run", "built in"
+    );
     for r in &s.stages {
         println!(
             "{:<13} {:<11} {:>9} {:>9}  {}",

@@ -359,7 +359,10 @@ fn evaluates_real_ogbench_episodes_and_refuses_mismatches() {
         let (rows, ends, nodes_with_xy) = read_trajectories(&traj);
         assert_eq!(ends, 4, "one end row per episode");
         assert_eq!(rows as u64, steps + 4, "one row per step plus the end row");
-        assert!(nodes_with_xy > 0, "subgoal positions come from the transitions");
+        assert!(
+            nodes_with_xy > 0,
+            "subgoal positions come from the transitions"
+        );
         assert!(
             o.contains("task 1:") && o.contains("task 3:") && o.contains("overall:"),
             "{o}"
@@ -371,7 +374,12 @@ fn evaluates_real_ogbench_episodes_and_refuses_mismatches() {
             &w.tdr,
             &w.graph,
             &cfg("pointmaze-medium-navigate-v0"),
-            &er(&py, &gas_etl::env::bridge_script(), Duration::from_secs(120), 1),
+            &er(
+                &py,
+                &gas_etl::env::bridge_script(),
+                Duration::from_secs(120),
+                1,
+            ),
             &pb,
         )
         .unwrap();
@@ -386,7 +394,12 @@ fn evaluates_real_ogbench_episodes_and_refuses_mismatches() {
             &w.tdr,
             &w.graph,
             &cfg("pointmaze-medium-navigate-v0"),
-            &er(&py, &gas_etl::env::bridge_script(), Duration::from_secs(120), 2),
+            &er(
+                &py,
+                &gas_etl::env::bridge_script(),
+                Duration::from_secs(120),
+                2,
+            ),
             &pb,
         )
         .unwrap();
@@ -405,7 +418,12 @@ fn evaluates_real_ogbench_episodes_and_refuses_mismatches() {
             &w.tdr,
             &w.graph,
             &cfg("scene-play-v0"),
-            &er(&py, &gas_etl::env::bridge_script(), Duration::from_secs(120), 1),
+            &er(
+                &py,
+                &gas_etl::env::bridge_script(),
+                Duration::from_secs(120),
+                1,
+            ),
             &pb,
         )
         .err()
@@ -439,7 +457,12 @@ fn evaluates_real_ogbench_episodes_and_refuses_mismatches() {
         &other,
         &w.graph,
         &cfg("x"),
-        &er(Path::new("python3"), &gas_etl::env::bridge_script(), Duration::from_secs(5), 1),
+        &er(
+            Path::new("python3"),
+            &gas_etl::env::bridge_script(),
+            Duration::from_secs(5),
+            1,
+        ),
         &pb,
     )
     .err()

@@ -1,0 +1,392 @@
+//! `gas-etl run`: content-hashed stage directories, skipping what is up to date, the stage DAG (editing θ
+//! reruns TE, cluster, graph and eval only), byte-identical tables from scratch, resuming an interrupted
+//! training stage, and refusing bad pipeline files before any work.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use common::{python_with_ogbench, repo, run};
+use gas_etl::pipeline::{self, Pipeline, RunOptions, Stage, Status};
+
+fn s(p: &Path) -> String {
+    p.display().to_string()
+}
+
+/// A pipeline over the bundled 100-episode sample with a tiny budget.
+fn tiny_pipeline(dir: &Path, thresh: f64, tdr_steps: u64) -> PathBuf {
+    let text = format!(
+        r#"
+dataset = "pointmaze-medium-stitch-v0"
+file = "pointmaze-medium-stitch-100ep"
+data_dir = "{data}"
+
+[tdr]
+hidden = [32, 32]
+batch = 64
+steps = {tdr_steps}
+expectile = 0.95
+checkpoint_every = 50
+val_every = 50
+
+[te]
+thresh = {thresh}
+
+[policy]
+hidden = [32, 32]
+batch = 64
+steps = 30
+checkpoint_every = 10
+
+[eval]
+tasks = [1, 2]
+episodes = 1
+max_steps = 20
+workers = 2
+
+[profile.other.tdr]
+seed = 3
+"#,
+        data = s(&repo().join("data"))
+    );
+    let p = dir.join("tiny.toml");
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+fn statuses(sum: &pipeline::Summary) -> Vec<(Stage, Status)> {
+    sum.stages
+        .iter()
+        .map(|r| (r.stage, r.status.clone()))
+        .collect()
+}
+
+fn status_of(sum: &pipeline::Summary, st: Stage) -> Status {
+    sum.stages
+        .iter()
+        .find(|r| r.stage == st)
+        .unwrap()
+        .status
+        .clone()
+}
+
+#[test]
+fn cached_reproducible_and_dag_aware() {
+    let tmp = tempfile::tempdir().unwrap();
+    let python = python_with_ogbench();
+    // Without the OGBench python the evaluation cannot run; everything else is still checked.
+    let until = if python.is_some() {
+        None
+    } else {
+        Some(Stage::Graph)
+    };
+    let file = tiny_pipeline(tmp.path(), 0.99, 60);
+    let p = Pipeline::load(&file, None, None).unwrap();
+    let opts = |root: &str| RunOptions {
+        artifacts: tmp.path().join(root),
+        until,
+        python: python.clone(),
+        ..Default::default()
+    };
+    let a = pipeline::run(&p, &opts("a"), &pipeline::Quiet).unwrap();
+    for (st, status) in statuses(&a) {
+        let expect = if until.is_some_and(|u| st != u && !u.depends_on(st)) {
+            Status::NotRun
+        } else {
+            Status::Ran
+        };
+        assert_eq!(status, expect, "{st}");
+    }
+    let g = a.graph.as_ref().expect("graph figures");
+    assert!(g["nodes"].as_u64().unwrap() > 5 && g["edges"].as_u64().unwrap() > 0);
+    if python.is_some() {
+        let e = a.eval.as_ref().expect("eval figures");
+        assert!(e["success"].is_number());
+        assert_eq!(e["success_per_task"].as_object().unwrap().len(), 2);
+    }
+    // summary.json on disk, latest links
+    let root = tmp.path().join("a/pointmaze-medium-stitch-100ep");
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(root.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["stages"].as_array().unwrap().len(), 8);
+    assert_eq!(summary["stages"][0]["status"], "ran");
+    let graph_dir = root.join("graph/latest");
+    assert_eq!(
+        std::fs::canonicalize(&graph_dir).unwrap(),
+        std::fs::canonicalize(&a.stages[5].dir).unwrap()
+    );
+    for f in [
+        "nodes.parquet",
+        "members.parquet",
+        "edges.parquet",
+        "stage.json",
+    ] {
+        assert!(graph_dir.join(f).exists(), "{f}");
+    }
+
+    // From scratch again, elsewhere: byte-identical nodes and edges (and ψ).
+    let b = pipeline::run(&p, &opts("b"), &pipeline::Quiet).unwrap();
+    for f in ["nodes.parquet", "edges.parquet"] {
+        assert_eq!(
+            std::fs::read(a.stages[5].dir.join(f)).unwrap(),
+            std::fs::read(b.stages[5].dir.join(f)).unwrap(),
+            "{f} differs between two runs from scratch"
+        );
+    }
+    assert_eq!(a.stages[1].hash, b.stages[1].hash);
+    assert_eq!(
+        std::fs::read(a.stages[1].dir.join("model.bpk")).unwrap(),
+        std::fs::read(b.stages[1].dir.join("model.bpk")).unwrap()
+    );
+
+    // Again on the same tree: everything up to date, within seconds.
+    let t0 = Instant::now();
+    let again = pipeline::run(&p, &opts("a"), &pipeline::Quiet).unwrap();
+    assert!(t0.elapsed() < Duration::from_secs(5));
+    for (st, status) in statuses(&again) {
+        if status != Status::NotRun {
+            assert_eq!(status, Status::UpToDate, "{st}");
+        }
+    }
+    assert_eq!(
+        again.graph, a.graph,
+        "up-to-date stages report their figures"
+    );
+
+    // Editing θ_TE reruns TE, cluster, graph (and eval) only: the policy depends on ψ, not on the graph.
+    let edited = tiny_pipeline(tmp.path(), 0.9, 60);
+    let p2 = Pipeline::load(&edited, None, None).unwrap();
+    let after = pipeline::run(&p2, &opts("a"), &pipeline::Quiet).unwrap();
+    use Stage::*;
+    for st in [Ingest, TrainTdr, Embed] {
+        assert_eq!(status_of(&after, st), Status::UpToDate, "{st}");
+    }
+    for st in [TeFilter, Cluster, Graph] {
+        assert_eq!(status_of(&after, st), Status::Ran, "{st}");
+    }
+    if python.is_some() {
+        assert_eq!(status_of(&after, TrainPolicy), Status::UpToDate);
+        assert_eq!(status_of(&after, Eval), Status::Ran);
+    }
+    // Both graphs stay, each under its own hash; latest names the new one.
+    assert_ne!(after.stages[5].hash, a.stages[5].hash);
+    assert!(a.stages[5].dir.join("edges.parquet").exists());
+    assert_eq!(
+        std::fs::read_link(root.join("graph/latest")).unwrap(),
+        PathBuf::from(&after.stages[5].hash)
+    );
+
+    // --from embed reruns embed and what depends on it, --force one stage reruns just that one.
+    let from = pipeline::run(
+        &p2,
+        &RunOptions {
+            from: Some(Embed),
+            until: Some(Graph),
+            ..opts("a")
+        },
+        &pipeline::Quiet,
+    )
+    .unwrap();
+    assert_eq!(status_of(&from, TrainTdr), Status::UpToDate);
+    for st in [Embed, TeFilter, Cluster, Graph] {
+        assert_eq!(status_of(&from, st), Status::Ran, "{st}");
+    }
+    assert_eq!(status_of(&from, TrainPolicy), Status::NotRun);
+    let forced = pipeline::run(
+        &p2,
+        &RunOptions {
+            force: vec![TeFilter],
+            until: Some(Graph),
+            ..opts("a")
+        },
+        &pipeline::Quiet,
+    )
+    .unwrap();
+    assert_eq!(status_of(&forced, TeFilter), Status::Ran);
+    assert_eq!(status_of(&forced, Cluster), Status::UpToDate);
+    // a profile changes the hashes of the stages it touches and of everything downstream
+    let other = Pipeline::load(&file, Some("other"), None).unwrap();
+    assert_eq!(other.tdr.seed, 3);
+    assert_eq!(p.stage_config(Ingest), other.stage_config(Ingest));
+    assert_ne!(p.stage_config(TrainTdr), other.stage_config(TrainTdr));
+}
+
+#[test]
+fn an_interrupted_training_stage_resumes_exactly() {
+    let tmp = tempfile::tempdir().unwrap();
+    let file = tiny_pipeline(tmp.path(), 0.99, 1200);
+    let args = |root: &Path| {
+        vec![
+            "run".to_string(),
+            s(&file),
+            "--until".into(),
+            "train-tdr".into(),
+            "--artifacts".into(),
+            s(root),
+        ]
+    };
+    // uninterrupted
+    let full = tmp.path().join("full");
+    let a: Vec<String> = args(&full);
+    let (code, _, err) = run(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    assert_eq!(code, 0, "{err}");
+    // interrupted: kill once a checkpoint exists in the unfinished stage directory
+    let cut = tmp.path().join("cut");
+    let stage_dir = cut.join("pointmaze-medium-stitch-100ep/train-tdr");
+    let mut child = common::bin()
+        .args(args(&cut))
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    let checkpointed = || {
+        std::fs::read_dir(&stage_dir).ok().is_some_and(|rd| {
+            rd.flatten().any(|e| {
+                e.file_name().to_string_lossy().ends_with(".partial")
+                    && e.path().join("checkpoints/latest").exists()
+            })
+        })
+    };
+    while !checkpointed() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(120),
+            "no checkpoint appeared"
+        );
+        if child.try_wait().unwrap().is_some() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let finished_early = child.try_wait().unwrap().is_some();
+    child.kill().ok();
+    child.wait().unwrap();
+    assert!(
+        !finished_early,
+        "the run finished before it could be interrupted"
+    );
+    let b = args(&cut);
+    let (code, out, err) = run(&b.iter().map(String::as_str).collect::<Vec<_>>());
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        out.lines()
+            .any(|l| l.starts_with("train-tdr") && l.contains("resumed")),
+        "{out}"
+    );
+    let model = |root: &Path| {
+        std::fs::read(root.join("pointmaze-medium-stitch-100ep/train-tdr/latest/model.bpk"))
+            .unwrap()
+    };
+    assert_eq!(
+        model(&full),
+        model(&cut),
+        "resumed ψ differs from the uninterrupted one"
+    );
+}
+
+#[test]
+fn bad_pipeline_files_are_refused_before_any_work() {
+    let tmp = tempfile::tempdir().unwrap();
+    let base = std::fs::read_to_string(tiny_pipeline(tmp.path(), 0.99, 10)).unwrap();
+    let cases: [(&str, String, &[&str]); 6] = [
+        (
+            "unknown key",
+            base.replace("expectile = 0.95", "expectyle = 0.95"),
+            &["[tdr]", "expectyle"],
+        ),
+        (
+            "bad value",
+            base.replace("thresh = 0.99", "thresh = 5"),
+            &["[te]", "fix"],
+        ),
+        (
+            "wrong type",
+            base.replace("steps = 10\n", "steps = \"many\"\n"),
+            &["[tdr]", "steps"],
+        ),
+        (
+            "missing data",
+            base.replace(
+                "file = \"pointmaze-medium-stitch-100ep\"",
+                "file = \"nope\"",
+            ),
+            &["nope.npz", "--data-dir"],
+        ),
+        (
+            "unknown dataset",
+            base.replace("pointmaze-medium-stitch-v0", "minigrid-v0"),
+            &["unknown dataset", "minigrid-v0"],
+        ),
+        (
+            "stray section",
+            format!("{base}\n[planner]\nx = 1\n"),
+            &["unknown key `planner`"],
+        ),
+    ];
+    for (what, text, needles) in cases {
+        let f = tmp.path().join("bad.toml");
+        std::fs::write(&f, text).unwrap();
+        let arts = tmp.path().join("arts");
+        let (code, _, err) = run(&["run", &s(&f), "--artifacts", &s(&arts)]);
+        assert_eq!(code, 2, "{what}: {err}");
+        assert_eq!(err.lines().count(), 1, "{what}: one line: {err}");
+        assert!(err.contains("bad.toml"), "{what}: names the file: {err}");
+        for n in needles {
+            assert!(err.contains(n), "{what}: {err}");
+        }
+        assert!(
+            !arts.join("pointmaze-medium-stitch-100ep/ingest").exists(),
+            "{what}: nothing written"
+        );
+    }
+    let good = tmp.path().join("tiny.toml");
+    let (code, _, err) = run(&["run", &s(&good), "--profile", "fast"]);
+    assert_eq!(code, 2);
+    assert!(
+        err.contains("[profile.fast]") && err.contains("other"),
+        "{err}"
+    );
+    let (code, _, err) = run(&["run", &s(&good), "--until", "clustering"]);
+    assert_eq!(code, 2);
+    assert!(err.contains("unknown stage"), "{err}");
+}
+
+#[test]
+fn every_pipeline_file_loads_with_each_profile() {
+    let dir = repo().join("pipelines");
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_none_or(|e| e != "toml") {
+            continue;
+        }
+        let doc: toml::Table = toml::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        let profiles = doc["profile"].as_table().unwrap();
+        assert!(
+            profiles.contains_key("cpu") && profiles.contains_key("paper"),
+            "{}",
+            path.display()
+        );
+        let base = Pipeline::load(&path, None, None).unwrap();
+        for name in profiles.keys() {
+            let p = Pipeline::load(&path, Some(name), None)
+                .unwrap_or_else(|e| panic!("{} --profile {name}: {e}", path.display()));
+            if name == "paper" {
+                assert_eq!(p.tdr, base.tdr, "{}: paper = base", path.display());
+                assert_eq!(p.policy, base.policy, "{}: paper = base", path.display());
+            }
+            if name == "cpu" {
+                assert!(p.tdr.steps <= 50_000 && p.policy.steps <= 50_000);
+                assert!(p.tdr.hidden.iter().all(|&w| w <= 256));
+            }
+        }
+    }
+    // The README's demo reads the bundled sample.
+    let demo = Pipeline::load(
+        &dir.join("pointmaze-medium-stitch.toml"),
+        Some("demo"),
+        None,
+    )
+    .unwrap();
+    assert!(demo.data_files().0.starts_with("data") && repo().join(demo.data_files().0).exists());
+}
