@@ -199,27 +199,26 @@ pub fn evaluate(
         abort: &abort,
         progress,
     };
-    let outcomes: Vec<Result<Vec<(usize, EpisodeResult)>, (usize, EvalError)>> =
-        std::thread::scope(|scope| {
-            let ctx = &ctx;
-            let mut handles = Vec::new();
-            let mut first = Some(first);
-            for _ in 0..workers {
-                let bridge = first.take();
-                handles.push(scope.spawn(move || {
-                    let bridge = match bridge {
-                        Some(b) => b,
-                        None => Bridge::start(&run.python, &run.script, &cfg.env, run.timeout)
-                            .map_err(|e| (0, EvalError::StartEnv(e)))?,
-                    };
-                    ctx.run(bridge)
-                }));
-            }
-            handles
-                .into_iter()
-                .map(|h| h.join().expect("evaluation worker panicked"))
-                .collect()
-        });
+    let outcomes: Vec<WorkerOutcome> = std::thread::scope(|scope| {
+        let ctx = &ctx;
+        let mut handles = Vec::new();
+        let mut first = Some(first);
+        for _ in 0..workers {
+            let bridge = first.take();
+            handles.push(scope.spawn(move || {
+                let bridge = match bridge {
+                    Some(b) => b,
+                    None => Bridge::start(&run.python, &run.script, &cfg.env, run.timeout)
+                        .map_err(|e| (0, EvalError::StartEnv(e)))?,
+                };
+                ctx.run(bridge)
+            }));
+        }
+        handles
+            .into_iter()
+            .map(|h| h.join().expect("evaluation worker panicked"))
+            .collect()
+    });
     let mut done = Vec::with_capacity(jobs.len());
     let mut failure: Option<(usize, EvalError)> = None;
     for o in outcomes {
@@ -239,6 +238,9 @@ pub fn evaluate(
     Ok(done.into_iter().map(|(_, r)| r).collect())
 }
 
+/// A worker's finished episodes (with their job index), or its failure and the job that failed.
+type WorkerOutcome = Result<Vec<(usize, EpisodeResult)>, (usize, EvalError)>;
+
 /// What every worker shares: the models, the planner and the job queue.
 struct Worker<'a, 'g> {
     model: &'a TdrModel,
@@ -255,8 +257,7 @@ struct Worker<'a, 'g> {
 
 impl Worker<'_, '_> {
     /// Take jobs until none is left (or another worker failed); a failure carries its job index.
-    #[allow(clippy::type_complexity)]
-    fn run(&self, mut bridge: Bridge) -> Result<Vec<(usize, EpisodeResult)>, (usize, EvalError)> {
+    fn run(&self, mut bridge: Bridge) -> WorkerOutcome {
         let mut out = Vec::new();
         loop {
             if self.abort.load(Ordering::Relaxed) {
@@ -522,6 +523,7 @@ pub struct EvalOutcome {
 /// Evaluate and write `out/eval.parquet` (and `out/trajectories.parquet` when `run.trajectories`; the
 /// subgoal positions need the `transitions` the graph was built from). Nothing is written unless every
 /// episode finished.
+#[allow(clippy::too_many_arguments)]
 pub fn evaluate_to_dir(
     policy_dir: &Path,
     tdr_dir: &Path,

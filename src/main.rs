@@ -42,6 +42,9 @@ enum Cmd {
         /// Where NAME.npz and NAME-val.npz are read from (default: the file's data_dir).
         #[arg(long)]
         data_dir: Option<PathBuf>,
+        /// Stem of the data files, e.g. scene-play-300ep-v0 (default: the file's `file`, else its dataset).
+        #[arg(long)]
+        file_stem: Option<String>,
         /// Root of the artifact tree.
         #[arg(long, default_value = "artifacts")]
         artifacts: PathBuf,
@@ -543,6 +546,7 @@ fn run(cli: Cli) -> Result<()> {
             until,
             force,
             data_dir,
+            file_stem,
             artifacts,
             python,
         } => {
@@ -554,7 +558,12 @@ fn run(cli: Cli) -> Result<()> {
                 force: force.iter().map(|s| stage(s)).collect::<Result<_>>()?,
                 python,
             };
-            let p = pipeline::Pipeline::load(&file, profile.as_deref(), data_dir.as_deref())?;
+            let p = pipeline::Pipeline::load(
+                &file,
+                profile.as_deref(),
+                data_dir.as_deref(),
+                file_stem.as_deref(),
+            )?;
             let summary = pipeline::run(&p, &opts, &CliReporter)?;
             print_summary(&summary);
             println!(

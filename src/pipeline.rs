@@ -217,12 +217,13 @@ fn merge(base: &mut toml::Table, over: &toml::Table) {
 }
 
 impl Pipeline {
-    /// Read `path`, apply `[profile.<profile>]` and validate every stage's settings. `data_dir` overrides the
-    /// file's own setting.
+    /// Read `path`, apply `[profile.<profile>]` and validate every stage's settings. `data_dir` and `file`
+    /// override the file's own settings.
     pub fn load(
         path: &Path,
         profile: Option<&str>,
         data_dir: Option<&Path>,
+        file: Option<&str>,
     ) -> Result<Self, PipelineError> {
         let cfg_err = |msg: String, fix: &str| PipelineError::Config {
             path: path.to_path_buf(),
@@ -292,7 +293,10 @@ impl Pipeline {
                 "use an OGBench name such as pointmaze-giant-stitch-v0",
             )
         })?;
-        let file = string("file")?.unwrap_or_else(|| dataset.clone());
+        let file = match file {
+            Some(f) => f.to_string(),
+            None => string("file")?.unwrap_or_else(|| dataset.clone()),
+        };
         let data_dir = match data_dir {
             Some(p) => p.to_path_buf(),
             None => PathBuf::from(string("data_dir")?.unwrap_or_else(|| ".".into())),

@@ -82,7 +82,7 @@ fn cached_reproducible_and_dag_aware() {
         Some(Stage::Graph)
     };
     let file = tiny_pipeline(tmp.path(), 0.99, 60);
-    let p = Pipeline::load(&file, None, None).unwrap();
+    let p = Pipeline::load(&file, None, None, None).unwrap();
     let opts = |root: &str| RunOptions {
         artifacts: tmp.path().join(root),
         until,
@@ -156,7 +156,7 @@ fn cached_reproducible_and_dag_aware() {
 
     // Editing θ_TE reruns TE, cluster, graph (and eval) only: the policy depends on ψ, not on the graph.
     let edited = tiny_pipeline(tmp.path(), 0.9, 60);
-    let p2 = Pipeline::load(&edited, None, None).unwrap();
+    let p2 = Pipeline::load(&edited, None, None, None).unwrap();
     let after = pipeline::run(&p2, &opts("a"), &pipeline::Quiet).unwrap();
     use Stage::*;
     for st in [Ingest, TrainTdr, Embed] {
@@ -206,7 +206,7 @@ fn cached_reproducible_and_dag_aware() {
     assert_eq!(status_of(&forced, TeFilter), Status::Ran);
     assert_eq!(status_of(&forced, Cluster), Status::UpToDate);
     // a profile changes the hashes of the stages it touches and of everything downstream
-    let other = Pipeline::load(&file, Some("other"), None).unwrap();
+    let other = Pipeline::load(&file, Some("other"), None, None).unwrap();
     assert_eq!(other.tdr.seed, 3);
     assert_eq!(p.stage_config(Ingest), other.stage_config(Ingest));
     assert_ne!(p.stage_config(TrainTdr), other.stage_config(TrainTdr));
@@ -367,9 +367,9 @@ fn every_pipeline_file_loads_with_each_profile() {
             "{}",
             path.display()
         );
-        let base = Pipeline::load(&path, None, None).unwrap();
+        let base = Pipeline::load(&path, None, None, None).unwrap();
         for name in profiles.keys() {
-            let p = Pipeline::load(&path, Some(name), None)
+            let p = Pipeline::load(&path, Some(name), None, None)
                 .unwrap_or_else(|e| panic!("{} --profile {name}: {e}", path.display()));
             if name == "paper" {
                 assert_eq!(p.tdr, base.tdr, "{}: paper = base", path.display());
@@ -385,6 +385,7 @@ fn every_pipeline_file_loads_with_each_profile() {
     let demo = Pipeline::load(
         &dir.join("pointmaze-medium-stitch.toml"),
         Some("demo"),
+        None,
         None,
     )
     .unwrap();
