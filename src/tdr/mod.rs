@@ -152,9 +152,28 @@ impl TdrConfig {
     }
 }
 
-/// The backend that runs the network, recorded in every checkpoint.
+/// The backend that runs the network (burn's default device: see the cargo features), recorded in every
+/// checkpoint: `flex`, `ndarray`, `cube-cuda`, `cube-wgpu`, `cube-cpu`, ….
 pub fn backend_name() -> &'static str {
-    "flex"
+    static NAME: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+    NAME.get_or_init(|| backend_of(&format!("{:?}", Device::default())))
+}
+
+/// `Flex(..)` → `flex`, `Cube(Cuda(..))` → `cube-cuda`.
+fn backend_of(debug: &str) -> String {
+    let ident = |s: &str| -> String {
+        s.chars()
+            .take_while(|c| c.is_alphanumeric())
+            .collect::<String>()
+            .to_lowercase()
+    };
+    let outer = ident(debug);
+    if outer == "cube" {
+        let inner = debug.get(5..).map(ident).unwrap_or_default();
+        format!("cube-{inner}")
+    } else {
+        outer
+    }
 }
 
 /// Observations of a transitions table as contiguous arrays, with each row's trajectory end.
@@ -994,4 +1013,25 @@ pub fn evaluate_quality(
         at += gs.len();
     }
     Ok(quality::figures(&md, &ld, &pd))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn backend_names() {
+        assert_eq!(backend_of("Flex(FlexDevice)"), "flex");
+        assert_eq!(backend_of("NdArray(Cpu)"), "ndarray");
+        assert_eq!(backend_of("Cube(Cuda(CudaDevice { index: 0 }))"), "cube-cuda");
+        if cfg!(not(any(
+            feature = "cuda",
+            feature = "wgpu",
+            feature = "ndarray",
+            feature = "cubecl-cpu"
+        ))) && std::env::var_os("BURN_DEVICE").is_none()
+        {
+            assert_eq!(backend_name(), "flex", "the default build runs on flex");
+        }
+    }
 }
