@@ -340,6 +340,28 @@ impl Worker<'_, '_> {
     }
 }
 
+/// Write one record batch of `cols` as the table `schema_id` at `out`.
+fn write_one_batch(
+    out: &Path,
+    schema: arrow_schema::SchemaRef,
+    cols: Vec<ArrayRef>,
+    schema_id: &str,
+    cfg: &EvalConfig,
+    inputs: BTreeMap<String, String>,
+) -> Result<TableSummary, ArtifactError> {
+    let batch =
+        RecordBatch::try_new(schema.clone(), cols).map_err(|source| ArtifactError::Arrow {
+            path: out.to_path_buf(),
+            source,
+        })?;
+    artifact::write_table(
+        out,
+        schema,
+        &[batch],
+        Provenance::new(schema_id, cfg, inputs),
+    )
+}
+
 /// Write `eval.parquet`.
 pub fn write_results(
     results: &[EpisodeResult],
@@ -368,17 +390,7 @@ pub fn write_results(
             results.iter().map(|r| r.ret).collect::<Vec<_>>(),
         )),
     ];
-    let batch =
-        RecordBatch::try_new(schema.clone(), cols).map_err(|source| ArtifactError::Arrow {
-            path: out.to_path_buf(),
-            source,
-        })?;
-    artifact::write_table(
-        out,
-        schema,
-        &[batch],
-        Provenance::new(crate::schema::EVAL, cfg, inputs),
-    )
+    write_one_batch(out, schema, cols, crate::schema::EVAL, cfg, inputs)
 }
 
 /// The xy of every node's seed state (for trajectory plots), looked up in the transitions table the graph
@@ -484,17 +496,7 @@ pub fn write_trajectories(
         Arc::new(gx.finish()),
         Arc::new(gy.finish()),
     ];
-    let batch =
-        RecordBatch::try_new(schema.clone(), cols).map_err(|source| ArtifactError::Arrow {
-            path: out.to_path_buf(),
-            source,
-        })?;
-    artifact::write_table(
-        out,
-        schema,
-        &[batch],
-        Provenance::new(crate::schema::TRAJECTORIES, cfg, inputs),
-    )
+    write_one_batch(out, schema, cols, crate::schema::TRAJECTORIES, cfg, inputs)
 }
 
 /// Per-task success rates (%), in task order, and their mean.
