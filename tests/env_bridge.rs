@@ -103,3 +103,35 @@ fn a_hung_bridge_times_out_and_a_dead_one_is_reported() {
     .unwrap();
     assert!(e.to_string().contains("--python"), "{e}");
 }
+
+#[test]
+fn the_venv_is_used_when_ready_and_a_foreign_directory_is_never_touched() {
+    // A directory gas-etl did not create, without ogbench: refused with a fix, left as it was.
+    let tmp = tempfile::tempdir().unwrap();
+    let foreign = tmp.path().join("venv");
+    std::fs::create_dir_all(&foreign).unwrap();
+    std::fs::write(foreign.join("keep.txt"), "mine").unwrap();
+    let said = std::cell::RefCell::new(Vec::<String>::new());
+    let e = gas_etl::env::ensure_venv(&foreign, &|m| said.borrow_mut().push(m.to_string()))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("did not create it") && e.contains("--python"),
+        "{e}"
+    );
+    assert_eq!(
+        std::fs::read_to_string(foreign.join("keep.txt")).unwrap(),
+        "mine"
+    );
+    assert!(said.borrow().is_empty(), "nothing was attempted");
+    // A ready venv (the one .ci/run installs) is taken as it is, without reinstalling.
+    if let Some(py) = python_with_ogbench() {
+        let venv = py.parent().and_then(Path::parent).unwrap();
+        if venv.join("bin/python") == py {
+            let got = gas_etl::env::ensure_venv(venv, &|m| said.borrow_mut().push(m.to_string()))
+                .unwrap();
+            assert_eq!(got, py);
+            assert!(said.borrow().is_empty(), "{:?}", said.borrow());
+        }
+    }
+}

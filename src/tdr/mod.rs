@@ -159,8 +159,12 @@ pub fn backend_name() -> &'static str {
     NAME.get_or_init(|| backend_of(&format!("{:?}", Device::default())))
 }
 
-/// `Flex(..)` → `flex`, `Cube(Cuda(..))` → `cube-cuda`.
+/// `Device<Flex(Cpu)>` → `flex`, `Device<Cube(Cuda(..))>` → `cube-cuda` (the device's Debug form).
 fn backend_of(debug: &str) -> String {
+    let debug = debug
+        .strip_prefix("Device<")
+        .and_then(|d| d.strip_suffix('>'))
+        .unwrap_or(debug);
     let ident = |s: &str| -> String {
         s.chars()
             .take_while(|c| c.is_alphanumeric())
@@ -1021,9 +1025,13 @@ mod tests {
 
     #[test]
     fn backend_names() {
+        assert_eq!(backend_of("Device<Flex(Cpu)>"), "flex");
         assert_eq!(backend_of("Flex(FlexDevice)"), "flex");
         assert_eq!(backend_of("NdArray(Cpu)"), "ndarray");
-        assert_eq!(backend_of("Cube(Cuda(CudaDevice { index: 0 }))"), "cube-cuda");
+        assert_eq!(
+            backend_of("Cube(Cuda(CudaDevice { index: 0 }))"),
+            "cube-cuda"
+        );
         if cfg!(not(any(
             feature = "cuda",
             feature = "wgpu",
