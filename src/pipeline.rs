@@ -721,6 +721,60 @@ fn input_sha256(file: &Path, cache: &Path) -> Result<String, PipelineError> {
     Ok(sha)
 }
 
+/// `ARTIFACTS/<file>/run.lock`: one run at a time per tree. It holds the owner's pid; a lock whose process is
+/// gone (a killed run) is taken over.
+struct RunLock(PathBuf);
+
+impl RunLock {
+    fn take(root: &Path) -> Result<Self, PipelineError> {
+        let path = root.join("run.lock");
+        for _ in 0..2 {
+            match std::fs::OpenOptions::new()
+                .write(true)
+                .create_new(true)
+                .open(&path)
+            {
+                Ok(mut f) => {
+                    use std::io::Write;
+                    writeln!(f, "{}", std::process::id()).map_err(io_err(&path))?;
+                    return Ok(Self(path));
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+                    let pid: Option<i32> = std::fs::read_to_string(&path)
+                        .ok()
+                        .and_then(|t| t.trim().parse().ok());
+                    // SAFETY: kill with signal 0 only checks whether the process exists.
+                    let alive = pid.is_some_and(|p| p > 0 && unsafe { libc::kill(p, 0) } == 0);
+                    if alive {
+                        return Err(PipelineError::Config {
+                            path: path.clone(),
+                            msg: format!(
+                                "another `gas-etl run` (pid {}) is working on this artifact tree",
+                                pid.unwrap_or(0)
+                            ),
+                            fix: "wait for it to finish, or use another --artifacts directory"
+                                .into(),
+                        });
+                    }
+                    let _ = std::fs::remove_file(&path);
+                }
+                Err(e) => return Err(io_err(&path)(e)),
+            }
+        }
+        Err(PipelineError::Config {
+            path: path.clone(),
+            msg: "cannot take the run lock".into(),
+            fix: "remove the file if no run is active".into(),
+        })
+    }
+}
+
+impl Drop for RunLock {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
+    }
+}
+
 /// Point `<stage>/latest` at `hash` (a relative symlink, replaced atomically).
 fn set_latest(stage_dir: &Path, hash: &str) -> Result<(), PipelineError> {
     let link = stage_dir.join("latest");
@@ -774,6 +828,7 @@ pub fn run(p: &Pipeline, opts: &RunOptions, rep: &dyn Reporter) -> Result<Summar
         ));
     }
     std::fs::create_dir_all(&root).map_err(io_err(&root))?;
+    let _lock = RunLock::take(&root)?;
     let wanted = |s: Stage| opts.until.is_none_or(|u| u == s || u.depends_on(s));
     let forced =
         |s: Stage| opts.force.contains(&s) || opts.from.is_some_and(|f| f == s || s.depends_on(f));

@@ -205,6 +205,31 @@ fn cached_reproducible_and_dag_aware() {
     .unwrap();
     assert_eq!(status_of(&forced, TeFilter), Status::Ran);
     assert_eq!(status_of(&forced, Cluster), Status::UpToDate);
+    // One run at a time per tree: a live lock holder is refused, a dead one's lock is taken over.
+    let lock = root.join("run.lock");
+    std::fs::write(&lock, format!("{}\n", std::process::id())).unwrap();
+    let e = pipeline::run(
+        &p2,
+        &RunOptions {
+            until: Some(Ingest),
+            ..opts("a")
+        },
+        &pipeline::Quiet,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("another `gas-etl run`"), "{e}");
+    std::fs::write(&lock, "999999999\n").unwrap();
+    pipeline::run(
+        &p2,
+        &RunOptions {
+            until: Some(Ingest),
+            ..opts("a")
+        },
+        &pipeline::Quiet,
+    )
+    .unwrap();
+    assert!(!lock.exists(), "the lock is released");
     // a profile changes the hashes of the stages it touches and of everything downstream
     let other = Pipeline::load(&file, Some("other"), None, None).unwrap();
     assert_eq!(other.tdr.seed, 3);
