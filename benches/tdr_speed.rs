@@ -55,6 +55,31 @@ fn time_steps(cfg: &TdrConfig, steps: usize) -> f64 {
     tail.len() as f64 / tail.iter().map(|s| 1.0 / s).sum::<f64>()
 }
 
+/// `gas-etl embed` throughput (states/s): a paper-size ψ (briefly trained) over a 100k-row table on disk,
+/// through the public entry point (read, ψ₀ of every row in batches, Parquet write).
+fn embed_throughput(hidden: Vec<usize>) -> f64 {
+    let data = synthetic_data(100_000, 2);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("t.parquet");
+    write_transitions(&data, &path);
+    let cfg = TdrConfig {
+        obs_dim: 2,
+        hidden,
+        batch: 64,
+        steps: 2,
+        checkpoint_every: 1_000_000,
+        val_every: 0,
+        ..TdrConfig::default()
+    };
+    let pb = indicatif::ProgressBar::hidden();
+    let tdr_dir = dir.path().join("tdr");
+    tdr::train(&path, None, &tdr_dir, &cfg, false, &pb).unwrap();
+    let out = dir.path().join("e.parquet");
+    let t = Instant::now();
+    tdr::embed(&tdr_dir, &path, &out, true, &pb).unwrap();
+    data.len() as f64 / t.elapsed().as_secs_f64()
+}
+
 fn write_transitions(d: &TransitionData, path: &std::path::Path) {
     use arrow_array::{
         ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, RecordBatch, UInt32Array,
@@ -175,5 +200,10 @@ fn main() {
         };
         let sps = time_steps(&cfg, if batch >= 1024 { 10 } else { 40 });
         println!("  {name:<32} {sps:>7.2} steps/s");
+    }
+    for hidden in [vec![512, 512, 512], vec![256, 256]] {
+        let label = format!("embed 100k states, ψ {hidden:?}");
+        let eps = embed_throughput(hidden);
+        println!("  {label:<32} {eps:>9.0} states/s");
     }
 }
