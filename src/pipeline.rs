@@ -557,31 +557,19 @@ impl Pipeline {
 
     /// The part of a stage's settings that determines its output (hashed into its directory name).
     pub fn stage_config(&self, stage: Stage) -> Value {
-        let v = |x: &dyn erased::Ser| x.to_json();
+        let v = |r: Result<Value, serde_json::Error>| r.expect("settings serialise");
         match stage {
-            Stage::Ingest => v(&self.ingest),
-            Stage::TrainTdr => v(&self.tdr),
+            Stage::Ingest => v(serde_json::to_value(&self.ingest)),
+            Stage::TrainTdr => v(serde_json::to_value(&self.tdr)),
             Stage::Embed => json!({"member": 0}),
-            Stage::TeFilter => v(&self.te),
-            Stage::Cluster => v(&self.cluster),
-            Stage::Graph => v(&self.graph),
-            Stage::TrainPolicy => v(&self.policy),
+            Stage::TeFilter => v(serde_json::to_value(&self.te)),
+            Stage::Cluster => v(serde_json::to_value(&self.cluster)),
+            Stage::Graph => v(serde_json::to_value(&self.graph)),
+            Stage::TrainPolicy => v(serde_json::to_value(&self.policy)),
             Stage::Eval => json!({
                 "eval": self.eval_config(),
                 "save_trajectories": self.eval.save_trajectories,
             }),
-        }
-    }
-}
-
-mod erased {
-    /// Serialise any settings type to JSON without naming it.
-    pub trait Ser {
-        fn to_json(&self) -> serde_json::Value;
-    }
-    impl<T: serde::Serialize> Ser for T {
-        fn to_json(&self) -> serde_json::Value {
-            serde_json::to_value(self).expect("settings serialise")
         }
     }
 }
