@@ -240,7 +240,7 @@ fn cached_reproducible_and_dag_aware() {
 #[test]
 fn an_interrupted_training_stage_resumes_exactly() {
     let tmp = tempfile::tempdir().unwrap();
-    let file = tiny_pipeline(tmp.path(), 0.99, 1200);
+    let file = tiny_pipeline(tmp.path(), 0.99, 2400);
     let args = |root: &Path| {
         vec![
             "run".to_string(),
