@@ -114,6 +114,15 @@ impl Default for PolicyConfig {
 }
 
 impl PolicyConfig {
+    /// Take the SPEC §10 settings of a dataset (γ, α, H, batch, steps); every other field is kept.
+    pub fn apply_dataset(&mut self, d: &crate::settings::DatasetSettings) {
+        self.gamma = d.gamma;
+        self.alpha = d.alpha;
+        self.way_steps = d.way_steps as f64;
+        self.batch = d.batch;
+        self.steps = d.policy_steps;
+    }
+
     pub fn check(&self) -> Result<(), TdrError> {
         let bad = |m: &str| Err(TdrError::Param(m.to_string()));
         if self.hidden.is_empty() || self.hidden.contains(&0) || self.batch == 0 || self.steps == 0

@@ -67,6 +67,14 @@ pub fn ogbench_version(python: &Path) -> Option<String> {
         .then(|| String::from_utf8_lossy(&out.stdout).trim().to_string())
 }
 
+/// `python` when given, else the python of gas-etl's venv ([`default_venv`], created on first use).
+pub fn resolve_python(python: Option<&Path>, say: &dyn Fn(&str)) -> Result<PathBuf, EnvError> {
+    match python {
+        Some(p) => Ok(p.to_path_buf()),
+        None => ensure_venv(&default_venv(), say),
+    }
+}
+
 /// Marker file of a venv that gas-etl created (and may therefore rebuild).
 const VENV_MARKER: &str = "gas-etl-venv.txt";
 

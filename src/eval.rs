@@ -96,7 +96,7 @@ pub struct EvalRun {
     pub script: PathBuf,
     /// Seconds to wait for any reply of a bridge.
     pub timeout: Duration,
-    /// Environment processes run in parallel (each with its own bridge); at least 1.
+    /// Environment processes run in parallel (each with its own bridge); 0: one per core.
     pub workers: usize,
     /// Record per-step positions and subgoals.
     pub trajectories: bool,
@@ -184,7 +184,11 @@ pub fn evaluate(
         .flat_map(|&t| (0..cfg.episodes).map(move |e| (t, e)))
         .collect();
     progress.set_length(jobs.len() as u64);
-    let workers = run.workers.clamp(1, jobs.len().max(1));
+    let workers = match run.workers {
+        0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
+        n => n,
+    }
+    .clamp(1, jobs.len().max(1));
     let next = AtomicUsize::new(0);
     let abort = AtomicBool::new(false);
     let ctx = Worker {

@@ -337,6 +337,15 @@ enum Cmd {
     Validate { path: PathBuf },
 }
 
+/// `cfg.field = value` for every optional flag that was given.
+macro_rules! set_given {
+    ($cfg:ident; $($field:ident),+) => {
+        $(if let Some(v) = $field {
+            $cfg.$field = v;
+        })+
+    };
+}
+
 fn bar(len: u64, what: &str) -> ProgressBar {
     let pb = ProgressBar::with_draw_target(Some(len), ProgressDrawTarget::stderr());
     pb.set_style(
@@ -411,31 +420,11 @@ fn episodes_bar() -> ProgressBar {
     pb
 }
 
-fn default_workers() -> usize {
-    std::thread::available_parallelism()
-        .map(|n| n.get())
-        .unwrap_or(1)
-}
-
-/// `--python`, else gas-etl's venv (created with the pinned ogbench on first use).
-fn resolve_python(python: Option<PathBuf>) -> Result<PathBuf> {
-    match python {
-        Some(p) => Ok(p),
-        None => Ok(gas_etl::env::ensure_venv(
-            &gas_etl::env::default_venv(),
-            &|m| eprintln!("{m}"),
-        )?),
-    }
-}
-
-fn print_success(cfg: &eval::EvalConfig, results: &[eval::EpisodeResult]) {
-    let (rows, mean) = eval::success_table(results);
-    println!(
-        "{}: success per task ({} episodes each)",
-        cfg.env, cfg.episodes
-    );
-    for (t, pct, n) in rows {
-        println!("  task {t}: {pct:6.1} %  ({n} episodes)");
+/// The success table: one line per task, then the mean over tasks.
+fn print_success(env: &str, episodes: u64, tasks: &[(usize, f64)], mean: f64) {
+    println!("{env}: success per task ({episodes} episodes each)");
+    for (t, pct) in tasks {
+        println!("  task {t}: {pct:6.1} %");
     }
     println!("  overall: {mean:6.1} %");
 }
@@ -518,22 +507,24 @@ fn print_summary(s: &pipeline::Summary) {
         );
     }
     if let Some(e) = &s.eval {
-        let env = e.get("env").and_then(|v| v.as_str()).unwrap_or("");
-        let n = e.get("episodes_per_task").cloned().unwrap_or_default();
-        println!("{env}: success per task ({n} episodes each)");
-        if let Some(t) = e.get("success_per_task").and_then(|v| v.as_object()) {
-            let mut tasks: Vec<(usize, f64)> = t
-                .iter()
-                .map(|(k, v)| (k.parse().unwrap_or(0), v.as_f64().unwrap_or(f64::NAN)))
-                .collect();
-            tasks.sort_by_key(|x| x.0);
-            for (k, v) in tasks {
-                println!("  task {k}: {v:6.1} %");
-            }
-        }
-        if let Some(m) = e.get("success").and_then(|v| v.as_f64()) {
-            println!("  overall: {m:6.1} %");
-        }
+        let mut tasks: Vec<(usize, f64)> = e
+            .get("success_per_task")
+            .and_then(|v| v.as_object())
+            .into_iter()
+            .flatten()
+            .map(|(k, v)| (k.parse().unwrap_or(0), v.as_f64().unwrap_or(f64::NAN)))
+            .collect();
+        tasks.sort_by_key(|x| x.0);
+        print_success(
+            e.get("env").and_then(|v| v.as_str()).unwrap_or(""),
+            e.get("episodes_per_task")
+                .and_then(|v| v.as_u64())
+                .unwrap_or(0),
+            &tasks,
+            e.get("success")
+                .and_then(|v| v.as_f64())
+                .unwrap_or(f64::NAN),
+        );
     }
 }
 
@@ -748,35 +739,9 @@ fn run(cli: Cli) -> Result<()> {
                 None => tdr::TdrConfig::default(),
             };
             if let Some(d) = dataset_defaults(dataset.as_deref())? {
-                cfg.gamma = d.gamma;
-                cfg.expectile = d.tdr_expectile;
-                cfg.batch = d.batch;
-                cfg.steps = d.tdr_steps;
+                cfg.apply_dataset(&d);
             }
-            if let Some(v) = steps {
-                cfg.steps = v;
-            }
-            if let Some(v) = batch {
-                cfg.batch = v;
-            }
-            if let Some(v) = hidden {
-                cfg.hidden = v;
-            }
-            if let Some(v) = seed {
-                cfg.seed = v;
-            }
-            if let Some(v) = lr {
-                cfg.lr = v;
-            }
-            if let Some(v) = gamma {
-                cfg.gamma = v;
-            }
-            if let Some(v) = expectile {
-                cfg.expectile = v;
-            }
-            if let Some(v) = checkpoint_every {
-                cfg.checkpoint_every = v;
-            }
+            set_given!(cfg; steps, batch, hidden, seed, lr, gamma, expectile, checkpoint_every);
             let pb = steps_bar(cfg.steps, "train-tdr");
             let r = tdr::train(&transitions, val.as_deref(), &out, &cfg, resume, &pb)?;
             pb.finish_and_clear();
@@ -845,39 +810,12 @@ fn run(cli: Cli) -> Result<()> {
                 None => agent::PolicyConfig::default(),
             };
             if let Some(d) = dataset_defaults(dataset.as_deref())? {
-                cfg.gamma = d.gamma;
-                cfg.alpha = d.alpha;
-                cfg.way_steps = d.way_steps as f64;
-                cfg.batch = d.batch;
-                cfg.steps = d.policy_steps;
+                cfg.apply_dataset(&d);
             }
             if let Some(v) = subgoal {
                 cfg.subgoal = v.parse().map_err(anyhow::Error::msg)?;
             }
-            if let Some(v) = steps {
-                cfg.steps = v;
-            }
-            if let Some(v) = batch {
-                cfg.batch = v;
-            }
-            if let Some(v) = hidden {
-                cfg.hidden = v;
-            }
-            if let Some(v) = alpha {
-                cfg.alpha = v;
-            }
-            if let Some(v) = way_steps {
-                cfg.way_steps = v;
-            }
-            if let Some(v) = lr {
-                cfg.lr = v;
-            }
-            if let Some(v) = seed {
-                cfg.seed = v;
-            }
-            if let Some(v) = checkpoint_every {
-                cfg.checkpoint_every = v;
-            }
+            set_given!(cfg; steps, batch, hidden, alpha, way_steps, lr, seed, checkpoint_every);
             let pb = steps_bar(cfg.steps, "train-policy");
             let r = agent::train(&transitions, &tdr_dir, &out, &cfg, resume, &pb)?;
             pb.finish_and_clear();
@@ -928,10 +866,10 @@ fn run(cli: Cli) -> Result<()> {
                 max_steps,
             };
             let run = eval::EvalRun {
-                python: resolve_python(python)?,
+                python: gas_etl::env::resolve_python(python.as_deref(), &|m| eprintln!("{m}"))?,
                 script: gas_etl::env::bridge_script(),
                 timeout: std::time::Duration::from_secs(timeout_s),
-                workers: workers.unwrap_or_else(default_workers),
+                workers: workers.unwrap_or(0),
                 trajectories: save_trajectories,
             };
             let pb = episodes_bar();
@@ -946,7 +884,9 @@ fn run(cli: Cli) -> Result<()> {
                 &pb,
             )?;
             pb.finish_and_clear();
-            print_success(&cfg, &o.results);
+            let (rows, mean) = eval::success_table(&o.results);
+            let tasks: Vec<(usize, f64)> = rows.iter().map(|r| (r.0, r.1)).collect();
+            print_success(&cfg.env, cfg.episodes as u64, &tasks, mean);
             println!("wrote {}", o.table.path.display());
             if let Some(t) = o.trajectories {
                 println!("wrote {} ({} rows)", t.path.display(), t.rows);

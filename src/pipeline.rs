@@ -45,6 +45,8 @@ pub enum PipelineError {
         #[source]
         source: std::io::Error,
     },
+    #[error(transparent)]
+    Artifact(#[from] artifact::ArtifactError),
     #[error("stage {stage}: {source}")]
     Stage {
         stage: Stage,
@@ -197,6 +199,17 @@ pub struct Pipeline {
     pub graph: GraphParams,
     pub policy: PolicyConfig,
     pub eval: EvalSettings,
+    /// The validated forms the stages run with (computed once, by `load`).
+    pub checked: Checked,
+}
+
+/// The stages' checked settings (the linfa pattern: validated once, at load).
+#[derive(Debug, Clone)]
+pub struct Checked {
+    pub ingest: crate::ingest::IngestConfig,
+    pub te: crate::te::TeConfig,
+    pub cluster: crate::cluster::ClusterConfig,
+    pub graph: crate::graph::GraphConfig,
 }
 
 const SECTIONS: [&str; 8] = [
@@ -374,19 +387,9 @@ impl Pipeline {
                 "remove them",
             ));
         }
-        let tdr = overlay(
-            &TdrConfig {
-                gamma: d.gamma,
-                expectile: d.tdr_expectile,
-                batch: d.batch,
-                steps: d.tdr_steps,
-                ..TdrConfig::default()
-            },
-            &section("tdr")?,
-            "tdr",
-            &["obs_dim"],
-            path,
-        )?;
+        let mut tdr_defaults = TdrConfig::default();
+        tdr_defaults.apply_dataset(&d);
+        let tdr = overlay(&tdr_defaults, &section("tdr")?, "tdr", &["obs_dim"], path)?;
         let h = d.way_steps as f64;
         let te = overlay(
             &TeParams {
@@ -430,15 +433,10 @@ impl Pipeline {
             let as_toml: toml::Value = toml::Value::try_from(parsed).expect("subgoal serialises");
             policy_keys.insert("subgoal".into(), as_toml);
         }
+        let mut policy_defaults = PolicyConfig::default();
+        policy_defaults.apply_dataset(&d);
         let policy = overlay(
-            &PolicyConfig {
-                gamma: d.gamma,
-                alpha: d.alpha,
-                way_steps: h,
-                batch: d.batch,
-                steps: d.policy_steps,
-                ..PolicyConfig::default()
-            },
+            &policy_defaults,
             &policy_keys,
             "policy",
             &["obs_dim", "action_dim", "psi_dim"],
@@ -467,6 +465,20 @@ impl Pipeline {
             dataset,
             file,
             data_dir,
+            checked: Checked {
+                ingest: ingest
+                    .check()
+                    .map_err(|e| check_err(path, "ingest", e.to_string()))?,
+                te: te
+                    .check()
+                    .map_err(|e| check_err(path, "te", e.to_string()))?,
+                cluster: cluster
+                    .check()
+                    .map_err(|e| check_err(path, "cluster", e.to_string()))?,
+                graph: graph
+                    .check()
+                    .map_err(|e| check_err(path, "graph", e.to_string()))?,
+            },
             ingest,
             tdr,
             te,
@@ -479,36 +491,12 @@ impl Pipeline {
         Ok(p)
     }
 
-    /// Every stage's own validation, before any work.
+    /// The validation of the settings that have no checked type of their own, before any work.
     fn check(&self) -> Result<(), PipelineError> {
-        let bad = |section: &str, e: String| {
-            // The stages' own messages may carry their fix already.
-            let (msg, fix) = match e.split_once("; fix: ") {
-                Some((m, f)) => (m.to_string(), f.to_string()),
-                None => (
-                    e,
-                    format!("correct the value in [{section}] (or in the profile that sets it)"),
-                ),
-            };
-            PipelineError::Config {
-                path: self.path.clone(),
-                msg: format!("[{section}] {}", msg.trim_start_matches("--")),
-                fix,
-            }
-        };
-        self.ingest
-            .check()
-            .map_err(|e| bad("ingest", e.to_string()))?;
+        let bad = |section: &str, e: String| check_err(&self.path, section, e);
         let mut t = self.tdr.clone();
         t.obs_dim = 1;
         t.check().map_err(|e| bad("tdr", e.to_string()))?;
-        self.te.check().map_err(|e| bad("te", e.to_string()))?;
-        self.cluster
-            .check()
-            .map_err(|e| bad("cluster", e.to_string()))?;
-        self.graph
-            .check()
-            .map_err(|e| bad("graph", e.to_string()))?;
         self.policy
             .check()
             .map_err(|e| bad("policy", e.to_string()))?;
@@ -571,6 +559,23 @@ impl Pipeline {
                 "save_trajectories": self.eval.save_trajectories,
             }),
         }
+    }
+}
+
+/// A stage's validation error as a pipeline error naming the section; the stages' own messages may carry their
+/// fix already.
+fn check_err(path: &Path, section: &str, e: String) -> PipelineError {
+    let (msg, fix) = match e.split_once("; fix: ") {
+        Some((m, f)) => (m.to_string(), f.to_string()),
+        None => (
+            e,
+            format!("correct the value in [{section}] (or in the profile that sets it)"),
+        ),
+    };
+    PipelineError::Config {
+        path: path.to_path_buf(),
+        msg: format!("[{section}] {}", msg.trim_start_matches("--")),
+        fix,
     }
 }
 
@@ -699,13 +704,13 @@ fn input_sha256(file: &Path, cache: &Path) -> Result<String, PipelineError> {
     {
         return Ok(sha.clone());
     }
-    let sha = artifact::file_sha256(file).map_err(stage_err(Stage::Ingest))?;
+    let sha = artifact::file_sha256(file)?;
     entries.insert(key, (md.len(), mtime, sha.clone()));
     if let Some(dir) = cache.parent() {
         std::fs::create_dir_all(dir).map_err(io_err(dir))?;
     }
     let text = serde_json::to_string_pretty(&entries).expect("cache serialises");
-    artifact::write_atomic(cache, text.as_bytes()).map_err(stage_err(Stage::Ingest))?;
+    artifact::write_atomic(cache, text.as_bytes())?;
     Ok(sha)
 }
 
@@ -943,10 +948,7 @@ pub fn run(p: &Pipeline, opts: &RunOptions, rep: &dyn Reporter) -> Result<Summar
     };
     let text = serde_json::to_string_pretty(&summary).expect("summary serialises") + "\n";
     let spath = root.join("summary.json");
-    artifact::write_atomic(&spath, text.as_bytes()).map_err(|e| PipelineError::Stage {
-        stage: Stage::Eval,
-        source: Box::new(e),
-    })?;
+    artifact::write_atomic(&spath, text.as_bytes())?;
     Ok(summary)
 }
 
@@ -966,10 +968,10 @@ fn run_stage(
     let mut resumed = false;
     match stage {
         Stage::Ingest => {
-            let cfg = p.ingest.check().map_err(stage_err(stage))?;
+            let cfg = &p.checked.ingest;
             let (train, val) = p.data_files();
             let rows =
-                match ingest::ingest(&train, out, &cfg, true, &bar).map_err(stage_err(stage))? {
+                match ingest::ingest(&train, out, cfg, true, &bar).map_err(stage_err(stage))? {
                     ingest::Outcome::Written(s) => s.rows,
                     ingest::Outcome::UpToDate(path, _) => {
                         artifact::table_info(&path).map_err(stage_err(stage))?.rows
@@ -980,7 +982,7 @@ fn run_stage(
                 bar.reset();
                 let vdir = out.join("val");
                 if let ingest::Outcome::Written(s) =
-                    ingest::ingest(&v, &vdir, &cfg, true, &bar).map_err(stage_err(stage))?
+                    ingest::ingest(&v, &vdir, cfg, true, &bar).map_err(stage_err(stage))?
                 {
                     fig.insert("val_rows".into(), json!(s.rows));
                 }
@@ -1021,10 +1023,10 @@ fn run_stage(
             }
         }
         Stage::TeFilter => {
-            let cfg = p.te.check().map_err(stage_err(stage))?;
+            let cfg = &p.checked.te;
             let emb = dirs[&Stage::Embed].join("embeddings.parquet");
             if let te::Outcome::Written(s, kept) =
-                te::run(&emb, &out.join("te.parquet"), &cfg, true).map_err(stage_err(stage))?
+                te::run(&emb, &out.join("te.parquet"), cfg, true).map_err(stage_err(stage))?
             {
                 fig.insert("rows".into(), json!(s.rows));
                 fig.insert("kept".into(), json!(kept));
@@ -1035,12 +1037,12 @@ fn run_stage(
             }
         }
         Stage::Cluster => {
-            let cfg = p.cluster.check().map_err(stage_err(stage))?;
+            let cfg = &p.checked.cluster;
             let emb = dirs[&Stage::Embed].join("embeddings.parquet");
             let te_path = dirs[&Stage::TeFilter].join("te.parquet");
             let te_arg = (!p.cluster.all_states).then_some(te_path.as_path());
             if let cluster::Outcome::Written { nodes, members } =
-                cluster::run(&emb, te_arg, out, &cfg, true).map_err(stage_err(stage))?
+                cluster::run(&emb, te_arg, out, cfg, true).map_err(stage_err(stage))?
             {
                 fig.insert("nodes".into(), json!(nodes.rows));
                 fig.insert("members".into(), json!(members.rows));
@@ -1049,22 +1051,20 @@ fn run_stage(
         Stage::Graph => {
             // The graph directory holds the whole graph (nodes, members and edges) for eval, plan and analysts.
             let cdir = &dirs[&Stage::Cluster];
-            for f in [cluster::NODES, cluster::MEMBERS, "manifest.json"] {
-                let src = cdir.join(f);
-                if f == "manifest.json" {
-                    std::fs::copy(&src, out.join(f)).map_err(io_err(&src))?;
-                } else {
-                    link_or_copy(&src, &out.join(f))?;
-                }
+            for f in [cluster::NODES, cluster::MEMBERS] {
+                link_or_copy(&cdir.join(f), &out.join(f))?;
             }
-            let cfg = p.graph.check().map_err(stage_err(stage))?;
+            // a copy, not a link: the graph stage adds its edges to this manifest
+            let manifest = cdir.join("manifest.json");
+            std::fs::copy(&manifest, out.join("manifest.json")).map_err(io_err(&manifest))?;
+            let cfg = &p.checked.graph;
             if let graph::Outcome::Written {
                 summary,
                 bridges,
                 stitches,
                 nodes,
             } =
-                graph::run(&out.join(cluster::NODES), out, &cfg, true).map_err(stage_err(stage))?
+                graph::run(&out.join(cluster::NODES), out, cfg, true).map_err(stage_err(stage))?
             {
                 fig.insert("nodes".into(), json!(nodes));
                 fig.insert("edges".into(), json!(summary.rows));
@@ -1095,23 +1095,12 @@ fn run_stage(
             }
         }
         Stage::Eval => {
-            let python = match &opts.python {
-                Some(py) => py.clone(),
-                None => crate::env::ensure_venv(&crate::env::default_venv(), &|m| rep.say(m))
-                    .map_err(stage_err(stage))?,
-            };
-            let workers = if p.eval.workers == 0 {
-                std::thread::available_parallelism()
-                    .map(|n| n.get())
-                    .unwrap_or(1)
-            } else {
-                p.eval.workers
-            };
             let run = EvalRun {
-                python,
+                python: crate::env::resolve_python(opts.python.as_deref(), &|m| rep.say(m))
+                    .map_err(stage_err(stage))?,
                 script: crate::env::bridge_script(),
                 timeout: Duration::from_secs(p.eval.timeout_s),
-                workers,
+                workers: p.eval.workers,
                 trajectories: p.eval.save_trajectories,
             };
             let cfg = p.eval_config();

@@ -323,6 +323,10 @@ fn evaluates_real_ogbench_episodes_and_refuses_mismatches() {
     let pb = indicatif::ProgressBar::hidden();
     let p = w.root.join("policy");
     agent::train(&w.transitions, &w.tdr, &p, &small(10), false, &pb).unwrap();
+    let evaluate = |tdr: &Path, env: &str, python: &Path, script: &Path, secs: u64, workers| {
+        let run = er(python, script, Duration::from_secs(secs), workers);
+        eval::evaluate(&p, tdr, &w.graph, &cfg(env), &run, &pb)
+    };
     if let Some(py) = python_with_ogbench() {
         let out = w.root.join("eval");
         let (code, o, err) = run(&[
@@ -369,18 +373,13 @@ fn evaluates_real_ogbench_episodes_and_refuses_mismatches() {
         );
         let info = gas_etl::artifact::table_info(&out.join("eval.parquet")).unwrap();
         assert_eq!(info.rows, 4);
-        let r = eval::evaluate(
-            &p,
+        let r = evaluate(
             &w.tdr,
-            &w.graph,
-            &cfg("pointmaze-medium-navigate-v0"),
-            &er(
-                &py,
-                &gas_etl::env::bridge_script(),
-                Duration::from_secs(120),
-                1,
-            ),
-            &pb,
+            "pointmaze-medium-navigate-v0",
+            &py,
+            &gas_etl::env::bridge_script(),
+            120,
+            1,
         )
         .unwrap();
         assert!(
@@ -389,18 +388,13 @@ fn evaluates_real_ogbench_episodes_and_refuses_mismatches() {
             "{r:?}"
         );
         // same seeds → same episodes, with one environment process or two
-        let again = eval::evaluate(
-            &p,
+        let again = evaluate(
             &w.tdr,
-            &w.graph,
-            &cfg("pointmaze-medium-navigate-v0"),
-            &er(
-                &py,
-                &gas_etl::env::bridge_script(),
-                Duration::from_secs(120),
-                2,
-            ),
-            &pb,
+            "pointmaze-medium-navigate-v0",
+            &py,
+            &gas_etl::env::bridge_script(),
+            120,
+            2,
         )
         .unwrap();
         assert_eq!(
@@ -413,18 +407,13 @@ fn evaluates_real_ogbench_episodes_and_refuses_mismatches() {
                 .collect::<Vec<_>>()
         );
         // an environment whose observations differ from the policy's: refused before the first episode
-        let e = eval::evaluate(
-            &p,
+        let e = evaluate(
             &w.tdr,
-            &w.graph,
-            &cfg("scene-play-v0"),
-            &er(
-                &py,
-                &gas_etl::env::bridge_script(),
-                Duration::from_secs(120),
-                1,
-            ),
-            &pb,
+            "scene-play-v0",
+            &py,
+            &gas_etl::env::bridge_script(),
+            120,
+            1,
         )
         .err()
         .unwrap()
@@ -452,18 +441,13 @@ fn evaluates_real_ogbench_episodes_and_refuses_mismatches() {
         "9",
     ]);
     assert_eq!(code, 0, "{err}");
-    let e = eval::evaluate(
-        &p,
+    let e = evaluate(
         &other,
-        &w.graph,
-        &cfg("x"),
-        &er(
-            Path::new("python3"),
-            &gas_etl::env::bridge_script(),
-            Duration::from_secs(5),
-            1,
-        ),
-        &pb,
+        "x",
+        Path::new("python3"),
+        &gas_etl::env::bridge_script(),
+        5,
+        1,
     )
     .err()
     .unwrap()
@@ -472,16 +456,9 @@ fn evaluates_real_ogbench_episodes_and_refuses_mismatches() {
     // a bridge that dies mid-episode: an error naming task and episode, and no results table
     let fake = w.root.join("die.py");
     std::fs::write(&fake, "import sys, json\nprint(json.dumps({'protocol': 'gas-bridge/1', 'env': 'x', 'obs_dim': 2, 'action_dim': 2, 'num_tasks': 5, 'max_episode_steps': 50, 'ogbench': 'fake'}), flush=True)\nsys.stdin.readline()\nprint(json.dumps({'ok': True, 'obs': [0.0, 0.0], 'goal': [1.0, 1.0]}), flush=True)\nsys.stdin.readline()\nsys.exit(1)\n").unwrap();
-    let e = eval::evaluate(
-        &p,
-        &w.tdr,
-        &w.graph,
-        &cfg("x"),
-        &er(Path::new("python3"), &fake, Duration::from_secs(10), 2),
-        &pb,
-    )
-    .err()
-    .unwrap()
-    .to_string();
+    let e = evaluate(&w.tdr, "x", Path::new("python3"), &fake, 10, 2)
+        .err()
+        .unwrap()
+        .to_string();
     assert!(e.contains("task 1, episode 0") && e.contains("died"), "{e}");
 }

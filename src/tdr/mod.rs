@@ -121,6 +121,14 @@ impl Default for TdrConfig {
 }
 
 impl TdrConfig {
+    /// Take the SPEC §10 settings of a dataset (γ, τ, batch, steps); every other field is kept.
+    pub fn apply_dataset(&mut self, d: &crate::settings::DatasetSettings) {
+        self.gamma = d.gamma;
+        self.expectile = d.tdr_expectile;
+        self.batch = d.batch;
+        self.steps = d.tdr_steps;
+    }
+
     /// Validate once, before any work.
     pub fn check(&self) -> Result<(), TdrError> {
         let bad = |m: &str| Err(TdrError::Param(m.to_string()));
