@@ -3,6 +3,7 @@
 //! Every hyperparameter lives in [`TdrConfig`] with a one-line comment; the config is saved as JSON beside
 //! every checkpoint (the burn Config / Record split), and the weights as burnpack records.
 
+pub mod fused;
 pub mod model;
 pub mod quality;
 

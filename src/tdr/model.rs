@@ -14,6 +14,8 @@ pub struct Mlp {
     pub hidden: Vec<Linear>,
     pub norms: Vec<LayerNorm>,
     pub head: Linear,
+    /// The LayerNorms' ε (a constant, not a parameter).
+    pub ln_eps: f64,
 }
 
 /// Glorot-uniform weights [fan_in, fan_out] (times `scale`) and zero bias.
@@ -77,16 +79,26 @@ impl Mlp {
             hidden: layers,
             norms,
             head: glorot_linear(d, output, head_scale, rng, device),
+            ln_eps: layer_norm.unwrap_or(0.0),
         }
     }
 
     pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
         let mut h = x;
         for (i, lin) in self.hidden.iter().enumerate() {
-            h = gelu_tanh(lin.forward(h));
-            if let Some(ln) = self.norms.get(i) {
-                h = ln.forward(h);
-            }
+            h = match self.norms.get(i) {
+                Some(ln) => match &ln.beta {
+                    // one fused pass (and one backward pass) for GELU → LayerNorm
+                    Some(beta) => super::fused::gelu_layer_norm(
+                        lin.forward(h),
+                        ln.gamma.val(),
+                        beta.val(),
+                        self.ln_eps,
+                    ),
+                    None => ln.forward(gelu_tanh(lin.forward(h))),
+                },
+                None => gelu_tanh(lin.forward(h)),
+            };
         }
         self.head.forward(h)
     }

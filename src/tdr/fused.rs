@@ -1,0 +1,585 @@
+//! One fused kernel for the hidden layer's element-wise tail, GELU (tanh approximation) → LayerNorm, with its
+//! own backward pass, as a burn backend extension.
+//!
+//! Composed from burn's tensor ops, GELU takes nine passes over the activations and LayerNorm (under autodiff,
+//! where burn falls back to its composed `layer_norm`) about ten, each allocating a fresh buffer, and their
+//! backward passes about twice as many: on the CPU these element-wise passes cost more than the matmuls. Here
+//! the forward is one pass per row and the backward one pass per row plus a fixed-order column reduction for
+//! the LayerNorm's γ and β, so results are the same on every run and thread count.
+//!
+//! The kernels run on burn's `flex` CPU backend (with and without autodiff). On every other backend
+//! [`gelu_layer_norm`] composes the same function from tensor ops, so models and checkpoints are the same
+//! whichever backend runs them.
+
+use burn::backend::autodiff::checkpoint::base::Checkpointer;
+use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
+use burn::backend::autodiff::grads::Gradients;
+use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::tensor::FloatTensor;
+use burn::backend::{
+    Autodiff, Backend, DispatchTensor, DispatchTensorKind, Flex, TensorMetadata, backend_extension,
+};
+use burn::tensor::{Bytes, DType, Shape, Tensor};
+use burn_flex::{FlexTensor, Layout};
+use rayon::prelude::*;
+
+/// 2 √(2/π): GELU-tanh's 0.5 (1 + tanh z) is sigmoid(2z) with 2z = C2 (x + 0.044715 x³).
+const C2: f32 = 2.0 * 0.797_884_6;
+const CUBIC: f32 = 0.044715;
+/// Rows per work unit; fixed, so the column sums of the backward pass add up in the same order every time.
+const CHUNK_ROWS: usize = 32;
+
+/// GELU (tanh approximation) followed by LayerNorm over the last axis: `h` is [N, D], `gamma` and `beta` are
+/// [D]; the variance is the biased one, as in burn's and flax's LayerNorm.
+pub fn gelu_layer_norm(h: Tensor<2>, gamma: Tensor<1>, beta: Tensor<1>, epsilon: f64) -> Tensor<2> {
+    if is_flex(&h) {
+        let out = <burn::backend::Dispatch as GeluLayerNorm>::gelu_layer_norm(
+            h.into_dispatch(),
+            gamma.into_dispatch(),
+            beta.into_dispatch(),
+            epsilon,
+        );
+        Tensor::from_dispatch(out)
+    } else {
+        composed(h, gamma, beta, epsilon)
+    }
+}
+
+/// The same function from burn's tensor ops (every backend; the reference the kernels are tested against).
+pub fn composed(h: Tensor<2>, gamma: Tensor<1>, beta: Tensor<1>, epsilon: f64) -> Tensor<2> {
+    let g = super::model::gelu_tanh(h);
+    burn::tensor::module::layer_norm(g, gamma, Some(beta), epsilon)
+}
+
+/// Whether a tensor lives on the flex backend, directly or under autodiff.
+fn is_flex(t: &Tensor<2>) -> bool {
+    fn kind_is_flex(k: &DispatchTensorKind) -> bool {
+        match k {
+            DispatchTensorKind::Flex(_) => true,
+            DispatchTensorKind::Autodiff(inner) => kind_is_flex(inner),
+            #[allow(unreachable_patterns)]
+            _ => false,
+        }
+    }
+    let d: DispatchTensor = t.clone().into_dispatch();
+    kind_is_flex(&d.kind)
+}
+
+/// The extension: routed by burn's dispatch to the flex kernels, with or without autodiff.
+#[backend_extension(Flex, Autodiff)]
+pub trait GeluLayerNorm: Backend {
+    fn gelu_layer_norm(
+        h: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        epsilon: f64,
+    ) -> FloatTensor<Self>;
+}
+
+impl GeluLayerNorm for Flex {
+    fn gelu_layer_norm(
+        h: FlexTensor,
+        gamma: FlexTensor,
+        beta: FlexTensor,
+        epsilon: f64,
+    ) -> FlexTensor {
+        forward(h, gamma, beta, epsilon)
+    }
+}
+
+#[derive(Debug)]
+struct GeluLayerNormBackward;
+
+impl Backward<Flex, 3> for GeluLayerNormBackward {
+    /// (h, γ, ε): the backward pass recomputes the GELU and the row statistics from h.
+    type State = (FlexTensor, FlexTensor, f64);
+
+    fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let [node_h, node_gamma, node_beta] = ops.parents;
+        let grad = grads.consume::<Flex>(&ops.node);
+        let (h, gamma, epsilon) = ops.state;
+        let (dh, dgamma, dbeta) = backward(h, gamma, grad, epsilon);
+        if let Some(node) = node_h {
+            grads.register::<Flex>(node.id, dh);
+        }
+        if let Some(node) = node_gamma {
+            grads.register::<Flex>(node.id, dgamma);
+        }
+        if let Some(node) = node_beta {
+            grads.register::<Flex>(node.id, dbeta);
+        }
+    }
+}
+
+impl<C: CheckpointStrategy> GeluLayerNorm for Autodiff<Flex, C> {
+    fn gelu_layer_norm(
+        h: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        epsilon: f64,
+    ) -> FloatTensor<Self> {
+        let prep = GeluLayerNormBackward
+            .prepare::<C>([h.node(), gamma.node(), beta.node()])
+            .compute_bound()
+            .stateful();
+        let out = forward(
+            h.primitive().clone(),
+            gamma.primitive().clone(),
+            beta.primitive().clone(),
+            epsilon,
+        );
+        match prep {
+            OpsKind::Tracked(prep) => {
+                prep.finish((h.into_primitive(), gamma.into_primitive(), epsilon), out)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(out),
+        }
+    }
+}
+
+fn contiguous_f32(t: FlexTensor, what: &str) -> FlexTensor {
+    assert_eq!(
+        t.dtype(),
+        DType::F32,
+        "gelu_layer_norm: {what} must be f32, got {:?}",
+        t.dtype()
+    );
+    if t.is_contiguous() {
+        t
+    } else {
+        t.to_contiguous()
+    }
+}
+
+fn new_tensor(values: Vec<f32>, shape: Shape) -> FlexTensor {
+    FlexTensor::new(
+        Bytes::from_elems(values),
+        Layout::contiguous(shape),
+        DType::F32,
+    )
+}
+
+fn dims(h: &FlexTensor, gamma: &FlexTensor) -> (usize, usize) {
+    let shape = h.shape();
+    let d = *shape.last().expect("gelu_layer_norm: h has no axes");
+    assert_eq!(
+        gamma.shape().num_elements(),
+        d,
+        "gelu_layer_norm: γ has {} elements for rows of {d}",
+        gamma.shape().num_elements()
+    );
+    (shape.num_elements() / d.max(1), d)
+}
+
+fn forward(h: FlexTensor, gamma: FlexTensor, beta: FlexTensor, epsilon: f64) -> FlexTensor {
+    let h = contiguous_f32(h, "h");
+    let gamma = contiguous_f32(gamma, "γ");
+    let beta = contiguous_f32(beta, "β");
+    let (n, d) = dims(&h, &gamma);
+    let mut out = vec![0f32; n * d];
+    if d > 0 {
+        let (hs, gs, bs) = (
+            h.as_slice::<f32>().unwrap(),
+            gamma.as_slice::<f32>().unwrap(),
+            beta.as_slice::<f32>().unwrap(),
+        );
+        let level = simd_level();
+        out.par_chunks_mut(CHUNK_ROWS * d)
+            .zip(hs.par_chunks(CHUNK_ROWS * d))
+            .for_each(|(o, x)| forward_rows(level, x, gs, bs, epsilon as f32, o));
+    }
+    new_tensor(out, h.shape())
+}
+
+/// (dh, dγ, dβ) for the upstream gradient `grad` of the output.
+fn backward(
+    h: FlexTensor,
+    gamma: FlexTensor,
+    grad: FlexTensor,
+    epsilon: f64,
+) -> (FlexTensor, FlexTensor, FlexTensor) {
+    let h = contiguous_f32(h, "h");
+    let gamma = contiguous_f32(gamma, "γ");
+    let grad = contiguous_f32(grad, "the gradient");
+    let (n, d) = dims(&h, &gamma);
+    let mut dh = vec![0f32; n * d];
+    let mut dgamma = vec![0f32; d];
+    let mut dbeta = vec![0f32; d];
+    if d > 0 {
+        let (hs, gs, dy) = (
+            h.as_slice::<f32>().unwrap(),
+            gamma.as_slice::<f32>().unwrap(),
+            grad.as_slice::<f32>().unwrap(),
+        );
+        let level = simd_level();
+        // per chunk: its rows of dh, and its partial column sums [dγ | dβ]
+        let partials: Vec<Vec<f32>> = dh
+            .par_chunks_mut(CHUNK_ROWS * d)
+            .zip(hs.par_chunks(CHUNK_ROWS * d))
+            .zip(dy.par_chunks(CHUNK_ROWS * d))
+            .map(|((dx, x), g)| {
+                let mut acc = vec![0f32; 2 * d];
+                backward_rows(level, x, gs, g, epsilon as f32, dx, &mut acc);
+                acc
+            })
+            .collect();
+        for p in &partials {
+            for j in 0..d {
+                dgamma[j] += p[j];
+                dbeta[j] += p[d + j];
+            }
+        }
+    }
+    (
+        new_tensor(dh, h.shape()),
+        new_tensor(dgamma, gamma.shape()),
+        new_tensor(dbeta, gamma.shape()),
+    )
+}
+
+/// Instruction sets the kernels are compiled for; picked once per call from what the CPU has.
+#[derive(Clone, Copy)]
+enum Level {
+    Base,
+    #[cfg(target_arch = "x86_64")]
+    V3,
+    #[cfg(target_arch = "x86_64")]
+    V4,
+}
+
+fn simd_level() -> Level {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            return Level::V4;
+        }
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            return Level::V3;
+        }
+    }
+    Level::Base
+}
+
+/// e^x for x in [−87, 87] (clamped), with relative error below 2e-7: 2^n · p(r), r = x − n ln 2, written as plain
+/// arithmetic so that the row loops vectorise.
+#[inline(always)]
+fn exp_approx(x: f32) -> f32 {
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    const LN2_HI: f32 = 0.693_145_75;
+    const LN2_LO: f32 = 1.428_606_8e-6;
+    const SHIFT: f32 = 12_582_912.0; // 1.5 · 2^23: adding it rounds to an integer kept in the low bits
+    let x = x.clamp(-87.0, 87.0);
+    let t = x * LOG2E + SHIFT;
+    let n = t - SHIFT;
+    let r = x - n * LN2_HI - n * LN2_LO;
+    let p = 1.0
+        + r * (1.0
+            + r * (0.5
+                + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
+    let k = (t.to_bits() as i32).wrapping_sub(0x4B40_0000);
+    p * f32::from_bits(((k + 127) << 23) as u32)
+}
+
+/// (gelu(x), sigmoid(2z)) where gelu(x) = x · sigmoid(2z).
+#[inline(always)]
+fn gelu_sig(x: f32) -> (f32, f32) {
+    let u = C2 * x * (1.0 + CUBIC * x * x);
+    let s = 1.0 / (1.0 + exp_approx(-u));
+    (x * s, s)
+}
+
+/// Sum of a row with 16 independent accumulators (vectorisable; fixed order).
+#[inline(always)]
+fn row_sum(v: &[f32]) -> f32 {
+    let mut acc = [0f32; 16];
+    let mut chunks = v.chunks_exact(16);
+    for c in &mut chunks {
+        for k in 0..16 {
+            acc[k] += c[k];
+        }
+    }
+    let mut s = 0f32;
+    for r in chunks.remainder() {
+        s += r;
+    }
+    acc.iter().sum::<f32>() + s
+}
+
+#[inline(always)]
+fn forward_rows_impl(x: &[f32], gamma: &[f32], beta: &[f32], eps: f32, out: &mut [f32]) {
+    let d = gamma.len();
+    for (xr, or) in x.chunks_exact(d).zip(out.chunks_exact_mut(d)) {
+        for (o, &v) in or.iter_mut().zip(xr) {
+            *o = gelu_sig(v).0;
+        }
+        let mean = row_sum(or) / d as f32;
+        for o in or.iter_mut() {
+            *o -= mean;
+        }
+        let mut sq = [0f32; 16];
+        let mut chunks = or.chunks_exact(16);
+        for c in &mut chunks {
+            for k in 0..16 {
+                sq[k] += c[k] * c[k];
+            }
+        }
+        let tail: f32 = chunks.remainder().iter().map(|v| v * v).sum();
+        let var = (sq.iter().sum::<f32>() + tail) / d as f32;
+        let rstd = 1.0 / (var + eps).sqrt();
+        for ((o, &g), &b) in or.iter_mut().zip(gamma).zip(beta) {
+            *o = *o * rstd * g + b;
+        }
+    }
+}
+
+#[inline(always)]
+fn backward_rows_impl(
+    x: &[f32],
+    gamma: &[f32],
+    dy: &[f32],
+    eps: f32,
+    dx: &mut [f32],
+    acc: &mut [f32],
+) {
+    let d = gamma.len();
+    let (acc_gamma, acc_beta) = acc.split_at_mut(d);
+    let mut dgelu = vec![0f32; d];
+    let mut nrm = vec![0f32; d];
+    for ((xr, gr), dxr) in x
+        .chunks_exact(d)
+        .zip(dy.chunks_exact(d))
+        .zip(dx.chunks_exact_mut(d))
+    {
+        // recompute the GELU and its derivative, then the row's statistics
+        for ((n, dg), &v) in nrm.iter_mut().zip(dgelu.iter_mut()).zip(xr) {
+            let (g, s) = gelu_sig(v);
+            *n = g;
+            *dg = s + v * s * (1.0 - s) * C2 * (1.0 + 3.0 * CUBIC * v * v);
+        }
+        let mean = row_sum(&nrm) / d as f32;
+        for n in nrm.iter_mut() {
+            *n -= mean;
+        }
+        let mut sq = [0f32; 16];
+        let mut chunks = nrm.chunks_exact(16);
+        for c in &mut chunks {
+            for k in 0..16 {
+                sq[k] += c[k] * c[k];
+            }
+        }
+        let tail: f32 = chunks.remainder().iter().map(|v| v * v).sum();
+        let var = (sq.iter().sum::<f32>() + tail) / d as f32;
+        let rstd = 1.0 / (var + eps).sqrt();
+        for n in nrm.iter_mut() {
+            *n *= rstd;
+        }
+        // dβ += dy, dγ += dy · n, dn = dy · γ (kept in dx for now)
+        for j in 0..d {
+            acc_beta[j] += gr[j];
+            acc_gamma[j] += gr[j] * nrm[j];
+            dxr[j] = gr[j] * gamma[j];
+        }
+        let a = row_sum(dxr) / d as f32;
+        let mut dot = [0f32; 16];
+        let mut cd = dxr.chunks_exact(16);
+        let mut cn = nrm.chunks_exact(16);
+        for (p, q) in (&mut cd).zip(&mut cn) {
+            for k in 0..16 {
+                dot[k] += p[k] * q[k];
+            }
+        }
+        let tail: f32 = cd
+            .remainder()
+            .iter()
+            .zip(cn.remainder())
+            .map(|(p, q)| p * q)
+            .sum();
+        let b = (dot.iter().sum::<f32>() + tail) / d as f32;
+        for j in 0..d {
+            dxr[j] = rstd * (dxr[j] - a - nrm[j] * b) * dgelu[j];
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vl,avx512dq,avx512bw,avx2,fma")]
+fn forward_rows_v4(x: &[f32], gamma: &[f32], beta: &[f32], eps: f32, out: &mut [f32]) {
+    forward_rows_impl(x, gamma, beta, eps, out)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn forward_rows_v3(x: &[f32], gamma: &[f32], beta: &[f32], eps: f32, out: &mut [f32]) {
+    forward_rows_impl(x, gamma, beta, eps, out)
+}
+
+fn forward_rows(level: Level, x: &[f32], gamma: &[f32], beta: &[f32], eps: f32, out: &mut [f32]) {
+    match level {
+        Level::Base => forward_rows_impl(x, gamma, beta, eps, out),
+        // SAFETY: the level was chosen from the CPU's detected features.
+        #[cfg(target_arch = "x86_64")]
+        Level::V3 => unsafe { forward_rows_v3(x, gamma, beta, eps, out) },
+        #[cfg(target_arch = "x86_64")]
+        Level::V4 => unsafe { forward_rows_v4(x, gamma, beta, eps, out) },
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vl,avx512dq,avx512bw,avx2,fma")]
+fn backward_rows_v4(
+    x: &[f32],
+    gamma: &[f32],
+    dy: &[f32],
+    eps: f32,
+    dx: &mut [f32],
+    acc: &mut [f32],
+) {
+    backward_rows_impl(x, gamma, dy, eps, dx, acc)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn backward_rows_v3(
+    x: &[f32],
+    gamma: &[f32],
+    dy: &[f32],
+    eps: f32,
+    dx: &mut [f32],
+    acc: &mut [f32],
+) {
+    backward_rows_impl(x, gamma, dy, eps, dx, acc)
+}
+
+fn backward_rows(
+    level: Level,
+    x: &[f32],
+    gamma: &[f32],
+    dy: &[f32],
+    eps: f32,
+    dx: &mut [f32],
+    acc: &mut [f32],
+) {
+    match level {
+        Level::Base => backward_rows_impl(x, gamma, dy, eps, dx, acc),
+        // SAFETY: the level was chosen from the CPU's detected features.
+        #[cfg(target_arch = "x86_64")]
+        Level::V3 => unsafe { backward_rows_v3(x, gamma, dy, eps, dx, acc) },
+        #[cfg(target_arch = "x86_64")]
+        Level::V4 => unsafe { backward_rows_v4(x, gamma, dy, eps, dx, acc) },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::{Device, TensorData};
+    use rand_chacha::ChaCha8Rng;
+    use rand_core::{Rng, SeedableRng};
+
+    fn randn(n: usize, scale: f32, rng: &mut ChaCha8Rng) -> Vec<f32> {
+        (0..n)
+            .map(|_| {
+                let u = (rng.next_u64() >> 11) as f32 / (1u64 << 53) as f32;
+                (u * 2.0 - 1.0) * scale
+            })
+            .collect()
+    }
+
+    fn vals<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+        t.into_data().try_to_vec::<f32>().unwrap()
+    }
+
+    fn close(a: &[f32], b: &[f32], tol: f32, what: &str) {
+        assert_eq!(a.len(), b.len());
+        for (i, (p, q)) in a.iter().zip(b).enumerate() {
+            assert!(
+                (p - q).abs() <= tol * (1.0 + q.abs()),
+                "{what}[{i}]: fused {p} vs composed {q}"
+            );
+        }
+    }
+
+    #[test]
+    fn exp_approx_is_accurate() {
+        for i in -870..=870 {
+            let x = i as f32 / 10.0;
+            let (a, b) = (exp_approx(x), x.exp());
+            assert!((a - b).abs() <= 3e-7 * b, "exp({x}): {a} vs {b}");
+        }
+    }
+
+    /// The fused kernels against burn's composed ops, values and all three gradients, on rows whose width is
+    /// not a multiple of the SIMD width and with more rows than one chunk.
+    #[test]
+    fn fused_matches_composed_ops_forward_and_backward() {
+        let (n, d) = (70, 37);
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let hv = randn(n * d, 4.0, &mut rng);
+        let gv: Vec<f32> = randn(d, 0.5, &mut rng).iter().map(|v| 1.0 + v).collect();
+        let bv = randn(d, 0.5, &mut rng);
+        let wv = randn(n * d, 1.0, &mut rng);
+        let device = Device::default().autodiff();
+        let run = |fused: bool| {
+            let h: Tensor<2> =
+                Tensor::from_data(TensorData::new(hv.clone(), [n, d]), &device).require_grad();
+            let g: Tensor<1> =
+                Tensor::from_data(TensorData::new(gv.clone(), [d]), &device).require_grad();
+            let b: Tensor<1> =
+                Tensor::from_data(TensorData::new(bv.clone(), [d]), &device).require_grad();
+            let w: Tensor<2> = Tensor::from_data(TensorData::new(wv.clone(), [n, d]), &device);
+            let y = if fused {
+                gelu_layer_norm(h.clone(), g.clone(), b.clone(), 1e-6)
+            } else {
+                composed(h.clone(), g.clone(), b.clone(), 1e-6)
+            };
+            let loss = (y.clone() * w).sum();
+            let grads = loss.backward();
+            (
+                vals(y),
+                vals(h.grad(&grads).unwrap()),
+                vals(g.grad(&grads).unwrap()),
+                vals(b.grad(&grads).unwrap()),
+            )
+        };
+        let (fy, fh, fg, fb) = run(true);
+        let (cy, ch, cg, cb) = run(false);
+        close(&fy, &cy, 2e-5, "y");
+        close(&fh, &ch, 2e-4, "dh");
+        close(&fg, &cg, 2e-4, "dγ");
+        close(&fb, &cb, 2e-5, "dβ");
+    }
+
+    #[test]
+    fn fused_forward_without_autodiff_and_large_inputs_stay_finite() {
+        let device = Device::default();
+        let v = vec![-500.0f32, -60.0, -5.0, 0.0, 5.0, 60.0, 500.0, 1.0];
+        let h: Tensor<2> = Tensor::from_data(TensorData::new(v.clone(), [2, 4]), &device);
+        let g: Tensor<1> = Tensor::ones([4], &device);
+        let b: Tensor<1> = Tensor::zeros([4], &device);
+        let f = vals(gelu_layer_norm(h.clone(), g.clone(), b.clone(), 1e-6));
+        let c = vals(composed(h, g, b, 1e-6));
+        assert!(f.iter().all(|x| x.is_finite()), "{f:?}");
+        close(&f, &c, 2e-5, "y");
+    }
+
+    #[test]
+    fn same_inputs_give_bit_identical_gradients() {
+        let (n, d) = (200, 64);
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let hv = randn(n * d, 3.0, &mut rng);
+        let device = Device::default().autodiff();
+        let run = || {
+            let h: Tensor<2> =
+                Tensor::from_data(TensorData::new(hv.clone(), [n, d]), &device).require_grad();
+            let g: Tensor<1> = Tensor::ones([d], &device).require_grad();
+            let b: Tensor<1> = Tensor::zeros([d], &device).require_grad();
+            let grads = gelu_layer_norm(h, g.clone(), b, 1e-6)
+                .powi_scalar(2)
+                .sum()
+                .backward();
+            vals(g.grad(&grads).unwrap())
+        };
+        assert_eq!(run(), run());
+    }
+}
