@@ -145,17 +145,26 @@ fn metrics(path: &std::path::Path) -> Vec<f64> {
     out
 }
 
-fn pieces(batch: usize, width: usize) {
+/// The pieces of one hidden layer at [batch × width]; returns the matmul's rate in GFLOP/s.
+fn pieces(batch: usize, width: usize) -> f64 {
     let device = Device::default();
     let x: Tensor<2> = Tensor::from_data(
-        TensorData::new(vec![0.1f32; batch * width], [batch, width]),
+        TensorData::new(
+            (0..batch * width)
+                .map(|i| ((i * 7919) % 1000) as f32 / 250.0 - 2.0)
+                .collect(),
+            [batch, width],
+        ),
         &device,
     );
     let w: Tensor<2> = Tensor::from_data(
         TensorData::new(vec![0.01f32; width * width], [width, width]),
         &device,
     );
-    let ln = burn::nn::LayerNormConfig::new(width).init(&device);
+    let ln = burn::nn::LayerNormConfig::new(width)
+        .with_epsilon(1e-6)
+        .init(&device);
+    let (gamma, beta) = (ln.gamma.val(), ln.beta.as_ref().unwrap().val());
     let reps = 20;
     let time = |f: &dyn Fn() -> Tensor<2>| {
         let _ = f().into_data();
@@ -167,11 +176,25 @@ fn pieces(batch: usize, width: usize) {
     };
     let mm = time(&|| x.clone().matmul(w.clone()));
     let ge = time(&|| model::gelu_tanh(x.clone()));
-    let ln_t = time(&|| ln.forward(x.clone()));
+    let composed = time(&|| tdr::fused::composed(x.clone(), gamma.clone(), beta.clone(), 1e-6));
+    let fused = time(&|| tdr::fused::gelu_layer_norm(x.clone(), gamma.clone(), beta.clone(), 1e-6));
     let add = time(&|| x.clone() + x.clone());
     println!(
-        "  pieces at [{batch}×{width}]: matmul {mm:.2} ms, gelu {ge:.2} ms, layernorm {ln_t:.2} ms, add {add:.3} ms"
+        "  pieces at [{batch}×{width}]: matmul {mm:.2} ms, gelu (composed) {ge:.2} ms, gelu→layernorm composed {composed:.2} ms / fused {fused:.2} ms, add {add:.3} ms"
     );
+    2.0 * (batch * width * width) as f64 / (mm * 1e-3) / 1e9
+}
+
+/// Matmul FLOPs of one TDR update: the target net over [s'; s; g] and the online net over [s; g], forward, and
+/// the online net's backward (weight gradients everywhere, input gradients below the first layer).
+fn update_flops(cfg: &TdrConfig) -> f64 {
+    let mut dims = vec![cfg.obs_dim];
+    dims.extend(&cfg.hidden);
+    dims.push(cfg.out_dim);
+    let per_row: f64 = dims.windows(2).map(|p| 2.0 * (p[0] * p[1]) as f64).sum();
+    let first = 2.0 * (dims[0] * dims[1]) as f64;
+    let (k, b) = (cfg.ensemble as f64, cfg.batch as f64);
+    k * b * (3.0 * per_row + 2.0 * per_row + 2.0 * (2.0 * per_row - first))
 }
 
 fn main() {
@@ -181,8 +204,9 @@ fn main() {
         tdr::backend_name(),
         rayon::current_num_threads()
     );
-    pieces(1024, 512);
-    pieces(256, 256);
+    // the online net's shape [s; g]: 2 × batch rows
+    let rate_paper = pieces(2048, 512);
+    let rate_cpu = pieces(512, 256);
     let profiles: Vec<(&str, Vec<usize>, usize)> = if quick {
         vec![("cpu profile 256×2, batch 256", vec![256, 256], 256)]
     } else {
@@ -199,7 +223,12 @@ fn main() {
             ..TdrConfig::default()
         };
         let sps = time_steps(&cfg, if batch >= 1024 { 10 } else { 40 });
-        println!("  {name:<32} {sps:>7.2} steps/s");
+        let rate = if batch >= 1024 { rate_paper } else { rate_cpu };
+        let ceiling = rate * 1e9 / update_flops(&cfg);
+        println!(
+            "  {name:<32} {sps:>7.2} steps/s   (matmuls alone at {rate:.0} GFLOP/s: {ceiling:.1} steps/s; {:.1} GFLOP per update)",
+            update_flops(&cfg) / 1e9
+        );
     }
     for hidden in [vec![512, 512, 512], vec![256, 256]] {
         let label = format!("embed 100k states, ψ {hidden:?}");

@@ -45,6 +45,17 @@ pub fn gelu_layer_norm(h: Tensor<2>, gamma: Tensor<1>, beta: Tensor<1>, epsilon:
     }
 }
 
+/// GELU (tanh approximation) alone, fused the same way (the actor's hidden layers have no LayerNorm).
+pub fn gelu(x: Tensor<2>) -> Tensor<2> {
+    if is_flex(&x) {
+        Tensor::from_dispatch(<burn::backend::Dispatch as GeluLayerNorm>::gelu(
+            x.into_dispatch(),
+        ))
+    } else {
+        super::model::gelu_tanh(x)
+    }
+}
+
 /// The same function from burn's tensor ops (every backend; the reference the kernels are tested against).
 pub fn composed(h: Tensor<2>, gamma: Tensor<1>, beta: Tensor<1>, epsilon: f64) -> Tensor<2> {
     let g = super::model::gelu_tanh(h);
@@ -74,6 +85,8 @@ pub trait GeluLayerNorm: Backend {
         beta: FloatTensor<Self>,
         epsilon: f64,
     ) -> FloatTensor<Self>;
+
+    fn gelu(x: FloatTensor<Self>) -> FloatTensor<Self>;
 }
 
 impl GeluLayerNorm for Flex {
@@ -84,6 +97,26 @@ impl GeluLayerNorm for Flex {
         epsilon: f64,
     ) -> FlexTensor {
         forward(h, gamma, beta, epsilon)
+    }
+
+    fn gelu(x: FlexTensor) -> FlexTensor {
+        gelu_forward(x)
+    }
+}
+
+#[derive(Debug)]
+struct GeluBackward;
+
+impl Backward<Flex, 1> for GeluBackward {
+    /// x: the backward pass recomputes the derivative from it.
+    type State = FlexTensor;
+
+    fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let [node_x] = ops.parents;
+        let grad = grads.consume::<Flex>(&ops.node);
+        if let Some(node) = node_x {
+            grads.register::<Flex>(node.id, gelu_backward(ops.state, grad));
+        }
     }
 }
 
@@ -132,6 +165,18 @@ impl<C: CheckpointStrategy> GeluLayerNorm for Autodiff<Flex, C> {
             OpsKind::Tracked(prep) => {
                 prep.finish((h.into_primitive(), gamma.into_primitive(), epsilon), out)
             }
+            OpsKind::UnTracked(prep) => prep.finish(out),
+        }
+    }
+
+    fn gelu(x: FloatTensor<Self>) -> FloatTensor<Self> {
+        let prep = GeluBackward
+            .prepare::<C>([x.node()])
+            .compute_bound()
+            .stateful();
+        let out = gelu_forward(x.primitive().clone());
+        match prep {
+            OpsKind::Tracked(prep) => prep.finish(x.into_primitive(), out),
             OpsKind::UnTracked(prep) => prep.finish(out),
         }
     }
@@ -189,6 +234,81 @@ fn forward(h: FlexTensor, gamma: FlexTensor, beta: FlexTensor, epsilon: f64) -> 
             .for_each(|(o, x)| forward_rows(level, x, gs, bs, epsilon as f32, o));
     }
     new_tensor(out, h.shape())
+}
+
+/// Element-wise work split in fixed blocks over the rayon pool.
+const BLOCK: usize = 16 * 1024;
+
+fn gelu_forward(x: FlexTensor) -> FlexTensor {
+    let x = contiguous_f32(x, "x");
+    let xs = x.as_slice::<f32>().unwrap();
+    let mut out = vec![0f32; xs.len()];
+    let level = simd_level();
+    out.par_chunks_mut(BLOCK)
+        .zip(xs.par_chunks(BLOCK))
+        .for_each(|(o, v)| gelu_block(level, v, None, o));
+    new_tensor(out, x.shape())
+}
+
+fn gelu_backward(x: FlexTensor, grad: FlexTensor) -> FlexTensor {
+    let x = contiguous_f32(x, "x");
+    let grad = contiguous_f32(grad, "the gradient");
+    let (xs, gs) = (
+        x.as_slice::<f32>().unwrap(),
+        grad.as_slice::<f32>().unwrap(),
+    );
+    assert_eq!(
+        xs.len(),
+        gs.len(),
+        "gelu: gradient and input differ in size"
+    );
+    let mut out = vec![0f32; xs.len()];
+    let level = simd_level();
+    out.par_chunks_mut(BLOCK)
+        .zip(xs.par_chunks(BLOCK))
+        .zip(gs.par_chunks(BLOCK))
+        .for_each(|((o, v), g)| gelu_block(level, v, Some(g), o));
+    new_tensor(out, x.shape())
+}
+
+/// gelu(x), or with `dy` the gradient dy · gelu'(x).
+#[inline(always)]
+fn gelu_block_impl(x: &[f32], dy: Option<&[f32]>, out: &mut [f32]) {
+    match dy {
+        None => {
+            for (o, &v) in out.iter_mut().zip(x) {
+                *o = gelu_sig(v).0;
+            }
+        }
+        Some(dy) => {
+            for ((o, &v), &g) in out.iter_mut().zip(x).zip(dy) {
+                *o = g * gelu_derivative(v);
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vl,avx512dq,avx512bw,avx2,fma")]
+fn gelu_block_v4(x: &[f32], dy: Option<&[f32]>, out: &mut [f32]) {
+    gelu_block_impl(x, dy, out)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn gelu_block_v3(x: &[f32], dy: Option<&[f32]>, out: &mut [f32]) {
+    gelu_block_impl(x, dy, out)
+}
+
+fn gelu_block(level: Level, x: &[f32], dy: Option<&[f32]>, out: &mut [f32]) {
+    match level {
+        Level::Base => gelu_block_impl(x, dy, out),
+        // SAFETY: the level was chosen from the CPU's detected features.
+        #[cfg(target_arch = "x86_64")]
+        Level::V3 => unsafe { gelu_block_v3(x, dy, out) },
+        #[cfg(target_arch = "x86_64")]
+        Level::V4 => unsafe { gelu_block_v4(x, dy, out) },
+    }
 }
 
 /// (dh, dγ, dβ) for the upstream gradient `grad` of the output.
@@ -287,6 +407,13 @@ fn gelu_sig(x: f32) -> (f32, f32) {
     let u = C2 * x * (1.0 + CUBIC * x * x);
     let s = 1.0 / (1.0 + exp_approx(-u));
     (x * s, s)
+}
+
+/// d/dx gelu(x) = s + x s (1 − s) · d(2z)/dx, s = sigmoid(2z).
+#[inline(always)]
+fn gelu_derivative(x: f32) -> f32 {
+    let (_, s) = gelu_sig(x);
+    s + x * s * (1.0 - s) * C2 * (1.0 + 3.0 * CUBIC * x * x)
 }
 
 /// Sum of a row with 16 independent accumulators (vectorisable; fixed order).
@@ -551,6 +678,31 @@ mod tests {
     }
 
     #[test]
+    fn fused_gelu_matches_composed_ops() {
+        let (n, d) = (300, 129); // more than one block, not a multiple of the SIMD width
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let xv = randn(n * d, 6.0, &mut rng);
+        let wv = randn(n * d, 1.0, &mut rng);
+        let device = Device::default().autodiff();
+        let run = |fused: bool| {
+            let x: Tensor<2> =
+                Tensor::from_data(TensorData::new(xv.clone(), [n, d]), &device).require_grad();
+            let w: Tensor<2> = Tensor::from_data(TensorData::new(wv.clone(), [n, d]), &device);
+            let y = if fused {
+                gelu(x.clone())
+            } else {
+                super::super::model::gelu_tanh(x.clone())
+            };
+            let grads = (y.clone() * w).sum().backward();
+            (vals(y), vals(x.grad(&grads).unwrap()))
+        };
+        let (fy, fx) = run(true);
+        let (cy, cx) = run(false);
+        close(&fy, &cy, 1e-5, "y");
+        close(&fx, &cx, 1e-4, "dx");
+    }
+
+    #[test]
     fn fused_forward_without_autodiff_and_large_inputs_stay_finite() {
         let device = Device::default();
         let v = vec![-500.0f32, -60.0, -5.0, 0.0, 5.0, 60.0, 500.0, 1.0];
@@ -561,6 +713,15 @@ mod tests {
         let c = vals(composed(h, g, b, 1e-6));
         assert!(f.iter().all(|x| x.is_finite()), "{f:?}");
         close(&f, &c, 2e-5, "y");
+        // the GELU alone, with its gradient, saturates cleanly: gelu(±500) = ±500 or 0, slope 1 or 0
+        let ad = Device::default().autodiff();
+        let x: Tensor<2> = Tensor::from_data(TensorData::new(v, [1, 8]), &ad).require_grad();
+        let y = gelu(x.clone());
+        let dx = vals(x.grad(&y.clone().sum().backward()).unwrap());
+        let y = vals(y);
+        assert!(y.iter().chain(&dx).all(|x| x.is_finite()), "{y:?} {dx:?}");
+        assert!((y[6] - 500.0).abs() < 1e-3 && y[0].abs() < 1e-6, "{y:?}");
+        assert!((dx[6] - 1.0).abs() < 1e-6 && dx[0].abs() < 1e-6, "{dx:?}");
     }
 
     #[test]

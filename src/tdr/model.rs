@@ -43,7 +43,8 @@ fn glorot_linear(
 }
 
 impl Mlp {
-    /// Hidden layers Linear → GELU(tanh) → LayerNorm, then a linear head.
+    /// Hidden layers Linear → GELU(tanh) → LayerNorm, then a linear head. (GELU → LayerNorm runs as one fused
+    /// kernel on `flex`, see [`super::fused`].)
     pub fn new(
         input: usize,
         hidden: &[usize],
@@ -95,9 +96,9 @@ impl Mlp {
                         beta.val(),
                         self.ln_eps,
                     ),
-                    None => ln.forward(gelu_tanh(lin.forward(h))),
+                    None => ln.forward(super::fused::gelu(lin.forward(h))),
                 },
-                None => gelu_tanh(lin.forward(h)),
+                None => super::fused::gelu(lin.forward(h)),
             };
         }
         self.head.forward(h)
@@ -106,7 +107,8 @@ impl Mlp {
 
 /// GELU, tanh approximation: 0.5 x (1 + tanh(√(2/π) (x + 0.044715 x³))), computed through the identity
 /// 0.5 (1 + tanh z) = 1 / (1 + e^(−2z)) with multiplications and one `exp` (burn's `gelu_approximate` uses
-/// `powf` and `tanh`, several times slower on the CPU backends; the values agree to float rounding).
+/// `powf` and `tanh`, several times slower on the CPU backends; the values agree to float rounding). This is
+/// the composed form that backends other than `flex` run; `flex` runs the fused kernels of [`super::fused`].
 pub fn gelu_tanh(x: Tensor<2>) -> Tensor<2> {
     const C2: f64 = 2.0 * 0.797_884_560_802_865_4; // 2 sqrt(2/π)
     let x2 = x.clone() * x.clone();
