@@ -412,7 +412,12 @@ fn gelu_sig(x: f32) -> (f32, f32) {
 /// d/dx gelu(x) = s + x s (1 − s) · d(2z)/dx, s = sigmoid(2z).
 #[inline(always)]
 fn gelu_derivative(x: f32) -> f32 {
-    let (_, s) = gelu_sig(x);
+    gelu_derivative_from(x, gelu_sig(x).1)
+}
+
+/// gelu'(x) given s = sigmoid(2z) of x.
+#[inline(always)]
+fn gelu_derivative_from(x: f32, s: f32) -> f32 {
     s + x * s * (1.0 - s) * C2 * (1.0 + 3.0 * CUBIC * x * x)
 }
 
@@ -433,6 +438,26 @@ fn row_sum(v: &[f32]) -> f32 {
     acc.iter().sum::<f32>() + s
 }
 
+/// Dot product of two rows with 16 independent accumulators (vectorisable; fixed order).
+#[inline(always)]
+fn row_dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0f32; 16];
+    let mut ca = a.chunks_exact(16);
+    let mut cb = b.chunks_exact(16);
+    for (p, q) in (&mut ca).zip(&mut cb) {
+        for k in 0..16 {
+            acc[k] += p[k] * q[k];
+        }
+    }
+    let tail: f32 = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .map(|(p, q)| p * q)
+        .sum();
+    acc.iter().sum::<f32>() + tail
+}
+
 #[inline(always)]
 fn forward_rows_impl(x: &[f32], gamma: &[f32], beta: &[f32], eps: f32, out: &mut [f32]) {
     let d = gamma.len();
@@ -444,15 +469,7 @@ fn forward_rows_impl(x: &[f32], gamma: &[f32], beta: &[f32], eps: f32, out: &mut
         for o in or.iter_mut() {
             *o -= mean;
         }
-        let mut sq = [0f32; 16];
-        let mut chunks = or.chunks_exact(16);
-        for c in &mut chunks {
-            for k in 0..16 {
-                sq[k] += c[k] * c[k];
-            }
-        }
-        let tail: f32 = chunks.remainder().iter().map(|v| v * v).sum();
-        let var = (sq.iter().sum::<f32>() + tail) / d as f32;
+        let var = row_dot(or, or) / d as f32;
         let rstd = 1.0 / (var + eps).sqrt();
         for ((o, &g), &b) in or.iter_mut().zip(gamma).zip(beta) {
             *o = *o * rstd * g + b;
@@ -482,21 +499,13 @@ fn backward_rows_impl(
         for ((n, dg), &v) in nrm.iter_mut().zip(dgelu.iter_mut()).zip(xr) {
             let (g, s) = gelu_sig(v);
             *n = g;
-            *dg = s + v * s * (1.0 - s) * C2 * (1.0 + 3.0 * CUBIC * v * v);
+            *dg = gelu_derivative_from(v, s);
         }
         let mean = row_sum(&nrm) / d as f32;
         for n in nrm.iter_mut() {
             *n -= mean;
         }
-        let mut sq = [0f32; 16];
-        let mut chunks = nrm.chunks_exact(16);
-        for c in &mut chunks {
-            for k in 0..16 {
-                sq[k] += c[k] * c[k];
-            }
-        }
-        let tail: f32 = chunks.remainder().iter().map(|v| v * v).sum();
-        let var = (sq.iter().sum::<f32>() + tail) / d as f32;
+        let var = row_dot(&nrm, &nrm) / d as f32;
         let rstd = 1.0 / (var + eps).sqrt();
         for n in nrm.iter_mut() {
             *n *= rstd;
@@ -508,21 +517,7 @@ fn backward_rows_impl(
             dxr[j] = gr[j] * gamma[j];
         }
         let a = row_sum(dxr) / d as f32;
-        let mut dot = [0f32; 16];
-        let mut cd = dxr.chunks_exact(16);
-        let mut cn = nrm.chunks_exact(16);
-        for (p, q) in (&mut cd).zip(&mut cn) {
-            for k in 0..16 {
-                dot[k] += p[k] * q[k];
-            }
-        }
-        let tail: f32 = cd
-            .remainder()
-            .iter()
-            .zip(cn.remainder())
-            .map(|(p, q)| p * q)
-            .sum();
-        let b = (dot.iter().sum::<f32>() + tail) / d as f32;
+        let b = row_dot(dxr, &nrm) / d as f32;
         for j in 0..d {
             dxr[j] = rstd * (dxr[j] - a - nrm[j] * b) * dgelu[j];
         }
