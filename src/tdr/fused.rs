@@ -8,8 +8,8 @@
 //! the LayerNorm's γ and β, so results are the same on every run and thread count.
 //!
 //! The kernels run on burn's `flex` CPU backend (with and without autodiff). On every other backend
-//! [`gelu_layer_norm`] composes the same function from tensor ops, so models and checkpoints are the same
-//! whichever backend runs them.
+//! [`gelu_layer_norm`] composes the same function from tensor ops (equal to float rounding, which a test
+//! checks), so a checkpoint means the same network whichever backend runs it.
 
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
