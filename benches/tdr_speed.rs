@@ -1,11 +1,16 @@
-//! TDR training speed on this machine: steps/s of the full TDR update (2-member ensemble, target network,
-//! expectile loss, Adam, Polyak) at the paper's size (512×3, batch 1024) and at the CPU profile, plus the cost
-//! of the pieces of one MLP forward. `cargo bench --bench tdr_speed [-- quick]`. Compare with
-//! `benches/jax_tdr.py`, the same network and loss in JAX on CPU.
+//! TDR and policy training speed on this machine: steps/s of the full TDR update (2-member ensemble, target
+//! network, expectile loss, Adam, Polyak) and of the policy update (value, 2 critics, actor) at the paper's
+//! size (512×3, batch 1024) and at the CPU profile, for f32 and bf16 matrix products; the cost of the pieces of
+//! one MLP layer; and the bf16 kernels' GFLOP/s at the update's shapes. `cargo bench --bench tdr_speed
+//! [-- quick]`. Compare with `benches/jax_tdr.py` (JAX, f32) and `benches/torch_tdr.py` (PyTorch, f32 and bf16
+//! autocast), the same network and loss.
 
 use std::time::Instant;
 
 use burn::tensor::{Device, Tensor, TensorData};
+use gas_etl::agent::{self, PolicyConfig};
+use gas_etl::kernels::bf16::{self, MatRef};
+use gas_etl::tdr::linear::{Matmul, Precision};
 use gas_etl::tdr::{self, TdrConfig, TransitionData, model};
 use rand_chacha::ChaCha8Rng;
 use rand_core::SeedableRng;
@@ -197,16 +202,94 @@ fn update_flops(cfg: &TdrConfig) -> f64 {
     k * b * (3.0 * per_row + 2.0 * per_row + 2.0 * (2.0 * per_row - first))
 }
 
+/// GFLOP/s of the bf16 kernel for out[m×n] = a[m×k] · b[k×n], with `b` read transposed when `bt`.
+fn bf16_rate(isa: bf16::Isa, m: usize, k: usize, n: usize, at: bool, bt: bool) -> f64 {
+    let a: Vec<f32> = (0..m * k)
+        .map(|i| ((i * 7919) % 1000) as f32 / 500.0 - 1.0)
+        .collect();
+    let b: Vec<f32> = (0..k * n)
+        .map(|i| ((i * 104_729) % 1000) as f32 / 500.0 - 1.0)
+        .collect();
+    let am = if at {
+        MatRef::row_major(&a, k, m).t()
+    } else {
+        MatRef::row_major(&a, m, k)
+    };
+    let bm = if bt {
+        MatRef::row_major(&b, n, k).t()
+    } else {
+        MatRef::row_major(&b, k, n)
+    };
+    let mut out = vec![0f32; m * n];
+    bf16::matmul(isa, am, bm, &mut out);
+    let reps = 20;
+    let t = Instant::now();
+    for _ in 0..reps {
+        bf16::matmul(isa, am, bm, &mut out);
+    }
+    2.0 * (m * n * k) as f64 * reps as f64 / t.elapsed().as_secs_f64() / 1e9
+}
+
+/// Policy-update steps/s: the time of `steps` more updates than a 3-step run, through the public entry point.
+fn policy_steps(hidden: &[usize], batch: usize, precision: Precision, steps: u64) -> f64 {
+    let data = synthetic_data(20_000, 2);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("t.parquet");
+    write_transitions(&data, &path);
+    let tdr_cfg = TdrConfig {
+        obs_dim: 2,
+        hidden: vec![64],
+        batch: 64,
+        steps: 2,
+        checkpoint_every: 1_000_000,
+        val_every: 0,
+        ..TdrConfig::default()
+    };
+    let pb = indicatif::ProgressBar::hidden();
+    let tdr_dir = dir.path().join("tdr");
+    tdr::train(&path, None, &tdr_dir, &tdr_cfg, false, &pb).unwrap();
+    let run = |n: u64, out: &str| {
+        let cfg = PolicyConfig {
+            hidden: hidden.to_vec(),
+            batch,
+            steps: n,
+            checkpoint_every: 1_000_000,
+            precision,
+            ..PolicyConfig::default()
+        };
+        let t = Instant::now();
+        agent::train(&path, &tdr_dir, &dir.path().join(out), &cfg, false, &pb).unwrap();
+        t.elapsed().as_secs_f64()
+    };
+    let base = run(3, "p0");
+    let full = run(3 + steps, "p1");
+    steps as f64 / (full - base).max(1e-9)
+}
+
 fn main() {
     let quick = std::env::args().any(|a| a == "quick");
     println!(
-        "TDR update speed, burn backend `{}`, {} rayon threads",
+        "TDR and policy update speed, burn backend `{}`, {} rayon threads, bf16 kernels: {}",
         tdr::backend_name(),
-        rayon::current_num_threads()
+        rayon::current_num_threads(),
+        bf16::best()
+            .map(|i| i.name())
+            .unwrap_or("none (this CPU lacks them)")
     );
     // the online net's shape [s; g]: 2 × batch rows
     let rate_paper = pieces(2048, 512);
     let rate_cpu = pieces(512, 256);
+    if let Some(isa) = bf16::best() {
+        for (rows, w) in [(2048, 512), (512, 256)] {
+            println!(
+                "  bf16 kernel ({}) at [{rows}×{w}]·[{w}×{w}]: y = x·W {:.0} GFLOP/s, dx = dy·Wᵀ {:.0}, dW = xᵀ·dy {:.0}",
+                isa.name(),
+                bf16_rate(isa, rows, w, w, false, false),
+                bf16_rate(isa, rows, w, w, false, true),
+                bf16_rate(isa, w, rows, w, true, false),
+            );
+        }
+    }
     let profiles: Vec<(&str, Vec<usize>, usize)> = if quick {
         vec![("cpu profile 256×2, batch 256", vec![256, 256], 256)]
     } else {
@@ -215,20 +298,52 @@ fn main() {
             ("cpu profile 256×2, batch 256", vec![256, 256], 256),
         ]
     };
-    for (name, hidden, batch) in profiles {
-        let cfg = TdrConfig {
-            obs_dim: 2,
-            hidden,
-            batch,
-            ..TdrConfig::default()
-        };
-        let sps = time_steps(&cfg, if batch >= 1024 { 10 } else { 40 });
-        let rate = if batch >= 1024 { rate_paper } else { rate_cpu };
-        let ceiling = rate * 1e9 / update_flops(&cfg);
-        println!(
-            "  {name:<32} {sps:>7.2} steps/s   (matmuls alone at {rate:.0} GFLOP/s: {ceiling:.1} steps/s; {:.1} GFLOP per update)",
-            update_flops(&cfg) / 1e9
-        );
+    let mut precisions = vec![Precision::F32];
+    if bf16::best().is_some() {
+        precisions.push(Precision::Bf16);
+    }
+    for (name, hidden, batch) in &profiles {
+        for &precision in &precisions {
+            let mm = Matmul::resolve(precision, tdr::backend_name())
+                .unwrap()
+                .name();
+            let cfg = TdrConfig {
+                obs_dim: 2,
+                hidden: hidden.clone(),
+                batch: *batch,
+                precision,
+                ..TdrConfig::default()
+            };
+            let sps = time_steps(&cfg, if *batch >= 1024 { 10 } else { 40 });
+            let flops = update_flops(&cfg);
+            let tail = if precision == Precision::F32 {
+                let rate = if *batch >= 1024 { rate_paper } else { rate_cpu };
+                format!(
+                    "matmuls alone at {rate:.0} GFLOP/s: {:.1} steps/s; ",
+                    rate * 1e9 / flops
+                )
+            } else {
+                String::new()
+            };
+            println!(
+                "  TDR {name:<30} {mm:<12} {sps:>7.2} steps/s   ({tail}{:.1} GFLOP per update)",
+                flops / 1e9
+            );
+        }
+    }
+    for (name, hidden, batch) in &profiles {
+        for &precision in &precisions {
+            let mm = Matmul::resolve(precision, tdr::backend_name())
+                .unwrap()
+                .name();
+            let sps = policy_steps(
+                hidden,
+                *batch,
+                precision,
+                if *batch >= 1024 { 10 } else { 40 },
+            );
+            println!("  policy {name:<27} {mm:<12} {sps:>7.2} steps/s");
+        }
     }
     for hidden in [vec![512, 512, 512], vec![256, 256]] {
         let label = format!("embed 100k states, ψ {hidden:?}");

@@ -15,6 +15,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::artifact;
 use crate::table;
+use crate::tdr::linear::{self, Matmul, Precision};
 use crate::tdr::model::{Mlp, SequentialIds};
 use crate::tdr::{
     self, ScalarF64, TdrError, TdrModel, backend_name, io, latest_checkpoint, polyak, rec_err,
@@ -88,6 +89,10 @@ pub struct PolicyConfig {
     pub checkpoint_every: u64,
     /// Steps between metric rows.
     pub log_every: u64,
+    /// Matrix products of the dense layers in training: "f32", "bf16" or "auto" (as for the TDR); acting
+    /// always runs f32.
+    #[serde(default)]
+    pub precision: Precision,
 }
 
 impl Default for PolicyConfig {
@@ -109,6 +114,7 @@ impl Default for PolicyConfig {
             seed: 0,
             checkpoint_every: 10_000,
             log_every: 100,
+            precision: Precision::default(),
         }
     }
 }
@@ -179,6 +185,19 @@ impl Agent {
             actor,
         }
         .map(&mut SequentialIds(1))
+    }
+
+    /// The same agent with its dense layers multiplying as `matmul` says.
+    pub fn with_matmul(self, matmul: Matmul) -> Self {
+        Self {
+            value: self.value.with_matmul(matmul),
+            critics: self
+                .critics
+                .into_iter()
+                .map(|c| c.with_matmul(matmul))
+                .collect(),
+            actor: self.actor.with_matmul(matmul),
+        }
     }
 
     /// clip(actor mean(obs, z), −1, 1) for rows of observations and unit directions.
@@ -421,6 +440,9 @@ pub struct PolicyState {
     pub step: u64,
     pub rng_word_pos: u128,
     pub backend: String,
+    /// The matrix products that trained it (`f32`, `amx-bf16`, `avx512-bf16`); older checkpoints are f32.
+    #[serde(default = "linear::f32_name")]
+    pub matmul: String,
     pub tool_version: String,
     pub transitions_sha256: String,
     /// sha256 of the frozen TDR's weights.
@@ -455,10 +477,11 @@ pub fn train(
     cfg.action_dim = data.action_dim;
     cfg.psi_dim = data.psi_dim;
     cfg.check()?;
+    let matmul = Matmul::resolve(cfg.precision, backend_name()).map_err(TdrError::Param)?;
     let transitions_sha256 = artifact::file_sha256(transitions)?;
     let device = Device::default().autodiff();
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
-    let mut agent = Agent::new(&cfg, &mut rng, &device);
+    let mut agent = Agent::new(&cfg, &mut rng, &device).with_matmul(matmul);
     let mut target = Critics {
         members: agent.critics.clone(),
     }
@@ -507,6 +530,7 @@ pub fn train(
                 fix: fix.into(),
             });
         }
+        linear::check_resume(&ck, &st.matmul, matmul)?;
         (agent, target, optim) = tdr::load_checkpoint(&ck, agent, target, optim)?;
         batch_rng.set_word_pos(st.rng_word_pos);
         step = st.step;
@@ -560,6 +584,7 @@ pub fn train(
                 step,
                 rng_word_pos: batch_rng.get_word_pos(),
                 backend: backend_name().into(),
+                matmul: matmul.name().into(),
                 tool_version: artifact::tool_version(),
                 transitions_sha256: transitions_sha256.clone(),
                 tdr_sha256: model.weights_sha256.clone(),

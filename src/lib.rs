@@ -13,6 +13,7 @@ pub mod eval;
 pub mod graph;
 pub mod index;
 pub mod ingest;
+pub mod kernels;
 pub mod npz;
 pub mod pipeline;
 pub mod plan;

@@ -185,6 +185,9 @@ enum Cmd {
         expectile: Option<f64>,
         #[arg(long)]
         checkpoint_every: Option<u64>,
+        /// Matrix products: auto (bf16 where the CPU has AMX or AVX-512 BF16), bf16 or f32.
+        #[arg(long)]
+        precision: Option<gas_etl::tdr::linear::Precision>,
         /// Continue from the latest checkpoint in --out.
         #[arg(long)]
         resume: bool,
@@ -235,6 +238,9 @@ enum Cmd {
         seed: Option<u64>,
         #[arg(long)]
         checkpoint_every: Option<u64>,
+        /// Matrix products: auto, bf16 or f32 (as for train-tdr).
+        #[arg(long)]
+        precision: Option<gas_etl::tdr::linear::Precision>,
         #[arg(long)]
         resume: bool,
     },
@@ -732,6 +738,7 @@ fn run(cli: Cli) -> Result<()> {
             gamma,
             expectile,
             checkpoint_every,
+            precision,
             resume,
         } => {
             let mut cfg = match &config {
@@ -741,7 +748,7 @@ fn run(cli: Cli) -> Result<()> {
             if let Some(d) = dataset_defaults(dataset.as_deref())? {
                 cfg.apply_dataset(&d);
             }
-            set_given!(cfg; steps, batch, hidden, seed, lr, gamma, expectile, checkpoint_every);
+            set_given!(cfg; steps, batch, hidden, seed, lr, gamma, expectile, checkpoint_every, precision);
             let pb = steps_bar(cfg.steps, "train-tdr");
             let r = tdr::train(&transitions, val.as_deref(), &out, &cfg, resume, &pb)?;
             pb.finish_and_clear();
@@ -795,6 +802,7 @@ fn run(cli: Cli) -> Result<()> {
             lr,
             seed,
             checkpoint_every,
+            precision,
             resume,
         } => {
             let mut cfg = match &config {
@@ -815,7 +823,7 @@ fn run(cli: Cli) -> Result<()> {
             if let Some(v) = subgoal {
                 cfg.subgoal = v.parse().map_err(anyhow::Error::msg)?;
             }
-            set_given!(cfg; steps, batch, hidden, alpha, way_steps, lr, seed, checkpoint_every);
+            set_given!(cfg; steps, batch, hidden, alpha, way_steps, lr, seed, checkpoint_every, precision);
             let pb = steps_bar(cfg.steps, "train-policy");
             let r = agent::train(&transitions, &tdr_dir, &out, &cfg, resume, &pb)?;
             pb.finish_and_clear();
@@ -1002,6 +1010,19 @@ fn run(cli: Cli) -> Result<()> {
                 r.straight_line.spearman,
                 100.0 * r.straight_line.wall_order
             );
+            println!(
+                "local (maze distance ≤ {}): {} pairs, {} wall comparisons",
+                tdr::quality::LOCAL_RADIUS,
+                r.local_pairs,
+                r.local_comparisons
+            );
+            for (name, f) in [("ψ", r.local_psi), ("straight line", r.local_straight_line)] {
+                println!(
+                    "{name:<16} {:>10.4} {:>15.1} %",
+                    f.spearman,
+                    100.0 * f.wall_order
+                );
+            }
             println!("{}", serde_json::to_string(&r)?);
         }
         Cmd::SynthEmbed {

@@ -17,7 +17,7 @@ use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{
-    Autodiff, Backend, DispatchTensor, DispatchTensorKind, Flex, TensorMetadata, backend_extension,
+    Autodiff, Backend, Dispatch, DispatchTensorKind, Flex, TensorMetadata, backend_extension,
 };
 use burn::tensor::{Bytes, DType, Shape, Tensor};
 use burn_flex::{FlexTensor, Layout};
@@ -29,30 +29,56 @@ const CUBIC: f32 = 0.044715;
 /// Rows per work unit; fixed, so the column sums of the backward pass add up in the same order every time.
 const CHUNK_ROWS: usize = 32;
 
+/// `multiversion!(name = body_fn(args))` defines `name(level, args)`, which runs the `#[inline(always)]` kernel
+/// `body_fn` compiled for the given [`Level`]: the kernel is inlined into one wrapper per instruction set.
+macro_rules! multiversion {
+    ($name:ident = $body:ident($($arg:ident: $ty:ty),* $(,)?)) => {
+        fn $name(level: Level, $($arg: $ty),*) {
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx512bw,avx2,fma")]
+            fn v4($($arg: $ty),*) {
+                $body($($arg),*)
+            }
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = "avx2,fma")]
+            fn v3($($arg: $ty),*) {
+                $body($($arg),*)
+            }
+            match level {
+                Level::Base => $body($($arg),*),
+                // SAFETY: the level was chosen from the CPU's detected features.
+                #[cfg(target_arch = "x86_64")]
+                Level::V3 => unsafe { v3($($arg),*) },
+                #[cfg(target_arch = "x86_64")]
+                Level::V4 => unsafe { v4($($arg),*) },
+            }
+        }
+    };
+}
+
 /// GELU (tanh approximation) followed by LayerNorm over the last axis: `h` is [N, D], `gamma` and `beta` are
 /// [D]; the variance is the biased one, as in burn's and flax's LayerNorm.
 pub fn gelu_layer_norm(h: Tensor<2>, gamma: Tensor<1>, beta: Tensor<1>, epsilon: f64) -> Tensor<2> {
-    if is_flex(&h) {
-        let out = <burn::backend::Dispatch as GeluLayerNorm>::gelu_layer_norm(
-            h.into_dispatch(),
+    let h = h.into_dispatch();
+    if is_flex(&h.kind) {
+        Tensor::from_dispatch(<Dispatch as GeluLayerNorm>::gelu_layer_norm(
+            h,
             gamma.into_dispatch(),
             beta.into_dispatch(),
             epsilon,
-        );
-        Tensor::from_dispatch(out)
+        ))
     } else {
-        composed(h, gamma, beta, epsilon)
+        composed(Tensor::from_dispatch(h), gamma, beta, epsilon)
     }
 }
 
 /// GELU (tanh approximation) alone, fused the same way (the actor's hidden layers have no LayerNorm).
 pub fn gelu(x: Tensor<2>) -> Tensor<2> {
-    if is_flex(&x) {
-        Tensor::from_dispatch(<burn::backend::Dispatch as GeluLayerNorm>::gelu(
-            x.into_dispatch(),
-        ))
+    let x = x.into_dispatch();
+    if is_flex(&x.kind) {
+        Tensor::from_dispatch(<Dispatch as GeluLayerNorm>::gelu(x))
     } else {
-        super::model::gelu_tanh(x)
+        super::model::gelu_tanh(Tensor::from_dispatch(x))
     }
 }
 
@@ -63,17 +89,13 @@ pub fn composed(h: Tensor<2>, gamma: Tensor<1>, beta: Tensor<1>, epsilon: f64) -
 }
 
 /// Whether a tensor lives on the flex backend, directly or under autodiff.
-fn is_flex(t: &Tensor<2>) -> bool {
-    fn kind_is_flex(k: &DispatchTensorKind) -> bool {
-        match k {
-            DispatchTensorKind::Flex(_) => true,
-            DispatchTensorKind::Autodiff(inner) => kind_is_flex(inner),
-            #[allow(unreachable_patterns)]
-            _ => false,
-        }
+fn is_flex(kind: &DispatchTensorKind) -> bool {
+    match kind {
+        DispatchTensorKind::Flex(_) => true,
+        DispatchTensorKind::Autodiff(inner) => is_flex(inner),
+        #[allow(unreachable_patterns)]
+        _ => false,
     }
-    let d: DispatchTensor = t.clone().into_dispatch();
-    kind_is_flex(&d.kind)
 }
 
 /// The extension: routed by burn's dispatch to the flex kernels, with or without autodiff.
@@ -288,28 +310,7 @@ fn gelu_block_impl(x: &[f32], dy: Option<&[f32]>, out: &mut [f32]) {
     }
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx512vl,avx512dq,avx512bw,avx2,fma")]
-fn gelu_block_v4(x: &[f32], dy: Option<&[f32]>, out: &mut [f32]) {
-    gelu_block_impl(x, dy, out)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn gelu_block_v3(x: &[f32], dy: Option<&[f32]>, out: &mut [f32]) {
-    gelu_block_impl(x, dy, out)
-}
-
-fn gelu_block(level: Level, x: &[f32], dy: Option<&[f32]>, out: &mut [f32]) {
-    match level {
-        Level::Base => gelu_block_impl(x, dy, out),
-        // SAFETY: the level was chosen from the CPU's detected features.
-        #[cfg(target_arch = "x86_64")]
-        Level::V3 => unsafe { gelu_block_v3(x, dy, out) },
-        #[cfg(target_arch = "x86_64")]
-        Level::V4 => unsafe { gelu_block_v4(x, dy, out) },
-    }
-}
+multiversion!(gelu_block = gelu_block_impl(x: &[f32], dy: Option<&[f32]>, out: &mut [f32]));
 
 /// (dh, dγ, dβ) for the upstream gradient `grad` of the output.
 fn backward(
@@ -524,73 +525,19 @@ fn backward_rows_impl(
     }
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx512vl,avx512dq,avx512bw,avx2,fma")]
-fn forward_rows_v4(x: &[f32], gamma: &[f32], beta: &[f32], eps: f32, out: &mut [f32]) {
-    forward_rows_impl(x, gamma, beta, eps, out)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn forward_rows_v3(x: &[f32], gamma: &[f32], beta: &[f32], eps: f32, out: &mut [f32]) {
-    forward_rows_impl(x, gamma, beta, eps, out)
-}
-
-fn forward_rows(level: Level, x: &[f32], gamma: &[f32], beta: &[f32], eps: f32, out: &mut [f32]) {
-    match level {
-        Level::Base => forward_rows_impl(x, gamma, beta, eps, out),
-        // SAFETY: the level was chosen from the CPU's detected features.
-        #[cfg(target_arch = "x86_64")]
-        Level::V3 => unsafe { forward_rows_v3(x, gamma, beta, eps, out) },
-        #[cfg(target_arch = "x86_64")]
-        Level::V4 => unsafe { forward_rows_v4(x, gamma, beta, eps, out) },
-    }
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx512vl,avx512dq,avx512bw,avx2,fma")]
-fn backward_rows_v4(
-    x: &[f32],
-    gamma: &[f32],
-    dy: &[f32],
-    eps: f32,
-    dx: &mut [f32],
-    acc: &mut [f32],
-) {
-    backward_rows_impl(x, gamma, dy, eps, dx, acc)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn backward_rows_v3(
-    x: &[f32],
-    gamma: &[f32],
-    dy: &[f32],
-    eps: f32,
-    dx: &mut [f32],
-    acc: &mut [f32],
-) {
-    backward_rows_impl(x, gamma, dy, eps, dx, acc)
-}
-
-fn backward_rows(
-    level: Level,
-    x: &[f32],
-    gamma: &[f32],
-    dy: &[f32],
-    eps: f32,
-    dx: &mut [f32],
-    acc: &mut [f32],
-) {
-    match level {
-        Level::Base => backward_rows_impl(x, gamma, dy, eps, dx, acc),
-        // SAFETY: the level was chosen from the CPU's detected features.
-        #[cfg(target_arch = "x86_64")]
-        Level::V3 => unsafe { backward_rows_v3(x, gamma, dy, eps, dx, acc) },
-        #[cfg(target_arch = "x86_64")]
-        Level::V4 => unsafe { backward_rows_v4(x, gamma, dy, eps, dx, acc) },
-    }
-}
+multiversion!(
+    forward_rows = forward_rows_impl(x: &[f32], gamma: &[f32], beta: &[f32], eps: f32, out: &mut [f32])
+);
+multiversion!(
+    backward_rows = backward_rows_impl(
+        x: &[f32],
+        gamma: &[f32],
+        dy: &[f32],
+        eps: f32,
+        dx: &mut [f32],
+        acc: &mut [f32]
+    )
+);
 
 #[cfg(test)]
 mod tests {

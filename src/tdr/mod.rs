@@ -4,6 +4,7 @@
 //! every checkpoint (the burn Config / Record split), and the weights as burnpack records.
 
 pub mod fused;
+pub mod linear;
 pub mod model;
 pub mod quality;
 
@@ -95,6 +96,10 @@ pub struct TdrConfig {
     pub val_every: u64,
     /// Steps between metric rows.
     pub log_every: u64,
+    /// Matrix products of the dense layers: "f32", "bf16" (AMX or AVX-512 BF16, f32 accumulation, f32
+    /// weights) or "auto" (bf16 where the CPU has it). Inference (`embed`) always runs f32.
+    #[serde(default)]
+    pub precision: linear::Precision,
 }
 
 impl Default for TdrConfig {
@@ -117,6 +122,7 @@ impl Default for TdrConfig {
             checkpoint_every: 10_000,
             val_every: 1_000,
             log_every: 100,
+            precision: linear::Precision::default(),
         }
     }
 }
@@ -413,6 +419,9 @@ pub struct TrainState {
     /// ChaCha8 word position of the batch RNG.
     pub rng_word_pos: u128,
     pub backend: String,
+    /// The matrix products that trained it (`f32`, `amx-bf16`, `avx512-bf16`); older checkpoints are f32.
+    #[serde(default = "linear::f32_name")]
+    pub matmul: String,
     pub tool_version: String,
     /// sha256 of the training transitions table.
     pub transitions_sha256: String,
@@ -713,6 +722,7 @@ pub fn train(
             ),
         });
     }
+    let matmul = linear::Matmul::resolve(cfg.precision, backend_name()).map_err(TdrError::Param)?;
     let transitions_sha256 = artifact::file_sha256(transitions)?;
     let device = Device::default().autodiff();
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
@@ -724,7 +734,8 @@ pub fn train(
         cfg.ln_eps,
         &mut rng,
         &device,
-    );
+    )
+    .with_matmul(matmul);
     let mut target = online.clone().no_grad();
     let mut optim = AdamConfig::new()
         .with_beta_1(0.9)
@@ -769,6 +780,7 @@ pub fn train(
                 fix: "resume with a build of that backend".into(),
             });
         }
+        linear::check_resume(&ck, &state.matmul, matmul)?;
         if state.transitions_sha256 != transitions_sha256 {
             return Err(TdrError::Checkpoint {
                 path: ck.clone(),
@@ -802,6 +814,7 @@ pub fn train(
             step,
             rng_word_pos: rng.get_word_pos(),
             backend: backend_name().into(),
+            matmul: matmul.name().into(),
             tool_version: artifact::tool_version(),
             transitions_sha256: transitions_sha256.clone(),
             metrics: metrics.to_vec(),

@@ -5,6 +5,8 @@
 use burn::module::{Module, ModuleMapper, Param, ParamId};
 use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::tensor::{Device, Tensor, TensorData};
+
+use super::linear::{self, Matmul};
 use rand_chacha::ChaCha8Rng;
 use rand_core::Rng;
 
@@ -16,6 +18,9 @@ pub struct Mlp {
     pub head: Linear,
     /// The LayerNorms' ε (a constant, not a parameter).
     pub ln_eps: f64,
+    /// How the dense layers multiply (a run-time choice, not part of the weights; f32 unless set).
+    #[module(skip)]
+    pub matmul: Matmul,
 }
 
 /// Glorot-uniform weights [fan_in, fan_out] (times `scale`) and zero bias.
@@ -81,7 +86,14 @@ impl Mlp {
             norms,
             head: glorot_linear(d, output, head_scale, rng, device),
             ln_eps: layer_norm.unwrap_or(0.0),
+            matmul: Matmul::F32,
         }
+    }
+
+    /// The same network with its dense layers multiplying as `matmul` says.
+    pub fn with_matmul(mut self, matmul: Matmul) -> Self {
+        self.matmul = matmul;
+        self
     }
 
     pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
@@ -91,17 +103,17 @@ impl Mlp {
                 Some(ln) => match &ln.beta {
                     // one fused pass (and one backward pass) for GELU → LayerNorm
                     Some(beta) => super::fused::gelu_layer_norm(
-                        lin.forward(h),
+                        linear::forward(lin, h, self.matmul),
                         ln.gamma.val(),
                         beta.val(),
                         self.ln_eps,
                     ),
-                    None => ln.forward(super::fused::gelu(lin.forward(h))),
+                    None => ln.forward(super::fused::gelu(linear::forward(lin, h, self.matmul))),
                 },
-                None => super::fused::gelu(lin.forward(h)),
+                None => super::fused::gelu(linear::forward(lin, h, self.matmul)),
             };
         }
-        self.head.forward(h)
+        linear::forward(&self.head, h, self.matmul)
     }
 }
 
@@ -139,6 +151,17 @@ impl Tdr {
                 .collect(),
         };
         t.map(&mut SequentialIds(1))
+    }
+
+    /// The same ensemble with its dense layers multiplying as `matmul` says.
+    pub fn with_matmul(self, matmul: Matmul) -> Self {
+        Self {
+            members: self
+                .members
+                .into_iter()
+                .map(|m| m.with_matmul(matmul))
+                .collect(),
+        }
     }
 }
 

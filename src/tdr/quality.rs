@@ -250,27 +250,71 @@ pub struct Figures {
     pub wall_order: f64,
 }
 
-/// A quality report.
+/// A quality report: over all pairs, and over the local pairs alone (maze distance ≤ [`LOCAL_RADIUS`]),
+/// where the graph's edges live: a value learnt with discount γ saturates near 1/(1 − γ) steps, so far pairs
+/// tie while near ones must still be ordered.
 #[derive(Debug, Clone, Serialize)]
 pub struct Report {
     pub pairs: usize,
     pub comparisons: usize,
     pub psi: Figures,
     pub straight_line: Figures,
+    /// Pairs within [`LOCAL_RADIUS`] through the maze.
+    pub local_pairs: usize,
+    /// Wall comparisons whose both goals lie within [`LOCAL_RADIUS`].
+    pub local_comparisons: usize,
+    pub local_psi: Figures,
+    pub local_straight_line: Figures,
 }
+
+/// Maze distance of a "local" pair: three maze cells (cells are 4 units wide).
+pub const LOCAL_RADIUS: f64 = 12.0;
 
 /// Figures of `dist` over groups of goals per source: `maze[s][k]`, `line[s][k]`, `dist[s][k]`.
 /// Comparisons (s, a, b): a closer than b through the maze by ≥ 20 % but farther in a straight line.
 pub fn figures(maze: &[Vec<f64>], line: &[Vec<f64>], psi: &[Vec<f64>]) -> Report {
-    let flat = |v: &[Vec<f64>]| v.iter().flatten().copied().collect::<Vec<f64>>();
-    let (fm, fl, fp) = (flat(maze), flat(line), flat(psi));
+    let all = figures_within(maze, line, psi, f64::INFINITY);
+    let local = figures_within(maze, line, psi, LOCAL_RADIUS);
+    Report {
+        pairs: all.0,
+        comparisons: all.1,
+        psi: all.2,
+        straight_line: all.3,
+        local_pairs: local.0,
+        local_comparisons: local.1,
+        local_psi: local.2,
+        local_straight_line: local.3,
+    }
+}
+
+/// (pairs, comparisons, ψ, straight line) over the pairs whose maze distance is at most `radius`.
+fn figures_within(
+    maze: &[Vec<f64>],
+    line: &[Vec<f64>],
+    psi: &[Vec<f64>],
+    radius: f64,
+) -> (usize, usize, Figures, Figures) {
+    let (mut fm, mut fl, mut fp) = (Vec::new(), Vec::new(), Vec::new());
+    for s in 0..maze.len() {
+        for k in 0..maze[s].len() {
+            if maze[s][k] <= radius {
+                fm.push(maze[s][k]);
+                fl.push(line[s][k]);
+                fp.push(psi[s][k]);
+            }
+        }
+    }
     let mut comparisons = 0usize;
     let (mut psi_ok, mut line_ok) = (0usize, 0usize);
     for s in 0..maze.len() {
         let k = maze[s].len();
         for a in 0..k {
             for b in 0..k {
-                if a != b && maze[s][a] <= 0.8 * maze[s][b] && line[s][a] > line[s][b] {
+                if a != b
+                    && maze[s][b] <= radius
+                    && maze[s][a] <= 0.8 * maze[s][b]
+                    && line[s][a] > line[s][b]
+                {
                     comparisons += 1;
                     psi_ok += (psi[s][a] < psi[s][b]) as usize;
                     line_ok += (line[s][a] < line[s][b]) as usize;
@@ -285,18 +329,18 @@ pub fn figures(maze: &[Vec<f64>], line: &[Vec<f64>], psi: &[Vec<f64>]) -> Report
             x as f64 / comparisons as f64
         }
     };
-    Report {
-        pairs: fm.len(),
+    (
+        fm.len(),
         comparisons,
-        psi: Figures {
+        Figures {
             spearman: spearman(&fp, &fm),
             wall_order: frac(psi_ok),
         },
-        straight_line: Figures {
+        Figures {
             spearman: spearman(&fl, &fm),
             wall_order: frac(line_ok),
         },
-    }
+    )
 }
 
 #[cfg(test)]
@@ -327,6 +371,21 @@ mod tests {
     fn spearman_of_monotone_is_one() {
         assert!((spearman(&[1.0, 2.0, 3.0, 4.0], &[10.0, 20.0, 30.0, 41.0]) - 1.0).abs() < 1e-12);
         assert!((spearman(&[1.0, 2.0, 3.0], &[3.0, 2.0, 1.0]) + 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn local_figures_keep_only_near_pairs() {
+        // one source, goals at maze distances 2, 5, 30 (straight lines 2, 1, 1.5): the far goal drops out
+        let maze = vec![vec![2.0, 5.0, 30.0]];
+        let line = vec![vec![2.0, 1.0, 1.5]];
+        let psi = vec![vec![1.0, 2.0, 0.5]];
+        let r = figures(&maze, &line, &psi);
+        assert_eq!((r.pairs, r.local_pairs), (3, 2));
+        // (a=0, b=1) is a wall comparison (2 ≤ 0.8·5, line 2 > 1), ψ orders it right; (a=0, b=2) too, wrong
+        assert_eq!((r.comparisons, r.local_comparisons), (2, 1));
+        assert_eq!(r.local_psi.wall_order, 1.0);
+        assert_eq!(r.psi.wall_order, 0.5);
+        assert!((r.local_psi.spearman - 1.0).abs() < 1e-12);
     }
 
     #[test]

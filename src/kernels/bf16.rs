@@ -1,0 +1,807 @@
+//! bf16 matrix products with f32 accumulation on x86-64: Intel AMX tiles (`tdpbf16ps`) where the CPU has
+//! `amx_bf16`, AVX-512 BF16 (`vdpbf16ps`) where it has only that. The one place in the crate with `asm!`.
+//!
+//! [`matmul`] takes two f32 matrices as strided views (so a transposed operand costs nothing), rounds both
+//! to bf16 (round to nearest even) while packing them into the tile layouts, multiplies with f32
+//! accumulation and writes f32. Every output element is computed by the same sequence of instructions
+//! whatever the thread count, so results are bit-identical across runs and pools.
+//!
+//! Layouts (all padded with zeros; K to 32, M and N to 32):
+//! - A is packed in 16 × 32 tiles, `[m-tile][k-tile][16 rows][32 k]`;
+//! - B in the VNNI pair layout, `[n-tile][k-tile][16 k-pairs][16 columns][2]`, which is what both `tdpbf16ps`
+//!   and `vdpbf16ps` read: the pair (B[2p][n], B[2p+1][n]) is one 32-bit lane.
+//!
+//! The AMX kernel keeps a 32 × 32 block of C in four tile registers (2 × 2 blocking); the AVX-512 kernel a
+//! 8 × 32 block in sixteen zmm registers.
+
+use rayon::prelude::*;
+use std::sync::OnceLock;
+
+/// A bf16 instruction set this module can run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Isa {
+    /// Intel AMX tiles (`amx_tile`, `amx_bf16`): `tdpbf16ps`.
+    Amx,
+    /// AVX-512 BF16: `vdpbf16ps`.
+    Avx512Bf16,
+}
+
+impl Isa {
+    /// The name used in checkpoints and reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            Isa::Amx => "amx-bf16",
+            Isa::Avx512Bf16 => "avx512-bf16",
+        }
+    }
+
+    /// The CPU feature (as `lscpu` prints it) this instruction set needs.
+    pub fn cpu_feature(self) -> &'static str {
+        match self {
+            Isa::Amx => "amx_bf16 (with amx_tile, and Linux granting the tile state)",
+            Isa::Avx512Bf16 => "avx512_bf16",
+        }
+    }
+}
+
+/// The fastest bf16 instruction set of this CPU, if any (detected once).
+pub fn best() -> Option<Isa> {
+    static BEST: OnceLock<Option<Isa>> = OnceLock::new();
+    *BEST.get_or_init(|| {
+        if supports(Isa::Amx) {
+            Some(Isa::Amx)
+        } else if supports(Isa::Avx512Bf16) {
+            Some(Isa::Avx512Bf16)
+        } else {
+            None
+        }
+    })
+}
+
+/// Whether this CPU (and, for AMX, the OS) can run `isa`.
+pub fn supports(isa: Isa) -> bool {
+    static AMX: OnceLock<bool> = OnceLock::new();
+    static AVX: OnceLock<bool> = OnceLock::new();
+    match isa {
+        Isa::Amx => *AMX.get_or_init(arch::amx_ready),
+        Isa::Avx512Bf16 => *AVX.get_or_init(arch::avx512bf16_ready),
+    }
+}
+
+/// f32 → bf16 bits, rounding to nearest even (NaN stays a quiet NaN).
+#[inline(always)]
+pub fn to_bf16(x: f32) -> u16 {
+    let b = x.to_bits();
+    let rounded = ((b + 0x7fff + ((b >> 16) & 1)) >> 16) as u16;
+    let quiet = ((b >> 16) | 0x40) as u16;
+    // a select rather than a branch, so that packing loops vectorise
+    if (b & 0x7fff_ffff) > 0x7f80_0000 {
+        quiet
+    } else {
+        rounded
+    }
+}
+
+/// bf16 bits → f32 (exact).
+#[inline(always)]
+pub fn from_bf16(h: u16) -> f32 {
+    f32::from_bits((h as u32) << 16)
+}
+
+/// A read-only view of an f32 matrix: element (i, j) is `data[i * row_stride + j * col_stride]`.
+#[derive(Clone, Copy, Debug)]
+pub struct MatRef<'a> {
+    data: &'a [f32],
+    rows: usize,
+    cols: usize,
+    row_stride: usize,
+    col_stride: usize,
+}
+
+impl<'a> MatRef<'a> {
+    /// A strided view; panics if it reaches past `data`.
+    pub fn new(
+        data: &'a [f32],
+        rows: usize,
+        cols: usize,
+        row_stride: usize,
+        col_stride: usize,
+    ) -> Self {
+        if rows > 0 && cols > 0 {
+            let last = (rows - 1) * row_stride + (cols - 1) * col_stride;
+            assert!(
+                last < data.len(),
+                "MatRef: a {rows}×{cols} view with strides ({row_stride}, {col_stride}) reaches element {last} of {}",
+                data.len()
+            );
+        }
+        Self {
+            data,
+            rows,
+            cols,
+            row_stride,
+            col_stride,
+        }
+    }
+
+    /// A row-major `rows × cols` matrix.
+    pub fn row_major(data: &'a [f32], rows: usize, cols: usize) -> Self {
+        assert_eq!(
+            data.len(),
+            rows * cols,
+            "MatRef: {rows}×{cols} needs {} values",
+            rows * cols
+        );
+        Self::new(data, rows, cols, cols, 1)
+    }
+
+    /// The transpose (no copy).
+    pub fn t(self) -> Self {
+        Self {
+            data: self.data,
+            rows: self.cols,
+            cols: self.rows,
+            row_stride: self.col_stride,
+            col_stride: self.row_stride,
+        }
+    }
+
+    pub fn rows(&self) -> usize {
+        self.rows
+    }
+
+    pub fn cols(&self) -> usize {
+        self.cols
+    }
+
+    #[inline(always)]
+    fn at(&self, i: usize, j: usize) -> f32 {
+        self.data[i * self.row_stride + j * self.col_stride]
+    }
+}
+
+/// u16 per packed tile (16 × 32 bf16 = 1 KiB).
+const TILE: usize = 512;
+/// Below this many multiply-adds a product runs on one thread (splitting costs more than it saves).
+const MIN_TASK_MACS: usize = 1 << 22;
+
+/// `out = bf16(a) · bf16(b)` with f32 accumulation; `out` is row-major `a.rows() × b.cols()`.
+///
+/// Panics if the shapes disagree or if the CPU cannot run `isa` (check [`supports`] first).
+pub fn matmul(isa: Isa, a: MatRef, b: MatRef, out: &mut [f32]) {
+    assert_eq!(
+        a.cols, b.rows,
+        "matmul: {}×{} · {}×{}",
+        a.rows, a.cols, b.rows, b.cols
+    );
+    let (m, k, n) = (a.rows, a.cols, b.cols);
+    assert_eq!(
+        out.len(),
+        m * n,
+        "matmul: the output holds {} values for {m}×{n}",
+        out.len()
+    );
+    assert!(
+        supports(isa),
+        "matmul: this CPU lacks {}",
+        isa.cpu_feature()
+    );
+    if m == 0 || n == 0 {
+        return;
+    }
+    if k == 0 {
+        out.fill(0.0);
+        return;
+    }
+    let kt = k.div_ceil(32);
+    let mt = m.div_ceil(32) * 2;
+    let nt = n.div_ceil(32) * 2;
+    let ap = pack_a(a, mt, kt);
+    let bp = pack_b(b, nt, kt);
+    let blocks = m.div_ceil(32);
+    let tasks = (m * n * k / MIN_TASK_MACS)
+        .clamp(1, rayon::current_num_threads().max(1))
+        .min(blocks);
+    let per = blocks.div_ceil(tasks);
+    let job = |(t, rows): (usize, &mut [f32])| {
+        let block0 = t * per;
+        let nblocks = rows.len().div_ceil(32 * n);
+        arch::run(isa, &ap, &bp, kt, block0, nblocks, m, n, rows);
+    };
+    if tasks == 1 {
+        job((0, out));
+    } else {
+        out.par_chunks_mut(per * 32 * n).enumerate().for_each(job);
+    }
+}
+
+/// A into `[m-tile][k-tile][16][32]` bf16.
+pub(crate) fn pack_a(a: MatRef, mt: usize, kt: usize) -> Vec<u16> {
+    let mut p = vec![0u16; mt * kt * TILE];
+    p.par_chunks_mut(kt * TILE)
+        .enumerate()
+        .for_each(|(ti, strip)| arch::simd_a(a, ti * 16, strip));
+    p
+}
+
+#[inline(always)]
+pub(crate) fn pack_a_strip(a: MatRef, r0: usize, strip: &mut [u16]) {
+    let rows = a.rows.saturating_sub(r0).min(16);
+    if rows == 0 {
+        return;
+    }
+    let k = a.cols;
+    if a.col_stride == 1 {
+        // rows contiguous in memory: convert each row's k-tiles straight across
+        for r in 0..rows {
+            let base = (r0 + r) * a.row_stride;
+            let src = &a.data[base..base + k];
+            for (tile, s) in strip.chunks_exact_mut(TILE).zip(src.chunks(32)) {
+                convert(&mut tile[r * 32..r * 32 + s.len()], s);
+            }
+        }
+    } else if a.row_stride == 1 {
+        // columns contiguous (a transposed operand): read down each column, write across the tile rows
+        for (kb, tile) in strip.chunks_exact_mut(TILE).enumerate() {
+            let k0 = kb * 32;
+            for kk in 0..(k - k0).min(32) {
+                let base = (k0 + kk) * a.col_stride + r0;
+                for (r, &v) in a.data[base..base + rows].iter().enumerate() {
+                    tile[r * 32 + kk] = to_bf16(v);
+                }
+            }
+        }
+    } else {
+        for (kb, tile) in strip.chunks_exact_mut(TILE).enumerate() {
+            let k0 = kb * 32;
+            for r in 0..rows {
+                for kk in 0..(k - k0).min(32) {
+                    tile[r * 32 + kk] = to_bf16(a.at(r0 + r, k0 + kk));
+                }
+            }
+        }
+    }
+}
+
+/// B into `[n-tile][k-tile][16 pairs][16][2]` bf16.
+pub(crate) fn pack_b(b: MatRef, nt: usize, kt: usize) -> Vec<u16> {
+    let mut p = vec![0u16; nt * kt * TILE];
+    p.par_chunks_mut(kt * TILE)
+        .enumerate()
+        .for_each(|(ti, strip)| arch::simd_b(b, ti * 16, strip));
+    p
+}
+
+#[inline(always)]
+pub(crate) fn pack_b_strip(b: MatRef, n0: usize, strip: &mut [u16]) {
+    let cols = b.cols.saturating_sub(n0).min(16);
+    if cols == 0 {
+        return;
+    }
+    let k = b.rows;
+    for (kb, tile) in strip.chunks_exact_mut(TILE).enumerate() {
+        let k0 = kb * 32;
+        let kk = (k - k0).min(32);
+        if b.col_stride == 1 {
+            // rows contiguous: interleave two consecutive rows into the pair layout
+            for p in 0..kk.div_ceil(2) {
+                let row = &mut tile[p * 32..p * 32 + 32];
+                let base0 = (k0 + 2 * p) * b.row_stride + n0;
+                let s0 = &b.data[base0..base0 + cols];
+                if 2 * p + 1 < kk {
+                    let base1 = base0 + b.row_stride;
+                    let s1 = &b.data[base1..base1 + cols];
+                    for ((d, &x), &y) in row.chunks_exact_mut(2).zip(s0).zip(s1) {
+                        d[0] = to_bf16(x);
+                        d[1] = to_bf16(y);
+                    }
+                } else {
+                    for (d, &x) in row.chunks_exact_mut(2).zip(s0) {
+                        d[0] = to_bf16(x);
+                    }
+                }
+            }
+        } else if b.row_stride == 1 {
+            // columns contiguous (a transposed operand): consecutive k of one column form the pairs
+            for c in 0..cols {
+                let base = (n0 + c) * b.col_stride + k0;
+                for (kr, &v) in b.data[base..base + kk].iter().enumerate() {
+                    tile[(kr / 2) * 32 + c * 2 + kr % 2] = to_bf16(v);
+                }
+            }
+        } else {
+            for kr in 0..kk {
+                for c in 0..cols {
+                    tile[(kr / 2) * 32 + c * 2 + kr % 2] = to_bf16(b.at(k0 + kr, n0 + c));
+                }
+            }
+        }
+    }
+}
+
+#[inline(always)]
+fn convert(dst: &mut [u16], src: &[f32]) {
+    for (d, &s) in dst.iter_mut().zip(src) {
+        *d = to_bf16(s);
+    }
+}
+
+/// The same product in f64 on the bf16-rounded inputs (the reference the kernels are tested against).
+pub fn reference(a: MatRef, b: MatRef) -> Vec<f64> {
+    assert_eq!(a.cols, b.rows);
+    let mut out = vec![0f64; a.rows * b.cols];
+    for i in 0..a.rows {
+        for j in 0..b.cols {
+            let mut s = 0f64;
+            for k in 0..a.cols {
+                s += from_bf16(to_bf16(a.at(i, k))) as f64 * from_bf16(to_bf16(b.at(k, j))) as f64;
+            }
+            out[i * b.cols + j] = s;
+        }
+    }
+    out
+}
+
+#[cfg(target_arch = "x86_64")]
+mod arch {
+    use super::{Isa, MatRef, TILE};
+    use std::arch::asm;
+    use std::arch::x86_64::*;
+
+    pub fn avx512bf16_ready() -> bool {
+        std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("avx512bf16")
+    }
+
+    fn has_avx512bw() -> bool {
+        std::arch::is_x86_feature_detected!("avx512bw")
+            && std::arch::is_x86_feature_detected!("avx512vl")
+    }
+
+    /// The packing loops, compiled for AVX-512 where the CPU has it (they are `#[inline(always)]`).
+    pub fn simd_a(a: MatRef, r0: usize, strip: &mut [u16]) {
+        #[target_feature(enable = "avx512f,avx512bw,avx512vl")]
+        fn v4(a: MatRef, r0: usize, strip: &mut [u16]) {
+            super::pack_a_strip(a, r0, strip)
+        }
+        if has_avx512bw() {
+            // SAFETY: the features were detected just above.
+            unsafe { v4(a, r0, strip) }
+        } else {
+            super::pack_a_strip(a, r0, strip)
+        }
+    }
+
+    /// See [`simd_a`].
+    pub fn simd_b(b: MatRef, n0: usize, strip: &mut [u16]) {
+        #[target_feature(enable = "avx512f,avx512bw,avx512vl")]
+        fn v4(b: MatRef, n0: usize, strip: &mut [u16]) {
+            super::pack_b_strip(b, n0, strip)
+        }
+        if has_avx512bw() {
+            // SAFETY: the features were detected just above.
+            unsafe { v4(b, n0, strip) }
+        } else {
+            super::pack_b_strip(b, n0, strip)
+        }
+    }
+
+    /// CPUID.(7,0):EDX bit 22 (AMX-BF16) and bit 24 (AMX-TILE), and Linux's permission to use the tile data
+    /// state (`arch_prctl(ARCH_REQ_XCOMP_PERM, XFEATURE_XTILEDATA)`, granted to the whole process).
+    pub fn amx_ready() -> bool {
+        #[allow(unused_unsafe)]
+        // SAFETY: CPUID leaf 7 exists on every x86-64 CPU that reports max leaf ≥ 7, checked first.
+        let (max_leaf, edx) = unsafe { (__cpuid(0).eax, __cpuid_count(7, 0).edx) };
+        if max_leaf < 7 || (edx >> 22) & 1 == 0 || (edx >> 24) & 1 == 0 {
+            return false;
+        }
+        request_tile_permission()
+    }
+
+    #[cfg(target_os = "linux")]
+    fn request_tile_permission() -> bool {
+        const ARCH_REQ_XCOMP_PERM: libc::c_long = 0x1023;
+        const XFEATURE_XTILEDATA: libc::c_long = 18;
+        // SAFETY: a plain syscall with integer arguments; it only changes this process's permissions.
+        unsafe {
+            libc::syscall(
+                libc::SYS_arch_prctl,
+                ARCH_REQ_XCOMP_PERM,
+                XFEATURE_XTILEDATA,
+            ) == 0
+        }
+    }
+
+    #[cfg(not(target_os = "linux"))]
+    fn request_tile_permission() -> bool {
+        false
+    }
+
+    /// Computes `nblocks` 32-row blocks of C starting at block `block0` into `out` (those rows, row-major).
+    #[allow(clippy::too_many_arguments)]
+    pub fn run(
+        isa: Isa,
+        ap: &[u16],
+        bp: &[u16],
+        kt: usize,
+        block0: usize,
+        nblocks: usize,
+        m: usize,
+        n: usize,
+        out: &mut [f32],
+    ) {
+        assert!(super::supports(isa));
+        assert!(ap.len() >= (block0 + nblocks) * 2 * kt * TILE);
+        assert_eq!(bp.len(), n.div_ceil(32) * 2 * kt * TILE);
+        assert!(out.len() <= nblocks * 32 * n);
+        // SAFETY: the CPU supports `isa` (asserted), and the packed buffers hold every tile the kernels read
+        // (asserted above: 2 m-tiles per block, 2 n-tiles per 32 columns, `kt` k-tiles each).
+        unsafe {
+            match isa {
+                Isa::Amx => amx(ap, bp, kt, block0, nblocks, m, n, out),
+                Isa::Avx512Bf16 => avx512(ap, bp, kt, block0, nblocks, m, n, out),
+            }
+        }
+    }
+
+    /// The tile configuration: palette 1; tmm0–3 C (16 rows × 64 bytes), tmm4–5 A, tmm6–7 B.
+    #[repr(C, align(64))]
+    struct TileConfig {
+        palette: u8,
+        start_row: u8,
+        reserved: [u8; 14],
+        colsb: [u16; 16],
+        rows: [u8; 16],
+    }
+
+    const CONFIG: TileConfig = TileConfig {
+        palette: 1,
+        start_row: 0,
+        reserved: [0; 14],
+        colsb: [64, 64, 64, 64, 64, 64, 64, 64, 0, 0, 0, 0, 0, 0, 0, 0],
+        rows: [16, 16, 16, 16, 16, 16, 16, 16, 0, 0, 0, 0, 0, 0, 0, 0],
+    };
+
+    /// Copies the valid part (`rows` × `cols`) of a 32 × 32 block held in `buf` into `out` at `(r0, c0)`.
+    #[inline(always)]
+    fn copy_block(
+        buf: &[f32; 1024],
+        out: &mut [f32],
+        n: usize,
+        r0: usize,
+        c0: usize,
+        rows: usize,
+        cols: usize,
+    ) {
+        for r in 0..rows {
+            out[(r0 + r) * n + c0..(r0 + r) * n + c0 + cols]
+                .copy_from_slice(&buf[r * 32..r * 32 + cols]);
+        }
+    }
+
+    /// # Safety
+    /// The CPU must support AMX-BF16 with the tile permission granted; the buffers as checked by [`run`].
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn amx(
+        ap: &[u16],
+        bp: &[u16],
+        kt: usize,
+        block0: usize,
+        nblocks: usize,
+        m: usize,
+        n: usize,
+        out: &mut [f32],
+    ) {
+        let stride = 64usize;
+        let mut buf = [0f32; 1024];
+        // SAFETY: (whole body) the tile instructions read only whole tiles inside `ap`/`bp` (see `run`) and
+        // write only into `buf`; the configuration is loaded before the first tile instruction and released
+        // after the last.
+        unsafe {
+            asm!("ldtilecfg [{}]", in(reg) &CONFIG, options(nostack, readonly));
+            for blk in 0..nblocks {
+                let gr = (block0 + blk) * 32; // first row of C in this block
+                if gr >= m {
+                    break;
+                }
+                let a0 = ap.as_ptr().add((block0 + blk) * 2 * kt * TILE);
+                let a1 = a0.add(kt * TILE);
+                for nb in 0..n.div_ceil(32) {
+                    let b0 = bp.as_ptr().add(nb * 2 * kt * TILE);
+                    let b1 = b0.add(kt * TILE);
+                    asm!(
+                        "tilezero tmm0",
+                        "tilezero tmm1",
+                        "tilezero tmm2",
+                        "tilezero tmm3",
+                        options(nostack, nomem)
+                    );
+                    for kb in 0..kt {
+                        let o = kb * TILE;
+                        asm!(
+                            "tileloadd tmm4, [{a0} + {s}*1]",
+                            "tileloadd tmm6, [{b0} + {s}*1]",
+                            "tdpbf16ps tmm0, tmm4, tmm6",
+                            "tileloadd tmm7, [{b1} + {s}*1]",
+                            "tdpbf16ps tmm1, tmm4, tmm7",
+                            "tileloadd tmm5, [{a1} + {s}*1]",
+                            "tdpbf16ps tmm2, tmm5, tmm6",
+                            "tdpbf16ps tmm3, tmm5, tmm7",
+                            a0 = in(reg) a0.add(o),
+                            a1 = in(reg) a1.add(o),
+                            b0 = in(reg) b0.add(o),
+                            b1 = in(reg) b1.add(o),
+                            s = in(reg) stride,
+                            options(nostack, readonly)
+                        );
+                    }
+                    let c = buf.as_mut_ptr();
+                    asm!(
+                        "tilestored [{c0} + {s}*1], tmm0",
+                        "tilestored [{c1} + {s}*1], tmm1",
+                        "tilestored [{c2} + {s}*1], tmm2",
+                        "tilestored [{c3} + {s}*1], tmm3",
+                        c0 = in(reg) c,
+                        c1 = in(reg) c.add(16),
+                        c2 = in(reg) c.add(16 * 32),
+                        c3 = in(reg) c.add(16 * 32 + 16),
+                        s = in(reg) 128usize,
+                        options(nostack)
+                    );
+                    let c0 = nb * 32;
+                    copy_block(
+                        &buf,
+                        out,
+                        n,
+                        blk * 32,
+                        c0,
+                        (m - gr).min(32),
+                        (n - c0).min(32),
+                    );
+                }
+            }
+            asm!("tilerelease", options(nostack, nomem));
+        }
+    }
+
+    /// # Safety
+    /// The CPU must support AVX-512F and AVX-512 BF16; the buffers as checked by [`run`].
+    #[allow(clippy::too_many_arguments)]
+    #[target_feature(enable = "avx512f,avx512bf16")]
+    unsafe fn avx512(
+        ap: &[u16],
+        bp: &[u16],
+        kt: usize,
+        block0: usize,
+        nblocks: usize,
+        m: usize,
+        n: usize,
+        out: &mut [f32],
+    ) {
+        let mut buf = [0f32; 1024];
+        for blk in 0..nblocks {
+            let gr = (block0 + blk) * 32;
+            if gr >= m {
+                break;
+            }
+            for nb in 0..n.div_ceil(32) {
+                let b0 = &bp[nb * 2 * kt * TILE..(nb * 2 + 1) * kt * TILE];
+                let b1 = &bp[(nb * 2 + 1) * kt * TILE..(nb * 2 + 2) * kt * TILE];
+                // four strips of 8 rows: two per 16-row A tile
+                for strip in 0..4 {
+                    let tile = (block0 + blk) * 2 + strip / 2;
+                    let a = &ap[tile * kt * TILE..(tile + 1) * kt * TILE];
+                    let r0 = (strip % 2) * 8;
+                    let mut acc = [_mm512_setzero_ps(); 16];
+                    let (pa, pb0, pb1) = (a.as_ptr(), b0.as_ptr(), b1.as_ptr());
+                    for kb in 0..kt {
+                        let o = kb * TILE;
+                        for p in 0..16 {
+                            // SAFETY: every read stays inside the tiles sliced above: 64 bytes of B at
+                            // `o + p * 32`, and 4 bytes of A at `o + row * 32 + p * 2` with row < 16.
+                            unsafe {
+                                let v0: __m512bh = std::mem::transmute(_mm512_loadu_si512(
+                                    pb0.add(o + p * 32).cast(),
+                                ));
+                                let v1: __m512bh = std::mem::transmute(_mm512_loadu_si512(
+                                    pb1.add(o + p * 32).cast(),
+                                ));
+                                for r in 0..8 {
+                                    let pair = pa
+                                        .add(o + (r0 + r) * 32 + p * 2)
+                                        .cast::<i32>()
+                                        .read_unaligned();
+                                    let av: __m512bh = std::mem::transmute(_mm512_set1_epi32(pair));
+                                    acc[r * 2] = _mm512_dpbf16_ps(acc[r * 2], av, v0);
+                                    acc[r * 2 + 1] = _mm512_dpbf16_ps(acc[r * 2 + 1], av, v1);
+                                }
+                            }
+                        }
+                    }
+                    for r in 0..8 {
+                        let row = (strip * 8 + r) * 32;
+                        // SAFETY: 16 f32 at `row` and `row + 16`, inside the 1024-value buffer.
+                        unsafe {
+                            _mm512_storeu_ps(buf.as_mut_ptr().add(row), acc[r * 2]);
+                            _mm512_storeu_ps(buf.as_mut_ptr().add(row + 16), acc[r * 2 + 1]);
+                        }
+                    }
+                }
+                let c0 = nb * 32;
+                copy_block(
+                    &buf,
+                    out,
+                    n,
+                    blk * 32,
+                    c0,
+                    (m - gr).min(32),
+                    (n - c0).min(32),
+                );
+            }
+        }
+    }
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+mod arch {
+    use super::Isa;
+
+    pub fn avx512bf16_ready() -> bool {
+        false
+    }
+
+    pub fn amx_ready() -> bool {
+        false
+    }
+
+    pub fn simd_a(a: super::MatRef, r0: usize, strip: &mut [u16]) {
+        super::pack_a_strip(a, r0, strip)
+    }
+
+    pub fn simd_b(b: super::MatRef, n0: usize, strip: &mut [u16]) {
+        super::pack_b_strip(b, n0, strip)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    pub fn run(
+        _: Isa,
+        _: &[u16],
+        _: &[u16],
+        _: usize,
+        _: usize,
+        _: usize,
+        _: usize,
+        _: usize,
+        _: &mut [f32],
+    ) {
+        unreachable!("bf16 kernels exist only on x86-64 (supports() is false elsewhere)")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn values(n: usize, seed: u64) -> Vec<f32> {
+        let mut s = seed;
+        (0..n)
+            .map(|_| {
+                s = s
+                    .wrapping_mul(6_364_136_223_846_793_005)
+                    .wrapping_add(1_442_695_040_888_963_407);
+                ((s >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+            })
+            .collect()
+    }
+
+    fn each_isa(f: impl Fn(Isa)) {
+        for isa in [Isa::Amx, Isa::Avx512Bf16] {
+            if supports(isa) {
+                f(isa);
+            } else {
+                eprintln!("SKIP {}: this CPU lacks {}", isa.name(), isa.cpu_feature());
+            }
+        }
+    }
+
+    /// The three products of a dense layer (y = x·W, dx = dy·Wᵀ, dW = xᵀ·dy) on shapes that are not multiples
+    /// of the tiles, against f64 on the bf16-rounded inputs: only the f32 accumulation may differ.
+    #[test]
+    fn kernels_match_the_f64_reference() {
+        each_isa(|isa| {
+            for &(m, k, n) in &[
+                (1, 1, 1),
+                (37, 61, 45),
+                (70, 33, 17),
+                (100, 300, 129),
+                (64, 64, 64),
+                (3, 700, 5),
+            ] {
+                let a = values(m * k, 1);
+                let b = values(k * n, 2);
+                let cases = [
+                    (
+                        "x·W",
+                        MatRef::row_major(&a, m, k),
+                        MatRef::row_major(&b, k, n),
+                    ),
+                    (
+                        "dy·Wᵀ",
+                        MatRef::row_major(&a, m, k),
+                        MatRef::row_major(&b, n, k).t(),
+                    ),
+                    (
+                        "xᵀ·dy",
+                        MatRef::row_major(&a, k, m).t(),
+                        MatRef::row_major(&b, k, n),
+                    ),
+                ];
+                for (what, x, y) in cases {
+                    let mut out = vec![f32::NAN; m * n];
+                    matmul(isa, x, y, &mut out);
+                    let r = reference(x, y);
+                    for (i, (&o, &r)) in out.iter().zip(&r).enumerate() {
+                        let tol = 1e-6 * (k as f64).sqrt().max(1.0) * 4.0;
+                        assert!(
+                            (o as f64 - r).abs() <= tol,
+                            "{} {what} {m}×{k}×{n}: element {i} is {o}, the reference {r}",
+                            isa.name()
+                        );
+                    }
+                }
+            }
+        });
+    }
+
+    #[test]
+    fn results_are_bit_identical_across_runs_and_thread_counts() {
+        each_isa(|isa| {
+            let (m, k, n) = (2048, 256, 96);
+            let (a, b) = (values(m * k, 5), values(k * n, 6));
+            let run = |threads: usize| {
+                let pool = rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()
+                    .unwrap();
+                let mut out = vec![0f32; m * n];
+                pool.install(|| {
+                    matmul(
+                        isa,
+                        MatRef::row_major(&a, m, k),
+                        MatRef::row_major(&b, k, n),
+                        &mut out,
+                    )
+                });
+                out
+            };
+            let one = run(1);
+            assert_eq!(one, run(1), "{}: run to run", isa.name());
+            assert_eq!(one, run(2), "{}: 1 vs 2 threads", isa.name());
+            assert_eq!(one, run(3), "{}: 1 vs 3 threads", isa.name());
+        });
+    }
+
+    #[test]
+    fn rounding_is_to_nearest_even() {
+        assert_eq!(to_bf16(1.0), 0x3f80);
+        // 1 + 2^-8 lies halfway between 1 and 1 + 2^-7: ties go to the even mantissa (1.0)
+        assert_eq!(to_bf16(1.0 + 2f32.powi(-8)), 0x3f80);
+        // 1 + 3·2^-8 lies halfway between 1 + 2^-7 (odd) and 1 + 2^-6: rounds up to even
+        assert_eq!(to_bf16(1.0 + 3.0 * 2f32.powi(-8)), 0x3f82);
+        assert_eq!(to_bf16(1.0 + 2f32.powi(-8) + 2f32.powi(-20)), 0x3f81);
+        assert_eq!(to_bf16(f32::INFINITY), 0x7f80);
+        assert_eq!(to_bf16(f32::MAX), 0x7f80, "overflows to infinity");
+        assert!(from_bf16(to_bf16(f32::NAN)).is_nan());
+        assert_eq!(from_bf16(to_bf16(-2.5)), -2.5);
+    }
+
+    #[test]
+    fn views_check_their_bounds() {
+        let v = vec![0f32; 6];
+        let r = std::panic::catch_unwind(|| MatRef::new(&v, 2, 4, 4, 1));
+        assert!(r.is_err(), "a 2×4 view of 6 values must be refused");
+        let t = MatRef::row_major(&v, 2, 3).t();
+        assert_eq!((t.rows(), t.cols()), (3, 2));
+    }
+}

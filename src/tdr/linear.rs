@@ -1,0 +1,457 @@
+//! Dense layers with bf16 matrix products, as a burn backend extension with its own backward pass.
+//!
+//! `y = x·W + b` where the product rounds x and W to bf16 and accumulates in f32
+//! ([`crate::kernels::bf16`]); backward, `dx = dy·Wᵀ` and `dW = xᵀ·dy` round their operands the same way, and
+//! `db` is a plain f32 column sum in a fixed order. Weights, biases, gradients and the optimiser stay f32 (the
+//! "bf16 products, f32 master weights" recipe that GPUs train such nets with). The transposed operands are
+//! read in place, so no transpose is materialised.
+//!
+//! The extension runs on burn's `flex` CPU backend, with and without autodiff; settings refuse bf16 on other
+//! backends (see [`Matmul::resolve`]).
+
+use burn::backend::autodiff::checkpoint::base::Checkpointer;
+use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
+use burn::backend::autodiff::grads::Gradients;
+use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::tensor::FloatTensor;
+use burn::backend::{
+    Autodiff, Backend, Dispatch, DispatchTensorKind, Flex, TensorMetadata, backend_extension,
+};
+use burn::nn::Linear;
+use burn::tensor::{Bytes, DType, Shape, Tensor};
+use burn_flex::{FlexTensor, Layout};
+use serde::{Deserialize, Serialize};
+
+use crate::kernels::bf16::{self, Isa, MatRef};
+
+/// The precision setting of the dense layers' matrix products (`precision` in the TDR and policy settings).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Precision {
+    /// bf16 where the CPU has AMX or AVX-512 BF16 (and the backend is `flex`), f32 otherwise.
+    Auto,
+    /// bf16 products with f32 accumulation; an error where the CPU lacks them.
+    Bf16,
+    /// f32 products (burn's matmul).
+    #[default]
+    F32,
+}
+
+impl std::str::FromStr for Precision {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "auto" => Ok(Self::Auto),
+            "bf16" => Ok(Self::Bf16),
+            "f32" => Ok(Self::F32),
+            other => Err(format!(
+                "`{other}` is not a precision: use auto, bf16 or f32"
+            )),
+        }
+    }
+}
+
+/// How the dense layers multiply: resolved from a [`Precision`] on this machine.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Matmul {
+    /// burn's f32 matmul.
+    #[default]
+    F32,
+    /// bf16 products on the given instruction set.
+    Bf16(Isa),
+}
+
+impl Matmul {
+    /// The concrete kernel for `precision` on this CPU and the backend named `backend`; `Err` names the
+    /// missing CPU feature (or the backend) when bf16 was asked for and cannot run.
+    pub fn resolve(precision: Precision, backend: &str) -> Result<Self, String> {
+        let isa = bf16::best();
+        match precision {
+            Precision::F32 => Ok(Self::F32),
+            Precision::Auto => Ok(match isa {
+                Some(isa) if backend == "flex" => Self::Bf16(isa),
+                _ => Self::F32,
+            }),
+            Precision::Bf16 if backend != "flex" => Err(format!(
+                "bf16 products run on the `flex` backend only, this build runs `{backend}`; use precision \"f32\""
+            )),
+            Precision::Bf16 => isa.map(Self::Bf16).ok_or_else(|| {
+                format!(
+                    "this CPU has neither {} nor {}; use precision \"f32\" or \"auto\"",
+                    Isa::Amx.cpu_feature(),
+                    Isa::Avx512Bf16.cpu_feature()
+                )
+            }),
+        }
+    }
+
+    /// The name recorded in checkpoints: `f32`, `amx-bf16` or `avx512-bf16`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::F32 => "f32",
+            Self::Bf16(isa) => isa.name(),
+        }
+    }
+}
+
+/// The name older checkpoints (written before the setting existed) are read with.
+pub(crate) fn f32_name() -> String {
+    Matmul::F32.name().into()
+}
+
+/// Refuses to resume a checkpoint trained with other matrix products than `now`.
+pub(crate) fn check_resume(
+    ck: &std::path::Path,
+    saved: &str,
+    now: Matmul,
+) -> Result<(), super::TdrError> {
+    if saved == now.name() {
+        return Ok(());
+    }
+    Err(super::TdrError::Checkpoint {
+        path: ck.to_path_buf(),
+        msg: format!(
+            "trained with {saved} matrix products, this run would use {}",
+            now.name()
+        ),
+        fix: format!(
+            "resume with the precision it was trained with (precision \"{}\"), or train into a new directory",
+            if saved == "f32" { "f32" } else { "bf16" }
+        ),
+    })
+}
+
+/// `lin(x)` with the given products (the bias is required on the bf16 path: every layer of this crate has one).
+pub fn forward(lin: &Linear, x: Tensor<2>, matmul: Matmul) -> Tensor<2> {
+    let Matmul::Bf16(isa) = matmul else {
+        return lin.forward(x);
+    };
+    let bias = lin
+        .bias
+        .as_ref()
+        .expect("bf16 linear: the layer has no bias");
+    let x = x.into_dispatch();
+    assert!(
+        is_flex(&x.kind),
+        "bf16 linear: the tensor is not on the flex backend"
+    );
+    Tensor::from_dispatch(<Dispatch as Bf16Linear>::linear_bf16(
+        x,
+        lin.weight.val().into_dispatch(),
+        bias.val().into_dispatch(),
+        isa,
+    ))
+}
+
+fn is_flex(kind: &DispatchTensorKind) -> bool {
+    match kind {
+        DispatchTensorKind::Flex(_) => true,
+        DispatchTensorKind::Autodiff(inner) => is_flex(inner),
+        #[allow(unreachable_patterns)]
+        _ => false,
+    }
+}
+
+/// The extension: routed by burn's dispatch to the flex kernels, with or without autodiff.
+#[backend_extension(Flex, Autodiff)]
+pub trait Bf16Linear: Backend {
+    fn linear_bf16(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        isa: Isa,
+    ) -> FloatTensor<Self>;
+}
+
+impl Bf16Linear for Flex {
+    fn linear_bf16(x: FlexTensor, weight: FlexTensor, bias: FlexTensor, isa: Isa) -> FlexTensor {
+        linear_forward(x, weight, bias, isa)
+    }
+}
+
+#[derive(Debug)]
+struct LinearBackward;
+
+impl Backward<Flex, 3> for LinearBackward {
+    /// (x, W, isa).
+    type State = (FlexTensor, FlexTensor, Isa);
+
+    fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let [node_x, node_w, node_b] = ops.parents;
+        let grad = contiguous(grads.consume::<Flex>(&ops.node), "the gradient");
+        let (x, w, isa) = ops.state;
+        let x = contiguous(x, "x");
+        let w = contiguous(w, "W");
+        let (n, din, dout) = dims(&x, &w);
+        let g = grad.as_slice::<f32>().unwrap();
+        if let Some(node) = node_x {
+            // dx = dy · Wᵀ
+            let mut dx = vec![0f32; n * din];
+            let wt = MatRef::row_major(w.as_slice::<f32>().unwrap(), din, dout).t();
+            bf16::matmul(isa, MatRef::row_major(g, n, dout), wt, &mut dx);
+            grads.register::<Flex>(node.id, new_tensor(dx, x.shape()));
+        }
+        if let Some(node) = node_w {
+            // dW = xᵀ · dy
+            let mut dw = vec![0f32; din * dout];
+            let xt = MatRef::row_major(x.as_slice::<f32>().unwrap(), n, din).t();
+            bf16::matmul(isa, xt, MatRef::row_major(g, n, dout), &mut dw);
+            grads.register::<Flex>(node.id, new_tensor(dw, w.shape()));
+        }
+        if let Some(node) = node_b {
+            grads.register::<Flex>(
+                node.id,
+                new_tensor(column_sums(g, dout), Shape::new([dout])),
+            );
+        }
+    }
+}
+
+impl<C: CheckpointStrategy> Bf16Linear for Autodiff<Flex, C> {
+    fn linear_bf16(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        isa: Isa,
+    ) -> FloatTensor<Self> {
+        let prep = LinearBackward
+            .prepare::<C>([x.node(), weight.node(), bias.node()])
+            .compute_bound()
+            .stateful();
+        let out = linear_forward(
+            x.primitive().clone(),
+            weight.primitive().clone(),
+            bias.primitive().clone(),
+            isa,
+        );
+        match prep {
+            OpsKind::Tracked(prep) => {
+                prep.finish((x.into_primitive(), weight.into_primitive(), isa), out)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(out),
+        }
+    }
+}
+
+fn contiguous(t: FlexTensor, what: &str) -> FlexTensor {
+    assert_eq!(
+        t.dtype(),
+        DType::F32,
+        "bf16 linear: {what} must be f32, got {:?}",
+        t.dtype()
+    );
+    if t.is_contiguous() {
+        t
+    } else {
+        t.to_contiguous()
+    }
+}
+
+fn new_tensor(values: Vec<f32>, shape: Shape) -> FlexTensor {
+    FlexTensor::new(
+        Bytes::from_elems(values),
+        Layout::contiguous(shape),
+        DType::F32,
+    )
+}
+
+/// (rows of x, input width, output width).
+fn dims(x: &FlexTensor, w: &FlexTensor) -> (usize, usize, usize) {
+    let (xs, ws) = (x.shape(), w.shape());
+    assert_eq!(
+        xs.num_dims(),
+        2,
+        "bf16 linear: x must be [N, in], got {xs:?}"
+    );
+    assert_eq!(
+        ws.num_dims(),
+        2,
+        "bf16 linear: W must be [in, out], got {ws:?}"
+    );
+    assert_eq!(xs[1], ws[0], "bf16 linear: x is {xs:?} and W {ws:?}");
+    (xs[0], ws[0], ws[1])
+}
+
+fn linear_forward(x: FlexTensor, w: FlexTensor, b: FlexTensor, isa: Isa) -> FlexTensor {
+    let x = contiguous(x, "x");
+    let w = contiguous(w, "W");
+    let b = contiguous(b, "b");
+    let (n, din, dout) = dims(&x, &w);
+    let mut y = vec![0f32; n * dout];
+    bf16::matmul(
+        isa,
+        MatRef::row_major(x.as_slice::<f32>().unwrap(), n, din),
+        MatRef::row_major(w.as_slice::<f32>().unwrap(), din, dout),
+        &mut y,
+    );
+    let bias = b.as_slice::<f32>().unwrap();
+    assert_eq!(
+        bias.len(),
+        dout,
+        "bf16 linear: the bias has {} values for {dout} outputs",
+        bias.len()
+    );
+    for row in y.chunks_exact_mut(dout.max(1)) {
+        for (v, &c) in row.iter_mut().zip(bias) {
+            *v += c;
+        }
+    }
+    new_tensor(y, Shape::new([n, dout]))
+}
+
+/// Σ over rows of a row-major [rows, cols] matrix, rows added in order (the same sums on every run).
+fn column_sums(g: &[f32], cols: usize) -> Vec<f32> {
+    let mut acc = vec![0f32; cols];
+    for row in g.chunks_exact(cols.max(1)) {
+        for (a, &v) in acc.iter_mut().zip(row) {
+            *a += v;
+        }
+    }
+    acc
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::nn::LinearConfig;
+    use burn::tensor::{Device, TensorData};
+
+    fn values(n: usize, seed: u64) -> Vec<f32> {
+        let mut s = seed;
+        (0..n)
+            .map(|_| {
+                s = s
+                    .wrapping_mul(6_364_136_223_846_793_005)
+                    .wrapping_add(1_442_695_040_888_963_407);
+                ((s >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+            })
+            .collect()
+    }
+
+    /// (y, dx, dW, db) of `sum(lin(x) ⊙ r)` for a fixed random r, with the given products.
+    fn run(matmul: Matmul, n: usize, din: usize, dout: usize) -> [Vec<f32>; 4] {
+        let device = Device::default().autodiff();
+        let mut lin = LinearConfig::new(din, dout).init(&device);
+        lin.weight = burn::module::Param::from_tensor(Tensor::from_data(
+            TensorData::new(values(din * dout, 3), [din, dout]),
+            &device,
+        ));
+        lin.bias = Some(burn::module::Param::from_tensor(Tensor::from_data(
+            TensorData::new(values(dout, 4), [dout]),
+            &device,
+        )));
+        let x: Tensor<2> =
+            Tensor::from_data(TensorData::new(values(n * din, 1), [n, din]), &device)
+                .require_grad();
+        let r: Tensor<2> =
+            Tensor::from_data(TensorData::new(values(n * dout, 2), [n, dout]), &device);
+        let y = forward(&lin, x.clone(), matmul);
+        let loss = (y.clone() * r).sum();
+        let grads = loss.backward();
+        let v = |t: Tensor<2>| t.into_data().try_to_vec::<f32>().unwrap();
+        [
+            v(y),
+            v(x.grad(&grads).unwrap()),
+            v(lin.weight.grad(&grads).unwrap()),
+            lin.bias
+                .as_ref()
+                .unwrap()
+                .grad(&grads)
+                .unwrap()
+                .into_data()
+                .try_to_vec::<f32>()
+                .unwrap(),
+        ]
+    }
+
+    fn each_isa(f: impl Fn(Isa)) {
+        for isa in [Isa::Amx, Isa::Avx512Bf16] {
+            if bf16::supports(isa) {
+                f(isa);
+            } else {
+                eprintln!("SKIP {}: this CPU lacks {}", isa.name(), isa.cpu_feature());
+            }
+        }
+    }
+
+    #[test]
+    fn gradients_match_the_f32_layer_within_bf16_rounding() {
+        each_isa(|isa| {
+            let (n, din, dout) = (70, 45, 37);
+            let f = run(Matmul::F32, n, din, dout);
+            let b = run(Matmul::Bf16(isa), n, din, dout);
+            for (what, (p, q), k) in [
+                ("y", (&f[0], &b[0]), din),
+                ("dx", (&f[1], &b[1]), dout),
+                ("dW", (&f[2], &b[2]), n),
+                ("db", (&f[3], &b[3]), n),
+            ] {
+                assert_eq!(p.len(), q.len(), "{what}");
+                // each product sums k terms of values in [-1, 1], each rounded to bf16 (relative 2^-8)
+                let tol = if what == "db" {
+                    1e-4
+                } else {
+                    k as f32 * 2.0 * 2f32.powi(-8)
+                };
+                let worst = p
+                    .iter()
+                    .zip(q)
+                    .map(|(a, b)| (a - b).abs())
+                    .fold(0f32, f32::max);
+                assert!(
+                    worst <= tol,
+                    "{}: {what} differs by {worst} (tolerance {tol})",
+                    isa.name()
+                );
+                assert!(
+                    worst > 0.0 || what == "db",
+                    "{}: {what} is exactly the f32 result: not bf16?",
+                    isa.name()
+                );
+            }
+        });
+    }
+
+    #[test]
+    fn bf16_layer_is_bit_identical_run_to_run() {
+        each_isa(|isa| {
+            let a = run(Matmul::Bf16(isa), 300, 64, 96);
+            let b = run(Matmul::Bf16(isa), 300, 64, 96);
+            assert_eq!(a, b, "{}", isa.name());
+        });
+    }
+
+    #[test]
+    fn precision_resolves() {
+        assert_eq!(Matmul::resolve(Precision::F32, "flex"), Ok(Matmul::F32));
+        assert_eq!(Matmul::resolve(Precision::Auto, "ndarray"), Ok(Matmul::F32));
+        assert!(
+            Matmul::resolve(Precision::Bf16, "ndarray")
+                .unwrap_err()
+                .contains("flex")
+        );
+        match bf16::best() {
+            Some(isa) => {
+                assert_eq!(
+                    Matmul::resolve(Precision::Auto, "flex"),
+                    Ok(Matmul::Bf16(isa))
+                );
+                assert_eq!(
+                    Matmul::resolve(Precision::Bf16, "flex"),
+                    Ok(Matmul::Bf16(isa))
+                );
+            }
+            None => {
+                assert_eq!(Matmul::resolve(Precision::Auto, "flex"), Ok(Matmul::F32));
+                assert!(
+                    Matmul::resolve(Precision::Bf16, "flex")
+                        .unwrap_err()
+                        .contains("avx512_bf16")
+                );
+            }
+        }
+        assert_eq!("bf16".parse::<Precision>(), Ok(Precision::Bf16));
+        assert!("half".parse::<Precision>().is_err());
+    }
+}
