@@ -202,6 +202,52 @@ fn update_flops(cfg: &TdrConfig) -> f64 {
     k * b * (3.0 * per_row + 2.0 * per_row + 2.0 * (2.0 * per_row - first))
 }
 
+/// Milliseconds per TDR update in each part: batch sampling, forward + loss, backward, Adam, Polyak.
+fn breakdown(cfg: &TdrConfig, steps: usize) -> [f64; 5] {
+    use burn::module::Module;
+    use burn::optim::{AdamConfig, GradientsParams, Optimizer as _};
+    let data = synthetic_data(100_000, cfg.obs_dim);
+    let device = Device::default().autodiff();
+    let matmul = Matmul::resolve(cfg.precision, tdr::backend_name()).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let mut online = model::Tdr::new(
+        cfg.obs_dim,
+        &cfg.hidden,
+        cfg.out_dim,
+        cfg.ensemble,
+        cfg.ln_eps,
+        &mut rng,
+        &device,
+    )
+    .with_matmul(matmul);
+    let mut target = online.clone().no_grad();
+    let mut optim = AdamConfig::new().init();
+    let mut total = [0f64; 5];
+    for step in 0..steps + 3 {
+        let t0 = Instant::now();
+        let batch = tdr::sample_batch(&data, cfg, &mut rng);
+        let t1 = Instant::now();
+        let (l, _) = tdr::loss(&online, &target, &batch, cfg, &device);
+        let _ = l.clone().into_data();
+        let t2 = Instant::now();
+        let grads = GradientsParams::from_grads(l.backward(), &online);
+        let t3 = Instant::now();
+        online = optim.step(cfg.lr, online, grads);
+        let t4 = Instant::now();
+        target = tdr::polyak(&online, target, cfg.polyak);
+        let t5 = Instant::now();
+        if step >= 3 {
+            for (k, (a, b)) in [(t0, t1), (t1, t2), (t2, t3), (t3, t4), (t4, t5)]
+                .into_iter()
+                .enumerate()
+            {
+                total[k] += (b - a).as_secs_f64() * 1e3 / steps as f64;
+            }
+        }
+    }
+    total
+}
+
 /// GFLOP/s of the bf16 kernel for out[m×n] = a[m×k] · b[k×n], with `b` read transposed when `bt`.
 fn bf16_rate(isa: bf16::Isa, m: usize, k: usize, n: usize, at: bool, bt: bool) -> f64 {
     let a: Vec<f32> = (0..m * k)
@@ -268,6 +314,17 @@ fn policy_steps(hidden: &[usize], batch: usize, precision: Precision, steps: u64
 
 fn main() {
     let quick = std::env::args().any(|a| a == "quick");
+    if std::env::args().any(|a| a == "profile") {
+        // one configuration only, for `perf record`: the paper-size TDR update with the best products
+        let cfg = TdrConfig {
+            obs_dim: 2,
+            precision: Precision::Auto,
+            ..TdrConfig::default()
+        };
+        let b = breakdown(&cfg, 20);
+        println!("per update (ms): sample, forward+loss, backward, Adam, Polyak = {b:.1?}");
+        return;
+    }
     println!(
         "TDR and policy update speed, burn backend `{}`, {} rayon threads, bf16 kernels: {}",
         tdr::backend_name(),
@@ -328,6 +385,11 @@ fn main() {
             println!(
                 "  TDR {name:<30} {mm:<12} {sps:>7.2} steps/s   ({tail}{:.1} GFLOP per update)",
                 flops / 1e9
+            );
+            let b = breakdown(&cfg, if *batch >= 1024 { 5 } else { 20 });
+            println!(
+                "      per update: sample {:.1} ms, forward+loss {:.1} ms, backward {:.1} ms, Adam {:.1} ms, Polyak {:.1} ms",
+                b[0], b[1], b[2], b[3], b[4]
             );
         }
     }

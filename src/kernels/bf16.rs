@@ -7,7 +7,7 @@
 //! whatever the thread count, so results are bit-identical across runs and pools.
 //!
 //! Layouts (all padded with zeros; K to 32, M and N to 32):
-//! - A is packed in 16 × 32 tiles, `[m-tile][k-tile][16 rows][32 k]`;
+//! - A row-major with its rows padded to a multiple of 32 (a tile of it is 16 rows × 64 bytes at that stride);
 //! - B in the VNNI pair layout, `[n-tile][k-tile][16 k-pairs][16 columns][2]`, which is what both `tdpbf16ps`
 //!   and `vdpbf16ps` read: the pair (B[2p][n], B[2p+1][n]) is one 32-bit lane.
 //!
@@ -163,6 +163,12 @@ impl<'a> MatRef<'a> {
 
 /// u16 per packed tile (16 × 32 bf16 = 1 KiB).
 const TILE: usize = 512;
+
+/// u16 per packed row of A for `kt` k-tiles: one cache line more than the data, so that rows do not fall
+/// at a power-of-two stride (which maps them all to a few L1 sets while a transposed A is scattered in).
+const fn a_row(kt: usize) -> usize {
+    kt * 32 + 32
+}
 /// Below this many multiply-adds a product runs on one thread (splitting costs more than it saves).
 const MIN_TASK_MACS: usize = 1 << 22;
 
@@ -216,49 +222,43 @@ pub fn matmul(isa: Isa, a: MatRef, b: MatRef, out: &mut [f32]) {
     }
 }
 
-/// A into `[m-tile][k-tile][16][32]` bf16.
+/// A into row-major bf16 rows of `kt · 32` values, `mt · 16` rows (strips of 16 rows are packed in parallel).
 pub(crate) fn pack_a(a: MatRef, mt: usize, kt: usize) -> Vec<u16> {
-    let mut p = vec![0u16; mt * kt * TILE];
-    p.par_chunks_mut(kt * TILE)
+    let mut p = vec![0u16; mt * 16 * a_row(kt)];
+    // 16 tiles of rows per task: a transposed A is then read in runs of 256 contiguous values, while the
+    // 256 destination rows of one 32-wide k block (16 KiB) stay in L1
+    p.par_chunks_mut(256 * a_row(kt))
         .enumerate()
-        .for_each(|(ti, strip)| arch::simd_a(a, ti * 16, strip));
+        .for_each(|(ti, rows)| arch::simd_a(a, ti * 256, rows));
     p
 }
 
 #[inline(always)]
 pub(crate) fn pack_a_strip(a: MatRef, r0: usize, strip: &mut [u16]) {
-    let rows = a.rows.saturating_sub(r0).min(16);
+    let kp = a_row(a.cols.div_ceil(32));
+    let rows = a.rows.saturating_sub(r0).min(strip.len() / kp);
     if rows == 0 {
         return;
     }
     let k = a.cols;
     if a.col_stride == 1 {
-        // rows contiguous in memory: convert each row's k-tiles straight across
+        // rows contiguous in memory: one conversion per row
         for r in 0..rows {
             let base = (r0 + r) * a.row_stride;
-            let src = &a.data[base..base + k];
-            for (tile, s) in strip.chunks_exact_mut(TILE).zip(src.chunks(32)) {
-                convert(&mut tile[r * 32..r * 32 + s.len()], s);
-            }
+            convert(&mut strip[r * kp..r * kp + k], &a.data[base..base + k]);
         }
     } else if a.row_stride == 1 {
-        // columns contiguous (a transposed operand): read down each column, write across the tile rows
-        for (kb, tile) in strip.chunks_exact_mut(TILE).enumerate() {
-            let k0 = kb * 32;
-            for kk in 0..(k - k0).min(32) {
-                let base = (k0 + kk) * a.col_stride + r0;
-                for (r, &v) in a.data[base..base + rows].iter().enumerate() {
-                    tile[r * 32 + kk] = to_bf16(v);
-                }
+        // columns contiguous (a transposed operand): read along each source row, write down the rows
+        for kk in 0..k {
+            let base = kk * a.col_stride + r0;
+            for (r, &v) in a.data[base..base + rows].iter().enumerate() {
+                strip[r * kp + kk] = to_bf16(v);
             }
         }
     } else {
-        for (kb, tile) in strip.chunks_exact_mut(TILE).enumerate() {
-            let k0 = kb * 32;
-            for r in 0..rows {
-                for kk in 0..(k - k0).min(32) {
-                    tile[r * 32 + kk] = to_bf16(a.at(r0 + r, k0 + kk));
-                }
+        for r in 0..rows {
+            for kk in 0..k {
+                strip[r * kp + kk] = to_bf16(a.at(r0 + r, kk));
             }
         }
     }
@@ -345,7 +345,7 @@ pub fn reference(a: MatRef, b: MatRef) -> Vec<f64> {
 
 #[cfg(target_arch = "x86_64")]
 mod arch {
-    use super::{Isa, MatRef, TILE};
+    use super::{Isa, MatRef, TILE, a_row};
     use std::arch::asm;
     use std::arch::x86_64::*;
 
@@ -432,7 +432,7 @@ mod arch {
         out: &mut [f32],
     ) {
         assert!(super::supports(isa));
-        assert!(ap.len() >= (block0 + nblocks) * 2 * kt * TILE);
+        assert!(ap.len() >= (block0 + nblocks) * 32 * a_row(kt));
         assert_eq!(bp.len(), n.div_ceil(32) * 2 * kt * TILE);
         assert!(out.len() <= nblocks * 32 * n);
         // SAFETY: the CPU supports `isa` (asserted), and the packed buffers hold every tile the kernels read
@@ -505,8 +505,9 @@ mod arch {
                 if gr >= m {
                     break;
                 }
-                let a0 = ap.as_ptr().add((block0 + blk) * 2 * kt * TILE);
-                let a1 = a0.add(kt * TILE);
+                let a0 = ap.as_ptr().add((block0 + blk) * 32 * a_row(kt));
+                let a1 = a0.add(16 * a_row(kt));
+                let a_stride = a_row(kt) * 2; // bytes per packed row of A
                 for nb in 0..n.div_ceil(32) {
                     let b0 = bp.as_ptr().add(nb * 2 * kt * TILE);
                     let b1 = b0.add(kt * TILE);
@@ -518,18 +519,19 @@ mod arch {
                         options(nostack, nomem)
                     );
                     for kb in 0..kt {
-                        let o = kb * TILE;
+                        let (oa, o) = (kb * 32, kb * TILE);
                         asm!(
-                            "tileloadd tmm4, [{a0} + {s}*1]",
+                            "tileloadd tmm4, [{a0} + {sa}*1]",
                             "tileloadd tmm6, [{b0} + {s}*1]",
                             "tdpbf16ps tmm0, tmm4, tmm6",
                             "tileloadd tmm7, [{b1} + {s}*1]",
                             "tdpbf16ps tmm1, tmm4, tmm7",
-                            "tileloadd tmm5, [{a1} + {s}*1]",
+                            "tileloadd tmm5, [{a1} + {sa}*1]",
                             "tdpbf16ps tmm2, tmm5, tmm6",
                             "tdpbf16ps tmm3, tmm5, tmm7",
-                            a0 = in(reg) a0.add(o),
-                            a1 = in(reg) a1.add(o),
+                            a0 = in(reg) a0.add(oa),
+                            a1 = in(reg) a1.add(oa),
+                            sa = in(reg) a_stride,
                             b0 = in(reg) b0.add(o),
                             b1 = in(reg) b1.add(o),
                             s = in(reg) stride,
@@ -591,15 +593,16 @@ mod arch {
                 // four strips of 8 rows: two per 16-row A tile
                 for strip in 0..4 {
                     let tile = (block0 + blk) * 2 + strip / 2;
-                    let a = &ap[tile * kt * TILE..(tile + 1) * kt * TILE];
+                    let a = &ap[tile * 16 * a_row(kt)..(tile + 1) * 16 * a_row(kt)];
                     let r0 = (strip % 2) * 8;
                     let mut acc = [_mm512_setzero_ps(); 16];
                     let (pa, pb0, pb1) = (a.as_ptr(), b0.as_ptr(), b1.as_ptr());
+                    let kp = a_row(kt);
                     for kb in 0..kt {
                         let o = kb * TILE;
                         for p in 0..16 {
-                            // SAFETY: every read stays inside the tiles sliced above: 64 bytes of B at
-                            // `o + p * 32`, and 4 bytes of A at `o + row * 32 + p * 2` with row < 16.
+                            // SAFETY: every read stays inside the strips sliced above: 64 bytes of B at
+                            // `o + p * 32`, and 4 bytes of A at `row * kp + kb * 32 + p * 2` with row < 16.
                             unsafe {
                                 let v0: __m512bh = std::mem::transmute(_mm512_loadu_si512(
                                     pb0.add(o + p * 32).cast(),
@@ -609,7 +612,7 @@ mod arch {
                                 ));
                                 for r in 0..8 {
                                     let pair = pa
-                                        .add(o + (r0 + r) * 32 + p * 2)
+                                        .add((r0 + r) * kp + kb * 32 + p * 2)
                                         .cast::<i32>()
                                         .read_unaligned();
                                     let av: __m512bh = std::mem::transmute(_mm512_set1_epi32(pair));

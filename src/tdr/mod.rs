@@ -403,7 +403,7 @@ impl ModuleMapper for Polyak {
 }
 
 /// Polyak-average every parameter of `target` towards the parameter of `online` with the same id.
-pub(crate) fn polyak<M: Module, T: Module>(online: &M, target: T, tau: f64) -> T {
+pub fn polyak<M: Module, T: Module>(online: &M, target: T, tau: f64) -> T {
     let mut c = Collect(Vec::new());
     online.visit(&mut c);
     target.map(&mut Polyak {
