@@ -205,7 +205,7 @@ fn update_flops(cfg: &TdrConfig) -> f64 {
 /// Milliseconds per TDR update in each part: batch sampling, forward + loss, backward, Adam, Polyak.
 fn breakdown(cfg: &TdrConfig, steps: usize) -> [f64; 5] {
     use burn::module::Module;
-    use burn::optim::{AdamConfig, GradientsParams, Optimizer as _};
+    use burn::optim::{AdamConfig, GradientsParams};
     let data = synthetic_data(100_000, cfg.obs_dim);
     let device = Device::default().autodiff();
     let matmul = Matmul::resolve(cfg.precision, tdr::backend_name()).unwrap();

@@ -504,6 +504,7 @@ pub fn train(
         })?;
         if (PolicyConfig {
             steps: cfg.steps,
+            precision: cfg.precision,
             ..saved
         }) != cfg
         {

@@ -494,15 +494,14 @@ pub fn ingest(
                     if !cfg.allow_nonfinite
                         && c.elem == Elem::F32
                         && c.header.dtype == NpyDtype::F32
+                        && let Some((pos, value)) = first_nonfinite(&chunk)
                     {
-                        if let Some((pos, value)) = first_nonfinite(&chunk) {
-                            return Err(IngestError::NonFinite {
-                                file: input.to_path_buf(),
-                                key: c.header.key.clone(),
-                                row: base + (pos / c.header.row_elems()) as u64,
-                                value,
-                            });
-                        }
+                        return Err(IngestError::NonFinite {
+                            file: input.to_path_buf(),
+                            key: c.header.key.clone(),
+                            row: base + (pos / c.header.row_elems()) as u64,
+                            value,
+                        });
                     }
                     got = chunk.len() / windows[i].row_bytes;
                     windows[i].bytes.extend_from_slice(&chunk);

@@ -222,6 +222,64 @@ fn trains_resumes_exactly_and_checks_its_config() {
     assert!(err.contains("unknown subgoal rule"), "{err}");
 }
 
+/// bf16 products in the policy (where the CPU has them): training runs through the CLI flag, the checkpoint
+/// records the products, resuming is exact, and resuming with f32 is refused by name.
+#[test]
+fn policy_trains_in_bf16_and_refuses_another_precision() {
+    use gas_etl::tdr::linear::Precision;
+    let Some(isa) = gas_etl::kernels::bf16::best() else {
+        eprintln!("SKIP bf16 policy: this CPU has neither amx_bf16 nor avx512_bf16");
+        return;
+    };
+    let w = world();
+    let pb = indicatif::ProgressBar::hidden();
+    let cfg = PolicyConfig {
+        checkpoint_every: 10,
+        precision: Precision::Bf16,
+        ..small(20)
+    };
+    let a = w.root.join("bf16-a");
+    let r = agent::train(&w.transitions, &w.tdr, &a, &cfg, false, &pb).unwrap();
+    assert!(r.last.unwrap().1.is_finite());
+    let state = std::fs::read_to_string(a.join("state.json")).unwrap();
+    assert!(
+        state.contains(&format!("\"matmul\":\"{}\"", isa.name())),
+        "{state}"
+    );
+    let b = w.root.join("bf16-b");
+    let half = PolicyConfig {
+        steps: 10,
+        ..cfg.clone()
+    };
+    agent::train(&w.transitions, &w.tdr, &b, &half, false, &pb).unwrap();
+    agent::train(&w.transitions, &w.tdr, &b, &cfg, true, &pb).unwrap();
+    assert!(
+        std::fs::read(a.join("model.bpk")).unwrap() == std::fs::read(b.join("model.bpk")).unwrap(),
+        "resumed bf16 weights differ"
+    );
+    let (code, _, err) = run(&[
+        "train-policy",
+        "--transitions",
+        &s(&w.transitions),
+        "--tdr",
+        &s(&w.tdr),
+        "--out",
+        &s(&a),
+        "--config",
+        &s(&a.join("config.json")),
+        "--steps",
+        "30",
+        "--precision",
+        "f32",
+        "--resume",
+    ]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains(isa.name()) && err.contains("precision"),
+        "{err}"
+    );
+}
+
 #[test]
 fn subgoal_rules_follow_the_spec() {
     let w = world();

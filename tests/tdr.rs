@@ -412,3 +412,74 @@ fn plan_follows_the_graph_and_refuses_another_psi() {
     assert_eq!(code, 2);
     assert!(err.contains("--start has 1 values"), "{err}");
 }
+
+/// bf16 products (where the CPU has them): the net still learns the chain, resumes bit-exactly, records its
+/// products in the checkpoint, and refuses to be resumed with f32 products.
+#[test]
+fn bf16_training_learns_resumes_and_refuses_another_precision() {
+    use gas_etl::kernels::bf16;
+    use gas_etl::tdr::linear::Precision;
+    let Some(isa) = bf16::best() else {
+        eprintln!("SKIP bf16 training: this CPU has neither amx_bf16 nor avx512_bf16");
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let t = chain(dir.path(), 20, 21);
+    let pb = indicatif::ProgressBar::hidden();
+    let cfg = TdrConfig {
+        precision: Precision::Bf16,
+        checkpoint_every: 400,
+        ..small(800)
+    };
+    let out = dir.path().join("bf16");
+    tdr::train(&t, None, &out, &cfg, false, &pb).unwrap();
+    let state = std::fs::read_to_string(out.join("state.json")).unwrap();
+    assert!(
+        state.contains(&format!("\"matmul\":\"{}\"", isa.name())),
+        "{state}"
+    );
+    let m = tdr::TdrModel::load(&out).unwrap();
+    let obs: Vec<f32> = (0..=20)
+        .step_by(2)
+        .flat_map(|k| [k as f32 / 21.0, 0.5])
+        .collect();
+    let psi = m.embed_rows(&obs, &pb);
+    let ds: Vec<f64> = (1..11)
+        .map(|i| gas_etl::embeddings::dist(&psi[0..8], &psi[i * 8..(i + 1) * 8]))
+        .collect();
+    let ordered = ds.windows(2).filter(|w| w[1] > w[0]).count();
+    assert!(
+        ordered >= 8 && ds[9] > 2.0 * ds[0],
+        "bf16 ψ lost the chain's order: {ds:?}"
+    );
+    // resume: 400 + 400 steps give the 800-step weights
+    let half = dir.path().join("half");
+    tdr::train(
+        &t,
+        None,
+        &half,
+        &TdrConfig {
+            steps: 400,
+            ..cfg.clone()
+        },
+        false,
+        &pb,
+    )
+    .unwrap();
+    tdr::train(&t, None, &half, &cfg, true, &pb).unwrap();
+    assert!(
+        std::fs::read(out.join("model.bpk")).unwrap()
+            == std::fs::read(half.join("model.bpk")).unwrap(),
+        "resumed bf16 weights differ"
+    );
+    // the same run with f32 products cannot continue it
+    let f32_cfg = TdrConfig {
+        precision: Precision::F32,
+        steps: 1200,
+        ..cfg
+    };
+    let e = tdr::train(&t, None, &out, &f32_cfg, true, &pb)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains(isa.name()) && e.contains("precision"), "{e}");
+}

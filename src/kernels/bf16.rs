@@ -203,8 +203,10 @@ pub fn matmul(isa: Isa, a: MatRef, b: MatRef, out: &mut [f32]) {
     let kt = k.div_ceil(32);
     let mt = m.div_ceil(32) * 2;
     let nt = n.div_ceil(32) * 2;
-    let ap = pack_a(a, mt, kt);
-    let bp = pack_b(b, nt, kt);
+    let mut scratch = Scratch::take();
+    pack_a_into(a, mt, kt, &mut scratch.a);
+    pack_b_into(b, nt, kt, &mut scratch.b);
+    let (ap, bp) = (&scratch.a, &scratch.b);
     let blocks = m.div_ceil(32);
     let tasks = (m * n * k / MIN_TASK_MACS)
         .clamp(1, rayon::current_num_threads().max(1))
@@ -213,7 +215,7 @@ pub fn matmul(isa: Isa, a: MatRef, b: MatRef, out: &mut [f32]) {
     let job = |(t, rows): (usize, &mut [f32])| {
         let block0 = t * per;
         let nblocks = rows.len().div_ceil(32 * n);
-        arch::run(isa, &ap, &bp, kt, block0, nblocks, m, n, rows);
+        arch::run(isa, ap, bp, kt, block0, nblocks, m, n, rows);
     };
     if tasks == 1 {
         job((0, out));
@@ -223,14 +225,60 @@ pub fn matmul(isa: Isa, a: MatRef, b: MatRef, out: &mut [f32]) {
 }
 
 /// A into row-major bf16 rows of `kt · 32` values, `mt · 16` rows (strips of 16 rows are packed in parallel).
-pub(crate) fn pack_a(a: MatRef, mt: usize, kt: usize) -> Vec<u16> {
-    let mut p = vec![0u16; mt * 16 * a_row(kt)];
+/// The packing buffers of one thread, reused from call to call (fresh multi-megabyte buffers cost page faults
+/// on every product); a nested call on the same thread gets its own.
+#[derive(Default)]
+struct Scratch {
+    a: Vec<u16>,
+    b: Vec<u16>,
+}
+
+thread_local! {
+    static SCRATCH: std::cell::Cell<Option<Box<Scratch>>> = const { std::cell::Cell::new(None) };
+}
+
+impl Scratch {
+    fn take() -> ScratchGuard {
+        ScratchGuard(Some(SCRATCH.with(|s| s.take()).unwrap_or_default()))
+    }
+}
+
+/// Gives the buffers back to the thread when dropped.
+struct ScratchGuard(Option<Box<Scratch>>);
+
+impl std::ops::Deref for ScratchGuard {
+    type Target = Scratch;
+    fn deref(&self) -> &Scratch {
+        self.0.as_ref().expect("scratch present until drop")
+    }
+}
+
+impl std::ops::DerefMut for ScratchGuard {
+    fn deref_mut(&mut self) -> &mut Scratch {
+        self.0.as_mut().expect("scratch present until drop")
+    }
+}
+
+impl Drop for ScratchGuard {
+    fn drop(&mut self) {
+        let s = self.0.take();
+        SCRATCH.with(|c| c.set(s));
+    }
+}
+
+/// Zeroes `buf` to `len` values, reusing its allocation.
+fn zeroed(buf: &mut Vec<u16>, len: usize) {
+    buf.clear();
+    buf.resize(len, 0);
+}
+
+fn pack_a_into(a: MatRef, mt: usize, kt: usize, p: &mut Vec<u16>) {
+    zeroed(p, mt * 16 * a_row(kt));
     // 16 tiles of rows per task: a transposed A is then read in runs of 256 contiguous values, while the
     // 256 destination rows of one 32-wide k block (16 KiB) stay in L1
     p.par_chunks_mut(256 * a_row(kt))
         .enumerate()
         .for_each(|(ti, rows)| arch::simd_a(a, ti * 256, rows));
-    p
 }
 
 #[inline(always)]
@@ -265,12 +313,11 @@ pub(crate) fn pack_a_strip(a: MatRef, r0: usize, strip: &mut [u16]) {
 }
 
 /// B into `[n-tile][k-tile][16 pairs][16][2]` bf16.
-pub(crate) fn pack_b(b: MatRef, nt: usize, kt: usize) -> Vec<u16> {
-    let mut p = vec![0u16; nt * kt * TILE];
+fn pack_b_into(b: MatRef, nt: usize, kt: usize, p: &mut Vec<u16>) {
+    zeroed(p, nt * kt * TILE);
     p.par_chunks_mut(kt * TILE)
         .enumerate()
         .for_each(|(ti, strip)| arch::simd_b(b, ti * 16, strip));
-    p
 }
 
 #[inline(always)]
@@ -366,10 +413,116 @@ mod arch {
             super::pack_a_strip(a, r0, strip)
         }
         if has_avx512bw() {
-            // SAFETY: the features were detected just above.
-            unsafe { v4(a, r0, strip) }
+            if a.row_stride == 1 && a.col_stride != 1 {
+                // SAFETY: the features were detected just above.
+                unsafe { transpose_a(a, r0, strip) }
+            } else {
+                // SAFETY: the features were detected just above.
+                unsafe { v4(a, r0, strip) }
+            }
         } else {
             super::pack_a_strip(a, r0, strip)
+        }
+    }
+
+    /// [`super::pack_a_strip`] for a transposed A (columns contiguous): 16 × 16 blocks transposed in
+    /// registers, then rounded to bf16 exactly as [`super::to_bf16`] does; the ragged edges go the scalar way.
+    ///
+    /// # Safety
+    /// The CPU must support AVX-512F and AVX-512BW.
+    #[target_feature(enable = "avx512f,avx512bw,avx512vl")]
+    unsafe fn transpose_a(a: MatRef, r0: usize, strip: &mut [u16]) {
+        let kp = a_row(a.cols.div_ceil(32));
+        let rows = a.rows.saturating_sub(r0).min(strip.len() / kp);
+        let k = a.cols;
+        let (rf, kf) = (rows / 16 * 16, k / 16 * 16);
+        for kb in (0..kf).step_by(16) {
+            for rb in (0..rf).step_by(16) {
+                let mut v = [_mm512_setzero_ps(); 16];
+                for (i, vi) in v.iter_mut().enumerate() {
+                    let base = (kb + i) * a.col_stride + r0 + rb;
+                    let src = &a.data[base..base + 16];
+                    // SAFETY: 16 f32 read from a slice of 16.
+                    *vi = unsafe { _mm512_loadu_ps(src.as_ptr()) };
+                }
+                let w = transpose16(v);
+                for (j, wj) in w.into_iter().enumerate() {
+                    let at = (rb + j) * kp + kb;
+                    let dst = &mut strip[at..at + 16];
+                    // SAFETY: 16 u16 written into a slice of 16.
+                    unsafe { _mm256_storeu_si256(dst.as_mut_ptr().cast(), round_bf16(wj)) };
+                }
+            }
+        }
+        // the ragged right (k ≥ kf) and bottom (r ≥ rf) edges
+        for kk in 0..k {
+            let r_from = if kk < kf { rf } else { 0 };
+            for r in r_from..rows {
+                strip[r * kp + kk] = super::to_bf16(a.at(r0 + r, kk));
+            }
+        }
+    }
+
+    /// Transposes 16 rows of 16 f32: `out[j][i] = v[i][j]`.
+    #[inline(always)]
+    fn transpose16(v: [__m512; 16]) -> [__m512; 16] {
+        // SAFETY (whole body): register shuffles only; the caller has AVX-512F.
+        unsafe {
+            let mut t = [_mm512_setzero_ps(); 16];
+            for i in 0..8 {
+                t[2 * i] = _mm512_unpacklo_ps(v[2 * i], v[2 * i + 1]);
+                t[2 * i + 1] = _mm512_unpackhi_ps(v[2 * i], v[2 * i + 1]);
+            }
+            // s[4i + e], 128-bit lane L = (v[4i][4L+e], v[4i+1][4L+e], v[4i+2][4L+e], v[4i+3][4L+e])
+            let mut s = [_mm512_setzero_ps(); 16];
+            for i in 0..4 {
+                s[4 * i] = _mm512_shuffle_ps::<0x44>(t[4 * i], t[4 * i + 2]);
+                s[4 * i + 1] = _mm512_shuffle_ps::<0xEE>(t[4 * i], t[4 * i + 2]);
+                s[4 * i + 2] = _mm512_shuffle_ps::<0x44>(t[4 * i + 1], t[4 * i + 3]);
+                s[4 * i + 3] = _mm512_shuffle_ps::<0xEE>(t[4 * i + 1], t[4 * i + 3]);
+            }
+            // out[4L + e] = (lane L of s[e], s[4+e], s[8+e], s[12+e])
+            let mut out = [_mm512_setzero_ps(); 16];
+            for e in 0..4 {
+                let x0 = _mm512_shuffle_f32x4::<0x44>(s[e], s[4 + e]);
+                let x1 = _mm512_shuffle_f32x4::<0xEE>(s[e], s[4 + e]);
+                let x2 = _mm512_shuffle_f32x4::<0x44>(s[8 + e], s[12 + e]);
+                let x3 = _mm512_shuffle_f32x4::<0xEE>(s[8 + e], s[12 + e]);
+                out[e] = _mm512_shuffle_f32x4::<0x88>(x0, x2);
+                out[4 + e] = _mm512_shuffle_f32x4::<0xDD>(x0, x2);
+                out[8 + e] = _mm512_shuffle_f32x4::<0x88>(x1, x3);
+                out[12 + e] = _mm512_shuffle_f32x4::<0xDD>(x1, x3);
+            }
+            out
+        }
+    }
+
+    /// 16 f32 → 16 bf16, bit for bit what [`super::to_bf16`] gives.
+    #[inline(always)]
+    fn round_bf16(x: __m512) -> __m256i {
+        // SAFETY: register arithmetic only; the caller has AVX-512F.
+        unsafe { _mm512_cvtepi32_epi16(round_lanes(x)) }
+    }
+
+    /// [`round_bf16`] with each bf16 left in the low half of its 32-bit lane (the high half zero).
+    #[inline(always)]
+    fn round_lanes(x: __m512) -> __m512i {
+        // SAFETY (whole body): register arithmetic only; the caller has AVX-512F.
+        unsafe {
+            let b = _mm512_castps_si512(x);
+            let hi = _mm512_srli_epi32::<16>(b);
+            let lsb = _mm512_and_si512(hi, _mm512_set1_epi32(1));
+            let rounded = _mm512_srli_epi32::<16>(_mm512_add_epi32(
+                _mm512_add_epi32(b, _mm512_set1_epi32(0x7fff)),
+                lsb,
+            ));
+            let abs = _mm512_and_si512(b, _mm512_set1_epi32(0x7fff_ffff));
+            let nan = _mm512_cmpgt_epu32_mask(abs, _mm512_set1_epi32(0x7f80_0000));
+            let quiet = _mm512_or_si512(hi, _mm512_set1_epi32(0x40));
+            _mm512_and_si512(
+                _mm512_mask_blend_epi32(nan, rounded, quiet),
+                _mm512_set1_epi32(0xffff),
+            )
         }
     }
 
@@ -380,10 +533,47 @@ mod arch {
             super::pack_b_strip(b, n0, strip)
         }
         if has_avx512bw() {
-            // SAFETY: the features were detected just above.
-            unsafe { v4(b, n0, strip) }
+            if b.col_stride == 1 && n0 + 16 <= b.cols {
+                // SAFETY: the features were detected just above.
+                unsafe { interleave_b(b, n0, strip) }
+            } else {
+                // SAFETY: the features were detected just above.
+                unsafe { v4(b, n0, strip) }
+            }
         } else {
             super::pack_b_strip(b, n0, strip)
+        }
+    }
+
+    /// [`super::pack_b_strip`] for a full 16-column strip of a row-contiguous B: each pair row of the VNNI
+    /// layout is the bf16 of row 2p in the low halves of 16 lanes and of row 2p + 1 in the high halves.
+    ///
+    /// # Safety
+    /// The CPU must support AVX-512F and AVX-512BW.
+    #[target_feature(enable = "avx512f,avx512bw,avx512vl")]
+    unsafe fn interleave_b(b: MatRef, n0: usize, strip: &mut [u16]) {
+        let k = b.rows;
+        let load = |row: usize| {
+            let base = row * b.row_stride + n0;
+            let src = &b.data[base..base + 16];
+            // SAFETY: 16 f32 read from a slice of 16.
+            unsafe { _mm512_loadu_ps(src.as_ptr()) }
+        };
+        for (kb, tile) in strip.chunks_exact_mut(TILE).enumerate() {
+            let k0 = kb * 32;
+            for p in 0..(k - k0.min(k)).min(32).div_ceil(2) {
+                let r = k0 + 2 * p;
+                let lo = round_lanes(load(r));
+                let hi = if r + 1 < k {
+                    round_lanes(load(r + 1))
+                } else {
+                    _mm512_setzero_si512()
+                };
+                let pair = _mm512_or_si512(lo, _mm512_slli_epi32::<16>(hi));
+                let dst = &mut tile[p * 32..p * 32 + 32];
+                // SAFETY: 64 bytes written into a slice of 32 u16.
+                unsafe { _mm512_storeu_si512(dst.as_mut_ptr().cast(), pair) };
+            }
         }
     }
 
@@ -783,6 +973,39 @@ mod tests {
             assert_eq!(one, run(2), "{}: 1 vs 2 threads", isa.name());
             assert_eq!(one, run(3), "{}: 1 vs 3 threads", isa.name());
         });
+    }
+
+    /// The vectorised packing paths (transposed A, interleaved B) give the scalar packing's bits, NaN,
+    /// infinities and rounding ties included.
+    #[test]
+    fn simd_packing_equals_the_scalar_packing() {
+        let (m, k) = (70, 45);
+        let mut v = values(m * k, 9);
+        v[3] = f32::NAN;
+        v[17] = f32::INFINITY;
+        v[40] = -f32::INFINITY;
+        v[41] = 1.0 + 2f32.powi(-8);
+        v[42] = 1.0 + 3.0 * 2f32.powi(-8);
+        let kt = k.div_ceil(32);
+        for (what, a) in [
+            ("A", MatRef::row_major(&v, m, k)),
+            ("Aᵀ", MatRef::row_major(&v, k, m).t()),
+        ] {
+            let kt = a.cols.div_ceil(32);
+            let (mut fast, mut plain) = (vec![0u16; 256 * a_row(kt)], vec![0u16; 256 * a_row(kt)]);
+            arch::simd_a(a, 0, &mut fast);
+            pack_a_strip(a, 0, &mut plain);
+            assert_eq!(fast, plain, "{what}");
+        }
+        for (what, b) in [
+            ("B", MatRef::row_major(&v, k, m)),
+            ("Bᵀ", MatRef::row_major(&v, m, k).t()),
+        ] {
+            let (mut fast, mut plain) = (vec![0u16; kt * TILE], vec![0u16; kt * TILE]);
+            arch::simd_b(b, 16, &mut fast);
+            pack_b_strip(b, 16, &mut plain);
+            assert_eq!(fast, plain, "{what}");
+        }
     }
 
     #[test]

@@ -755,8 +755,10 @@ pub fn train(
                     msg: e.to_string(),
                     fix: "remove the run directory or drop --resume".into(),
                 })?;
+        // only --steps may grow; the precision is checked below against the products the checkpoint used
         let same = TdrConfig {
             steps: cfg.steps,
+            precision: cfg.precision,
             ..saved.clone()
         } == cfg;
         if !same {
@@ -838,10 +840,10 @@ pub fn train(
         window_steps += 1;
         acc_loss += lv;
         acc_dist += dist.into_scalar_f64();
-        if step % cfg.log_every == 0 || step == cfg.steps {
+        if step.is_multiple_of(cfg.log_every) || step == cfg.steps {
             let sps = window_steps as f64 / window_start.elapsed().as_secs_f64().max(1e-9);
             let val_loss = match (&val_data, cfg.val_every) {
-                (Some(v), e) if e > 0 && (step % e == 0 || step == cfg.steps) => {
+                (Some(v), e) if e > 0 && (step.is_multiple_of(e) || step == cfg.steps) => {
                     let mut vr = ChaCha8Rng::seed_from_u64(cfg.seed.wrapping_add(step));
                     let vb = sample_batch(v, &cfg, &mut vr);
                     let (vl, _) = loss(
@@ -872,7 +874,7 @@ pub fn train(
             acc_loss = 0.0;
             acc_dist = 0.0;
         }
-        if step % cfg.checkpoint_every == 0 || step == cfg.steps {
+        if step.is_multiple_of(cfg.checkpoint_every) || step == cfg.steps {
             last_ckpt = save(&online, &target, &optim, step, &batch_rng, &metrics)?
                 .display()
                 .to_string();

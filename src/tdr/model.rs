@@ -96,24 +96,29 @@ impl Mlp {
         self
     }
 
+    /// The input layer and the head always multiply in f32: raw observations (maze positions of tens of units,
+    /// whose consecutive states differ by a tenth of a unit) would lose their local differences to bf16's
+    /// 8-bit mantissa, and the head's outputs are the ψ distances themselves; both are a small share of the
+    /// products. `matmul` applies to the hidden-to-hidden layers.
     pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
         let mut h = x;
         for (i, lin) in self.hidden.iter().enumerate() {
+            let matmul = if i == 0 { Matmul::F32 } else { self.matmul };
             h = match self.norms.get(i) {
                 Some(ln) => match &ln.beta {
                     // one fused pass (and one backward pass) for GELU → LayerNorm
                     Some(beta) => super::fused::gelu_layer_norm(
-                        linear::forward(lin, h, self.matmul),
+                        linear::forward(lin, h, matmul),
                         ln.gamma.val(),
                         beta.val(),
                         self.ln_eps,
                     ),
-                    None => ln.forward(super::fused::gelu(linear::forward(lin, h, self.matmul))),
+                    None => ln.forward(super::fused::gelu(linear::forward(lin, h, matmul))),
                 },
-                None => super::fused::gelu(linear::forward(lin, h, self.matmul)),
+                None => super::fused::gelu(linear::forward(lin, h, matmul)),
             };
         }
-        linear::forward(&self.head, h, self.matmul)
+        self.head.forward(h)
     }
 }
 
