@@ -176,6 +176,12 @@ const MIN_TASK_MACS: usize = 1 << 22;
 ///
 /// Panics if the shapes disagree or if the CPU cannot run `isa` (check [`supports`] first).
 pub fn matmul(isa: Isa, a: MatRef, b: MatRef, out: &mut [f32]) {
+    matmul_bias(isa, a, b, &[], out)
+}
+
+/// [`matmul`] plus a bias added to every row (`bias` holds `b.cols()` values, or none), in the same pass that
+/// writes the output.
+pub fn matmul_bias(isa: Isa, a: MatRef, b: MatRef, bias: &[f32], out: &mut [f32]) {
     assert_eq!(
         a.cols, b.rows,
         "matmul: {}×{} · {}×{}",
@@ -193,11 +199,22 @@ pub fn matmul(isa: Isa, a: MatRef, b: MatRef, out: &mut [f32]) {
         "matmul: this CPU lacks {}",
         isa.cpu_feature()
     );
+    assert!(
+        bias.is_empty() || bias.len() == n,
+        "matmul: a bias of {} values for {n} columns",
+        bias.len()
+    );
     if m == 0 || n == 0 {
         return;
     }
     if k == 0 {
-        out.fill(0.0);
+        for row in out.chunks_exact_mut(n) {
+            if bias.is_empty() {
+                row.fill(0.0);
+            } else {
+                row.copy_from_slice(bias);
+            }
+        }
         return;
     }
     let kt = k.div_ceil(32);
@@ -215,7 +232,7 @@ pub fn matmul(isa: Isa, a: MatRef, b: MatRef, out: &mut [f32]) {
     let job = |(t, rows): (usize, &mut [f32])| {
         let block0 = t * per;
         let nblocks = rows.len().div_ceil(32 * n);
-        arch::run(isa, ap, bp, kt, block0, nblocks, m, n, rows);
+        arch::run(isa, ap, bp, kt, block0, nblocks, m, n, bias, rows);
     };
     if tasks == 1 {
         job((0, out));
@@ -266,14 +283,14 @@ impl Drop for ScratchGuard {
     }
 }
 
-/// Zeroes `buf` to `len` values, reusing its allocation.
-fn zeroed(buf: &mut Vec<u16>, len: usize) {
-    buf.clear();
+/// Sizes `buf` to `len` values, reusing its allocation; the packing loops then write every value (the data,
+/// and zeros in the padding), so nothing is cleared twice.
+fn sized(buf: &mut Vec<u16>, len: usize) {
     buf.resize(len, 0);
 }
 
 fn pack_a_into(a: MatRef, mt: usize, kt: usize, p: &mut Vec<u16>) {
-    zeroed(p, mt * 16 * a_row(kt));
+    sized(p, mt * 16 * a_row(kt));
     // 16 tiles of rows per task: a transposed A is then read in runs of 256 contiguous values, while the
     // 256 destination rows of one 32-wide k block (16 KiB) stay in L1
     p.par_chunks_mut(256 * a_row(kt))
@@ -285,10 +302,11 @@ fn pack_a_into(a: MatRef, mt: usize, kt: usize, p: &mut Vec<u16>) {
 pub(crate) fn pack_a_strip(a: MatRef, r0: usize, strip: &mut [u16]) {
     let kp = a_row(a.cols.div_ceil(32));
     let rows = a.rows.saturating_sub(r0).min(strip.len() / kp);
+    let k = a.cols;
+    zero_a_padding(strip, rows, k, kp);
     if rows == 0 {
         return;
     }
-    let k = a.cols;
     if a.col_stride == 1 {
         // rows contiguous in memory: one conversion per row
         for r in 0..rows {
@@ -312,9 +330,21 @@ pub(crate) fn pack_a_strip(a: MatRef, r0: usize, strip: &mut [u16]) {
     }
 }
 
+/// Zeroes what the packing of a strip of A does not write: each row's tail past `k`, and the rows past `rows`.
+#[inline(always)]
+fn zero_a_padding(strip: &mut [u16], rows: usize, k: usize, kp: usize) {
+    for (r, row) in strip.chunks_exact_mut(kp).enumerate() {
+        if r < rows {
+            row[k..].fill(0);
+        } else {
+            row.fill(0);
+        }
+    }
+}
+
 /// B into `[n-tile][k-tile][16 pairs][16][2]` bf16.
 fn pack_b_into(b: MatRef, nt: usize, kt: usize, p: &mut Vec<u16>) {
-    zeroed(p, nt * kt * TILE);
+    sized(p, nt * kt * TILE);
     p.par_chunks_mut(kt * TILE)
         .enumerate()
         .for_each(|(ti, strip)| arch::simd_b(b, ti * 16, strip));
@@ -323,10 +353,16 @@ fn pack_b_into(b: MatRef, nt: usize, kt: usize, p: &mut Vec<u16>) {
 #[inline(always)]
 pub(crate) fn pack_b_strip(b: MatRef, n0: usize, strip: &mut [u16]) {
     let cols = b.cols.saturating_sub(n0).min(16);
+    let k = b.rows;
+    // tiles the loops below fill only in part start from zeros (full tiles are written whole)
+    for (kb, tile) in strip.chunks_exact_mut(TILE).enumerate() {
+        if cols < 16 || k < kb * 32 + 32 {
+            tile.fill(0);
+        }
+    }
     if cols == 0 {
         return;
     }
-    let k = b.rows;
     for (kb, tile) in strip.chunks_exact_mut(TILE).enumerate() {
         let k0 = kb * 32;
         let kk = (k - k0).min(32);
@@ -435,6 +471,7 @@ mod arch {
         let kp = a_row(a.cols.div_ceil(32));
         let rows = a.rows.saturating_sub(r0).min(strip.len() / kp);
         let k = a.cols;
+        super::zero_a_padding(strip, rows, k, kp);
         let (rf, kf) = (rows / 16 * 16, k / 16 * 16);
         for kb in (0..kf).step_by(16) {
             for rb in (0..rf).step_by(16) {
@@ -561,6 +598,9 @@ mod arch {
         };
         for (kb, tile) in strip.chunks_exact_mut(TILE).enumerate() {
             let k0 = kb * 32;
+            if k < k0 + 32 {
+                tile.fill(0); // the pairs past k stay zero
+            }
             for p in 0..(k - k0.min(k)).min(32).div_ceil(2) {
                 let r = k0 + 2 * p;
                 let lo = round_lanes(load(r));
@@ -619,9 +659,11 @@ mod arch {
         nblocks: usize,
         m: usize,
         n: usize,
+        bias: &[f32],
         out: &mut [f32],
     ) {
         assert!(super::supports(isa));
+        assert!(bias.is_empty() || bias.len() == n);
         assert!(ap.len() >= (block0 + nblocks) * 32 * a_row(kt));
         assert_eq!(bp.len(), n.div_ceil(32) * 2 * kt * TILE);
         assert!(out.len() <= nblocks * 32 * n);
@@ -629,8 +671,8 @@ mod arch {
         // (asserted above: 2 m-tiles per block, 2 n-tiles per 32 columns, `kt` k-tiles each).
         unsafe {
             match isa {
-                Isa::Amx => amx(ap, bp, kt, block0, nblocks, m, n, out),
-                Isa::Avx512Bf16 => avx512(ap, bp, kt, block0, nblocks, m, n, out),
+                Isa::Amx => amx(ap, bp, kt, block0, nblocks, m, n, bias, out),
+                Isa::Avx512Bf16 => avx512(ap, bp, kt, block0, nblocks, m, n, bias, out),
             }
         }
     }
@@ -653,10 +695,13 @@ mod arch {
         rows: [16, 16, 16, 16, 16, 16, 16, 16, 0, 0, 0, 0, 0, 0, 0, 0],
     };
 
-    /// Copies the valid part (`rows` × `cols`) of a 32 × 32 block held in `buf` into `out` at `(r0, c0)`.
+    /// Copies the valid part (`rows` × `cols`) of a 32 × 32 block held in `buf` into `out` at `(r0, c0)`,
+    /// adding `bias[c0..]` when there is one.
+    #[allow(clippy::too_many_arguments)]
     #[inline(always)]
     fn copy_block(
         buf: &[f32; 1024],
+        bias: &[f32],
         out: &mut [f32],
         n: usize,
         r0: usize,
@@ -665,8 +710,15 @@ mod arch {
         cols: usize,
     ) {
         for r in 0..rows {
-            out[(r0 + r) * n + c0..(r0 + r) * n + c0 + cols]
-                .copy_from_slice(&buf[r * 32..r * 32 + cols]);
+            let dst = &mut out[(r0 + r) * n + c0..(r0 + r) * n + c0 + cols];
+            let src = &buf[r * 32..r * 32 + cols];
+            if bias.is_empty() {
+                dst.copy_from_slice(src);
+            } else {
+                for ((d, &v), &c) in dst.iter_mut().zip(src).zip(&bias[c0..c0 + cols]) {
+                    *d = v + c;
+                }
+            }
         }
     }
 
@@ -681,6 +733,7 @@ mod arch {
         nblocks: usize,
         m: usize,
         n: usize,
+        bias: &[f32],
         out: &mut [f32],
     ) {
         let stride = 64usize;
@@ -744,6 +797,7 @@ mod arch {
                     let c0 = nb * 32;
                     copy_block(
                         &buf,
+                        bias,
                         out,
                         n,
                         blk * 32,
@@ -769,6 +823,7 @@ mod arch {
         nblocks: usize,
         m: usize,
         n: usize,
+        bias: &[f32],
         out: &mut [f32],
     ) {
         let mut buf = [0f32; 1024];
@@ -824,6 +879,7 @@ mod arch {
                 let c0 = nb * 32;
                 copy_block(
                     &buf,
+                    bias,
                     out,
                     n,
                     blk * 32,
@@ -866,6 +922,7 @@ mod arch {
         _: usize,
         _: usize,
         _: usize,
+        _: &[f32],
         _: &mut [f32],
     ) {
         unreachable!("bf16 kernels exist only on x86-64 (supports() is false elsewhere)")
@@ -943,6 +1000,22 @@ mod tests {
                         );
                     }
                 }
+            }
+        });
+    }
+
+    #[test]
+    fn bias_is_added_to_every_row() {
+        each_isa(|isa| {
+            let (m, k, n) = (45, 70, 37);
+            let (a, b, c) = (values(m * k, 1), values(k * n, 2), values(n, 3));
+            let (x, y) = (MatRef::row_major(&a, m, k), MatRef::row_major(&b, k, n));
+            let mut plain = vec![0f32; m * n];
+            matmul(isa, x, y, &mut plain);
+            let mut biased = vec![0f32; m * n];
+            matmul_bias(isa, x, y, &c, &mut biased);
+            for (i, (p, q)) in plain.iter().zip(&biased).enumerate() {
+                assert_eq!(p + c[i % n], *q, "{} element {i}", isa.name());
             }
         });
     }

@@ -278,13 +278,6 @@ fn linear_forward(x: FlexTensor, w: FlexTensor, b: FlexTensor, isa: Isa) -> Flex
     let w = contiguous(w, "W");
     let b = contiguous(b, "b");
     let (n, din, dout) = dims(&x, &w);
-    let mut y = vec![0f32; n * dout];
-    bf16::matmul(
-        isa,
-        MatRef::row_major(x.as_slice::<f32>().unwrap(), n, din),
-        MatRef::row_major(w.as_slice::<f32>().unwrap(), din, dout),
-        &mut y,
-    );
     let bias = b.as_slice::<f32>().unwrap();
     assert_eq!(
         bias.len(),
@@ -292,11 +285,14 @@ fn linear_forward(x: FlexTensor, w: FlexTensor, b: FlexTensor, isa: Isa) -> Flex
         "bf16 linear: the bias has {} values for {dout} outputs",
         bias.len()
     );
-    for row in y.chunks_exact_mut(dout.max(1)) {
-        for (v, &c) in row.iter_mut().zip(bias) {
-            *v += c;
-        }
-    }
+    let mut y = vec![0f32; n * dout];
+    bf16::matmul_bias(
+        isa,
+        MatRef::row_major(x.as_slice::<f32>().unwrap(), n, din),
+        MatRef::row_major(w.as_slice::<f32>().unwrap(), din, dout),
+        bias,
+        &mut y,
+    );
     new_tensor(y, Shape::new([n, dout]))
 }
 
