@@ -1,4 +1,4 @@
-"""The TDR update of gas-etl (SPEC §2) in JAX on CPU — the authors' framework — for a speed comparison with
+"""The TDR update of gas-etl (paper §3.3) in JAX on CPU — the authors' framework — for a speed comparison with
 `cargo bench --bench tdr_speed` on the same machine.
 
 Same network (MLP, hidden layers Linear -> GELU(tanh) -> LayerNorm(eps 1e-6), 32-d head, ensemble of 2), same

@@ -1,4 +1,4 @@
-//! Planner decision latency (SPEC §8 execution rules) at ≈5k graph nodes: the graph of 1M real
+//! Planner decision latency (the execution rules of docs/method.md, Planner) at ≈5k graph nodes: the graph of 1M real
 //! pointmaze-giant-stitch states under the synthetic 32-d ψ with H = 3, queried along real trajectories.
 //! `cargo bench --bench plan_latency` (needs ../shared/data).
 

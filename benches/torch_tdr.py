@@ -1,4 +1,4 @@
-"""The TDR update of gas-etl (SPEC §2) in PyTorch on CPU, the twin of `benches/jax_tdr.py`, for a speed comparison
+"""The TDR update of gas-etl (paper §3.3) in PyTorch on CPU, the twin of `benches/jax_tdr.py`, for a speed comparison
 with `cargo bench --bench tdr_speed` on the same machine.
 
 Same network (ensemble of 2 MLPs, hidden layers Linear -> GELU(tanh) -> LayerNorm(eps 1e-6), 32-d head,

@@ -1,4 +1,4 @@
-//! The low-level agent (SPEC §8): value V(s, z), a 2-member critic Q(s, a, z) trained on random unit
+//! The low-level agent (paper §4.3): value V(s, z), a 2-member critic Q(s, a, z) trained on random unit
 //! directions with reward ⟨ψ(s′) − ψ(s), z⟩, and a DDPG+BC actor on subgoal directions — `gas-etl train-policy`.
 //! ψ is the frozen TDR; all three losses share one Adam step; the target critic follows by Polyak averaging.
 
@@ -22,7 +22,7 @@ use crate::tdr::{
     tensor2, uniform,
 };
 
-/// How the actor's subgoal is chosen for transition i (SPEC §8, §9).
+/// How the actor's subgoal is chosen for transition i (paper §4.3.2; docs/method.md, Low-level policy).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Subgoal {
@@ -120,7 +120,7 @@ impl Default for PolicyConfig {
 }
 
 impl PolicyConfig {
-    /// Take the SPEC §10 settings of a dataset (γ, α, H, batch, steps); every other field is kept.
+    /// Take the settings of a dataset (γ, α, H, batch, steps); every other field is kept.
     pub fn apply_dataset(&mut self, d: &crate::settings::DatasetSettings) {
         self.gamma = d.gamma;
         self.alpha = d.alpha;
@@ -370,7 +370,7 @@ fn min_pair(qs: Vec<Tensor<2>>) -> Tensor<2> {
     it.fold(first, |a, b| a.min_pair(b))
 }
 
-/// The three losses of SPEC §8 (their sum, and each part for the metrics).
+/// The three losses of docs/method.md, Low-level policy (their sum, and each part for the metrics).
 fn losses(
     agent: &Agent,
     target: &Critics,

@@ -1,4 +1,4 @@
-//! TD-aware clustering (SPEC §5) and the paper's node-selection ablations.
+//! TD-aware clustering (paper §4.1, App. A) and the paper's node-selection ablations.
 //!
 //! Leader clustering: one pass over the kept states in dataset order; the first state is seed 0; each next
 //! state joins its nearest seed (ties: lowest seed id) unless that seed is farther than H/2, in which case it

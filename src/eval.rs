@@ -1,4 +1,4 @@
-//! `gas-etl eval`: GAS in the real OGBench environment (SPEC §11). ψ, the planner and the actor run here; the
+//! `gas-etl eval`: GAS in the real OGBench environment (paper §5). ψ, the planner and the actor run here; the
 //! environment runs in the bridge process. Tasks × episodes with seeds; an episode ends on success or at the
 //! time limit. The results table is written only when every episode finished.
 

@@ -1,4 +1,5 @@
-//! Graph edges with connectivity repair (SPEC §6), goal insertion and shortest paths (SPEC §7).
+//! Graph edges with connectivity repair (docs/method.md, Graph edges), goal insertion and shortest paths
+//! (docs/method.md, Planner).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};

@@ -1,6 +1,6 @@
 //! `gas-etl ingest`: an OGBench `.npz` dataset → `transitions.parquet` (schema `transitions.v1`).
 //!
-//! Layouts (SPEC §1):
+//! Layouts (docs/method.md, Ingest):
 //! - **regular** (what GAS uses): each episode's last stored row is dropped, `next_observation[t] =
 //!   observation[t+1]`, `terminal` is true on the last remaining transition of each trajectory. A 5000×201-row
 //!   stitch file gives 1,000,000 transitions in 5,000 trajectories of 200 — exactly `ogbench.load_dataset`.

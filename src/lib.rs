@@ -2,7 +2,7 @@
 //! columnar pipelines around graph artifacts.
 //!
 //! One module per paper stage over a shared artifact layer; stages talk to each other only through
-//! tables on disk (see `schemas/` and `../shared/DESIGN.md`).
+//! tables on disk (see `schemas/`, `docs/tables.md` and `docs/method.md`).
 
 pub mod agent;
 pub mod artifact;

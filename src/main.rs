@@ -70,7 +70,7 @@ enum Cmd {
         #[arg(long)]
         force: bool,
     },
-    /// Temporal Efficiency scores and keep mask of an embeddings table (SPEC §4).
+    /// Temporal Efficiency scores and keep mask of an embeddings table (paper §4.2).
     TeFilter {
         #[arg(long)]
         embeddings: PathBuf,
@@ -80,7 +80,7 @@ enum Cmd {
         /// θ_TE: states with TE < θ are dropped; default from --dataset.
         #[arg(long)]
         thresh: Option<f64>,
-        /// Dataset name for defaults (SPEC §10), e.g. pointmaze-giant-stitch-v0.
+        /// Dataset name for defaults (docs/method.md, Per-dataset settings), e.g. pointmaze-giant-stitch-v0.
         #[arg(long)]
         dataset: Option<String>,
         /// Output table, e.g. te.parquet.
@@ -89,7 +89,7 @@ enum Cmd {
         #[arg(long)]
         force: bool,
     },
-    /// TD-aware clustering of the kept states into graph nodes (SPEC §5).
+    /// TD-aware clustering of the kept states into graph nodes (paper §4.1).
     Cluster {
         #[arg(long)]
         embeddings: PathBuf,
@@ -121,7 +121,7 @@ enum Cmd {
         #[arg(long)]
         force: bool,
     },
-    /// Graph edges between nodes within H, with connectivity repair (SPEC §6).
+    /// Graph edges between nodes within H, with connectivity repair (docs/method.md, Graph edges).
     Graph {
         /// DIR/nodes.parquet (members.parquet must lie beside it).
         #[arg(long)]
@@ -136,7 +136,7 @@ enum Cmd {
         #[arg(long)]
         force: bool,
     },
-    /// Shortest paths from every node to a goal ψ (SPEC §7), for inspection.
+    /// Shortest paths from every node to a goal ψ (paper §4.4), for inspection.
     Paths {
         /// Directory holding nodes.parquet and edges.parquet.
         #[arg(long)]
@@ -151,7 +151,7 @@ enum Cmd {
         #[arg(long)]
         out: PathBuf,
     },
-    /// Train the temporal distance representation ψ (SPEC §2) into DIR (checkpoints, metrics, model).
+    /// Train the temporal distance representation ψ (paper §3.3) into DIR (checkpoints, metrics, model).
     TrainTdr {
         /// transitions.parquet of the training set.
         #[arg(long)]
@@ -162,7 +162,7 @@ enum Cmd {
         /// Output directory.
         #[arg(long)]
         out: PathBuf,
-        /// Dataset name for γ and τ (SPEC §10).
+        /// Dataset name for γ and τ (docs/method.md, Per-dataset settings).
         #[arg(long)]
         dataset: Option<String>,
         /// JSON file with any TdrConfig fields (overridden by the flags below).
@@ -192,7 +192,7 @@ enum Cmd {
         #[arg(long)]
         resume: bool,
     },
-    /// ψ₀ of every observation of a transitions table → embeddings table (SPEC §3).
+    /// ψ₀ of every observation of a transitions table → embeddings table (docs/method.md, Embed).
     Embed {
         /// Directory written by train-tdr.
         #[arg(long)]
@@ -204,7 +204,7 @@ enum Cmd {
         #[arg(long)]
         force: bool,
     },
-    /// Train the low-level policy (value, critics, DDPG+BC actor) on a frozen ψ (SPEC §8).
+    /// Train the low-level policy (value, critics, DDPG+BC actor) on a frozen ψ (paper §4.3).
     TrainPolicy {
         #[arg(long)]
         transitions: PathBuf,
@@ -213,7 +213,7 @@ enum Cmd {
         tdr: PathBuf,
         #[arg(long)]
         out: PathBuf,
-        /// Dataset name for γ, α, H, batch and steps (SPEC §10).
+        /// Dataset name for γ, α, H, batch and steps (docs/method.md, Per-dataset settings).
         #[arg(long)]
         dataset: Option<String>,
         /// JSON file with any PolicyConfig fields.
@@ -244,7 +244,7 @@ enum Cmd {
         #[arg(long)]
         resume: bool,
     },
-    /// Evaluate GAS in the real OGBench environment (SPEC §11) and write eval.parquet.
+    /// Evaluate GAS in the real OGBench environment (paper §5) and write eval.parquet.
     Eval {
         #[arg(long)]
         policy: PathBuf,
@@ -288,7 +288,7 @@ enum Cmd {
         #[arg(long)]
         out: PathBuf,
     },
-    /// Print the subgoal sequence the planner follows from a start to a goal observation (SPEC §8).
+    /// Print the subgoal sequence the planner follows from a start to a goal observation (docs/method.md, Planner).
     Plan {
         /// Directory holding nodes.parquet and edges.parquet.
         #[arg(long)]

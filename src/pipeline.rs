@@ -158,7 +158,7 @@ impl std::str::FromStr for Stage {
     }
 }
 
-/// How the evaluation is run (SPEC §11); `[eval]` in the pipeline file.
+/// How the evaluation is run (paper §5); `[eval]` in the pipeline file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct EvalSettings {
@@ -187,7 +187,7 @@ pub struct Pipeline {
     /// The file it was read from.
     pub path: PathBuf,
     pub profile: Option<String>,
-    /// OGBench name: the evaluation environment and the SPEC §10 defaults.
+    /// OGBench name: the evaluation environment and the per-dataset defaults (docs/method.md, Per-dataset settings).
     pub dataset: String,
     /// Stem of the data files: `data_dir/<file>.npz` and `data_dir/<file>-val.npz` (optional).
     pub file: String,
@@ -324,7 +324,7 @@ impl Pipeline {
                 )),
             }
         };
-        // Each section: the defaults (SPEC §10 for the dataset) as JSON, overlaid with the file's keys, then
+        // Each section: the defaults (for the dataset) as JSON, overlaid with the file's keys, then
         // deserialised into the stage's own settings type (unknown keys are refused there).
         fn overlay<T: Serialize + for<'de> Deserialize<'de>>(
             defaults: &T,

@@ -1,4 +1,4 @@
-//! Per-step subgoal selection over a loaded graph (SPEC §8, execution).
+//! Per-step subgoal selection over a loaded graph (docs/method.md, Planner).
 //!
 //! Every environment step, with h = ψ(obs): candidates are the nodes with a path to the goal and d(h, v) ≤ H;
 //! pick v* = argmin d(h, v) + dist(v → g) and take its path. With no candidate the previous path is kept (the

@@ -1,4 +1,5 @@
-//! Per-dataset defaults (SPEC §10): what `--dataset NAME` fills in when a flag is not given.
+//! Per-dataset defaults (docs/method.md, Per-dataset settings): what `--dataset NAME` fills in when a flag is
+//! not given.
 
 use serde::Serialize;
 

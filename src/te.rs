@@ -1,4 +1,4 @@
-//! Temporal Efficiency filter (SPEC §4).
+//! Temporal Efficiency filter (paper §4.2).
 //!
 //! Per trajectory τ of length T, for i < T − H: reached = τ[i + H] (H as a step count); opt = τ[F(i)] with F(i)
 //! the first j > i at ψ-distance ≥ H (H as a distance), else the trajectory's last state;

@@ -1,4 +1,4 @@
-//! `pipelines/*.toml` carry the paper's settings (SPEC §10) exactly as `gas_etl::settings` knows them.
+//! `pipelines/*.toml` carry the paper's settings (paper App. D) exactly as `gas_etl::settings` knows them.
 
 use gas_etl::settings::for_dataset;
 

@@ -1,4 +1,4 @@
-//! The temporal distance representation ψ (SPEC §2–§3): `gas-etl train-tdr` and `gas-etl embed`.
+//! The temporal distance representation ψ (paper §3.3): `gas-etl train-tdr` and `gas-etl embed`.
 //!
 //! Every hyperparameter lives in [`TdrConfig`] with a one-line comment; the config is saved as JSON beside
 //! every checkpoint (the burn Config / Record split), and the weights as burnpack records.
@@ -58,7 +58,7 @@ pub enum TdrError {
     Artifact(#[from] ArtifactError),
 }
 
-/// All hyperparameters of the TDR, with the paper's defaults (SPEC §2, §10).
+/// All hyperparameters of the TDR, with the paper's defaults (paper App. D).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TdrConfig {
@@ -128,7 +128,7 @@ impl Default for TdrConfig {
 }
 
 impl TdrConfig {
-    /// Take the SPEC §10 settings of a dataset (γ, τ, batch, steps); every other field is kept.
+    /// Take the settings of a dataset (γ, τ, batch, steps); every other field is kept.
     pub fn apply_dataset(&mut self, d: &crate::settings::DatasetSettings) {
         self.gamma = d.gamma;
         self.expectile = d.tdr_expectile;
@@ -272,7 +272,7 @@ pub struct Batch {
     pub mask: Vec<f32>,
 }
 
-/// Sample a batch (SPEC §2): i uniform; goal with p a future state at offset Geom(1 − γ) ≥ 1 clipped to the
+/// Sample a batch (paper App. D): i uniform; goal with p a future state at offset Geom(1 − γ) ≥ 1 clipped to the
 /// trajectory end, otherwise a uniform random state; reward −1 and mask 1 unless goal == i.
 pub fn sample_batch(data: &TransitionData, cfg: &TdrConfig, rng: &mut ChaCha8Rng) -> Batch {
     let n = data.len();
@@ -311,7 +311,7 @@ pub(crate) fn tensor2(v: &[f32], rows: usize, cols: usize, device: &Device) -> T
     Tensor::from_data(TensorData::new(v.to_vec(), [rows, cols]), device)
 }
 
-/// The expectile value loss of SPEC §2 for one batch; returns (loss, mean ψ-distance of member 0).
+/// The expectile value loss of paper §3.3 for one batch; returns (loss, mean ψ-distance of member 0).
 pub fn loss(
     online: &Tdr,
     target: &Tdr,

@@ -1,4 +1,4 @@
-//! The ψ network (SPEC §2): an MLP whose hidden layers are Linear → GELU (tanh approximation) → LayerNorm, then
+//! The ψ network (paper App. D): an MLP whose hidden layers are Linear → GELU (tanh approximation) → LayerNorm, then
 //! a linear head; an ensemble of such members. Weights are Glorot-uniform and biases zero, drawn from our own
 //! ChaCha8 stream so that initialisation is the same on every backend.
 
