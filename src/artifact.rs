@@ -167,8 +167,40 @@ pub struct AtomicFile {
     dest: PathBuf,
 }
 
+/// Refuses an output path that exists and is not a regular file: a device (`/dev/null`), a pipe, a socket or a
+/// directory is never replaced.
+pub fn check_replaceable(dest: &Path) -> Result<()> {
+    use std::os::unix::fs::FileTypeExt;
+    let Ok(meta) = fs::metadata(dest) else {
+        return Ok(());
+    };
+    let t = meta.file_type();
+    let kind = if t.is_file() {
+        return Ok(());
+    } else if t.is_dir() {
+        "a directory"
+    } else if t.is_fifo() {
+        "a named pipe"
+    } else if t.is_char_device() || t.is_block_device() {
+        "a device"
+    } else if t.is_socket() {
+        "a socket"
+    } else {
+        "not a regular file"
+    };
+    Err(ArtifactError::invalid(
+        dest,
+        format!(
+            "the output path is {kind}, which gas-etl never replaces; fix: write to a new or regular file path"
+        ),
+    ))
+}
+
 impl AtomicFile {
+    /// A temporary file beside `dest`, created with mode 0666 less the process's umask (what a plain
+    /// `File::create` gives), so that colleagues on a shared machine can read the tables.
     pub fn create(dest: &Path) -> Result<Self> {
+        check_replaceable(dest)?;
         let dir = match dest.parent() {
             Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
             _ => PathBuf::from("."),
@@ -181,6 +213,7 @@ impl AtomicFile {
         let tmp = tempfile::Builder::new()
             .prefix(&format!(".{name}."))
             .suffix(".tmp")
+            .permissions(std::os::unix::fs::PermissionsExt::from_mode(0o666))
             .tempfile_in(&dir)
             .map_err(|e| ArtifactError::io(&dir, e))?;
         Ok(Self {
@@ -467,6 +500,10 @@ pub fn read_batches_parallel(path: &Path, batch_rows: usize) -> Result<Vec<Recor
 
 /// The provenance of an existing table when it is up to date for `content_hash`.
 pub fn up_to_date(path: &Path, content_hash: &str) -> Option<Provenance> {
+    // never open a pipe or device to look (that can block forever); the writer then refuses the path
+    if !fs::metadata(path).is_ok_and(|m| m.is_file()) {
+        return None;
+    }
     let info = table_info(path).ok()?;
     let p = info.provenance()?;
     (p.content_hash == content_hash).then_some(p)
@@ -506,6 +543,33 @@ mod tests {
         let p3 = Provenance::new("t.v1", &Cfg { b: 1, a: "x" }, inputs);
         assert_ne!(p1.content_hash, p2.content_hash);
         assert_eq!(p1.content_hash, p3.content_hash);
+    }
+
+    #[test]
+    fn outputs_take_the_umask_mode_and_special_files_are_refused() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("t.json");
+        // SAFETY: umask only changes the mode of files created while it is set.
+        let old = unsafe { libc::umask(0o022) };
+        let r = write_atomic(&path, b"{}");
+        unsafe { libc::umask(old) };
+        r.unwrap();
+        let mode = fs::metadata(&path).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode, 0o644, "mode {mode:o}");
+        // a named pipe is neither opened (that would block) nor replaced
+        let fifo = dir.path().join("pipe");
+        let c = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
+        // SAFETY: a plain mkfifo(3) call on a NUL-terminated path.
+        assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o644) }, 0);
+        assert!(up_to_date(&fifo, "x").is_none());
+        let e = write_atomic(&fifo, b"{}").unwrap_err().to_string();
+        assert!(e.contains("named pipe") && e.contains("fix:"), "{e}");
+        assert!(std::os::unix::fs::FileTypeExt::is_fifo(
+            &fs::metadata(&fifo).unwrap().file_type()
+        ));
+        let e = write_atomic(dir.path(), b"{}").unwrap_err().to_string();
+        assert!(e.contains("a directory"), "{e}");
     }
 
     #[test]
