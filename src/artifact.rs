@@ -196,6 +196,27 @@ pub fn check_replaceable(dest: &Path) -> Result<()> {
     ))
 }
 
+/// Refuses outputs that are one of the same command's inputs (the same file, through any path or link): the
+/// output would replace the table it is computed from.
+pub fn check_not_inputs(outputs: &[&Path], inputs: &[&Path]) -> Result<()> {
+    use std::os::unix::fs::MetadataExt;
+    let id = |p: &Path| fs::metadata(p).ok().map(|m| (m.dev(), m.ino()));
+    for out in outputs {
+        let Some(o) = id(out) else { continue };
+        if let Some(input) = inputs.iter().find(|i| id(i) == Some(o)) {
+            return Err(ArtifactError::invalid(
+                out,
+                format!(
+                    "the output is the input {} of the same command, which it would overwrite; fix: write \
+                     the output to another path",
+                    input.display()
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
 impl AtomicFile {
     /// A temporary file beside `dest`, created with mode 0666 less the process's umask (what a plain
     /// `File::create` gives), so that colleagues on a shared machine can read the tables.
@@ -570,6 +591,23 @@ mod tests {
         ));
         let e = write_atomic(dir.path(), b"{}").unwrap_err().to_string();
         assert!(e.contains("a directory"), "{e}");
+    }
+
+    #[test]
+    fn an_output_may_not_be_an_input() {
+        let dir = tempfile::tempdir().unwrap();
+        let (a, b) = (dir.path().join("a.parquet"), dir.path().join("b.parquet"));
+        fs::write(&a, b"x").unwrap();
+        let via = dir.path().join("./sub/../a.parquet");
+        fs::create_dir(dir.path().join("sub")).unwrap();
+        let e = check_not_inputs(&[&via], &[&b, &a])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("overwrite") && e.contains("a.parquet"), "{e}");
+        assert!(
+            check_not_inputs(&[&b], &[&a]).is_ok(),
+            "a new output is fine"
+        );
     }
 
     #[test]

@@ -477,6 +477,9 @@ pub fn run(
     let nodes_prov = Provenance::new(schema::NODES, cfg, inputs.clone());
     let members_prov = Provenance::new(schema::MEMBERS, cfg, inputs);
     let (nodes_path, members_path) = (out_dir.join(NODES), out_dir.join(MEMBERS));
+    let mut sources = vec![emb_path];
+    sources.extend(te_path);
+    artifact::check_not_inputs(&[&nodes_path, &members_path], &sources)?;
     if !force
         && artifact::up_to_date(&nodes_path, &nodes_prov.content_hash).is_some()
         && artifact::up_to_date(&members_path, &members_prov.content_hash).is_some()

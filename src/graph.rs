@@ -382,6 +382,7 @@ pub fn run(
     force: bool,
 ) -> Result<Outcome, GraphError> {
     let members_path = nodes_path.with_file_name(crate::cluster::MEMBERS);
+    artifact::check_not_inputs(&[&out_dir.join(EDGES)], &[nodes_path, &members_path])?;
     let mut inputs = BTreeMap::new();
     inputs.insert("nodes".to_string(), artifact::file_sha256(nodes_path)?);
     inputs.insert("members".to_string(), artifact::file_sha256(&members_path)?);

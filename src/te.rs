@@ -196,6 +196,7 @@ pub fn run(
     cfg: &TeConfig,
     force: bool,
 ) -> Result<Outcome, TeError> {
+    artifact::check_not_inputs(&[out], &[embeddings_path])?;
     let mut inputs = BTreeMap::new();
     inputs.insert(
         "embeddings".to_string(),

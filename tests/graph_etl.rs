@@ -570,3 +570,45 @@ fn bad_input_is_refused() {
         &d.join("g3").join("edges.parquet"),
     );
 }
+
+/// An output that is the command's own input, a named pipe or a directory is refused with exit 2, and the input
+/// is left as it was.
+#[test]
+fn outputs_never_replace_inputs_or_special_files() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let emb = embed(&sample("pointmaze-medium-stitch-100ep.npz"), d);
+    let before = std::fs::read(&emb).unwrap();
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    let te = |out: &Path| {
+        run(&[
+            "te-filter",
+            "--embeddings",
+            &s(&emb),
+            "--way-steps",
+            "8",
+            "--thresh",
+            "0.99",
+            "--out",
+            &s(out),
+        ])
+    };
+    let (code, _, err) = te(&emb);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("overwrite"), "{err}");
+    assert_eq!(
+        std::fs::read(&emb).unwrap(),
+        before,
+        "the input was changed"
+    );
+    let fifo = d.join("pipe.parquet");
+    let c = std::ffi::CString::new(s(&fifo)).unwrap();
+    // SAFETY: a plain mkfifo(3) call on a NUL-terminated path.
+    assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o644) }, 0);
+    let (code, _, err) = te(&fifo);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("named pipe"), "{err}");
+    let (code, _, err) = te(d);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("a directory"), "{err}");
+}

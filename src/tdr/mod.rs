@@ -916,6 +916,7 @@ pub fn embed(
     force: bool,
     progress: &ProgressBar,
 ) -> Result<Option<TableSummary>, TdrError> {
+    artifact::check_not_inputs(&[out], &[transitions])?;
     let model = TdrModel::load(tdr_dir)?;
     let mut inputs = BTreeMap::new();
     inputs.insert("tdr".to_string(), model.weights_sha256.clone());
