@@ -52,6 +52,15 @@ pub enum ClusterError {
     },
     #[error("{path}: no state is kept; fix: lower the TE threshold or pass --all-states")]
     NothingKept { path: PathBuf },
+    #[error(
+        "{path}: {asked} nodes were asked for, but the states to cluster hold only {distinct} distinct ψ; fix: \
+         pass --nodes {distinct} or fewer"
+    )]
+    TooManyNodes {
+        path: PathBuf,
+        asked: usize,
+        distinct: usize,
+    },
     #[error(transparent)]
     Embeddings(#[from] EmbeddingsError),
     #[error(transparent)]
@@ -500,6 +509,28 @@ pub fn run(
         });
     }
     let a = assign(&emb, &rows, cfg);
+    let mut used = vec![false; a.seed.len()];
+    for &n in &a.node {
+        used[n as usize] = true;
+    }
+    let asked = match cfg.selector {
+        Selector::Leader => a.seed.len(),
+        Selector::Fps | Selector::KmeansPp => cfg.nodes.unwrap_or(1),
+    };
+    if used.contains(&false) || a.seed.len() < asked {
+        // fps / k-means++ asked for more nodes than there are distinct points: a node would be empty
+        let mut distinct: Vec<Vec<u32>> = rows
+            .iter()
+            .map(|&r| emb.row(r).iter().map(|v| v.to_bits()).collect())
+            .collect();
+        distinct.sort_unstable();
+        distinct.dedup();
+        return Err(ClusterError::TooManyNodes {
+            path: emb_path.to_path_buf(),
+            asked,
+            distinct: distinct.len(),
+        });
+    }
     let (nodes_batch, members_batch) = tables(&emb, &rows, &a, out_dir)?;
     let nodes = artifact::write_table(
         &nodes_path,

@@ -612,3 +612,41 @@ fn outputs_never_replace_inputs_or_special_files() {
     assert_eq!(code, 2, "{err}");
     assert!(err.contains("a directory"), "{err}");
 }
+
+/// More fps or k-means++ nodes than distinct ψ (here every ψ is equal) is one clear error, not a panic.
+#[test]
+fn more_nodes_than_distinct_psi_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("const.parquet");
+    let n = 40;
+    let e = Embeddings::from_parts(
+        &path,
+        vec![0; n],
+        (0..n as u32).collect(),
+        vec![0.5; n * 4],
+        4,
+    )
+    .unwrap();
+    write_emb(&path, &e);
+    for selector in ["fps", "kmeans++"] {
+        let out = dir.path().join(selector);
+        refused(
+            &[
+                "cluster",
+                "--embeddings",
+                path.to_str().unwrap(),
+                "--all-states",
+                "--selector",
+                selector,
+                "--nodes",
+                "10",
+                "--way-steps",
+                "8",
+                "--out",
+                out.to_str().unwrap(),
+            ],
+            &["10 nodes", "1 distinct", "--nodes 1"],
+            &out.join("nodes.parquet"),
+        );
+    }
+}
