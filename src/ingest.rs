@@ -91,6 +91,15 @@ pub enum IngestError {
     )]
     LastNotTerminal { file: PathBuf, row: u64 },
     #[error(
+        "{file}: key `terminals`: row {row} holds {value}, but a terminal flag must be exactly 0 or 1; fix: \
+         write the flags as 0/1 (e.g. `terminals.astype(np.float32)` of a boolean array)"
+    )]
+    TerminalValue {
+        file: PathBuf,
+        row: u64,
+        value: String,
+    },
+    #[error(
         "{file}: key `terminals`: no transitions remain in the regular layout (every episode has one row); fix: use --layout compact"
     )]
     NoTransitions { file: PathBuf },
@@ -464,12 +473,21 @@ pub fn ingest(
             })
             .collect();
         let term_dtype = term.dtype;
-        let is_term = |w: &Window, k: usize| -> bool {
+        // `first` is the global row of the window's row 0 (for the message)
+        let is_term = |w: &Window, k: usize, first: u64| -> Result<bool, IngestError> {
             let r = w.row(k);
-            match term_dtype {
-                NpyDtype::F32 => f32::from_le_bytes([r[0], r[1], r[2], r[3]]) != 0.0,
-                _ => r[0] != 0,
-            }
+            let (flag, shown) = match term_dtype {
+                NpyDtype::F32 => {
+                    let v = f32::from_le_bytes([r[0], r[1], r[2], r[3]]);
+                    ((v == 0.0 || v == 1.0).then_some(v == 1.0), v.to_string())
+                }
+                _ => ((r[0] <= 1).then_some(r[0] == 1), r[0].to_string()),
+            };
+            flag.ok_or_else(|| IngestError::TerminalValue {
+                file: input.to_path_buf(),
+                row: first + k as u64,
+                value: shown,
+            })
         };
         let mut read_rows: u64 = 0; // rows received so far
         let mut episode: u32 = 0;
@@ -521,7 +539,7 @@ pub fn ingest(
             let mut ts = Vec::with_capacity(upto);
             let tw = &windows[2];
             for k in 0..upto {
-                let term_k = is_term(tw, k);
+                let term_k = is_term(tw, k, first_global)?;
                 let has_next = k + 1 < n;
                 if !has_next && !term_k {
                     return Err(IngestError::LastNotTerminal {
@@ -534,7 +552,7 @@ pub fn ingest(
                 } else if term_k {
                     (false, k, false, false)
                 } else {
-                    let tn = is_term(tw, k + 1);
+                    let tn = is_term(tw, k + 1, first_global)?;
                     (true, k + 1, tn, tn)
                 };
                 if emit {

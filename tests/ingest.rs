@@ -378,3 +378,38 @@ fn validate_names_the_first_violation() {
         "{err}"
     );
 }
+
+/// float32 terminals must be exactly 0 or 1: 0.5 or NaN would otherwise split episodes silently.
+#[test]
+fn terminals_other_than_0_or_1_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = Synthetic::new(4, 10);
+    for (name, bad) in [("half.npz", 0.5f32), ("nan.npz", f32::NAN)] {
+        let mut term: Vec<f32> = s.term.iter().map(|&b| b as u8 as f32).collect();
+        term[13] = bad;
+        let n = s.rows as u64;
+        let p = dir.path().join(name);
+        write_npz(
+            &p,
+            &[
+                ("observations", npy(&[n, 2], &s.obs)),
+                ("actions", npy(&[n, 2], &s.act)),
+                ("terminals", npy(&[n], &term)),
+            ],
+        );
+        assert_refused(&p, &[], &[name, "terminals", "row 13", "exactly 0 or 1"]);
+        // the same flags as exact 0.0 / 1.0 floats ingest
+        term[13] = 0.0;
+        write_npz(
+            &p,
+            &[
+                ("observations", npy(&[n, 2], &s.obs)),
+                ("actions", npy(&[n, 2], &s.act)),
+                ("terminals", npy(&[n], &term)),
+            ],
+        );
+        let out = dir.path().join(format!("{name}.out"));
+        let (code, _, err) = ingest(&p, &out, &[]);
+        assert_eq!(code, 0, "{err}");
+    }
+}
