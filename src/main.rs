@@ -373,7 +373,7 @@ fn dataset_defaults(name: Option<&str>) -> Result<Option<settings::DatasetSettin
     match name {
         None => Ok(None),
         Some(n) => settings::for_dataset(n).map(Some).ok_or_else(|| {
-            anyhow::anyhow!("unknown dataset `{n}`; fix: use an OGBench name such as pointmaze-giant-stitch-v0, or pass the values explicitly")
+            anyhow::anyhow!("unknown dataset `{n}` (did you mean {}?); fix: use an exact OGBench name, or pass the values explicitly", settings::closest_dataset(n))
         }),
     }
 }

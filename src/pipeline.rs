@@ -302,8 +302,11 @@ impl Pipeline {
         })?;
         let d = settings::for_dataset(&dataset).ok_or_else(|| {
             cfg_err(
-                format!("unknown dataset `{dataset}`"),
-                "use an OGBench name such as pointmaze-giant-stitch-v0",
+                format!(
+                    "unknown dataset `{dataset}` (did you mean {}?)",
+                    settings::closest_dataset(&dataset)
+                ),
+                "use an exact OGBench name",
             )
         })?;
         let file = match file {

@@ -48,10 +48,106 @@ const fn s(
     }
 }
 
-/// Settings for an OGBench / D4RL dataset name (with or without `-v0`, `visual-` prefix honoured).
-/// None for an unknown family.
+/// Every OGBench dataset name (1.2.2) and the D4RL kitchen names, `-v0` included.
+pub fn known_datasets() -> Vec<String> {
+    let mut v = Vec::new();
+    let mut add = |prefix: &str, a: &[&str], b: &[&str]| {
+        for x in a {
+            for y in b {
+                v.push(format!("{prefix}{x}-{y}-v0"));
+            }
+        }
+    };
+    for visual in ["", "visual-"] {
+        add(
+            &format!("{visual}pointmaze-"),
+            &["medium", "large", "giant", "teleport"],
+            &["navigate", "stitch"],
+        );
+        add(
+            &format!("{visual}antmaze-"),
+            &["medium", "large", "giant", "teleport"],
+            &["navigate", "stitch"],
+        );
+        add(
+            &format!("{visual}antmaze-"),
+            &["medium", "large", "teleport"],
+            &["explore"],
+        );
+        add(
+            &format!("{visual}humanoidmaze-"),
+            &["medium", "large", "giant"],
+            &["navigate", "stitch"],
+        );
+        add(
+            &format!("{visual}antsoccer-"),
+            &["arena", "medium"],
+            &["navigate", "stitch"],
+        );
+        add(
+            &format!("{visual}cube-"),
+            &["single", "double", "triple", "quadruple"],
+            &["play", "noisy"],
+        );
+        add(
+            &format!("{visual}puzzle-"),
+            &["3x3", "4x4", "4x5", "4x6"],
+            &["play", "noisy"],
+        );
+        add(visual, &["scene"], &["play", "noisy"]);
+    }
+    for k in ["partial", "mixed", "complete"] {
+        v.push(format!("kitchen-{k}-v0"));
+    }
+    v
+}
+
+/// The known dataset name closest to `name`, for a "did you mean" hint.
+pub fn closest_dataset(name: &str) -> String {
+    fn distance(a: &str, b: &str) -> usize {
+        let b: Vec<char> = b.chars().collect();
+        let mut prev: Vec<usize> = (0..=b.len()).collect();
+        for (i, ca) in a.chars().enumerate() {
+            let mut cur = vec![i + 1];
+            for (j, &cb) in b.iter().enumerate() {
+                cur.push(
+                    (prev[j] + (ca != cb) as usize)
+                        .min(prev[j + 1] + 1)
+                        .min(cur[j] + 1),
+                );
+            }
+            prev = cur;
+        }
+        prev[b.len()]
+    }
+    // edit distance, less the shared prefix (the family and maze a user typed are usually right)
+    let score = |k: &str| {
+        let prefix = name
+            .chars()
+            .zip(k.chars())
+            .take_while(|(a, b)| a == b)
+            .count();
+        distance(name, k) as isize - prefix as isize
+    };
+    known_datasets()
+        .into_iter()
+        .min_by_key(|k| score(k))
+        .expect("the list is not empty")
+}
+
+/// Settings for an OGBench / D4RL dataset name: exactly a known name (see [`known_datasets`]; a trailing
+/// `.npz` or `-val` of a file name is ignored, and so is a missing `-v0`). None for anything else, and for
+/// known datasets without defaults here (antsoccer).
 pub fn for_dataset(name: &str) -> Option<DatasetSettings> {
     let n = name.trim_end_matches(".npz").trim_end_matches("-val");
+    let full = if n.ends_with("-v0") {
+        n.to_string()
+    } else {
+        format!("{n}-v0")
+    };
+    if !known_datasets().contains(&full) {
+        return None;
+    }
     let visual = n.starts_with("visual-");
     let base = n.trim_start_matches("visual-");
     let giant = base.contains("giant");
@@ -108,5 +204,16 @@ mod tests {
             0.995
         );
         assert!(for_dataset("mystery").is_none());
+        // exact names only: a family prefix is not enough
+        assert!(for_dataset("pointmaze-nosuch-v0").is_none());
+        assert!(for_dataset("antmaze-xyz").is_none());
+        assert!(
+            for_dataset("antmaze-giant-stitch").is_some(),
+            "-v0 may be left out"
+        );
+        assert_eq!(
+            closest_dataset("antmaze-large-stich-v0"),
+            "antmaze-large-stitch-v0"
+        );
     }
 }

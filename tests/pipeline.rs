@@ -314,7 +314,7 @@ fn an_interrupted_training_stage_resumes_exactly() {
 fn bad_pipeline_files_are_refused_before_any_work() {
     let tmp = tempfile::tempdir().unwrap();
     let base = std::fs::read_to_string(tiny_pipeline(tmp.path(), 0.99, 10)).unwrap();
-    let cases: [(&str, String, &[&str]); 6] = [
+    let cases: [(&str, String, &[&str]); 7] = [
         (
             "unknown key",
             base.replace("expectile = 0.95", "expectyle = 0.95"),
@@ -342,6 +342,15 @@ fn bad_pipeline_files_are_refused_before_any_work() {
             "unknown dataset",
             base.replace("pointmaze-medium-stitch-v0", "minigrid-v0"),
             &["unknown dataset", "minigrid-v0"],
+        ),
+        (
+            "inexact dataset",
+            base.replace("pointmaze-medium-stitch-v0", "pointmaze-nosuch-v0"),
+            &[
+                "unknown dataset",
+                "pointmaze-nosuch-v0",
+                "did you mean pointmaze-",
+            ],
         ),
         (
             "stray section",
