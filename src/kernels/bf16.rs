@@ -930,10 +930,11 @@ mod arch {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
-    fn values(n: usize, seed: u64) -> Vec<f32> {
+    /// `n` reproducible values in [−1, 1).
+    pub(crate) fn values(n: usize, seed: u64) -> Vec<f32> {
         let mut s = seed;
         (0..n)
             .map(|_| {
@@ -945,7 +946,8 @@ mod tests {
             .collect()
     }
 
-    fn each_isa(f: impl Fn(Isa)) {
+    /// Runs `f` for each bf16 instruction set this CPU has, and says SKIP for the others.
+    pub(crate) fn each_isa(f: impl Fn(Isa)) {
         for isa in [Isa::Amx, Isa::Avx512Bf16] {
             if supports(isa) {
                 f(isa);

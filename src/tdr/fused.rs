@@ -89,7 +89,7 @@ pub fn composed(h: Tensor<2>, gamma: Tensor<1>, beta: Tensor<1>, epsilon: f64) -
 }
 
 /// Whether a tensor lives on the flex backend, directly or under autodiff.
-fn is_flex(kind: &DispatchTensorKind) -> bool {
+pub(crate) fn is_flex(kind: &DispatchTensorKind) -> bool {
     match kind {
         DispatchTensorKind::Flex(_) => true,
         DispatchTensorKind::Autodiff(inner) => is_flex(inner),
@@ -204,11 +204,12 @@ impl<C: CheckpointStrategy> GeluLayerNorm for Autodiff<Flex, C> {
     }
 }
 
-fn contiguous_f32(t: FlexTensor, what: &str) -> FlexTensor {
+/// `t` as a contiguous f32 tensor (panics on another dtype: the crate's networks are f32).
+pub(crate) fn contiguous_f32(t: FlexTensor, what: &str) -> FlexTensor {
     assert_eq!(
         t.dtype(),
         DType::F32,
-        "gelu_layer_norm: {what} must be f32, got {:?}",
+        "flex kernel: {what} must be f32, got {:?}",
         t.dtype()
     );
     if t.is_contiguous() {
@@ -218,7 +219,8 @@ fn contiguous_f32(t: FlexTensor, what: &str) -> FlexTensor {
     }
 }
 
-fn new_tensor(values: Vec<f32>, shape: Shape) -> FlexTensor {
+/// A contiguous f32 flex tensor of `values`.
+pub(crate) fn new_tensor(values: Vec<f32>, shape: Shape) -> FlexTensor {
     FlexTensor::new(
         Bytes::from_elems(values),
         Layout::contiguous(shape),

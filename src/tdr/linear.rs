@@ -14,14 +14,13 @@ use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
 use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::tensor::FloatTensor;
-use burn::backend::{
-    Autodiff, Backend, Dispatch, DispatchTensorKind, Flex, TensorMetadata, backend_extension,
-};
+use burn::backend::{Autodiff, Backend, Dispatch, Flex, TensorMetadata, backend_extension};
 use burn::nn::Linear;
-use burn::tensor::{Bytes, DType, Shape, Tensor};
-use burn_flex::{FlexTensor, Layout};
+use burn::tensor::{Shape, Tensor};
+use burn_flex::FlexTensor;
 use serde::{Deserialize, Serialize};
 
+use super::fused::{contiguous_f32, new_tensor};
 use crate::kernels::bf16::{self, Isa, MatRef};
 
 /// The precision setting of the dense layers' matrix products (`precision` in the TDR and policy settings).
@@ -133,7 +132,7 @@ pub fn forward(lin: &Linear, x: Tensor<2>, matmul: Matmul) -> Tensor<2> {
         .expect("bf16 linear: the layer has no bias");
     let x = x.into_dispatch();
     assert!(
-        is_flex(&x.kind),
+        super::fused::is_flex(&x.kind),
         "bf16 linear: the tensor is not on the flex backend"
     );
     Tensor::from_dispatch(<Dispatch as Bf16Linear>::linear_bf16(
@@ -142,15 +141,6 @@ pub fn forward(lin: &Linear, x: Tensor<2>, matmul: Matmul) -> Tensor<2> {
         bias.val().into_dispatch(),
         isa,
     ))
-}
-
-fn is_flex(kind: &DispatchTensorKind) -> bool {
-    match kind {
-        DispatchTensorKind::Flex(_) => true,
-        DispatchTensorKind::Autodiff(inner) => is_flex(inner),
-        #[allow(unreachable_patterns)]
-        _ => false,
-    }
 }
 
 /// The extension: routed by burn's dispatch to the flex kernels, with or without autodiff.
@@ -179,10 +169,10 @@ impl Backward<Flex, 3> for LinearBackward {
 
     fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _: &mut Checkpointer) {
         let [node_x, node_w, node_b] = ops.parents;
-        let grad = contiguous(grads.consume::<Flex>(&ops.node), "the gradient");
+        let grad = contiguous_f32(grads.consume::<Flex>(&ops.node), "the gradient");
         let (x, w, isa) = ops.state;
-        let x = contiguous(x, "x");
-        let w = contiguous(w, "W");
+        let x = contiguous_f32(x, "x");
+        let w = contiguous_f32(w, "W");
         let (n, din, dout) = dims(&x, &w);
         let g = grad.as_slice::<f32>().unwrap();
         if let Some(node) = node_x {
@@ -234,28 +224,6 @@ impl<C: CheckpointStrategy> Bf16Linear for Autodiff<Flex, C> {
     }
 }
 
-fn contiguous(t: FlexTensor, what: &str) -> FlexTensor {
-    assert_eq!(
-        t.dtype(),
-        DType::F32,
-        "bf16 linear: {what} must be f32, got {:?}",
-        t.dtype()
-    );
-    if t.is_contiguous() {
-        t
-    } else {
-        t.to_contiguous()
-    }
-}
-
-fn new_tensor(values: Vec<f32>, shape: Shape) -> FlexTensor {
-    FlexTensor::new(
-        Bytes::from_elems(values),
-        Layout::contiguous(shape),
-        DType::F32,
-    )
-}
-
 /// (rows of x, input width, output width).
 fn dims(x: &FlexTensor, w: &FlexTensor) -> (usize, usize, usize) {
     let (xs, ws) = (x.shape(), w.shape());
@@ -274,9 +242,9 @@ fn dims(x: &FlexTensor, w: &FlexTensor) -> (usize, usize, usize) {
 }
 
 fn linear_forward(x: FlexTensor, w: FlexTensor, b: FlexTensor, isa: Isa) -> FlexTensor {
-    let x = contiguous(x, "x");
-    let w = contiguous(w, "W");
-    let b = contiguous(b, "b");
+    let x = contiguous_f32(x, "x");
+    let w = contiguous_f32(w, "W");
+    let b = contiguous_f32(b, "b");
     let (n, din, dout) = dims(&x, &w);
     let bias = b.as_slice::<f32>().unwrap();
     assert_eq!(
@@ -310,20 +278,9 @@ fn column_sums(g: &[f32], cols: usize) -> Vec<f32> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::kernels::bf16::tests::{each_isa, values};
     use burn::nn::LinearConfig;
     use burn::tensor::{Device, TensorData};
-
-    fn values(n: usize, seed: u64) -> Vec<f32> {
-        let mut s = seed;
-        (0..n)
-            .map(|_| {
-                s = s
-                    .wrapping_mul(6_364_136_223_846_793_005)
-                    .wrapping_add(1_442_695_040_888_963_407);
-                ((s >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
-            })
-            .collect()
-    }
 
     /// (y, dx, dW, db) of `sum(lin(x) ⊙ r)` for a fixed random r, with the given products.
     fn run(matmul: Matmul, n: usize, din: usize, dout: usize) -> [Vec<f32>; 4] {
@@ -359,16 +316,6 @@ mod tests {
                 .try_to_vec::<f32>()
                 .unwrap(),
         ]
-    }
-
-    fn each_isa(f: impl Fn(Isa)) {
-        for isa in [Isa::Amx, Isa::Avx512Bf16] {
-            if bf16::supports(isa) {
-                f(isa);
-            } else {
-                eprintln!("SKIP {}: this CPU lacks {}", isa.name(), isa.cpu_feature());
-            }
-        }
     }
 
     #[test]
