@@ -27,8 +27,8 @@ pub enum SynthError {
     },
     #[error("{path}: the table has no rows; fix: ingest a non-empty dataset")]
     Empty { path: PathBuf },
-    #[error("--dim must be ≥ 1; fix: pass e.g. --dim 32")]
-    Dim,
+    #[error("--dim must lie in 1..={MAX_DIM} (got {0}); fix: pass e.g. --dim 32")]
+    Dim(usize),
     #[error(transparent)]
     Artifact(#[from] ArtifactError),
 }
@@ -99,10 +99,13 @@ fn map(cfg: &SynthConfig, xy: &[f64]) -> Vec<f64> {
     out
 }
 
+/// The widest ψ a synthetic map may have (ψ is 32-d in GAS; a larger width only exhausts memory).
+pub const MAX_DIM: usize = 4096;
+
 /// Embed a transitions table's observations with the synthetic map.
 pub fn embed(transitions: &Path, cfg: &SynthConfig) -> Result<Embeddings, SynthError> {
-    if cfg.dim == 0 {
-        return Err(SynthError::Dim);
+    if cfg.dim == 0 || cfg.dim > MAX_DIM {
+        return Err(SynthError::Dim(cfg.dim));
     }
     let col = |source| SynthError::Column {
         path: transitions.to_path_buf(),

@@ -650,3 +650,34 @@ fn more_nodes_than_distinct_psi_is_refused() {
         );
     }
 }
+
+/// A ψ width past any real use is refused at the edge instead of growing memory until the machine gives out.
+#[test]
+fn huge_synthetic_width_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (code, _, err) = run(&[
+        "ingest",
+        "--input",
+        sample("pointmaze-medium-stitch-100ep-val.npz")
+            .to_str()
+            .unwrap(),
+        "--out",
+        d.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let out = d.join("e.parquet");
+    refused(
+        &[
+            "synth-embed",
+            "--transitions",
+            d.join("transitions.parquet").to_str().unwrap(),
+            "--dim",
+            "100000000",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        &["--dim", "4096", "100000000"],
+        &out,
+    );
+}
