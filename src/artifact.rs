@@ -406,6 +406,73 @@ pub fn manifest_path(table: &Path) -> PathBuf {
         .join("manifest.json")
 }
 
+/// Checks a table against the sha256 its directory's `manifest.json` recorded when it was written (a table
+/// without a manifest entry, e.g. one written by pyarrow, passes).
+pub fn verify_checksum(table: &Path) -> Result<()> {
+    let mpath = manifest_path(table);
+    let Ok(bytes) = fs::read(&mpath) else {
+        return Ok(());
+    };
+    let manifest: Manifest = serde_json::from_slice(&bytes).map_err(|e| {
+        ArtifactError::invalid(
+            &mpath,
+            format!("not a gas-etl manifest ({e}); fix: rebuild the directory"),
+        )
+    })?;
+    let name = table
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let Some(entry) = manifest.tables.get(&name) else {
+        return Ok(());
+    };
+    let actual = file_sha256(table)?;
+    if actual != entry.sha256 {
+        return Err(ArtifactError::invalid(
+            table,
+            format!(
+                "its sha256 {actual} differs from the {} recorded in {} when it was written: the file was changed or \
+                 damaged since; fix: rebuild it (rerun its command with --force, or `gas-etl run … --force STAGE`)",
+                entry.sha256,
+                mpath.display()
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// The first table under `dir` (its manifest and those of its subdirectories) that is missing or fails
+/// [`verify_checksum`], with the reason.
+pub fn damaged_table(dir: &Path) -> Option<(PathBuf, String)> {
+    let mut dirs = vec![dir.to_path_buf()];
+    while let Some(d) = dirs.pop() {
+        let Ok(entries) = fs::read_dir(&d) else {
+            continue;
+        };
+        for e in entries.flatten() {
+            if e.file_type().is_ok_and(|t| t.is_dir()) {
+                dirs.push(e.path());
+            }
+        }
+        let Ok(bytes) = fs::read(d.join("manifest.json")) else {
+            continue;
+        };
+        let Ok(manifest) = serde_json::from_slice::<Manifest>(&bytes) else {
+            return Some((d.join("manifest.json"), "unreadable manifest".into()));
+        };
+        for name in manifest.tables.keys() {
+            let table = d.join(name);
+            if !table.is_file() {
+                return Some((table, "missing".into()));
+            }
+            if let Err(e) = verify_checksum(&table) {
+                return Some((table, e.to_string()));
+            }
+        }
+    }
+    None
+}
+
 fn update_manifest(summary: &TableSummary) -> Result<()> {
     let mpath = manifest_path(&summary.path);
     let mut manifest: Manifest = match fs::read(&mpath) {

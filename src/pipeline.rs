@@ -869,6 +869,19 @@ pub fn run(p: &Pipeline, opts: &RunOptions, rep: &dyn Reporter) -> Result<Summar
             continue;
         }
         if !forced(stage)
+            && dir.join("stage.json").exists()
+            && let Some((table, why)) = artifact::damaged_table(&dir)
+        {
+            // a finished stage whose table was truncated or edited since: rebuild it rather than trust it
+            eprintln!(
+                "{} is damaged ({}); rebuilding {}",
+                table.display(),
+                why,
+                stage.name()
+            );
+            std::fs::remove_dir_all(&dir).map_err(io_err(&dir))?;
+        }
+        if !forced(stage)
             && let Some(rec) = read_record(&dir)
         {
             set_latest(&stage_dir, &hash)?;

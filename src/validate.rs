@@ -88,12 +88,14 @@ fn first_nonfinite(col: &dyn Array) -> Option<usize> {
 
 /// Check a table's invariants; the first violation is an error naming the row.
 ///
+/// - the file's sha256 is the one its directory's `manifest.json` recorded (when there is one);
 /// - rows with `episode`/`t` come trajectory by trajectory (contiguous runs, t = 0, 1, …);
 /// - `terminal` (when present) is true exactly on each trajectory's last row;
 /// - `next_observation[t] == observation[t + 1]` inside a trajectory (transitions tables, valid rows);
 /// - every float is finite, unless the table was written with `allow_nonfinite`;
 /// - `src < dst` in edge tables.
 pub fn validate(path: &Path) -> Result<ValidReport, ValidateError> {
+    artifact::verify_checksum(path)?;
     let info = artifact::table_info(path)?;
     let allow_nonfinite = info
         .provenance()

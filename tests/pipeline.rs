@@ -425,3 +425,40 @@ fn every_pipeline_file_loads_with_each_profile() {
     .unwrap();
     assert!(demo.data_files().0.starts_with("data") && repo().join(demo.data_files().0).exists());
 }
+
+/// A finished stage whose table was damaged since (truncated here) is rebuilt, not reported up to date, and
+/// `validate` refuses a table whose bytes no longer match its manifest.
+#[test]
+fn damaged_tables_are_rebuilt_and_fail_validation() {
+    let tmp = tempfile::tempdir().unwrap();
+    let file = tiny_pipeline(tmp.path(), 0.99, 20);
+    let p = Pipeline::load(&file, None, None, None).unwrap();
+    let opts = RunOptions {
+        artifacts: tmp.path().join("arts"),
+        until: Some(Stage::Embed),
+        ..Default::default()
+    };
+    pipeline::run(&p, &opts, &pipeline::Quiet).unwrap();
+    let table = tmp
+        .path()
+        .join("arts/pointmaze-medium-stitch-100ep/embed/latest/embeddings.parquet");
+    let good = std::fs::read(&table).unwrap();
+    // a bit flipped in the middle: still a readable Parquet file for many readers, but not the bytes written
+    let mut bad = good.clone();
+    let mid = bad.len() / 2;
+    for b in &mut bad[mid..mid + 64] {
+        *b = 0;
+    }
+    std::fs::write(&table, &bad).unwrap();
+    let (code, _, err) = run(&["validate", &s(&table)]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("sha256") && err.contains("fix:"), "{err}");
+    // truncated: the next run rebuilds embed (and only embed) to the same bytes
+    std::fs::write(&table, &good[..good.len() / 3]).unwrap();
+    let again = pipeline::run(&p, &opts, &pipeline::Quiet).unwrap();
+    assert_eq!(status_of(&again, Stage::Embed), Status::Ran);
+    assert_eq!(status_of(&again, Stage::TrainTdr), Status::UpToDate);
+    assert_eq!(std::fs::read(&table).unwrap(), good, "rebuilt bytes differ");
+    let (code, _, err) = run(&["validate", &s(&table)]);
+    assert_eq!(code, 0, "{err}");
+}
