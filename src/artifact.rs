@@ -167,6 +167,34 @@ pub struct AtomicFile {
     dest: PathBuf,
 }
 
+/// Removes `.NAME.PID.*.tmp` files in `dir` left by writers of NAME whose process is gone (killed before they
+/// could clean up); temporary files of live writers are left alone.
+fn remove_dead_temps(dir: &Path, name: &str) {
+    let Ok(entries) = fs::read_dir(dir) else {
+        return;
+    };
+    let prefix = format!(".{name}.");
+    for e in entries.flatten() {
+        let file = e.file_name().to_string_lossy().into_owned();
+        let Some(rest) = file
+            .strip_prefix(&prefix)
+            .and_then(|r| r.strip_suffix(".tmp"))
+        else {
+            continue;
+        };
+        let Some(pid) = rest.split('.').next().and_then(|p| p.parse::<i32>().ok()) else {
+            continue;
+        };
+        // SAFETY: kill with signal 0 only checks whether the process exists.
+        let alive = pid as u32 == std::process::id()
+            || unsafe { libc::kill(pid, 0) } == 0
+            || io::Error::last_os_error().raw_os_error() == Some(libc::EPERM);
+        if !alive {
+            let _ = fs::remove_file(e.path());
+        }
+    }
+}
+
 /// Refuses an output path that exists and is not a regular file: a device (`/dev/null`), a pipe, a socket or a
 /// directory is never replaced.
 pub fn check_replaceable(dest: &Path) -> Result<()> {
@@ -231,8 +259,9 @@ impl AtomicFile {
             .file_name()
             .map(|n| n.to_string_lossy().into_owned())
             .unwrap_or_default();
+        remove_dead_temps(&dir, &name);
         let tmp = tempfile::Builder::new()
-            .prefix(&format!(".{name}."))
+            .prefix(&format!(".{name}.{}.", std::process::id()))
             .suffix(".tmp")
             .permissions(std::os::unix::fs::PermissionsExt::from_mode(0o666))
             .tempfile_in(&dir)
@@ -587,6 +616,10 @@ pub fn read_batches_parallel(path: &Path, batch_rows: usize) -> Result<Vec<Recor
 }
 
 /// The provenance of an existing table when it is up to date for `content_hash`.
+///
+/// Up to date means: a regular file whose footer carries `content_hash`, listed in its directory's
+/// `manifest.json` with the file's current sha256. A table whose manifest entry is missing (a writer killed
+/// between the two renames) or whose bytes changed since is rebuilt.
 pub fn up_to_date(path: &Path, content_hash: &str) -> Option<Provenance> {
     // never open a pipe or device to look (that can block forever); the writer then refuses the path
     if !fs::metadata(path).is_ok_and(|m| m.is_file()) {
@@ -594,7 +627,13 @@ pub fn up_to_date(path: &Path, content_hash: &str) -> Option<Provenance> {
     }
     let info = table_info(path).ok()?;
     let p = info.provenance()?;
-    (p.content_hash == content_hash).then_some(p)
+    if p.content_hash != content_hash {
+        return None;
+    }
+    let manifest: Manifest = serde_json::from_slice(&fs::read(manifest_path(path)).ok()?).ok()?;
+    let name = path.file_name()?.to_string_lossy().into_owned();
+    let entry = manifest.tables.get(&name)?;
+    (entry.content_hash == content_hash && file_sha256(path).ok()? == entry.sha256).then_some(p)
 }
 
 /// Check that every path is an up-to-date artifact for `content_hash`.
@@ -658,6 +697,47 @@ mod tests {
         ));
         let e = write_atomic(dir.path(), b"{}").unwrap_err().to_string();
         assert!(e.contains("a directory"), "{e}");
+    }
+
+    #[test]
+    fn dead_writers_temp_files_are_cleaned_and_a_table_needs_its_manifest_entry() {
+        let dir = tempfile::tempdir().unwrap();
+        // a pid that cannot be running (above the kernel's pid_max limit of 2^22)
+        let dead = dir.path().join(".t.json.4194305.abc123.tmp");
+        let live = dir
+            .path()
+            .join(format!(".t.json.{}.def456.tmp", std::process::id()));
+        let other = dir.path().join(".u.json.4194305.abc123.tmp");
+        for p in [&dead, &live, &other] {
+            fs::write(p, b"partial").unwrap();
+        }
+        write_atomic(&dir.path().join("t.json"), b"{}").unwrap();
+        assert!(!dead.exists(), "a dead writer's temp file is left");
+        assert!(
+            live.exists() && other.exists(),
+            "a live writer's or another file's temp was removed"
+        );
+        // a table is up to date only with its manifest entry and unchanged bytes
+        let schema = schema_ref(arrow_schema::Schema::new(vec![arrow_schema::Field::new(
+            "x",
+            arrow_schema::DataType::UInt32,
+            false,
+        )]));
+        let batch = RecordBatch::try_new(
+            schema.clone(),
+            vec![Arc::new(arrow_array::UInt32Array::from(vec![1, 2, 3]))],
+        )
+        .unwrap();
+        let table = dir.path().join("x.parquet");
+        let prov = Provenance::new("x.v1", &Cfg { b: 1, a: "a" }, BTreeMap::new());
+        let hash = prov.content_hash.clone();
+        write_table(&table, schema, &[batch], prov).unwrap();
+        assert!(up_to_date(&table, &hash).is_some());
+        fs::remove_file(manifest_path(&table)).unwrap();
+        assert!(
+            up_to_date(&table, &hash).is_none(),
+            "a table without its manifest entry is up to date"
+        );
     }
 
     #[test]
