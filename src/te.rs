@@ -22,7 +22,7 @@ pub const TABLE: &str = "te.parquet";
 #[derive(Debug, thiserror::Error)]
 pub enum TeError {
     #[error(
-        "--way-steps must be a whole number ≥ 1 (got {0}); fix: pass e.g. --way-steps 8, or --dataset NAME for its default"
+        "--way-steps must be a whole number from 1 to 4294967295 (got {0}); fix: pass e.g. --way-steps 8, or --dataset NAME for its default"
     )]
     WaySteps(f64),
     #[error(
@@ -322,6 +322,21 @@ mod tests {
         assert!(s.kept[7] && s.te[7].is_nan());
         assert!(s.kept[10] && (s.te[10] - 1.0).abs() < 1e-9);
         assert_eq!(s, scores_brute_force(&e, &cfg));
+    }
+
+    #[test]
+    fn a_huge_way_steps_names_the_upper_bound() {
+        let e = TeParams {
+            way_steps: 1e12,
+            thresh: 0.9,
+        }
+        .check()
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("from 1 to 4294967295") && e.contains("1000000000000"),
+            "{e}"
+        );
     }
 
     #[test]
