@@ -741,7 +741,7 @@ impl RunLock {
                         .and_then(|t| t.trim().parse().ok());
                     // SAFETY: kill with signal 0 only checks whether the process exists.
                     let alive = pid.is_some_and(|p| p > 0 && unsafe { libc::kill(p, 0) } == 0);
-                    if alive {
+                    if alive && pid.is_some_and(is_gas_etl) {
                         return Err(PipelineError::Config {
                             path: path.clone(),
                             msg: format!(
@@ -763,6 +763,25 @@ impl RunLock {
             fix: "remove the file if no run is active".into(),
         })
     }
+}
+
+/// Whether process `pid` is a gas-etl run: the same executable as this one, or `gas-etl` on its command line.
+/// A lock whose pid was reused by an unrelated process is stale. Without `/proc`, any live process counts.
+fn is_gas_etl(pid: i32) -> bool {
+    let proc = Path::new("/proc").join(pid.to_string());
+    if !Path::new("/proc/self").exists() {
+        return true;
+    }
+    let same_exe = match (
+        std::fs::read_link(proc.join("exe")),
+        std::env::current_exe(),
+    ) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => false,
+    };
+    same_exe
+        || std::fs::read(proc.join("cmdline"))
+            .is_ok_and(|c| String::from_utf8_lossy(&c).contains("gas-etl"))
 }
 
 impl Drop for RunLock {

@@ -219,6 +219,17 @@ fn cached_reproducible_and_dag_aware() {
     .unwrap_err()
     .to_string();
     assert!(e.contains("another `gas-etl run`"), "{e}");
+    // a live process that is not a gas-etl run (pid 1) holds no lock either
+    std::fs::write(&lock, "1\n").unwrap();
+    pipeline::run(
+        &p2,
+        &RunOptions {
+            until: Some(Ingest),
+            ..opts("a")
+        },
+        &pipeline::Quiet,
+    )
+    .unwrap();
     std::fs::write(&lock, "999999999\n").unwrap();
     pipeline::run(
         &p2,
