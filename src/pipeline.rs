@@ -892,10 +892,9 @@ pub fn run(p: &Pipeline, opts: &RunOptions, rep: &dyn Reporter) -> Result<Summar
             && let Some((table, why)) = artifact::damaged_table(&dir)
         {
             // a finished stage whose table was truncated or edited since: rebuild it rather than trust it
-            eprintln!(
-                "{} is damaged ({}); rebuilding {}",
+            tracing::warn!(
+                "{} is damaged ({why}); rebuilding {}",
                 table.display(),
-                why,
                 stage.name()
             );
             std::fs::remove_dir_all(&dir).map_err(io_err(&dir))?;

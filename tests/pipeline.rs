@@ -206,40 +206,25 @@ fn cached_reproducible_and_dag_aware() {
     assert_eq!(status_of(&forced, TeFilter), Status::Ran);
     assert_eq!(status_of(&forced, Cluster), Status::UpToDate);
     // One run at a time per tree: a live lock holder is refused, a dead one's lock is taken over.
+    let ingest_only = || {
+        pipeline::run(
+            &p2,
+            &RunOptions {
+                until: Some(Ingest),
+                ..opts("a")
+            },
+            &pipeline::Quiet,
+        )
+    };
     let lock = root.join("run.lock");
     std::fs::write(&lock, format!("{}\n", std::process::id())).unwrap();
-    let e = pipeline::run(
-        &p2,
-        &RunOptions {
-            until: Some(Ingest),
-            ..opts("a")
-        },
-        &pipeline::Quiet,
-    )
-    .unwrap_err()
-    .to_string();
+    let e = ingest_only().unwrap_err().to_string();
     assert!(e.contains("another `gas-etl run`"), "{e}");
     // a live process that is not a gas-etl run (pid 1) holds no lock either
     std::fs::write(&lock, "1\n").unwrap();
-    pipeline::run(
-        &p2,
-        &RunOptions {
-            until: Some(Ingest),
-            ..opts("a")
-        },
-        &pipeline::Quiet,
-    )
-    .unwrap();
+    ingest_only().unwrap();
     std::fs::write(&lock, "999999999\n").unwrap();
-    pipeline::run(
-        &p2,
-        &RunOptions {
-            until: Some(Ingest),
-            ..opts("a")
-        },
-        &pipeline::Quiet,
-    )
-    .unwrap();
+    ingest_only().unwrap();
     assert!(!lock.exists(), "the lock is released");
     // a profile changes the hashes of the stages it touches and of everything downstream
     let other = Pipeline::load(&file, Some("other"), None, None).unwrap();
