@@ -25,7 +25,7 @@ fn main() {
     for h in [8.0, 3.0, 1.5] {
         let rows: Vec<usize> = (0..e.len()).collect();
         let a = cluster::leader(&e, &rows, h / 2.0);
-        let (nodes, _) = cluster::tables(&e, &rows, &a, Path::new("bench")).unwrap();
+        let (nodes, _) = cluster::tables(&e, &rows, &a, None, Path::new("bench")).unwrap();
         let mut psi = Vec::new();
         gas_etl::table::extend_f32_list(&nodes, "psi", &mut psi).unwrap();
         let nodes = graph::Nodes { psi, dim: e.dim };

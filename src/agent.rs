@@ -471,6 +471,27 @@ pub fn train(
 ) -> Result<PolicyOutcome, TdrError> {
     let started = Instant::now();
     let model = TdrModel::load(tdr_dir)?;
+    let transitions_sha256 = artifact::file_sha256(transitions)?;
+    // ψ and the policy learn from one dataset: refuse a TDR trained on another transitions table
+    #[derive(Deserialize)]
+    struct TdrState {
+        transitions_sha256: String,
+    }
+    if let Ok(text) = std::fs::read_to_string(tdr_dir.join("state.json"))
+        && let Ok(st) = serde_json::from_str::<TdrState>(&text)
+        && st.transitions_sha256 != transitions_sha256
+    {
+        return Err(TdrError::Data {
+            path: transitions.to_path_buf(),
+            msg: format!(
+                "the TDR in {} was trained on another transitions table (sha256 {}…, this one is {}…); fix: \
+                 train the policy on the transitions its ψ was trained on",
+                tdr_dir.display(),
+                &st.transitions_sha256[..12.min(st.transitions_sha256.len())],
+                &transitions_sha256[..12]
+            ),
+        });
+    }
     let data = load_data(transitions, &model, cfg.way_steps, progress)?;
     let mut cfg = cfg.clone();
     cfg.obs_dim = data.obs_dim;
@@ -478,7 +499,6 @@ pub fn train(
     cfg.psi_dim = data.psi_dim;
     cfg.check()?;
     let matmul = Matmul::resolve(cfg.precision, backend_name()).map_err(TdrError::Param)?;
-    let transitions_sha256 = artifact::file_sha256(transitions)?;
     let device = Device::default().autodiff();
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     let mut agent = Agent::new(&cfg, &mut rng, &device).with_matmul(matmul);
@@ -598,6 +618,11 @@ pub fn train(
         progress.set_position(step);
     }
     tdr::export_latest(out)?;
+    let mut inputs = std::collections::BTreeMap::new();
+    inputs.insert("transitions".into(), transitions_sha256.clone());
+    inputs.insert("tdr".into(), model.weights_sha256.clone());
+    let prov = artifact::Provenance::new(crate::schema::POLICY_METRICS, &cfg, inputs);
+    metrics_table(&metrics, &out.join(METRICS), prov)?;
     Ok(PolicyOutcome {
         dir: out.to_path_buf(),
         steps: step,
@@ -605,6 +630,40 @@ pub fn train(
         last: metrics.last().copied(),
         wall_s: started.elapsed().as_secs_f64(),
     })
+}
+
+/// The policy's training curve beside its checkpoints (schema policy_metrics.v1).
+pub const METRICS: &str = "metrics.parquet";
+
+fn metrics_table(
+    rows: &[(u64, f64, f64, f64, f64)],
+    path: &Path,
+    prov: artifact::Provenance,
+) -> Result<artifact::TableSummary, artifact::ArtifactError> {
+    use arrow_array::{ArrayRef, Float64Array, RecordBatch, UInt64Array};
+    use std::sync::Arc;
+    let f = |pick: fn(&(u64, f64, f64, f64, f64)) -> f64| -> ArrayRef {
+        Arc::new(Float64Array::from(
+            rows.iter().map(pick).collect::<Vec<_>>(),
+        ))
+    };
+    let cols: Vec<ArrayRef> = vec![
+        Arc::new(UInt64Array::from(
+            rows.iter().map(|r| r.0).collect::<Vec<_>>(),
+        )),
+        f(|r| r.1),
+        f(|r| r.2),
+        f(|r| r.3),
+        f(|r| r.4),
+    ];
+    let schema = crate::schema::policy_metrics();
+    let batch = RecordBatch::try_new(schema.clone(), cols).map_err(|source| {
+        artifact::ArtifactError::Arrow {
+            path: path.to_path_buf(),
+            source,
+        }
+    })?;
+    artifact::write_table(path, schema, &[batch], prov)
 }
 
 /// A trained policy for execution: the actor and its config.

@@ -36,11 +36,17 @@ pub fn tool_version() -> String {
 /// Errors of the artifact layer.
 #[derive(Debug, thiserror::Error)]
 pub enum ArtifactError {
-    #[error("{path}: {source}")]
+    #[error("{path}: {}", io_text(source))]
     Io {
         path: PathBuf,
         #[source]
         source: io::Error,
+    },
+    #[error("{path}: writing the Parquet table failed ({source}); fix: check the disk, then rerun")]
+    ParquetWrite {
+        path: PathBuf,
+        #[source]
+        source: parquet::errors::ParquetError,
     },
     #[error(
         "{path}: not a readable Parquet table ({source}); fix: point at a table written by gas-etl or pyarrow"
@@ -60,7 +66,40 @@ pub enum ArtifactError {
     Invalid { path: PathBuf, msg: String },
 }
 
+/// An I/O error in words a user can act on: a full disk, something in the way, missing permissions.
+pub fn io_text(e: &io::Error) -> String {
+    use io::ErrorKind as K;
+    match e.kind() {
+        K::StorageFull | K::QuotaExceeded => format!(
+            "the disk is full ({e}); fix: free space on that disk or write the output elsewhere, then rerun \
+             (what was there before is unchanged)"
+        ),
+        K::AlreadyExists | K::NotADirectory => format!(
+            "{e}; fix: a file is in the way of a directory this path needs: remove it or choose another output"
+        ),
+        K::IsADirectory => format!("{e}; fix: name a file, not a directory"),
+        K::PermissionDenied | K::ReadOnlyFilesystem => {
+            format!("{e}; fix: check the permissions of the path, or choose another one")
+        }
+        _ => e.to_string(),
+    }
+}
+
 impl ArtifactError {
+    /// A Parquet writer's error: an I/O failure underneath (a full disk) is reported as such.
+    pub fn parquet_write(path: impl Into<PathBuf>, e: parquet::errors::ParquetError) -> Self {
+        let path = path.into();
+        if let parquet::errors::ParquetError::External(inner) = &e
+            && let Some(io) = inner.downcast_ref::<io::Error>()
+        {
+            return Self::Io {
+                path,
+                source: io::Error::new(io.kind(), io.to_string()),
+            };
+        }
+        Self::ParquetWrite { path, source: e }
+    }
+
     pub fn io(path: impl Into<PathBuf>, source: io::Error) -> Self {
         Self::Io {
             path: path.into(),
@@ -163,8 +202,28 @@ impl Provenance {
 /// Dropped without commit (error, panic), the temporary file is removed; killed, the final path is
 /// never created.
 pub struct AtomicFile {
-    tmp: tempfile::NamedTempFile,
+    /// None once committed.
+    tmp: Option<tempfile::NamedTempFile>,
     dest: PathBuf,
+    /// The outermost directory this writer created for `dest`: removed again (with the empty ones below it)
+    /// when the file is abandoned, so a failed command leaves no empty output directory behind.
+    created: Option<PathBuf>,
+}
+
+impl Drop for AtomicFile {
+    fn drop(&mut self) {
+        if let Some(tmp) = self.tmp.take() {
+            drop(tmp);
+            if let (Some(top), Some(mut d)) = (&self.created, self.dest.parent()) {
+                while fs::remove_dir(d).is_ok() && d != top.as_path() {
+                    match d.parent() {
+                        Some(p) => d = p,
+                        None => break,
+                    }
+                }
+            }
+        }
+    }
 }
 
 /// Removes `.NAME.PID.*.tmp` files in `dir` left by writers of NAME whose process is gone (killed before they
@@ -254,6 +313,11 @@ impl AtomicFile {
             Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
             _ => PathBuf::from("."),
         };
+        let created = dir
+            .ancestors()
+            .take_while(|a| !a.as_os_str().is_empty() && !a.exists())
+            .last()
+            .map(Path::to_path_buf);
         fs::create_dir_all(&dir).map_err(|e| ArtifactError::io(&dir, e))?;
         let name = dest
             .file_name()
@@ -267,25 +331,29 @@ impl AtomicFile {
             .tempfile_in(&dir)
             .map_err(|e| ArtifactError::io(&dir, e))?;
         Ok(Self {
-            tmp,
+            tmp: Some(tmp),
             dest: dest.to_path_buf(),
+            created,
         })
     }
 
     pub fn file(&mut self) -> &mut File {
-        self.tmp.as_file_mut()
+        self.tmp.as_mut().expect("not yet committed").as_file_mut()
     }
 
     /// fsync, rename into place, fsync the directory.
-    pub fn commit(self) -> Result<()> {
-        let dest = self.dest;
-        self.tmp
-            .as_file()
+    pub fn commit(mut self) -> Result<()> {
+        let dest = self.dest.clone();
+        let tmp = self.tmp.as_ref().expect("not yet committed");
+        tmp.as_file()
             .sync_all()
             .map_err(|e| ArtifactError::io(&dest, e))?;
-        self.tmp
-            .persist(&dest)
-            .map_err(|e| ArtifactError::io(&dest, e.error))?;
+        let tmp = self.tmp.take().expect("not yet committed");
+        if let Err(e) = tmp.persist(&dest) {
+            // put it back so that Drop removes it (and any directory this writer created)
+            self.tmp = Some(e.file);
+            return Err(ArtifactError::io(&dest, e.error));
+        }
         if let Some(dir) = dest.parent()
             && let Ok(d) = File::open(if dir.as_os_str().is_empty() {
                 Path::new(".")
@@ -342,12 +410,18 @@ impl TableWriter {
             .try_clone()
             .map_err(|e| ArtifactError::io(dest, e))?;
         let props = writer_properties(&prov, max_row_group_rows);
-        let writer = ArrowWriter::try_new(file, schema, Some(props)).map_err(|e| {
-            ArtifactError::Parquet {
-                path: dest.to_path_buf(),
-                source: e,
-            }
-        })?;
+        // The provenance also goes into the Arrow schema's metadata, which pyarrow and polars hand to users
+        // (`pq.read_table(p).schema.metadata`); the Parquet footer's key-value pairs alone are not shown.
+        let schema = Arc::new(
+            schema.as_ref().clone().with_metadata(
+                prov.key_values()
+                    .into_iter()
+                    .map(|kv| (kv.key, kv.value.unwrap_or_default()))
+                    .collect::<std::collections::HashMap<String, String>>(),
+            ),
+        );
+        let writer = ArrowWriter::try_new(file, schema, Some(props))
+            .map_err(|e| ArtifactError::parquet_write(dest, e))?;
         Ok(Self {
             writer,
             atomic,
@@ -360,19 +434,15 @@ impl TableWriter {
         self.rows += batch.num_rows() as u64;
         self.writer
             .write(batch)
-            .map_err(|e| ArtifactError::Parquet {
-                path: self.atomic.dest.clone(),
-                source: e,
-            })
+            .map_err(|e| ArtifactError::parquet_write(&self.atomic.dest, e))
     }
 
     /// Finish the Parquet footer, rename into place and record the table in the directory manifest.
     pub fn finish(self) -> Result<TableSummary> {
         let dest = self.atomic.dest.clone();
-        self.writer.close().map_err(|e| ArtifactError::Parquet {
-            path: dest.clone(),
-            source: e,
-        })?;
+        self.writer
+            .close()
+            .map_err(|e| ArtifactError::parquet_write(&dest, e))?;
         self.atomic.commit()?;
         let summary = TableSummary {
             path: dest.clone(),
@@ -470,9 +540,62 @@ pub fn verify_checksum(table: &Path) -> Result<()> {
     Ok(())
 }
 
+/// Tables already checked against their manifests: a table whose size and mtime are unchanged since it last
+/// matched the manifest's sha256 is not hashed again (as make and rsync trust mtimes). Saved as JSON beside
+/// an artifact tree (`ARTIFACTS/<file>/verified.json`); a missing or unreadable cache only costs a rehash.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq, Eq)]
+pub struct VerifyCache {
+    entries: BTreeMap<String, Verified>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq, Eq)]
+struct Verified {
+    len: u64,
+    mtime_ns: u64,
+    sha256: String,
+}
+
+impl VerifyCache {
+    pub fn load(path: &Path) -> Self {
+        fs::read(path)
+            .ok()
+            .and_then(|b| serde_json::from_slice(&b).ok())
+            .unwrap_or_default()
+    }
+
+    /// Drop the entries of files that are gone, then write the cache.
+    pub fn save(&mut self, path: &Path) -> Result<()> {
+        self.entries.retain(|k, _| Path::new(k).is_file());
+        let text = serde_json::to_string(self).expect("cache serialises") + "\n";
+        write_atomic(path, text.as_bytes())
+    }
+
+    pub fn len(&self) -> usize {
+        self.entries.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.entries.is_empty()
+    }
+
+    fn stamp(table: &Path, sha256: &str) -> Option<Verified> {
+        let m = fs::metadata(table).ok()?;
+        let t = m
+            .modified()
+            .ok()?
+            .duration_since(std::time::UNIX_EPOCH)
+            .ok()?;
+        Some(Verified {
+            len: m.len(),
+            mtime_ns: t.as_nanos() as u64,
+            sha256: sha256.to_string(),
+        })
+    }
+}
+
 /// The first table under `dir` (its manifest and those of its subdirectories) that is missing or fails
-/// [`verify_checksum`], with the reason.
-pub fn damaged_table(dir: &Path) -> Option<(PathBuf, String)> {
+/// [`verify_checksum`], with the reason. With a cache, tables unchanged since they last matched are trusted.
+pub fn damaged_table(dir: &Path, mut cache: Option<&mut VerifyCache>) -> Option<(PathBuf, String)> {
     let mut dirs = vec![dir.to_path_buf()];
     while let Some(d) = dirs.pop() {
         let Ok(entries) = fs::read_dir(&d) else {
@@ -489,13 +612,26 @@ pub fn damaged_table(dir: &Path) -> Option<(PathBuf, String)> {
         let Ok(manifest) = serde_json::from_slice::<Manifest>(&bytes) else {
             return Some((d.join("manifest.json"), "unreadable manifest".into()));
         };
-        for name in manifest.tables.keys() {
+        for (name, entry) in &manifest.tables {
             let table = d.join(name);
             if !table.is_file() {
                 return Some((table, "missing".into()));
             }
+            let key = table.to_string_lossy().into_owned();
+            let stamp = VerifyCache::stamp(&table, &entry.sha256);
+            if let (Some(c), Some(s)) = (cache.as_deref(), &stamp)
+                && c.entries.get(&key) == Some(s)
+            {
+                continue;
+            }
             if let Err(e) = verify_checksum(&table) {
+                if let Some(c) = cache.as_deref_mut() {
+                    c.entries.remove(&key);
+                }
                 return Some((table, e.to_string()));
+            }
+            if let (Some(c), Some(s)) = (cache.as_deref_mut(), stamp) {
+                c.entries.insert(key, s);
             }
         }
     }
@@ -649,6 +785,69 @@ pub fn schema_ref(s: arrow_schema::Schema) -> SchemaRef {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn verified_tables_are_not_hashed_again_until_they_change() {
+        use std::io::{Seek, SeekFrom, Write as _};
+        let dir = tempfile::tempdir().unwrap();
+        let t = dir.path().join("t.parquet");
+        let schema = schema_ref(arrow_schema::Schema::new(vec![arrow_schema::Field::new(
+            "a",
+            arrow_schema::DataType::UInt32,
+            false,
+        )]));
+        let batch = RecordBatch::try_new(
+            schema.clone(),
+            vec![Arc::new(arrow_array::UInt32Array::from_iter_values(
+                0..1000,
+            ))],
+        )
+        .unwrap();
+        write_table(
+            &t,
+            schema,
+            &[batch],
+            Provenance::new("t.v1", &1, BTreeMap::new()),
+        )
+        .unwrap();
+        let mut cache = VerifyCache::default();
+        assert_eq!(damaged_table(dir.path(), Some(&mut cache)), None);
+        assert_eq!(cache.len(), 1);
+        // same size, same mtime: trusted without hashing (the damage goes unseen, as with make)
+        let mtime = fs::metadata(&t).unwrap().modified().unwrap();
+        let mut f = fs::OpenOptions::new().write(true).open(&t).unwrap();
+        f.seek(SeekFrom::Start(100)).unwrap();
+        f.write_all(&[0xAB; 8]).unwrap();
+        f.set_modified(mtime).unwrap();
+        drop(f);
+        assert_eq!(damaged_table(dir.path(), Some(&mut cache)), None);
+        assert!(
+            damaged_table(dir.path(), None).is_some(),
+            "without the cache the damage is found"
+        );
+        // a newer mtime makes it hash again, and the damage is found
+        let f = fs::OpenOptions::new().write(true).open(&t).unwrap();
+        f.set_modified(mtime + std::time::Duration::from_secs(1))
+            .unwrap();
+        drop(f);
+        let (p, why) = damaged_table(dir.path(), Some(&mut cache)).unwrap();
+        assert_eq!(p, t);
+        assert!(why.contains("differs"), "{why}");
+        assert_eq!(cache.len(), 0);
+        // the cache round-trips through its file, dropping entries of files that are gone
+        let cpath = dir.path().join("verified.json");
+        let mut c2 = VerifyCache::default();
+        c2.entries.insert(
+            "/nonexistent/x.parquet".into(),
+            Verified {
+                len: 1,
+                mtime_ns: 1,
+                sha256: "x".into(),
+            },
+        );
+        c2.save(&cpath).unwrap();
+        assert!(VerifyCache::load(&cpath).is_empty());
+    }
 
     #[derive(Serialize)]
     struct Cfg {

@@ -61,6 +61,16 @@ pub enum ClusterError {
         asked: usize,
         distinct: usize,
     },
+    #[error("unknown xy column `{0}`; fix: use --xy observation, qpos or none")]
+    Xy(String),
+    #[error("{path}: {msg}; fix: pass the transitions table the embeddings were computed from")]
+    TransitionsMismatch { path: PathBuf, msg: String },
+    #[error("{path}: {source}; fix: the table must follow schemas/transitions.v1.json")]
+    TransitionsColumn {
+        path: PathBuf,
+        #[source]
+        source: ColumnError,
+    },
     #[error(transparent)]
     Embeddings(#[from] EmbeddingsError),
     #[error(transparent)]
@@ -97,6 +107,10 @@ pub struct ClusterParams {
     pub seed: u64,
     /// Lloyd iterations after k-means++ seeding.
     pub kmeans_iters: usize,
+    /// Where the agent's xy lies in the transitions table: `observation` or `qpos` (its first two values),
+    /// or none (no `x`, `y` node columns). Only used when the transitions are given.
+    #[serde(default)]
+    pub xy: Option<String>,
 }
 
 impl Default for ClusterParams {
@@ -108,6 +122,24 @@ impl Default for ClusterParams {
             nodes: None,
             seed: 0,
             kmeans_iters: 10,
+            xy: None,
+        }
+    }
+}
+
+/// Which transitions column holds the agent's xy (its first two values).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum XyColumn {
+    Observation,
+    Qpos,
+}
+
+impl XyColumn {
+    pub fn column(self) -> &'static str {
+        match self {
+            XyColumn::Observation => "observation",
+            XyColumn::Qpos => "qpos",
         }
     }
 }
@@ -121,6 +153,8 @@ pub struct ClusterConfig {
     pub nodes: Option<usize>,
     pub seed: u64,
     pub kmeans_iters: usize,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub xy: Option<XyColumn>,
 }
 
 impl ClusterParams {
@@ -133,6 +167,12 @@ impl ClusterParams {
             "fps" => Selector::Fps,
             "kmeans++" | "kmeanspp" => Selector::KmeansPp,
             other => return Err(ClusterError::Selector(other.into())),
+        };
+        let xy = match self.xy.as_deref() {
+            None | Some("none") => None,
+            Some("observation") => Some(XyColumn::Observation),
+            Some("qpos") => Some(XyColumn::Qpos),
+            Some(other) => return Err(ClusterError::Xy(other.into())),
         };
         let nodes = match selector {
             Selector::Leader => None,
@@ -152,6 +192,7 @@ impl ClusterParams {
             } else {
                 0
             },
+            xy,
         })
     }
 }
@@ -456,10 +497,119 @@ pub enum Outcome {
     UpToDate(PathBuf),
 }
 
-/// `gas-etl cluster`: embeddings (+ TE) → DIR/nodes.parquet and DIR/members.parquet.
+/// Where each node lies in the environment: the mean observation of its members and, where the dataset has
+/// one, their mean xy.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Places {
+    /// Row-major `k × width` mean observations (none for pixel observations).
+    pub obs_mean: Option<(Vec<f32>, usize)>,
+    /// Mean xy per node.
+    pub xy: Option<Vec<[f32; 2]>>,
+}
+
+/// Mean observation (and xy) of each node's members, read from the transitions table the embeddings were
+/// computed from (row for row). Sums run in f64 in row order, so the means do not depend on threads.
+pub fn places(
+    transitions: &Path,
+    emb: &Embeddings,
+    rows: &[usize],
+    node: &[u32],
+    k: usize,
+    xy: Option<XyColumn>,
+) -> Result<Places, ClusterError> {
+    let mismatch = |msg: String| ClusterError::TransitionsMismatch {
+        path: transitions.to_path_buf(),
+        msg,
+    };
+    let col = |source| ClusterError::TransitionsColumn {
+        path: transitions.to_path_buf(),
+        source,
+    };
+    let info = artifact::table_info(transitions)?;
+    let is_f32 = |name: &str| {
+        info.schema
+            .field_with_name(name)
+            .is_ok_and(|f| table::f32_list_width(f.data_type(), name).is_ok())
+    };
+    let obs_f32 = is_f32("observation");
+    if let Some(c) = xy
+        && !is_f32(c.column())
+    {
+        return Err(mismatch(format!(
+            "it has no `{}` column of f32 vectors to take xy from (--xy {})",
+            c.column(),
+            c.column()
+        )));
+    }
+    let (mut ep, mut t, mut obs, mut xyv) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut width, mut xy_width) = (0, 0);
+    for batch in artifact::read_batches_parallel(transitions, 1 << 16)? {
+        table::extend_u32(&batch, "episode", &mut ep).map_err(col)?;
+        table::extend_u32(&batch, "t", &mut t).map_err(col)?;
+        if obs_f32 {
+            width = table::extend_f32_list(&batch, "observation", &mut obs).map_err(col)?;
+        }
+        if let Some(c) = xy.filter(|&c| c != XyColumn::Observation) {
+            xy_width = table::extend_f32_list(&batch, c.column(), &mut xyv).map_err(col)?;
+        }
+    }
+    if ep.len() != emb.len() {
+        return Err(mismatch(format!(
+            "it has {} rows, the embeddings table has {}",
+            ep.len(),
+            emb.len()
+        )));
+    }
+    if let Some(i) = (0..ep.len()).find(|&i| ep[i] != emb.episode[i] || t[i] != emb.t[i]) {
+        return Err(mismatch(format!(
+            "row {i} is (episode {}, t {}), the embeddings have (episode {}, t {})",
+            ep[i], t[i], emb.episode[i], emb.t[i]
+        )));
+    }
+    let mean = |vals: &[f32], w: usize, take: usize| -> Vec<f32> {
+        let mut sums = vec![0f64; k * take];
+        let mut counts = vec![0u64; k];
+        for (&r, &n) in rows.iter().zip(node) {
+            let n = n as usize;
+            counts[n] += 1;
+            for (s, v) in sums[n * take..(n + 1) * take]
+                .iter_mut()
+                .zip(&vals[r * w..r * w + take])
+            {
+                *s += *v as f64;
+            }
+        }
+        sums.iter()
+            .enumerate()
+            .map(|(i, s)| (s / counts[i / take].max(1) as f64) as f32)
+            .collect()
+    };
+    let obs_mean = (obs_f32 && width > 0).then(|| (mean(&obs, width, width), width));
+    let xy = match xy {
+        None => None,
+        Some(XyColumn::Observation) if width < 2 => {
+            return Err(mismatch(format!(
+                "`observation` has width {width}, too narrow to hold xy"
+            )));
+        }
+        Some(XyColumn::Observation) => Some(mean(&obs, width, 2)),
+        Some(XyColumn::Qpos) if xy_width < 2 => {
+            return Err(mismatch(format!(
+                "`qpos` has width {xy_width}, too narrow to hold xy"
+            )));
+        }
+        Some(XyColumn::Qpos) => Some(mean(&xyv, xy_width, 2)),
+    }
+    .map(|v| v.chunks_exact(2).map(|c| [c[0], c[1]]).collect());
+    Ok(Places { obs_mean, xy })
+}
+
+/// `gas-etl cluster`: embeddings (+ TE, + transitions for where nodes lie) → DIR/nodes.parquet and
+/// DIR/members.parquet.
 pub fn run(
     emb_path: &Path,
     te_path: Option<&Path>,
+    transitions: Option<&Path>,
     out_dir: &Path,
     cfg: &ClusterConfig,
     force: bool,
@@ -467,13 +617,28 @@ pub fn run(
     let emb_sha = artifact::file_sha256(emb_path)?;
     let mut inputs = BTreeMap::new();
     inputs.insert("embeddings".to_string(), emb_sha.clone());
+    let emb_prov = artifact::table_info(emb_path)?.provenance();
     // Carry the ψ's identity (the TDR weights' sha256, recorded by `embed`) so planners can refuse a graph
     // built with another ψ.
-    if let Some(tdr) = artifact::table_info(emb_path)?
-        .provenance()
-        .and_then(|p| p.inputs.get("tdr").cloned())
-    {
+    if let Some(tdr) = emb_prov.as_ref().and_then(|p| p.inputs.get("tdr").cloned()) {
         inputs.insert("tdr".to_string(), tdr);
+    }
+    // The transitions must be the ones the embeddings were computed from.
+    if let Some(t) = transitions
+        && let Some(h) = emb_prov.as_ref().and_then(|p| p.inputs.get("transitions"))
+    {
+        let sha = artifact::file_sha256(t)?;
+        if *h != sha {
+            return Err(ClusterError::TransitionsMismatch {
+                path: t.to_path_buf(),
+                msg: format!(
+                    "{} was computed from another transitions table (sha256 {}…, this one is {}…)",
+                    emb_path.display(),
+                    &h[..12.min(h.len())],
+                    &sha[..12]
+                ),
+            });
+        }
     }
     let te_path = if cfg.all_states {
         None
@@ -483,11 +648,15 @@ pub fn run(
     if let Some(p) = te_path {
         inputs.insert("te".to_string(), artifact::file_sha256(p)?);
     }
+    if let Some(p) = transitions {
+        inputs.insert("transitions".to_string(), artifact::file_sha256(p)?);
+    }
     let nodes_prov = Provenance::new(schema::NODES, cfg, inputs.clone());
     let members_prov = Provenance::new(schema::MEMBERS, cfg, inputs);
     let (nodes_path, members_path) = (out_dir.join(NODES), out_dir.join(MEMBERS));
     let mut sources = vec![emb_path];
     sources.extend(te_path);
+    sources.extend(transitions);
     artifact::check_not_inputs(&[&nodes_path, &members_path], &sources)?;
     if !force
         && artifact::up_to_date(&nodes_path, &nodes_prov.content_hash).is_some()
@@ -531,7 +700,11 @@ pub fn run(
             distinct: distinct.len(),
         });
     }
-    let (nodes_batch, members_batch) = tables(&emb, &rows, &a, out_dir)?;
+    let places = match transitions {
+        Some(p) => Some(places(p, &emb, &rows, &a.node, a.seed.len(), cfg.xy)?),
+        None => None,
+    };
+    let (nodes_batch, members_batch) = tables(&emb, &rows, &a, places.as_ref(), out_dir)?;
     let nodes = artifact::write_table(
         &nodes_path,
         nodes_batch.schema(),
@@ -570,6 +743,7 @@ pub fn tables(
     emb: &Embeddings,
     rows: &[usize],
     a: &Assignment,
+    places: Option<&Places>,
     out_dir: &Path,
 ) -> Result<(RecordBatch, RecordBatch), ArtifactError> {
     let k = a.seed.len();
@@ -601,10 +775,10 @@ pub fn tables(
         source,
     };
     let item = Arc::new(Field::new("item", DataType::Float32, false));
-    let nodes_cols: Vec<ArrayRef> = vec![
+    let mut nodes_cols: Vec<ArrayRef> = vec![
         Arc::new(UInt32Array::from((0..k as u32).collect::<Vec<_>>())),
         Arc::new(FixedSizeListArray::new(
-            item,
+            item.clone(),
             dim as i32,
             Arc::new(Float32Array::from(psi)),
             None,
@@ -621,7 +795,26 @@ pub fn tables(
         )),
         Arc::new(UInt32Array::from(n_episodes)),
     ];
-    let nodes = RecordBatch::try_new(schema::nodes(dim), nodes_cols).map_err(arrow_err)?;
+    let obs_width = places.and_then(|p| p.obs_mean.as_ref()).map(|(_, w)| *w);
+    if let Some((m, w)) = places.and_then(|p| p.obs_mean.as_ref()) {
+        nodes_cols.push(Arc::new(FixedSizeListArray::new(
+            item,
+            *w as i32,
+            Arc::new(Float32Array::from(m.clone())),
+            None,
+        )));
+    }
+    let has_xy = places.and_then(|p| p.xy.as_ref()).is_some();
+    if let Some(xy) = places.and_then(|p| p.xy.as_ref()) {
+        nodes_cols.push(Arc::new(Float32Array::from(
+            xy.iter().map(|p| p[0]).collect::<Vec<_>>(),
+        )));
+        nodes_cols.push(Arc::new(Float32Array::from(
+            xy.iter().map(|p| p[1]).collect::<Vec<_>>(),
+        )));
+    }
+    let nodes = RecordBatch::try_new(schema::nodes(dim, obs_width, has_xy), nodes_cols)
+        .map_err(arrow_err)?;
     let members_cols: Vec<ArrayRef> = vec![
         Arc::new(UInt32Array::from(
             rows.iter().map(|&r| emb.episode[r]).collect::<Vec<_>>(),

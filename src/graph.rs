@@ -383,6 +383,7 @@ pub fn run(
 ) -> Result<Outcome, GraphError> {
     let members_path = nodes_path.with_file_name(crate::cluster::MEMBERS);
     artifact::check_not_inputs(&[&out_dir.join(EDGES)], &[nodes_path, &members_path])?;
+    same_clustering(nodes_path, &members_path)?;
     let mut inputs = BTreeMap::new();
     inputs.insert("nodes".to_string(), artifact::file_sha256(nodes_path)?);
     inputs.insert("members".to_string(), artifact::file_sha256(&members_path)?);
@@ -421,6 +422,35 @@ pub fn run(
         stitches: stitch.iter().filter(|s| **s).count(),
         nodes: nodes.len(),
     })
+}
+
+/// Refuse a members table that another clustering wrote: `cluster` gives nodes and members the same
+/// `gas.config` and `gas.inputs`, so any difference means the two tables do not belong together.
+pub fn same_clustering(nodes: &Path, members: &Path) -> Result<(), GraphError> {
+    let (n, m) = (
+        artifact::table_info(nodes)?.provenance(),
+        artifact::table_info(members)?.provenance(),
+    );
+    if let (Some(n), Some(m)) = (n, m) {
+        let what = if n.config != m.config {
+            Some("settings (gas.config)")
+        } else if n.inputs != m.inputs {
+            Some("inputs (gas.inputs)")
+        } else {
+            None
+        };
+        if let Some(what) = what {
+            return Err(GraphError::Invalid {
+                path: members.to_path_buf(),
+                msg: format!(
+                    "it comes from another clustering than {} (their {what} differ); fix: use the members table \
+                     written with these nodes by `gas-etl cluster`",
+                    nodes.display()
+                ),
+            });
+        }
+    }
+    Ok(())
 }
 
 /// A loaded graph for planning: node ψ and weighted undirected adjacency.
@@ -466,8 +496,24 @@ impl GoalPaths {
 impl Graph {
     /// Load `DIR/nodes.parquet` and `DIR/edges.parquet`.
     pub fn load(dir: &Path) -> Result<Self, GraphError> {
-        let nodes = read_nodes(&dir.join(crate::cluster::NODES))?;
+        let nodes_path = dir.join(crate::cluster::NODES);
+        let nodes = read_nodes(&nodes_path)?;
         let path = dir.join(EDGES);
+        // the edges must have been built from these nodes
+        if let Some(p) = artifact::table_info(&path)?.provenance()
+            && let Some(h) = p.inputs.get("nodes")
+            && *h != artifact::file_sha256(&nodes_path)?
+        {
+            return Err(GraphError::Invalid {
+                path: path.clone(),
+                msg: format!(
+                    "it was built from another nodes table than {}; fix: rebuild the edges with `gas-etl graph \
+                     --nodes {}`",
+                    nodes_path.display(),
+                    nodes_path.display()
+                ),
+            });
+        }
         let mut g = UnGraph::<(), f64>::with_capacity(nodes.len() + 1, 0);
         for _ in 0..nodes.len() {
             g.add_node(());

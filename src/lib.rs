@@ -17,6 +17,8 @@ pub mod kernels;
 pub mod npz;
 pub mod pipeline;
 pub mod plan;
+pub mod query;
+pub mod report;
 pub mod schema;
 pub mod settings;
 pub mod synth;

@@ -8,7 +8,10 @@ use anyhow::Result;
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
-use gas_etl::{agent, cluster, eval, graph, ingest, pipeline, settings, synth, tdr, te, validate};
+use gas_etl::{
+    agent, cluster, eval, graph, ingest, pipeline, query, report, settings, synth, tdr, te,
+    validate,
+};
 
 #[derive(Parser)]
 #[command(
@@ -115,6 +118,13 @@ enum Cmd {
         /// Lloyd iterations after k-means++ seeding.
         #[arg(long, default_value_t = 10)]
         kmeans_iters: usize,
+        /// The transitions table the embeddings came from: nodes gain their members' mean observation.
+        #[arg(long)]
+        transitions: Option<PathBuf>,
+        /// Column whose first two values are the agent's xy (`observation`, `qpos` or `none`); nodes gain
+        /// their members' mean x and y. Default from --dataset (mazes), else none. Needs --transitions.
+        #[arg(long)]
+        xy: Option<String>,
         /// Output directory (nodes.parquet, members.parquet).
         #[arg(long)]
         out: PathBuf,
@@ -341,6 +351,26 @@ enum Cmd {
     Inspect { path: PathBuf },
     /// Check a table's invariants; exits non-zero naming the first violation.
     Validate { path: PathBuf },
+    /// Write ARTIFACTS/<file>/report/index.html: the graph, TE, tasks, training curves and stages of the
+    /// last run, as PNG figures and tables (also written at the end of every `gas-etl run`).
+    Report {
+        /// The artifact directory of a pipeline, e.g. artifacts/pointmaze-medium-stitch-v0.
+        dir: PathBuf,
+    },
+    /// SQL over the tables of a pipeline's last run (polars): transitions, embeddings, te, nodes, members,
+    /// edges, eval, trajectories, tdr_metrics, policy_metrics, val_transitions.
+    Query {
+        /// The artifact directory of a pipeline, e.g. artifacts/pointmaze-medium-stitch-v0.
+        dir: PathBuf,
+        /// One SQL statement, e.g. "SELECT count(*) FROM nodes".
+        sql: String,
+        /// Write the answer to X.parquet or X.csv instead of printing it.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Rows printed at most.
+        #[arg(long, default_value_t = 50)]
+        max_rows: usize,
+    },
 }
 
 /// `cfg.field = value` for every optional flag that was given.
@@ -350,6 +380,17 @@ macro_rules! set_given {
             $cfg.$field = v;
         })+
     };
+}
+
+fn write_report(dir: &std::path::Path) -> Result<()> {
+    let pb = bar(0, "report");
+    let r = report::build(dir, &pb)?;
+    pb.finish_and_clear();
+    for n in &r.notes {
+        eprintln!("report: left out {n}");
+    }
+    println!("wrote {} ({} figures)", r.index.display(), r.figures.len());
+    Ok(())
 }
 
 fn bar(len: u64, what: &str) -> ProgressBar {
@@ -563,10 +604,25 @@ fn run(cli: Cli) -> Result<()> {
             )?;
             let summary = pipeline::run(&p, &opts, &CliReporter)?;
             print_summary(&summary);
-            println!(
-                "wrote {}",
-                opts.artifacts.join(&p.file).join("summary.json").display()
-            );
+            let root = opts.artifacts.join(&p.file);
+            println!("wrote {}", root.join("summary.json").display());
+            write_report(&root)?;
+        }
+        Cmd::Report { dir } => write_report(&dir)?,
+        Cmd::Query {
+            dir,
+            sql,
+            out,
+            max_rows,
+        } => {
+            let mut df = query::query(&dir, &sql)?;
+            match out {
+                Some(path) => {
+                    query::write_answer(&mut df, &path)?;
+                    println!("wrote {} ({} rows)", path.display(), df.height());
+                }
+                None => print!("{}", query::render(&df, max_rows)),
+            }
         }
         Cmd::Ingest {
             input,
@@ -636,10 +692,16 @@ fn run(cli: Cli) -> Result<()> {
             nodes,
             seed,
             kmeans_iters,
+            transitions,
+            xy,
             out,
             force,
         } => {
             let d = dataset_defaults(dataset.as_deref())?;
+            let xy = xy.or_else(|| {
+                transitions.as_ref()?;
+                settings::xy_column(dataset.as_deref()?).map(String::from)
+            });
             let cfg = cluster::ClusterParams {
                 way_steps: way_steps
                     .or(d.map(|d| d.way_steps as f64))
@@ -649,9 +711,20 @@ fn run(cli: Cli) -> Result<()> {
                 nodes,
                 seed,
                 kmeans_iters,
+                xy,
             }
             .check()?;
-            match cluster::run(&embeddings, te.as_deref(), &out, &cfg, force)? {
+            if cfg.xy.is_some() && transitions.is_none() {
+                anyhow::bail!("--xy needs --transitions (the table the embeddings came from)");
+            }
+            match cluster::run(
+                &embeddings,
+                te.as_deref(),
+                transitions.as_deref(),
+                &out,
+                &cfg,
+                force,
+            )? {
                 cluster::Outcome::Written { nodes, members } => println!(
                     "wrote {} ({} nodes) and {} ({} states)",
                     nodes.path.display(),

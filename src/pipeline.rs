@@ -39,7 +39,7 @@ pub enum PipelineError {
         msg: String,
         fix: String,
     },
-    #[error("{path}: {source}")]
+    #[error("{path}: {}", artifact::io_text(source))]
     Io {
         path: PathBuf,
         #[source]
@@ -72,7 +72,7 @@ fn io_err(path: &Path) -> impl Fn(std::io::Error) -> PipelineError + '_ {
 }
 
 /// The stages, in an order that respects the DAG.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Stage {
     Ingest,
@@ -117,7 +117,7 @@ impl Stage {
             Stage::TrainTdr => &[Stage::Ingest],
             Stage::Embed => &[Stage::Ingest, Stage::TrainTdr],
             Stage::TeFilter => &[Stage::Embed],
-            Stage::Cluster => &[Stage::Embed, Stage::TeFilter],
+            Stage::Cluster => &[Stage::Ingest, Stage::Embed, Stage::TeFilter],
             Stage::Graph => &[Stage::Cluster],
             Stage::TrainPolicy => &[Stage::Ingest, Stage::TrainTdr],
             Stage::Eval => &[
@@ -407,11 +407,8 @@ impl Pipeline {
         let cluster = overlay(
             &ClusterParams {
                 way_steps: h,
-                all_states: false,
-                selector: "leader".into(),
-                nodes: None,
-                seed: 0,
-                kmeans_iters: 10,
+                xy: settings::xy_column(&dataset).map(String::from),
+                ..ClusterParams::default()
             },
             &section("cluster")?,
             "cluster",
@@ -598,7 +595,7 @@ pub struct RunOptions {
 }
 
 /// What a stage did in this run.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Status {
     Ran,
@@ -635,7 +632,7 @@ pub struct StageRecord {
 }
 
 /// One stage in the summary.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct StageReport {
     pub stage: Stage,
     pub status: Status,
@@ -649,7 +646,7 @@ pub struct StageReport {
 }
 
 /// `summary.json`.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Summary {
     pub pipeline: PathBuf,
     pub profile: Option<String>,
@@ -662,6 +659,37 @@ pub struct Summary {
     pub graph: Option<BTreeMap<String, Value>>,
     /// The evaluation's per-task and overall success, when it exists.
     pub eval: Option<BTreeMap<String, Value>>,
+}
+
+/// The summary of the last run under `root` (`ARTIFACTS/<file>`), with each stage's `dir` resolved under
+/// `root` (the recorded paths are relative to wherever that run was started).
+pub fn read_summary(root: &Path) -> Result<Summary, PipelineError> {
+    let path = root.join("summary.json");
+    let text = std::fs::read_to_string(&path).map_err(|e| PipelineError::Config {
+        path: path.clone(),
+        msg: format!("cannot read the run summary ({e})"),
+        fix: "give the artifact directory of a pipeline (ARTIFACTS/<file>) after `gas-etl run` has finished in it".into(),
+    })?;
+    let mut s: Summary = serde_json::from_str(&text).map_err(|e| PipelineError::Config {
+        path: path.clone(),
+        msg: format!("not a gas-etl run summary ({e})"),
+        fix: "rerun `gas-etl run` to rewrite it".into(),
+    })?;
+    for r in &mut s.stages {
+        r.dir = root.join(r.stage.name()).join(&r.hash);
+    }
+    Ok(s)
+}
+
+impl Summary {
+    /// The directory of `stage` in this run, when it exists and is finished.
+    pub fn stage_dir(&self, stage: Stage) -> Option<&Path> {
+        self.stages
+            .iter()
+            .find(|r| r.stage == stage)
+            .map(|r| r.dir.as_path())
+            .filter(|d| d.join("stage.json").exists())
+    }
 }
 
 /// Where a run shows its progress.
@@ -844,6 +872,8 @@ pub fn run(p: &Pipeline, opts: &RunOptions, rep: &dyn Reporter) -> Result<Summar
     }
     std::fs::create_dir_all(&root).map_err(io_err(&root))?;
     let _lock = RunLock::take(&root)?;
+    let cache_path = root.join("verified.json");
+    let mut verified = artifact::VerifyCache::load(&cache_path);
     let wanted = |s: Stage| opts.until.is_none_or(|u| u == s || u.depends_on(s));
     let forced =
         |s: Stage| opts.force.contains(&s) || opts.from.is_some_and(|f| f == s || s.depends_on(f));
@@ -889,7 +919,7 @@ pub fn run(p: &Pipeline, opts: &RunOptions, rep: &dyn Reporter) -> Result<Summar
         }
         if !forced(stage)
             && dir.join("stage.json").exists()
-            && let Some((table, why)) = artifact::damaged_table(&dir)
+            && let Some((table, why)) = artifact::damaged_table(&dir, Some(&mut verified))
         {
             // a finished stage whose table was truncated or edited since: rebuild it rather than trust it
             tracing::warn!(
@@ -980,6 +1010,7 @@ pub fn run(p: &Pipeline, opts: &RunOptions, rep: &dyn Reporter) -> Result<Summar
         eval: pick(Stage::Eval),
         stages: reports,
     };
+    verified.save(&cache_path)?;
     let text = serde_json::to_string_pretty(&summary).expect("summary serialises") + "\n";
     let spath = root.join("summary.json");
     artifact::write_atomic(&spath, text.as_bytes())?;
@@ -1076,7 +1107,8 @@ fn run_stage(
             let te_path = dirs[&Stage::TeFilter].join("te.parquet");
             let te_arg = (!p.cluster.all_states).then_some(te_path.as_path());
             if let cluster::Outcome::Written { nodes, members } =
-                cluster::run(&emb, te_arg, out, cfg, true).map_err(stage_err(stage))?
+                cluster::run(&emb, te_arg, Some(&transitions), out, cfg, true)
+                    .map_err(stage_err(stage))?
             {
                 fig.insert("nodes".into(), json!(nodes.rows));
                 fig.insert("members".into(), json!(members.rows));

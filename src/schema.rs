@@ -8,12 +8,14 @@ use arrow_schema::{DataType, Field, Schema, SchemaRef};
 pub const TRANSITIONS: &str = "transitions.v1";
 pub const EMBEDDINGS: &str = "embeddings.v1";
 pub const TE: &str = "te.v1";
-pub const NODES: &str = "nodes.v1";
+pub const NODES: &str = "nodes.v2";
 pub const MEMBERS: &str = "members.v1";
 pub const EDGES: &str = "edges.v1";
 pub const PATHS: &str = "paths.v1";
 pub const EVAL: &str = "eval.v1";
 pub const TRAJECTORIES: &str = "trajectories.v1";
+pub const TDR_METRICS: &str = "tdr_metrics.v1";
+pub const POLICY_METRICS: &str = "policy_metrics.v1";
 
 /// FixedSizeList<child, n> with a non-nullable `item` child.
 pub fn fixed_list(child: DataType, n: usize) -> DataType {
@@ -105,16 +107,29 @@ pub fn te() -> SchemaRef {
     ]))
 }
 
-/// nodes.v1: graph nodes (cluster means).
-pub fn nodes(dim: usize) -> SchemaRef {
-    Arc::new(Schema::new(vec![
+/// nodes.v2: graph nodes (cluster means), with where they lie when the transitions were given: the mean
+/// observation of the members (`obs_width`, none for pixel observations) and their mean xy (`xy`).
+pub fn nodes(dim: usize, obs_width: Option<usize>, xy: bool) -> SchemaRef {
+    let mut fields = vec![
         Field::new("node_id", DataType::UInt32, false),
         Field::new("psi", fixed_list(DataType::Float32, dim), false),
         Field::new("n_members", DataType::UInt32, false),
         Field::new("seed_episode", DataType::UInt32, false),
         Field::new("seed_t", DataType::UInt32, false),
         Field::new("n_episodes", DataType::UInt32, false),
-    ]))
+    ];
+    if let Some(w) = obs_width {
+        fields.push(Field::new(
+            "obs_mean",
+            fixed_list(DataType::Float32, w),
+            false,
+        ));
+    }
+    if xy {
+        fields.push(Field::new("x", DataType::Float32, false));
+        fields.push(Field::new("y", DataType::Float32, false));
+    }
+    Arc::new(Schema::new(fields))
 }
 
 /// members.v1: which node each clustered state belongs to.
@@ -172,6 +187,28 @@ pub fn trajectories() -> SchemaRef {
         Field::new("subgoal_y", DataType::Float32, true),
         Field::new("goal_x", DataType::Float32, false),
         Field::new("goal_y", DataType::Float32, false),
+    ]))
+}
+
+/// tdr_metrics.v1: the TDR's training curve, one row per logging window.
+pub fn tdr_metrics() -> SchemaRef {
+    Arc::new(Schema::new(vec![
+        Field::new("step", DataType::UInt64, false),
+        Field::new("loss", DataType::Float64, false),
+        Field::new("mean_distance", DataType::Float64, false),
+        Field::new("val_loss", DataType::Float64, true),
+        Field::new("steps_per_s", DataType::Float64, false),
+    ]))
+}
+
+/// policy_metrics.v1: the low-level policy's training curve, one row per logging window.
+pub fn policy_metrics() -> SchemaRef {
+    Arc::new(Schema::new(vec![
+        Field::new("step", DataType::UInt64, false),
+        Field::new("loss", DataType::Float64, false),
+        Field::new("value_loss", DataType::Float64, false),
+        Field::new("critic_loss", DataType::Float64, false),
+        Field::new("actor_loss", DataType::Float64, false),
     ]))
 }
 

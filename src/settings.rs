@@ -48,6 +48,18 @@ const fn s(
     }
 }
 
+/// The transitions column whose first two values are the agent's xy, for maze datasets (`observation` for
+/// state-based mazes, `qpos` for pixel mazes); none elsewhere.
+pub fn xy_column(dataset: &str) -> Option<&'static str> {
+    if !dataset.contains("maze") {
+        None
+    } else if dataset.starts_with("visual-") {
+        Some("qpos")
+    } else {
+        Some("observation")
+    }
+}
+
 /// Every OGBench dataset name (1.2.2) and the D4RL kitchen names, `-v0` included.
 pub fn known_datasets() -> Vec<String> {
     let mut v = Vec::new();

@@ -79,6 +79,60 @@ pub fn extend_f64_nullable(
     Ok(())
 }
 
+/// Append a numeric column's values as f64 (Float32, Float64, UInt32, UInt64 or Int64; NaN for nulls).
+pub fn extend_number(
+    batch: &RecordBatch,
+    name: &str,
+    out: &mut Vec<f64>,
+) -> Result<(), ColumnError> {
+    use arrow_array::types::{Int64Type, UInt64Type};
+    let c = column(batch, name)?;
+    let nan = f64::NAN;
+    match c.data_type() {
+        DataType::Float32 => out.extend(
+            c.as_primitive::<Float32Type>()
+                .iter()
+                .map(|v| v.map_or(nan, f64::from)),
+        ),
+        DataType::Float64 => out.extend(
+            c.as_primitive::<Float64Type>()
+                .iter()
+                .map(|v| v.unwrap_or(nan)),
+        ),
+        DataType::UInt32 => out.extend(
+            c.as_primitive::<UInt32Type>()
+                .iter()
+                .map(|v| v.map_or(nan, f64::from)),
+        ),
+        DataType::UInt64 => out.extend(
+            c.as_primitive::<UInt64Type>()
+                .iter()
+                .map(|v| v.map_or(nan, |x| x as f64)),
+        ),
+        DataType::Int64 => out.extend(
+            c.as_primitive::<Int64Type>()
+                .iter()
+                .map(|v| v.map_or(nan, |x| x as f64)),
+        ),
+        other => return Err(type_err(name, other, "a number")),
+    }
+    Ok(())
+}
+
+/// Append a Utf8 column's values (empty for nulls).
+pub fn extend_string(
+    batch: &RecordBatch,
+    name: &str,
+    out: &mut Vec<String>,
+) -> Result<(), ColumnError> {
+    let c = column(batch, name)?;
+    let a = c
+        .as_string_opt::<i32>()
+        .ok_or_else(|| type_err(name, c.data_type(), "Utf8"))?;
+    out.extend(a.iter().map(|v| v.unwrap_or_default().to_string()));
+    Ok(())
+}
+
 /// Width of a FixedSizeList<Float32, D> column, or a type error.
 pub fn f32_list_width(dt: &DataType, name: &str) -> Result<usize, ColumnError> {
     match dt {

@@ -220,6 +220,33 @@ fn trains_resumes_exactly_and_checks_its_config() {
     ]);
     assert_eq!(code, 2);
     assert!(err.contains("unknown subgoal rule"), "{err}");
+    // a ψ trained on another dataset (same observation width) is refused
+    let other = w.root.join("other");
+    let (code, _, err) = run(&[
+        "ingest",
+        "--input",
+        &s(&sample("pointmaze-medium-stitch-100ep.npz")),
+        "--out",
+        &s(&other),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let (code, _, err) = run(&[
+        "train-policy",
+        "--transitions",
+        &s(&other.join("transitions.parquet")),
+        "--tdr",
+        &s(&w.tdr),
+        "--out",
+        &s(&w.root.join("mismatch")),
+        "--steps",
+        "5",
+    ]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("trained on another transitions table"),
+        "{err}"
+    );
+    assert!(!w.root.join("mismatch").exists());
 }
 
 /// bf16 products in the policy (where the CPU has them): training runs through the CLI flag, the checkpoint

@@ -59,7 +59,7 @@ fn check_exact(emb: &Embeddings, h: u32, thresh: f64, all_states_rows: usize) {
             a.seed.len(),
             b.seed.len()
         );
-        let (nodes, _) = cluster::tables(emb, rows, &a, Path::new("mem")).unwrap();
+        let (nodes, _) = cluster::tables(emb, rows, &a, None, Path::new("mem")).unwrap();
         let mut psi = Vec::new();
         gas_etl::table::extend_f32_list(&nodes, "psi", &mut psi).unwrap();
         let fast_edges = graph::build_edges(
@@ -116,7 +116,7 @@ fn exact_with_repair_on_a_sparse_graph() {
     let e = embeddings::read(&embed(&sample("scene-play-2ep.npz"), dir.path())).unwrap();
     let rows: Vec<usize> = (0..e.len()).step_by(7).collect();
     let a = cluster::leader(&e, &rows, 1.0);
-    let (nodes, _) = cluster::tables(&e, &rows, &a, Path::new("mem")).unwrap();
+    let (nodes, _) = cluster::tables(&e, &rows, &a, None, Path::new("mem")).unwrap();
     let mut psi = Vec::new();
     gas_etl::table::extend_f32_list(&nodes, "psi", &mut psi).unwrap();
     let fast = graph::build_edges(
@@ -680,4 +680,165 @@ fn huge_synthetic_width_is_refused() {
         &["--dim", "4096", "100000000"],
         &out,
     );
+}
+
+/// Rewrite a Parquet table with another codec, keeping its rows and key-value metadata (as pyarrow, polars
+/// or DuckDB would write it).
+fn recompress(src: &Path, dst: &Path, codec: parquet::basic::Compression) {
+    use parquet::arrow::ArrowWriter;
+    use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+    let b = ParquetRecordBatchReaderBuilder::try_new(std::fs::File::open(src).unwrap()).unwrap();
+    let kv = b.metadata().file_metadata().key_value_metadata().cloned();
+    let schema = b.schema().clone();
+    let props = parquet::file::properties::WriterProperties::builder()
+        .set_compression(codec)
+        .set_key_value_metadata(kv)
+        .build();
+    let mut w =
+        ArrowWriter::try_new(std::fs::File::create(dst).unwrap(), schema, Some(props)).unwrap();
+    for batch in b.build().unwrap() {
+        w.write(&batch.unwrap()).unwrap();
+    }
+    w.close().unwrap();
+}
+
+#[test]
+fn tables_in_every_common_codec_are_read() {
+    use parquet::basic::{BrotliLevel, Compression, GzipLevel, ZstdLevel};
+    let dir = tempfile::tempdir().unwrap();
+    let emb = embed(&sample("pointmaze-medium-stitch-100ep.npz"), dir.path());
+    let te_args = |e: &Path, out: &Path| {
+        run(&[
+            "te-filter",
+            "--embeddings",
+            e.to_str().unwrap(),
+            "--way-steps",
+            "8",
+            "--thresh",
+            "0.9",
+            "--out",
+            out.to_str().unwrap(),
+        ])
+    };
+    let reference = dir.path().join("te-snappy.parquet");
+    let (code, _, err) = te_args(&emb, &reference);
+    assert_eq!(code, 0, "{err}");
+    let kept = |p: &Path| {
+        let mut v = Vec::new();
+        for b in gas_etl::artifact::read_batches_parallel(p, 1 << 16).unwrap() {
+            gas_etl::table::extend_bool(&b, "kept", &mut v).unwrap();
+        }
+        v
+    };
+    for (name, codec) in [
+        ("zstd", Compression::ZSTD(ZstdLevel::default())),
+        ("gzip", Compression::GZIP(GzipLevel::default())),
+        ("lz4", Compression::LZ4_RAW),
+        ("lz4-hadoop", Compression::LZ4),
+        ("brotli", Compression::BROTLI(BrotliLevel::default())),
+    ] {
+        let sub = dir.path().join(name);
+        std::fs::create_dir_all(&sub).unwrap();
+        let e = sub.join("embeddings.parquet");
+        recompress(&emb, &e, codec);
+        let (code, out, err) = run(&["validate", e.to_str().unwrap()]);
+        assert_eq!(code, 0, "validate {name}: {out}{err}");
+        let t = sub.join("te.parquet");
+        let (code, _, err) = te_args(&e, &t);
+        assert_eq!(code, 0, "te-filter {name}: {err}");
+        assert_eq!(kept(&t), kept(&reference), "{name}");
+        // cluster reads the TE table in this codec too
+        let t2 = sub.join("te2.parquet");
+        recompress(&t, &t2, codec);
+        let (code, _, err) = run(&[
+            "cluster",
+            "--embeddings",
+            e.to_str().unwrap(),
+            "--te",
+            t2.to_str().unwrap(),
+            "--way-steps",
+            "8",
+            "--out",
+            sub.join("g").to_str().unwrap(),
+        ]);
+        assert_eq!(code, 0, "cluster {name}: {err}");
+    }
+}
+
+/// An output directory that is a file (or lies under one) is one line with a fix, not a bare "File exists".
+#[test]
+fn a_file_in_the_way_of_an_output_directory_gets_a_fix() {
+    let dir = tempfile::tempdir().unwrap();
+    let emb = embed(&sample("pointmaze-medium-stitch-100ep.npz"), dir.path());
+    let blocker = dir.path().join("blocker");
+    std::fs::write(&blocker, b"not a directory").unwrap();
+    for out in [blocker.clone(), blocker.join("sub")] {
+        let (code, _, err) = run(&[
+            "cluster",
+            "--embeddings",
+            emb.to_str().unwrap(),
+            "--all-states",
+            "--way-steps",
+            "8",
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert_eq!(code, 2, "{err}");
+        let lines: Vec<&str> = err.lines().filter(|l| !l.trim().is_empty()).collect();
+        assert_eq!(lines.len(), 1, "{err}");
+        assert!(lines[0].contains("fix: a file is in the way"), "{err}");
+        assert_eq!(std::fs::read(&blocker).unwrap(), b"not a directory");
+    }
+}
+
+/// graph refuses a members table from another clustering, and eval's loader refuses edges built from other
+/// nodes.
+#[test]
+fn tables_from_other_lineages_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let emb = embed(&sample("pointmaze-medium-stitch-100ep.npz"), dir.path());
+    let cluster_into = |out: &Path, h: &str| {
+        let (code, _, err) = run(&[
+            "cluster",
+            "--embeddings",
+            emb.to_str().unwrap(),
+            "--all-states",
+            "--way-steps",
+            h,
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert_eq!(code, 0, "{err}");
+    };
+    let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+    cluster_into(&a, "8");
+    cluster_into(&b, "6");
+    // b's members beside a's nodes
+    std::fs::copy(b.join("members.parquet"), a.join("members.parquet")).unwrap();
+    let (code, _, err) = run(&[
+        "graph",
+        "--nodes",
+        a.join("nodes.parquet").to_str().unwrap(),
+        "--way-steps",
+        "8",
+        "--out",
+        a.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("another clustering"), "{err}");
+    assert!(!a.join("edges.parquet").exists());
+    // edges of b's graph beside a's nodes: the planner's loader refuses them
+    let (code, _, err) = run(&[
+        "graph",
+        "--nodes",
+        b.join("nodes.parquet").to_str().unwrap(),
+        "--way-steps",
+        "6",
+        "--out",
+        b.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    std::fs::copy(b.join("edges.parquet"), a.join("edges.parquet")).unwrap();
+    let e = graph::Graph::load(&a).unwrap_err().to_string();
+    assert!(e.contains("another nodes table"), "{e}");
 }

@@ -208,6 +208,15 @@ fn kill_9_mid_ingest_leaves_no_table() {
 /// A bad input: exit code 2, one line on stderr naming the problem, no table written.
 fn assert_refused(input: &Path, extra: &[&str], needles: &[&str]) {
     let out = tempfile::tempdir().unwrap();
+    // an output directory that does not exist yet must not be left behind, empty, by a refusal
+    let fresh = out.path().join("new/out");
+    let (code, _, err) = ingest(input, &fresh, extra);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        !out.path().join("new").exists(),
+        "a refused ingest left {:?}",
+        files_in(&out.path().join("new"))
+    );
     let (code, stdout, err) = ingest(input, out.path(), extra);
     assert_eq!(code, 2, "stdout: {stdout}\nstderr: {err}");
     let lines: Vec<&str> = err.lines().filter(|l| !l.trim().is_empty()).collect();

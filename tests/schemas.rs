@@ -63,7 +63,7 @@ fn every_table_matches_its_json_schema() {
             width: 2,
         },
     ];
-    let w = [("D", 3), ("A", 4), ("Q", 5), ("V", 6), ("B", 2)];
+    let w = [("D", 3), ("A", 4), ("Q", 5), ("V", 6), ("B", 2), ("O", 7)];
     same(
         "transitions.v1",
         &schema::transitions(Elem::F32, 3, 4, &extras, true),
@@ -76,10 +76,14 @@ fn every_table_matches_its_json_schema() {
     );
     same("embeddings.v1", &schema::embeddings(3), &w);
     same("te.v1", &schema::te(), &w);
-    same("nodes.v1", &schema::nodes(3), &w);
+    same("nodes.v2", &schema::nodes(3, None, false), &w);
+    same("nodes.v2", &schema::nodes(3, Some(7), true), &w);
+    same("nodes.v2", &schema::nodes(3, None, true), &w);
     same("members.v1", &schema::members(), &w);
     same("edges.v1", &schema::edges(), &w);
     same("paths.v1", &schema::paths(), &w);
     same("eval.v1", &schema::eval(), &w);
     same("trajectories.v1", &schema::trajectories(), &w);
+    same("tdr_metrics.v1", &schema::tdr_metrics(), &w);
+    same("policy_metrics.v1", &schema::policy_metrics(), &w);
 }

@@ -14,7 +14,6 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use arrow_array::{ArrayRef, Float64Array, RecordBatch, UInt64Array};
-use arrow_schema::{DataType, Field, Schema};
 use burn::module::{Module, ModuleMapper, ModuleVisitor, Param, ParamId};
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::{Device, Tensor, TensorData};
@@ -456,10 +455,21 @@ pub(crate) fn io(path: &Path) -> impl Fn(std::io::Error) -> TdrError + '_ {
 pub(crate) fn rec_err(path: &Path, fix: &str) -> impl Fn(burn::store::RecordError) -> TdrError {
     let path = path.to_path_buf();
     let fix = fix.to_string();
-    move |e| TdrError::Checkpoint {
-        path: path.clone(),
-        msg: e.to_string(),
-        fix: fix.clone(),
+    move |e| {
+        let msg = e.to_string();
+        if msg.contains("No space left") || msg.contains("os error 28") {
+            TdrError::Checkpoint {
+                path: path.clone(),
+                msg: format!("the disk is full ({msg})"),
+                fix: "free space on that disk, then rerun: training resumes from the previous checkpoint, which is intact".into(),
+            }
+        } else {
+            TdrError::Checkpoint {
+                path: path.clone(),
+                msg,
+                fix: fix.clone(),
+            }
+        }
     }
 }
 
@@ -480,6 +490,38 @@ pub(crate) fn save_checkpoint<M: Module, T: Module, C: Serialize, S: Serialize>(
     let tmp = root.join(format!(".{name}.tmp"));
     let _ = std::fs::remove_dir_all(&tmp);
     std::fs::create_dir_all(&tmp).map_err(io(&tmp))?;
+    let written = write_checkpoint_files(&tmp, cfg, online, target, optim, state);
+    if written.is_err() {
+        // a failed write (disk full) leaves no partial checkpoint behind, and frees its space
+        let _ = std::fs::remove_dir_all(&tmp);
+    }
+    written?;
+    let final_dir = root.join(&name);
+    let _ = std::fs::remove_dir_all(&final_dir);
+    std::fs::rename(&tmp, &final_dir).map_err(io(&final_dir))?;
+    artifact::write_atomic(&root.join("latest"), name.as_bytes())?;
+    // keep the two newest checkpoints
+    let mut all: Vec<_> = std::fs::read_dir(&root)
+        .map_err(io(&root))?
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with("step-"))
+        .collect();
+    all.sort();
+    for old in all.iter().rev().skip(2) {
+        let _ = std::fs::remove_dir_all(root.join(old));
+    }
+    Ok(final_dir)
+}
+
+fn write_checkpoint_files<M: Module, T: Module, C: Serialize, S: Serialize>(
+    tmp: &Path,
+    cfg: &C,
+    online: &M,
+    target: &T,
+    optim: &burn::optim::ModuleOptimizer,
+    state: &S,
+) -> Result<(), TdrError> {
     let fix = "free disk space and resume";
     online
         .clone()
@@ -510,24 +552,9 @@ pub(crate) fn save_checkpoint<M: Module, T: Module, C: Serialize, S: Serialize>(
     ] {
         std::fs::File::open(tmp.join(f))
             .and_then(|f| f.sync_all())
-            .map_err(io(&tmp))?;
+            .map_err(io(tmp))?;
     }
-    let final_dir = root.join(&name);
-    let _ = std::fs::remove_dir_all(&final_dir);
-    std::fs::rename(&tmp, &final_dir).map_err(io(&final_dir))?;
-    artifact::write_atomic(&root.join("latest"), name.as_bytes())?;
-    // keep the two newest checkpoints
-    let mut all: Vec<_> = std::fs::read_dir(&root)
-        .map_err(io(&root))?
-        .filter_map(|e| e.ok())
-        .map(|e| e.file_name().to_string_lossy().into_owned())
-        .filter(|n| n.starts_with("step-"))
-        .collect();
-    all.sort();
-    for old in all.iter().rev().skip(2) {
-        let _ = std::fs::remove_dir_all(root.join(old));
-    }
-    Ok(final_dir)
+    Ok(())
 }
 
 /// Copy the latest checkpoint's model, config and state to the run directory (what `TdrModel::load` and
@@ -662,13 +689,7 @@ fn metrics_table(
     path: &Path,
     prov: Provenance,
 ) -> Result<TableSummary, ArtifactError> {
-    let schema = Arc::new(Schema::new(vec![
-        Field::new("step", DataType::UInt64, false),
-        Field::new("loss", DataType::Float64, false),
-        Field::new("mean_distance", DataType::Float64, false),
-        Field::new("val_loss", DataType::Float64, true),
-        Field::new("steps_per_s", DataType::Float64, false),
-    ]));
+    let schema = crate::schema::tdr_metrics();
     let cols: Vec<ArrayRef> = vec![
         Arc::new(UInt64Array::from(
             rows.iter().map(|r| r.step).collect::<Vec<_>>(),
@@ -884,7 +905,7 @@ pub fn train(
     export_latest(out)?;
     let mut inputs = BTreeMap::new();
     inputs.insert("transitions".into(), transitions_sha256.clone());
-    let prov = Provenance::new("tdr_metrics.v1", &cfg, inputs);
+    let prov = Provenance::new(crate::schema::TDR_METRICS, &cfg, inputs);
     metrics_table(&metrics, &out.join("metrics.parquet"), prov)?;
     Ok(TrainOutcome {
         dir: out.to_path_buf(),

@@ -1,0 +1,299 @@
+//! `gas-etl query ARTIFACTS/<file> "SQL"`: SQL over the tables of a pipeline's last run, with polars.
+//!
+//! Every table of the run is registered under its name ([`TABLES`]) as a lazy Parquet scan, so a query reads
+//! only the columns and row groups it needs. Vector columns (`psi`, `observation`, `obs_mean`) are polars
+//! arrays; `psi[1]` picks an element (1-based, as in SQL). The answer is printed as an aligned table or
+//! written with `--out X.parquet|X.csv` (atomically, like every gas-etl output).
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use polars::prelude::*;
+use polars::sql::SQLContext;
+
+use crate::artifact::{self, ArtifactError};
+use crate::pipeline::{self, PipelineError, Stage};
+
+/// The tables a query can name, the stage that writes each and its file in that stage's directory.
+pub const TABLES: &[(&str, Stage, &str)] = &[
+    ("transitions", Stage::Ingest, "transitions.parquet"),
+    ("val_transitions", Stage::Ingest, "val/transitions.parquet"),
+    ("tdr_metrics", Stage::TrainTdr, "metrics.parquet"),
+    ("embeddings", Stage::Embed, "embeddings.parquet"),
+    ("te", Stage::TeFilter, "te.parquet"),
+    ("nodes", Stage::Graph, "nodes.parquet"),
+    ("members", Stage::Graph, "members.parquet"),
+    ("edges", Stage::Graph, "edges.parquet"),
+    ("policy_metrics", Stage::TrainPolicy, "metrics.parquet"),
+    ("eval", Stage::Eval, "eval.parquet"),
+    ("trajectories", Stage::Eval, "trajectories.parquet"),
+];
+
+#[derive(Debug, thiserror::Error)]
+pub enum QueryError {
+    #[error(transparent)]
+    Run(#[from] PipelineError),
+    #[error(
+        "unknown table `{name}`; fix: the tables of this run are {known} (tables of stages not yet run are absent)"
+    )]
+    UnknownTable { name: String, known: String },
+    #[error("invalid query: {msg}; fix: correct the SQL (the tables of this run are {known})")]
+    Invalid { msg: String, known: String },
+    #[error(
+        "{path}: column `{column}` is a vector ({dtype}), which CSV cannot hold; fix: select its elements \
+         (e.g. {column}[1]) or write .parquet"
+    )]
+    CsvVector {
+        path: PathBuf,
+        column: String,
+        dtype: String,
+    },
+    #[error("{path}: unknown output format; fix: name the file X.parquet or X.csv")]
+    OutFormat { path: PathBuf },
+    #[error("{path}: writing the answer failed: {msg}")]
+    Write { path: PathBuf, msg: String },
+    #[error(transparent)]
+    Artifact(#[from] ArtifactError),
+}
+
+/// The tables of the last run under `root` that exist, by name.
+pub fn run_tables(root: &Path) -> Result<Vec<(&'static str, PathBuf)>, QueryError> {
+    let summary = pipeline::read_summary(root)?;
+    Ok(TABLES
+        .iter()
+        .filter_map(|(name, stage, file)| {
+            let p = summary.stage_dir(*stage)?.join(file);
+            p.is_file().then_some((*name, p))
+        })
+        .collect())
+}
+
+/// Run `sql` over the tables of the last run under `root`.
+pub fn query(root: &Path, sql: &str) -> Result<DataFrame, QueryError> {
+    let tables = run_tables(root)?;
+    query_tables(&tables, sql)
+}
+
+/// Run `sql` over the given named Parquet tables.
+pub fn query_tables(tables: &[(&str, PathBuf)], sql: &str) -> Result<DataFrame, QueryError> {
+    let known = tables
+        .iter()
+        .map(|(n, _)| *n)
+        .collect::<Vec<_>>()
+        .join(", ");
+    let invalid = |e: PolarsError| {
+        let msg = e.to_string();
+        // polars: "relation 'x' was not found"
+        match msg
+            .split_once("relation '")
+            .and_then(|(_, rest)| rest.split_once("' was not found"))
+        {
+            Some((name, _)) => QueryError::UnknownTable {
+                name: name.to_string(),
+                known: known.clone(),
+            },
+            None => QueryError::Invalid {
+                msg: msg.trim().replace('\n', " "),
+                known: known.clone(),
+            },
+        }
+    };
+    let mut ctx = SQLContext::new();
+    for (name, path) in tables {
+        let lf = LazyFrame::scan_parquet(
+            PlRefPath::try_from_path(path).map_err(invalid)?,
+            ScanArgsParquet::default(),
+        )
+        .map_err(invalid)?;
+        ctx.register(name, lf);
+    }
+    ctx.execute(sql)
+        .and_then(|lf| lf.collect())
+        .map_err(invalid)
+}
+
+/// The answer as an aligned text table: a header, a rule, at most `max_rows` rows (numbers right-aligned),
+/// and a last line with the row count.
+pub fn render(df: &DataFrame, max_rows: usize) -> String {
+    let cols = df.columns();
+    let shown = df.height().min(max_rows);
+    let mut cells: Vec<Vec<String>> = vec![Vec::with_capacity(shown); cols.len()];
+    for (c, col) in cols.iter().enumerate() {
+        for i in 0..shown {
+            let v = col.get(i).map(|v| cell(&v)).unwrap_or_default();
+            cells[c].push(v);
+        }
+    }
+    let numeric: Vec<bool> = cols
+        .iter()
+        .map(|c| c.dtype().is_primitive_numeric())
+        .collect();
+    let widths: Vec<usize> = cols
+        .iter()
+        .zip(&cells)
+        .map(|(c, v)| {
+            v.iter()
+                .map(|s| s.chars().count())
+                .chain([c.name().chars().count()])
+                .max()
+                .unwrap_or(0)
+        })
+        .collect();
+    let pad = |s: &str, w: usize, right: bool| {
+        let n = w.saturating_sub(s.chars().count());
+        if right {
+            format!("{}{s}", " ".repeat(n))
+        } else {
+            format!("{s}{}", " ".repeat(n))
+        }
+    };
+    let mut out = String::new();
+    let header: Vec<String> = cols
+        .iter()
+        .enumerate()
+        .map(|(c, col)| pad(col.name(), widths[c], numeric[c]))
+        .collect();
+    let _ = writeln!(out, "{}", header.join("  ").trim_end());
+    let rule: Vec<String> = widths.iter().map(|w| "-".repeat(*w)).collect();
+    let _ = writeln!(out, "{}", rule.join("  "));
+    for i in 0..shown {
+        let row: Vec<String> = (0..cols.len())
+            .map(|c| pad(&cells[c][i], widths[c], numeric[c]))
+            .collect();
+        let _ = writeln!(out, "{}", row.join("  ").trim_end());
+    }
+    let n = df.height();
+    let _ = if shown < n {
+        writeln!(
+            out,
+            "({n} rows, first {shown} shown; --max-rows N shows more)"
+        )
+    } else {
+        writeln!(out, "({n} row{})", if n == 1 { "" } else { "s" })
+    };
+    out
+}
+
+fn cell(v: &AnyValue) -> String {
+    match v {
+        AnyValue::Null => "null".into(),
+        AnyValue::String(s) => (*s).to_string(),
+        AnyValue::StringOwned(s) => s.to_string(),
+        AnyValue::Float64(x) => float(*x),
+        AnyValue::Float32(x) => float(*x as f64),
+        other => other.to_string(),
+    }
+}
+
+/// The shortest text that reads back as the same value, or 6 decimals (6 significant digits in exponent
+/// form outside 0.001..10⁶) when that is long.
+fn float(x: f64) -> String {
+    let short = format!("{x}");
+    if short.len() <= 10 {
+        short
+    } else if (1e-3..1e6).contains(&x.abs()) {
+        format!("{x:.6}")
+            .trim_end_matches('0')
+            .trim_end_matches('.')
+            .to_string()
+    } else {
+        format!("{x:.5e}")
+    }
+}
+
+/// Write the answer to `path` (`.parquet` or `.csv`, chosen by the extension), atomically.
+pub fn write_answer(df: &mut DataFrame, path: &Path) -> Result<(), QueryError> {
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_ascii_lowercase);
+    let csv = match ext.as_deref() {
+        Some("parquet") => false,
+        Some("csv") => true,
+        _ => {
+            return Err(QueryError::OutFormat {
+                path: path.to_path_buf(),
+            });
+        }
+    };
+    if csv
+        && let Some(c) = df
+            .columns()
+            .iter()
+            .find(|c| matches!(c.dtype(), DataType::Array(..) | DataType::List(_)))
+    {
+        return Err(QueryError::CsvVector {
+            path: path.to_path_buf(),
+            column: c.name().to_string(),
+            dtype: c.dtype().to_string(),
+        });
+    }
+    artifact::check_replaceable(path)?;
+    let write_err = |e: PolarsError| QueryError::Write {
+        path: path.to_path_buf(),
+        msg: e.to_string(),
+    };
+    let mut f = artifact::AtomicFile::create(path)?;
+    if csv {
+        CsvWriter::new(f.file()).finish(df).map_err(write_err)?;
+    } else {
+        ParquetWriter::new(f.file()).finish(df).map_err(write_err)?;
+    }
+    f.commit()?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn render_aligns_and_counts() {
+        let df = df! {
+            "node" => [1u32, 22, 333],
+            "name" => ["a", "bb", "c"],
+            "w" => [0.5f64, 1.25, 10.0],
+        }
+        .unwrap();
+        let t = render(&df, 2);
+        let lines: Vec<&str> = t.lines().collect();
+        // widths follow the rows shown
+        assert_eq!(lines[0], "node  name     w");
+        assert_eq!(lines[1], "----  ----  ----");
+        assert_eq!(lines[2], "   1  a      0.5");
+        assert_eq!(lines[3], "  22  bb    1.25");
+        assert_eq!(lines[4], "(3 rows, first 2 shown; --max-rows N shows more)");
+        assert_eq!(lines.len(), 5);
+    }
+
+    #[test]
+    fn floats_are_short() {
+        assert_eq!(float(0.5), "0.5");
+        assert_eq!(float(1.0 / 3.0), "0.333333");
+        assert_eq!(float(1e-9 / 3.0), "3.33333e-10");
+    }
+
+    #[test]
+    fn unknown_tables_and_bad_sql_are_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("t.parquet");
+        let mut df = df! { "a" => [1i64, 2, 3] }.unwrap();
+        ParquetWriter::new(std::fs::File::create(&p).unwrap())
+            .finish(&mut df)
+            .unwrap();
+        let tables = [("t", p)];
+        let ok = query_tables(&tables, "SELECT sum(a) AS s FROM t").unwrap();
+        assert_eq!(ok.column("s").unwrap().get(0).unwrap(), AnyValue::Int64(6));
+        match query_tables(&tables, "SELECT * FROM nope") {
+            Err(QueryError::UnknownTable { name, known }) => {
+                assert_eq!(name, "nope");
+                assert_eq!(known, "t");
+            }
+            other => panic!("{other:?}"),
+        }
+        assert!(matches!(
+            query_tables(&tables, "SELEKT 1"),
+            Err(QueryError::Invalid { .. })
+        ));
+    }
+}
