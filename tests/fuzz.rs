@@ -5,7 +5,7 @@
 //! npy headers and not only the deflate streams.
 //!
 //! `cargo test --test fuzz` runs a short smoke pass; the timed run is
-//! `GAS_FUZZ_SECONDS=300 cargo test --release --test fuzz -- --ignored --nocapture`, which prints executions
+//! `GAS_FUZZ_SECONDS=300 cargo test --test fuzz -- --ignored --nocapture`, which prints executions
 //! and crashes per parser.
 
 mod common;
@@ -246,7 +246,7 @@ fn parsers_survive_a_short_fuzz() {
 }
 
 #[test]
-#[ignore = "timed fuzz run: GAS_FUZZ_SECONDS=300 cargo test --release --test fuzz -- --ignored --nocapture"]
+#[ignore = "timed fuzz run: GAS_FUZZ_SECONDS=300 cargo test --test fuzz -- --ignored --nocapture"]
 fn parsers_survive_a_timed_fuzz() {
     let secs: u64 = std::env::var("GAS_FUZZ_SECONDS")
         .ok()

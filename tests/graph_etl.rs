@@ -179,7 +179,7 @@ fn cli_pipeline_writes_documented_tables_reproducibly() {
     assert_eq!(code, 0, "{err}");
     assert!(out.contains("edges"), "{out}");
     for (table, schema) in [
-        ("nodes.parquet", "nodes.v1"),
+        ("nodes.parquet", "nodes.v2"),
         ("members.parquet", "members.v1"),
         ("edges.parquet", "edges.v1"),
     ] {

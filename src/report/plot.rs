@@ -385,6 +385,7 @@ pub fn curves(path: &Path, caption: &str, panels: &[Panel]) -> Res<(u32, u32)> {
         c.configure_mesh()
             .x_desc("step")
             .x_labels(5)
+            .x_label_formatter(&|v| format!("{v:.0}"))
             .light_line_style(RGBColor(238, 238, 238))
             .label_style(("sans-serif", 12))
             .draw()
