@@ -157,8 +157,11 @@ pub fn render(df: &DataFrame, max_rows: usize) -> String {
     let rule: Vec<String> = widths.iter().map(|w| "-".repeat(*w)).collect();
     let _ = writeln!(out, "{}", rule.join("  "));
     for i in 0..shown {
-        let row: Vec<String> = (0..cols.len())
-            .map(|c| pad(&cells[c][i], widths[c], numeric[c]))
+        let row: Vec<String> = cells
+            .iter()
+            .zip(&widths)
+            .zip(&numeric)
+            .map(|((col, w), num)| pad(&col[i], *w, *num))
             .collect();
         let _ = writeln!(out, "{}", row.join("  ").trim_end());
     }

@@ -430,3 +430,53 @@ fn pca_places_nodes_without_xy() {
     assert!(xs.windows(2).all(|w| w[1] > w[0]), "{xs:?}");
     assert!(p.iter().all(|q| q.1.abs() < 1e-4));
 }
+
+/// A dataset without xy (the scene sample): the graph is drawn over ψ's principal components, TE per
+/// trajectory, and no walls are looked up.
+#[test]
+fn a_scene_run_reports_over_psi() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = format!(
+        r#"
+dataset = "scene-play-v0"
+file = "scene-play-2ep"
+data_dir = "{data}"
+
+[tdr]
+hidden = [32, 32]
+batch = 64
+steps = 200
+checkpoint_every = 200
+val_every = 100
+"#,
+        data = repo().join("data").display()
+    );
+    let file = dir.path().join("scene.toml");
+    std::fs::write(&file, text).unwrap();
+    let p = Pipeline::load(&file, None, None, None).unwrap();
+    let opts = RunOptions {
+        artifacts: dir.path().join("artifacts"),
+        until: Some(Stage::Graph),
+        ..Default::default()
+    };
+    pipeline::run(&p, &opts, &pipeline::Quiet).unwrap();
+    let root = opts.artifacts.join(&p.file);
+    // no xy for scene: the nodes have obs_mean but no x, y
+    let cols = gas_etl::query::query(&root, "SELECT * FROM nodes LIMIT 1").unwrap();
+    let names: Vec<String> = cols
+        .get_column_names()
+        .iter()
+        .map(|n| n.to_string())
+        .collect();
+    assert!(names.contains(&"obs_mean".to_string()), "{names:?}");
+    assert!(!names.contains(&"x".to_string()), "{names:?}");
+    let r = gas_etl::report::build(&root, &indicatif::ProgressBar::hidden()).unwrap();
+    let html = std::fs::read_to_string(&r.index).unwrap();
+    assert!(html.contains("principal components"), "the graph is not over ψ's PCA");
+    assert!(html.contains("first 2 trajectories"), "TE is not drawn per trajectory");
+    for (png, (w, h)) in &r.figures {
+        let img = image::open(png).unwrap().to_rgb8();
+        assert_eq!((img.width(), img.height()), (*w, *h));
+        assert!(variance(&img) > 50.0, "{} is blank", png.display());
+    }
+}

@@ -335,7 +335,7 @@ fn graph_section(
 /// The first two principal components of row-major `k × dim` points (faer's symmetric eigensolver on the
 /// covariance; each axis's sign is fixed so that its largest loading is positive).
 pub fn pca2(points: &[f32], dim: usize) -> Vec<(f64, f64)> {
-    let k = if dim == 0 { 0 } else { points.len() / dim };
+    let k = points.len().checked_div(dim).unwrap_or(0);
     if k == 0 {
         return Vec::new();
     }
@@ -574,11 +574,11 @@ fn eval_section(
     let c = numbers(&eval_path, &["task", "steps"])?;
     let success = bools(&eval_path, "success")?;
     let mut by: BTreeMap<u32, (usize, usize, f64)> = BTreeMap::new();
-    for i in 0..success.len() {
-        let e = by.entry(c[0][i] as u32).or_default();
-        e.0 += success[i] as usize;
+    for ((task, steps), ok) in c[0].iter().zip(&c[1]).zip(&success) {
+        let e = by.entry(*task as u32).or_default();
+        e.0 += *ok as usize;
         e.1 += 1;
-        e.2 += c[1][i];
+        e.2 += steps;
     }
     let mut html = String::from(
         "<table class=\"grid\">\n<tr><th>task</th><th>episodes</th><th>successes</th><th>success %</th><th>mean steps</th></tr>\n",

@@ -527,22 +527,22 @@ fn write_checkpoint_files<M: Module, T: Module, C: Serialize, S: Serialize>(
         .clone()
         .into_record()
         .save(tmp.join("model.bpk"))
-        .map_err(rec_err(&tmp, fix))?;
+        .map_err(rec_err(tmp, fix))?;
     target
         .clone()
         .into_record()
         .save(tmp.join("target.bpk"))
-        .map_err(rec_err(&tmp, fix))?;
+        .map_err(rec_err(tmp, fix))?;
     optim
         .save(tmp.join("optim.bpk"))
-        .map_err(rec_err(&tmp, fix))?;
+        .map_err(rec_err(tmp, fix))?;
     let cfg_json = serde_json::to_string_pretty(cfg).expect("config serialises");
-    std::fs::write(tmp.join("config.json"), cfg_json).map_err(io(&tmp))?;
+    std::fs::write(tmp.join("config.json"), cfg_json).map_err(io(tmp))?;
     std::fs::write(
         tmp.join("state.json"),
         serde_json::to_string(state).expect("state serialises"),
     )
-    .map_err(io(&tmp))?;
+    .map_err(io(tmp))?;
     for f in [
         "model.bpk",
         "target.bpk",
