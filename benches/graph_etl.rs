@@ -93,7 +93,7 @@ fn pipeline(e: &Embeddings, h: f64, theta: f64, all_states: bool) -> Timing {
     };
     let t1 = Instant::now();
     let a = cluster::leader(e, &rows, h / 2.0);
-    let (nodes, _members) = cluster::tables(e, &rows, &a, Path::new("bench")).unwrap();
+    let (nodes, _members) = cluster::tables(e, &rows, &a, None, Path::new("bench")).unwrap();
     let t2 = Instant::now();
     let mut psi = Vec::new();
     gas_etl::table::extend_f32_list(&nodes, "psi", &mut psi).unwrap();

@@ -111,11 +111,13 @@ fn stored(npz: &Path) -> Vec<u8> {
     out.finish().unwrap().into_inner()
 }
 
+/// A parser under test: runs on a file holding the input; Err(text) on a panic.
+type Parser = Box<dyn Fn(&Path) -> Result<(), String>>;
+
 struct Target {
     name: &'static str,
     seeds: Vec<Vec<u8>>,
-    /// Run the parser on a file holding the input; Err(text) on a panic.
-    run: Box<dyn Fn(&Path) -> Result<(), String>>,
+    run: Parser,
     ext: &'static str,
 }
 

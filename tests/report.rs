@@ -472,8 +472,14 @@ val_every = 100
     assert!(!names.contains(&"x".to_string()), "{names:?}");
     let r = gas_etl::report::build(&root, &indicatif::ProgressBar::hidden()).unwrap();
     let html = std::fs::read_to_string(&r.index).unwrap();
-    assert!(html.contains("principal components"), "the graph is not over ψ's PCA");
-    assert!(html.contains("first 2 trajectories"), "TE is not drawn per trajectory");
+    assert!(
+        html.contains("principal components"),
+        "the graph is not over ψ's PCA"
+    );
+    assert!(
+        html.contains("first 2 trajectories"),
+        "TE is not drawn per trajectory"
+    );
     for (png, (w, h)) in &r.figures {
         let img = image::open(png).unwrap().to_rgb8();
         assert_eq!((img.width(), img.height()), (*w, *h));
