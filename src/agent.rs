@@ -473,13 +473,8 @@ pub fn train(
     let model = TdrModel::load(tdr_dir)?;
     let transitions_sha256 = artifact::file_sha256(transitions)?;
     // ψ and the policy learn from one dataset: refuse a TDR trained on another transitions table
-    #[derive(Deserialize)]
-    struct TdrState {
-        transitions_sha256: String,
-    }
-    if let Ok(text) = std::fs::read_to_string(tdr_dir.join("state.json"))
-        && let Ok(st) = serde_json::from_str::<TdrState>(&text)
-        && st.transitions_sha256 != transitions_sha256
+    if let Some(trained_on) = &model.transitions_sha256
+        && *trained_on != transitions_sha256
     {
         return Err(TdrError::Data {
             path: transitions.to_path_buf(),
@@ -487,7 +482,7 @@ pub fn train(
                 "the TDR in {} was trained on another transitions table (sha256 {}…, this one is {}…); fix: \
                  train the policy on the transitions its ψ was trained on",
                 tdr_dir.display(),
-                &st.transitions_sha256[..12.min(st.transitions_sha256.len())],
+                &trained_on[..12.min(trained_on.len())],
                 &transitions_sha256[..12]
             ),
         });

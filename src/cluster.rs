@@ -436,6 +436,24 @@ fn node_means(emb: &Embeddings, rows: &[usize], node: &[u32], k: usize) -> Vec<O
         .collect()
 }
 
+/// Whether a table's (episode, t) rows are the embeddings' rows, one for one; the first difference otherwise.
+fn same_rows(ep: &[u32], t: &[u32], emb: &Embeddings) -> Result<(), String> {
+    if ep.len() != emb.len() {
+        return Err(format!(
+            "it has {} rows, the embeddings table has {}",
+            ep.len(),
+            emb.len()
+        ));
+    }
+    match (0..ep.len()).find(|&i| ep[i] != emb.episode[i] || t[i] != emb.t[i]) {
+        Some(i) => Err(format!(
+            "row {i} is (episode {}, t {}), the embeddings have (episode {}, t {})",
+            ep[i], t[i], emb.episode[i], emb.t[i]
+        )),
+        None => Ok(()),
+    }
+}
+
 /// Read the keep mask of a TE table and check that it matches the embeddings row for row.
 pub fn read_kept(
     te_path: &Path,
@@ -471,19 +489,7 @@ pub fn read_kept(
         table::extend_u32(&batch, "t", &mut t).map_err(col)?;
         table::extend_bool(&batch, "kept", &mut kept).map_err(col)?;
     }
-    if ep.len() != emb.len() {
-        return Err(mismatch(format!(
-            "it has {} rows, the embeddings table has {}",
-            ep.len(),
-            emb.len()
-        )));
-    }
-    if let Some(i) = (0..ep.len()).find(|&i| ep[i] != emb.episode[i] || t[i] != emb.t[i]) {
-        return Err(mismatch(format!(
-            "row {i} is (episode {}, t {}), the embeddings have (episode {}, t {})",
-            ep[i], t[i], emb.episode[i], emb.t[i]
-        )));
-    }
+    same_rows(&ep, &t, emb).map_err(mismatch)?;
     Ok(kept)
 }
 
@@ -553,19 +559,7 @@ pub fn places(
             xy_width = table::extend_f32_list(&batch, c.column(), &mut xyv).map_err(col)?;
         }
     }
-    if ep.len() != emb.len() {
-        return Err(mismatch(format!(
-            "it has {} rows, the embeddings table has {}",
-            ep.len(),
-            emb.len()
-        )));
-    }
-    if let Some(i) = (0..ep.len()).find(|&i| ep[i] != emb.episode[i] || t[i] != emb.t[i]) {
-        return Err(mismatch(format!(
-            "row {i} is (episode {}, t {}), the embeddings have (episode {}, t {})",
-            ep[i], t[i], emb.episode[i], emb.t[i]
-        )));
-    }
+    same_rows(&ep, &t, emb).map_err(mismatch)?;
     let mean = |vals: &[f32], w: usize, take: usize| -> Vec<f32> {
         let mut sums = vec![0f64; k * take];
         let mut counts = vec![0u64; k];

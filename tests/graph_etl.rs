@@ -815,28 +815,23 @@ fn tables_from_other_lineages_are_refused() {
     cluster_into(&b, "6");
     // b's members beside a's nodes
     std::fs::copy(b.join("members.parquet"), a.join("members.parquet")).unwrap();
-    let (code, _, err) = run(&[
-        "graph",
-        "--nodes",
-        a.join("nodes.parquet").to_str().unwrap(),
-        "--way-steps",
-        "8",
-        "--out",
-        a.to_str().unwrap(),
-    ]);
+    let graph_of = |d: &Path, h: &str| {
+        run(&[
+            "graph",
+            "--nodes",
+            d.join("nodes.parquet").to_str().unwrap(),
+            "--way-steps",
+            h,
+            "--out",
+            d.to_str().unwrap(),
+        ])
+    };
+    let (code, _, err) = graph_of(&a, "8");
     assert_eq!(code, 2, "{err}");
     assert!(err.contains("another clustering"), "{err}");
     assert!(!a.join("edges.parquet").exists());
     // edges of b's graph beside a's nodes: the planner's loader refuses them
-    let (code, _, err) = run(&[
-        "graph",
-        "--nodes",
-        b.join("nodes.parquet").to_str().unwrap(),
-        "--way-steps",
-        "6",
-        "--out",
-        b.to_str().unwrap(),
-    ]);
+    let (code, _, err) = graph_of(&b, "6");
     assert_eq!(code, 0, "{err}");
     std::fs::copy(b.join("edges.parquet"), a.join("edges.parquet")).unwrap();
     let e = graph::Graph::load(&a).unwrap_err().to_string();

@@ -371,15 +371,14 @@ fn nodes_know_where_they_are_and_tables_show_provenance() {
     }
 }
 
-/// A run stopped after the graph: the report has the graph, TE and TDR curve, and says why the evaluation
-/// and the policy's curve are missing. Scene-like data without xy would use PCA; here the maze has xy.
-#[test]
-fn a_partial_run_reports_what_is_missing() {
+/// A tiny-budget run of a bundled sample stopped after the graph (no policy, no evaluation); returns the
+/// temporary directory (keep it alive) and the run's artifact directory.
+fn run_until_graph(dataset: &str, file: &str) -> (tempfile::TempDir, PathBuf) {
     let dir = tempfile::tempdir().unwrap();
     let text = format!(
         r#"
-dataset = "pointmaze-medium-stitch-v0"
-file = "pointmaze-medium-stitch-100ep"
+dataset = "{dataset}"
+file = "{file}"
 data_dir = "{data}"
 
 [tdr]
@@ -391,9 +390,9 @@ val_every = 100
 "#,
         data = repo().join("data").display()
     );
-    let file = dir.path().join("partial.toml");
-    std::fs::write(&file, text).unwrap();
-    let p = Pipeline::load(&file, None, None, None).unwrap();
+    let path = dir.path().join("until-graph.toml");
+    std::fs::write(&path, text).unwrap();
+    let p = Pipeline::load(&path, None, None, None).unwrap();
     let opts = RunOptions {
         artifacts: dir.path().join("artifacts"),
         until: Some(Stage::Graph),
@@ -401,6 +400,17 @@ val_every = 100
     };
     pipeline::run(&p, &opts, &pipeline::Quiet).unwrap();
     let root = opts.artifacts.join(&p.file);
+    (dir, root)
+}
+
+/// A run stopped after the graph: the report has the graph, TE and TDR curve, and says why the evaluation
+/// and the policy's curve are missing. Scene-like data without xy would use PCA; here the maze has xy.
+#[test]
+fn a_partial_run_reports_what_is_missing() {
+    let (_dir, root) = run_until_graph(
+        "pointmaze-medium-stitch-v0",
+        "pointmaze-medium-stitch-100ep",
+    );
     let r = gas_etl::report::build(&root, &indicatif::ProgressBar::hidden()).unwrap();
     let html = std::fs::read_to_string(&r.index).unwrap();
     assert!(html.contains("No evaluation yet"), "{:?}", r.notes);
@@ -435,32 +445,7 @@ fn pca_places_nodes_without_xy() {
 /// trajectory, and no walls are looked up.
 #[test]
 fn a_scene_run_reports_over_psi() {
-    let dir = tempfile::tempdir().unwrap();
-    let text = format!(
-        r#"
-dataset = "scene-play-v0"
-file = "scene-play-2ep"
-data_dir = "{data}"
-
-[tdr]
-hidden = [32, 32]
-batch = 64
-steps = 200
-checkpoint_every = 200
-val_every = 100
-"#,
-        data = repo().join("data").display()
-    );
-    let file = dir.path().join("scene.toml");
-    std::fs::write(&file, text).unwrap();
-    let p = Pipeline::load(&file, None, None, None).unwrap();
-    let opts = RunOptions {
-        artifacts: dir.path().join("artifacts"),
-        until: Some(Stage::Graph),
-        ..Default::default()
-    };
-    pipeline::run(&p, &opts, &pipeline::Quiet).unwrap();
-    let root = opts.artifacts.join(&p.file);
+    let (_dir, root) = run_until_graph("scene-play-v0", "scene-play-2ep");
     // no xy for scene: the nodes have obs_mean but no x, y
     let cols = gas_etl::query::query(&root, "SELECT * FROM nodes LIMIT 1").unwrap();
     let names: Vec<String> = cols

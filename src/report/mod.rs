@@ -38,12 +38,6 @@ pub enum ReportError {
         #[source]
         source: plot::PlotError,
     },
-    #[error("{path}: {}", artifact::io_text(source))]
-    Io {
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
     #[error(transparent)]
     Artifact(#[from] ArtifactError),
 }
@@ -112,7 +106,7 @@ pub fn build(root: &Path, progress: &ProgressBar) -> Result<ReportOutcome, Repor
     let work = root.join(".report.partial");
     let io = |path: &Path| {
         let path = path.to_path_buf();
-        move |source| ReportError::Io { path, source }
+        move |e| ReportError::Artifact(ArtifactError::io(path, e))
     };
     if work.exists() {
         std::fs::remove_dir_all(&work).map_err(io(&work))?;
@@ -186,30 +180,28 @@ fn column_err(path: &Path) -> impl Fn(ColumnError) -> ReportError + '_ {
     }
 }
 
-fn has_column(path: &Path, name: &str) -> Result<bool, ReportError> {
-    Ok(artifact::table_info(path)?
-        .schema
-        .field_with_name(name)
-        .is_ok())
-}
-
-/// Read numeric columns of a table as f64.
-fn numbers(path: &Path, names: &[&str]) -> Result<Vec<Vec<f64>>, ReportError> {
-    let mut out = vec![Vec::new(); names.len()];
+/// Numeric columns (as f64) and Boolean columns of a table, read in one pass.
+fn read_columns(
+    path: &Path,
+    numeric: &[&str],
+    boolean: &[&str],
+) -> Result<(Vec<Vec<f64>>, Vec<Vec<bool>>), ReportError> {
+    let mut nums = vec![Vec::new(); numeric.len()];
+    let mut flags = vec![Vec::new(); boolean.len()];
     for b in artifact::read_batches_parallel(path, 1 << 16)? {
-        for (n, o) in names.iter().zip(&mut out) {
+        for (n, o) in numeric.iter().zip(&mut nums) {
             table::extend_number(&b, n, o).map_err(column_err(path))?;
         }
+        for (n, o) in boolean.iter().zip(&mut flags) {
+            table::extend_bool(&b, n, o).map_err(column_err(path))?;
+        }
     }
-    Ok(out)
+    Ok((nums, flags))
 }
 
-fn bools(path: &Path, name: &str) -> Result<Vec<bool>, ReportError> {
-    let mut out = Vec::new();
-    for b in artifact::read_batches_parallel(path, 1 << 16)? {
-        table::extend_bool(&b, name, &mut out).map_err(column_err(path))?;
-    }
-    Ok(out)
+/// Numeric columns of a table as f64.
+fn numbers(path: &Path, names: &[&str]) -> Result<Vec<Vec<f64>>, ReportError> {
+    Ok(read_columns(path, names, &[])?.0)
 }
 
 fn kv_table(rows: &[(&str, String)]) -> String {
@@ -238,14 +230,20 @@ fn graph_section(
     };
     let nodes_path = dir.join(crate::cluster::NODES);
     let edges_path = dir.join(crate::graph::EDGES);
-    let [members] =
-        <[Vec<f64>; 1]>::try_from(numbers(&nodes_path, &["n_members"])?).expect("one column");
-    let members: Vec<u32> = members.iter().map(|&m| m as u32).collect();
-    let xy = has_column(&nodes_path, "x")? && has_column(&nodes_path, "y")?;
+    let schema = artifact::table_info(&nodes_path)?.schema;
+    let xy = schema.field_with_name("x").is_ok() && schema.field_with_name("y").is_ok();
+    let c = numbers(
+        &nodes_path,
+        if xy {
+            &["n_members", "x", "y"]
+        } else {
+            &["n_members"]
+        },
+    )?;
+    let members: Vec<u32> = c[0].iter().map(|&m| m as u32).collect();
     let (positions, axes, how) = if xy {
-        let c = numbers(&nodes_path, &["x", "y"])?;
         (
-            c[0].iter().zip(&c[1]).map(|(&x, &y)| (x, y)).collect(),
+            c[1].iter().zip(&c[2]).map(|(&x, &y)| (x, y)).collect(),
             ("x", "y"),
             "Nodes at their members' mean xy",
         )
@@ -412,9 +410,8 @@ fn te_section(
         return Ok(());
     };
     let te_path = dir.join("te.parquet");
-    let kept = bools(&te_path, "kept")?;
-    let [episode] =
-        <[Vec<f64>; 1]>::try_from(numbers(&te_path, &["episode"])?).expect("one column");
+    let (mut nums, mut flags) = read_columns(&te_path, &["episode"], &["kept"])?;
+    let (episode, kept) = (nums.remove(0), flags.remove(0));
     let n = kept.len();
     let n_kept = kept.iter().filter(|&&k| k).count();
     let fraction = n_kept as f64 / n.max(1) as f64;
@@ -571,8 +568,8 @@ fn eval_section(
         return Ok(());
     };
     let eval_path = dir.join(crate::eval::EVAL);
-    let c = numbers(&eval_path, &["task", "steps"])?;
-    let success = bools(&eval_path, "success")?;
+    let (c, mut flags) = read_columns(&eval_path, &["task", "steps"], &["success"])?;
+    let success = flags.remove(0);
     let mut by: BTreeMap<u32, (usize, usize, f64)> = BTreeMap::new();
     for ((task, steps), ok) in c[0].iter().zip(&c[1]).zip(&success) {
         let e = by.entry(*task as u32).or_default();
@@ -609,6 +606,8 @@ fn eval_section(
                      the trajectories table is there for queries.</p>\n";
         }
         (true, Some(walls)) => {
+            html += "<p>Each task: every episode's executed path (faint), episode 0's path (green) and the \
+                     subgoals the planner gave it (orange), from its start (green dot) to the goal (red).</p>\n";
             let runs = read_trajectories(&traj)?;
             let no_nodes: Vec<(f64, f64)> = Vec::new();
             for (task, r) in &runs {
@@ -631,12 +630,6 @@ fn eval_section(
                     )
                 })?;
             }
-            html = html.replacen(
-                "</table>\n",
-                "</table>\n<p>Each task: every episode's executed path (faint), episode 0's path (green) \
-                 and the subgoals the planner gave it (orange), from its start (green dot) to the goal (red).</p>\n",
-                1,
-            );
         }
     }
     page.section(id, title, html);

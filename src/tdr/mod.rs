@@ -599,6 +599,8 @@ pub struct TdrModel {
     pub device: Device,
     /// sha256 of model.bpk (what downstream artifacts record as their ψ).
     pub weights_sha256: String,
+    /// sha256 of the transitions table it was trained on (from `state.json`; None for a bare checkpoint).
+    pub transitions_sha256: Option<String>,
 }
 
 impl TdrModel {
@@ -616,8 +618,10 @@ impl TdrModel {
             fix: "point --tdr at a directory written by `gas-etl train-tdr`".into(),
         })?;
         let state_path = dir.join("state.json");
-        if let Ok(s) = std::fs::read_to_string(&state_path)
-            && let Ok(st) = serde_json::from_str::<TrainState>(&s)
+        let state = std::fs::read_to_string(&state_path)
+            .ok()
+            .and_then(|s| serde_json::from_str::<TrainState>(&s).ok());
+        if let Some(st) = &state
             && st.backend != backend_name()
         {
             return Err(TdrError::Checkpoint {
@@ -652,6 +656,7 @@ impl TdrModel {
             net,
             device,
             weights_sha256,
+            transitions_sha256: state.map(|st| st.transitions_sha256),
         })
     }
 
