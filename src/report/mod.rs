@@ -180,12 +180,11 @@ fn column_err(path: &Path) -> impl Fn(ColumnError) -> ReportError + '_ {
     }
 }
 
+/// Numeric columns (as f64) and Boolean columns of a table, in the order asked for.
+type Columns = (Vec<Vec<f64>>, Vec<Vec<bool>>);
+
 /// Numeric columns (as f64) and Boolean columns of a table, read in one pass.
-fn read_columns(
-    path: &Path,
-    numeric: &[&str],
-    boolean: &[&str],
-) -> Result<(Vec<Vec<f64>>, Vec<Vec<bool>>), ReportError> {
+fn read_columns(path: &Path, numeric: &[&str], boolean: &[&str]) -> Result<Columns, ReportError> {
     let mut nums = vec![Vec::new(); numeric.len()];
     let mut flags = vec![Vec::new(); boolean.len()];
     for b in artifact::read_batches_parallel(path, 1 << 16)? {
