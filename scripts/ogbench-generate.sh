@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Regenerate an OGBench dataset offline with OGBench's own generator and the official recipe.
 #
-#   scripts/ogbench-generate.sh NAME [--out DIR] [--episodes N]
+#   scripts/ogbench-generate.sh NAME [--out DIR] [--episodes N] [--shards K]
 #   scripts/ogbench-generate.sh --setup          # only create/refresh the venv
 #   scripts/ogbench-generate.sh --list           # print the recipe table
 #
@@ -22,12 +22,21 @@
 #      second one-episode call supplies the single val episode). The generators are not seeded (their
 #      --seed flag only seeds the JAX expert), so files are not bit-identical run to run.
 #
+#   5. --shards K runs K generator processes side by side (one per core), each making 1/K of the train and
+#      val episodes, and merges them in shard order into the official layout (the same keys, episode after
+#      episode). The merge checks that every shard has the same keys, dtypes and widths, and episode lengths
+#      the recipe allows, and writes nothing if they do not.
+#   6. the files are written in a hidden temp folder inside DIR and renamed into place only after the layout
+#      check, so a run killed half-way leaves no NAME.npz behind. DIR/NAME.provenance.json records the recipe,
+#      the ogbench version, the expert checkpoint and its sha256, the wall time and the output checksums.
+#
 # generate_locomaze.py imports OGBench's JAX agents at the top even for PointMaze, which never uses
 # them; for pointmaze the script puts three stand-in modules (agents.SACAgent,
 # utils.evaluation.supply_rng, utils.flax_utils.restore_agent) on PYTHONPATH instead of installing JAX.
-# antmaze-* needs the pretrained Ant expert (experts.tar.gz from the OGBench authors, not on PyPI):
-# set GAS_OGBENCH_EXPERTS=DIR (the folder holding ant/flags.json and ant/params_400000.pkl); then the
-# sdist's impls/ is used and jax[cpu] flax distrax ml_collections are installed (unpinned, untested here).
+# antmaze-* rolls out a pretrained Ant expert: the folder GAS_OGBENCH_EXPERTS (default: <repo>/experts, which
+# holds the one gas-etl uses, see experts/README.md) must hold ant/flags.json and ant/params_<step>.pkl; the
+# step is read from the file name (the recipe's 400000 when several are there). The sdist's impls/ goes on
+# PYTHONPATH and the JAX side is installed pinned from python/requirements-ogbench-jax.txt.
 #
 # Environment: MUJOCO_GL defaults to egl (osmesa does not work on these machines).
 set -euo pipefail
@@ -42,6 +51,7 @@ VENV="${GAS_VENV:-$REPO_ROOT/.venv-ogbench}"
 CACHE="${GAS_OGBENCH_CACHE:-${XDG_CACHE_HOME:-$HOME/.cache}/gas-etl/ogbench}"
 REQ_OGBENCH="$REPO_ROOT/python/requirements-ogbench.txt"
 REQ_TEST="$REPO_ROOT/python/requirements-test.txt"
+REQ_JAX="$REPO_ROOT/python/requirements-ogbench-jax.txt"
 export MUJOCO_GL="${MUJOCO_GL:-egl}"
 export PYOPENGL_PLATFORM="${PYOPENGL_PLATFORM:-$MUJOCO_GL}"
 
@@ -90,17 +100,18 @@ puzzle-4x6-noisy-v0|manipspace|puzzle-4x6-v0|noisy|5000|1001|--p_random_action=0
 
 usage() {
   cat >&2 <<EOF
-usage: scripts/ogbench-generate.sh NAME [--out DIR] [--episodes N]
+usage: scripts/ogbench-generate.sh NAME [--out DIR] [--episodes N] [--shards K]
        scripts/ogbench-generate.sh --setup | --list
   NAME          OGBench dataset name, e.g. pointmaze-medium-stitch-v0 (see --list)
   --out DIR     output folder (default: ./datasets); writes DIR/NAME.npz and DIR/NAME-val.npz
   --episodes N  train episodes instead of the official count (val = N/10, at least 1)
+  --shards K    run K generators in parallel and merge them (N must be a multiple of 10*K)
   --setup       only create/refresh the venv (\$GAS_VENV, default .venv-ogbench) and exit
   --list        print the recipe table and exit
 EOF
 }
 
-NAME="" OUT="./datasets" EPISODES="" SETUP_ONLY=0
+NAME="" OUT="./datasets" EPISODES="" SHARDS=1 SETUP_ONLY=0
 while [[ $# -gt 0 ]]; do
   case "$1" in
     -h|--help) usage; exit 0 ;;
@@ -110,6 +121,8 @@ while [[ $# -gt 0 ]]; do
     --out=*) OUT="${1#--out=}"; shift ;;
     --episodes) [[ $# -ge 2 ]] || die "--episodes needs a number"; EPISODES="$2"; shift 2 ;;
     --episodes=*) EPISODES="${1#--episodes=}"; shift ;;
+    --shards) [[ $# -ge 2 ]] || die "--shards needs a number"; SHARDS="$2"; shift 2 ;;
+    --shards=*) SHARDS="${1#--shards=}"; shift ;;
     -*) usage; die "unknown option: $1" ;;
     *) [[ -z "$NAME" ]] || die "only one NAME allowed (got '$NAME' and '$1')"; NAME="$1"; shift ;;
   esac
@@ -123,10 +136,26 @@ if [[ $SETUP_ONLY -eq 0 ]]; then
   [[ -n "$ROW" ]] || die "no recipe for '$NAME'. Known datasets (scripts/ogbench-generate.sh --list):
 $(echo "$RECIPES" | sed '/^$/d' | cut -d'|' -f1 | paste -sd' ')"
   IFS='|' read -r _ GEN ENV_NAME DTYPE OFF_EPISODES MAX_STEPS EXTRA <<<"$ROW"
-  if [[ "$ENV_NAME" == antmaze-* && -z "${GAS_OGBENCH_EXPERTS:-}" ]]; then
-    die "$NAME needs OGBench's pretrained Ant expert policy (experts/ant from experts.tar.gz, published by
-the OGBench authors outside PyPI, so it cannot be fetched here). Put it somewhere and set
-GAS_OGBENCH_EXPERTS=DIR (DIR/ant/flags.json, DIR/ant/params_400000.pkl) to generate antmaze datasets."
+  [[ "$SHARDS" =~ ^[1-9][0-9]*$ ]] || die "--shards must be a positive integer, got '$SHARDS'"
+  if [[ "$ENV_NAME" == antmaze-* ]]; then
+    EXPERTS="${GAS_OGBENCH_EXPERTS:-$REPO_ROOT/experts}"
+    EXPERT_EPOCH="$(grep -oE -- '--restore_epoch=[0-9]+' <<<"$EXTRA" | cut -d= -f2)"
+    [[ -d "$EXPERTS/ant" ]] || die "$NAME needs the Ant expert: no folder $EXPERTS/ant. Expected
+  $EXPERTS/ant/flags.json and $EXPERTS/ant/params_<step>.pkl (e.g. params_$EXPERT_EPOCH.pkl), as in OGBench's
+  experts.tar.gz or this repository's experts/. Set GAS_OGBENCH_EXPERTS to the folder that holds ant/."
+    [[ -f "$EXPERTS/ant/flags.json" ]] || die "the Ant expert folder $EXPERTS/ant has no flags.json (the training
+  run's flags, which hold the agent config). Expected $EXPERTS/ant/flags.json and $EXPERTS/ant/params_<step>.pkl."
+    if [[ -f "$EXPERTS/ant/params_$EXPERT_EPOCH.pkl" ]]; then
+      EXPERT_STEP="$EXPERT_EPOCH"
+    else
+      EXPERT_STEP="$(find "$EXPERTS/ant" -maxdepth 1 -name 'params_*.pkl' -printf '%f\n' \
+        | sed -nE 's/^params_([0-9]+)\.pkl$/\1/p' | sort -n | tail -n1)"
+      [[ -n "$EXPERT_STEP" ]] || die "the Ant expert folder $EXPERTS/ant has no params_<step>.pkl checkpoint
+  (expected $EXPERTS/ant/params_$EXPERT_EPOCH.pkl, the recipe's step)."
+      log "warning: no params_$EXPERT_EPOCH.pkl in $EXPERTS/ant; using params_$EXPERT_STEP.pkl, short of the recipe's $EXPERT_EPOCH steps"
+    fi
+    EXPERTS="$(cd "$EXPERTS" && pwd)"
+    EXPERT_PKL="$EXPERTS/ant/params_$EXPERT_STEP.pkl"
   fi
 fi
 
@@ -215,6 +244,10 @@ log "official: $OFFICIAL"
 TRAIN_EPISODES="${EPISODES:-$OFF_EPISODES}"
 VAL_EPISODES=$(( TRAIN_EPISODES / 10 ))
 (( VAL_EPISODES >= 1 )) || VAL_EPISODES=1
+if (( SHARDS > 1 )) && (( TRAIN_EPISODES % (10 * SHARDS) != 0 )); then
+  die "--shards $SHARDS needs a train episode count that is a multiple of $(( 10 * SHARDS )) (each shard makes
+  N/K train and N/(10K) val episodes, as one call would); got $TRAIN_EPISODES"
+fi
 
 # --- 4. generate -----------------------------------------------------------------------------------
 mkdir -p "$OUT" || die "cannot create output folder $OUT"
@@ -244,29 +277,62 @@ def restore_agent(*args, **kwargs):
 EOF
   PYPATH_EXTRA="$STUB"
 elif [[ "$GEN" == locomaze ]]; then
-  # antmaze: the real agents from the sdist's impls/, the JAX stack, and the expert from GAS_OGBENCH_EXPERTS.
-  [[ -f "$GAS_OGBENCH_EXPERTS/ant/flags.json" ]] || die "GAS_OGBENCH_EXPERTS=$GAS_OGBENCH_EXPERTS has no ant/flags.json"
+  # antmaze: the real agents from the sdist's impls/, the pinned JAX stack, the expert checked above.
   if ! "$VPY" -c 'import jax, flax, distrax, ml_collections, optax' 2>/dev/null; then
-    log "installing jax[cpu] flax distrax ml_collections for the Ant expert"
-    "$VPY" -m pip install --disable-pip-version-check -q "jax[cpu]" flax distrax ml_collections \
-      || die "pip install of the JAX stack failed"
+    log "installing the pinned JAX side for the Ant expert (${REQ_JAX#"$REPO_ROOT"/})"
+    "$VPY" -m pip install --disable-pip-version-check -q -r "$REQ_JAX" || die "pip install -r $REQ_JAX failed"
   fi
-  EXTRA="${EXTRA//--restore_path=experts\/ant/--restore_path=$GAS_OGBENCH_EXPERTS/ant}"
   PYPATH_EXTRA="$SDIST_DIR/impls"
+  EXTRA="${EXTRA//--restore_path=experts\/ant/--restore_path=$EXPERTS/ant}"
+  EXTRA="${EXTRA//--restore_epoch=$EXPERT_EPOCH/--restore_epoch=$EXPERT_STEP}"
+  log "expert: $EXPERT_PKL (step $EXPERT_STEP)"
 fi
 
-run_generator() { # $1 = num_episodes, $2 = save path (the generator also writes ${2%.npz}-val.npz)
+run_generator() { # $1 = num_episodes, $2 = save path (the generator also writes ${2%.npz}-val.npz), $3 = log
   local cmd=("$VPY" "generate_$GEN.py" "--env_name=$ENV_NAME" "--save_path=$2" "--dataset_type=$DTYPE"
              "--num_episodes=$1" "--max_episode_steps=$MAX_STEPS")
   # shellcheck disable=SC2206  # EXTRA is a space-separated flag list without spaces inside flags
   cmd+=($EXTRA)
   log "running (in $GEN_DIR): ${cmd[*]:1}"
-  ( cd "$GEN_DIR" && PYTHONPATH="${PYPATH_EXTRA:+$PYPATH_EXTRA:}${PYTHONPATH:-}" "${cmd[@]}" ) \
-    || die "generator failed for $NAME (MUJOCO_GL=$MUJOCO_GL): ${cmd[*]:1}"
+  if [[ -n "${3:-}" ]]; then
+    ( cd "$GEN_DIR" && PYTHONPATH="${PYPATH_EXTRA:+$PYPATH_EXTRA:}${PYTHONPATH:-}" "${cmd[@]}" ) >"$3" 2>&1 \
+      || { tail -n 20 "$3" | tr '\r' '\n' | tail -n 20 >&2; die "generator failed for $NAME (MUJOCO_GL=$MUJOCO_GL), log above: ${cmd[*]:1}"; }
+  else
+    ( cd "$GEN_DIR" && PYTHONPATH="${PYPATH_EXTRA:+$PYPATH_EXTRA:}${PYTHONPATH:-}" "${cmd[@]}" ) \
+      || die "generator failed for $NAME (MUJOCO_GL=$MUJOCO_GL): ${cmd[*]:1}"
+  fi
   [[ -f "$2" && -f "${2%.npz}-val.npz" ]] || die "generator did not write $2 and its -val file"
 }
 
-if (( TRAIN_EPISODES >= 10 )); then
+if (( SHARDS > 1 )); then
+  # K generators side by side, each with its own log; progress is the last tqdm line of each.
+  PIDS=()
+  for (( i = 0; i < SHARDS; i++ )); do
+    mkdir -p "$WORK/shard$i"
+    : >"$WORK/shard$i.log"
+    run_generator $(( TRAIN_EPISODES / SHARDS )) "$WORK/shard$i/$NAME.npz" "$WORK/shard$i.log" &
+    PIDS+=($!)
+  done
+  trap 'kill "${PIDS[@]}" 2>/dev/null || true; pkill -TERM -f -- "--save_path=$WORK/" || true; rm -rf "$WORK"' EXIT
+  trap 'exit 130' INT TERM
+  while :; do
+    running=0
+    for pid in "${PIDS[@]}"; do kill -0 "$pid" 2>/dev/null && running=1; done
+    (( running )) || break
+    line=""
+    for (( i = 0; i < SHARDS; i++ )); do
+      line+=" | shard $i: $(tr '\r' '\n' <"$WORK/shard$i.log" 2>/dev/null | grep -oE '[0-9]+/[0-9]+ \[[^]]*\]' | tail -n1 || true)"
+    done
+    log "progress after $(( SECONDS - T0 ))s${line}"
+    sleep 60 & wait $! || true
+  done
+  for pid in "${PIDS[@]}"; do wait "$pid" || die "a shard of $NAME failed (see the error above)"; done
+  log "merging $SHARDS shards"
+  SHARD_ARGS=()
+  for (( i = 0; i < SHARDS; i++ )); do SHARD_ARGS+=("$WORK/shard$i/$NAME.npz"); done
+  "$VPY" "$REPO_ROOT/python/merge_shards.py" --out "$WORK/$NAME.npz" --max-episode-steps "$MAX_STEPS" "${SHARD_ARGS[@]}" \
+    || die "the shards of $NAME do not merge (see the error above); nothing was written"
+elif (( TRAIN_EPISODES >= 10 )); then
   # One official call: the generator writes train (N episodes) and val (N // 10) together.
   run_generator "$TRAIN_EPISODES" "$WORK/$NAME.npz"
 else
@@ -276,7 +342,6 @@ else
   run_generator 1 "$WORK/val/$NAME.npz"
   mv -f "$WORK/val/$NAME.npz" "$WORK/$NAME-val.npz"
 fi
-
 # Check the layout before publishing: keys, row counts, one terminal per episode.
 "$VPY" - "$WORK/$NAME.npz" "$TRAIN_EPISODES" "$WORK/$NAME-val.npz" "$VAL_EPISODES" "$MAX_STEPS" <<'EOF' \
   || die "generated files failed the layout check"
@@ -300,7 +365,35 @@ for path, episodes in [(sys.argv[1], int(sys.argv[2])), (sys.argv[3], int(sys.ar
               file=sys.stderr)
 EOF
 
-mv -f "$WORK/$NAME.npz" "$OUT/$NAME.npz"
+# Provenance beside the files: the recipe, the generator, the expert, the time and the checksums.
+"$VPY" - "$WORK/$NAME.provenance.json" <<EOF || die "could not write the provenance file"
+import hashlib, json, sys
+def sha(p):
+    h = hashlib.sha256()
+    with open(p, 'rb') as f:
+        for b in iter(lambda: f.read(1 << 20), b''):
+            h.update(b)
+    return h.hexdigest()
+expert = "${EXPERT_PKL:-}"
+doc = {
+    'dataset': "$NAME",
+    'generator': "generate_$GEN.py (ogbench $OGBENCH_VERSION sdist)",
+    'official_command': """$OFFICIAL""",
+    'train_episodes': $TRAIN_EPISODES,
+    'val_episodes': $VAL_EPISODES,
+    'shards': $SHARDS,
+    'expert': None if not expert else {'checkpoint': expert, 'step': int("${EXPERT_STEP:-0}"), 'sha256': sha(expert)},
+    'wall_seconds': $(( SECONDS - T0 )),
+    'sha256': {"$NAME.npz": sha("$WORK/$NAME.npz"), "$NAME-val.npz": sha("$WORK/$NAME-val.npz")},
+}
+with open(sys.argv[1], 'w') as f:
+    json.dump(doc, f, indent=2)
+    f.write('\n')
+EOF
+
+# Publish: val first, the train file (the one users point at) last, provenance after it.
 mv -f "$WORK/$NAME-val.npz" "$OUT/$NAME-val.npz"
+mv -f "$WORK/$NAME.npz" "$OUT/$NAME.npz"
+mv -f "$WORK/$NAME.provenance.json" "$OUT/$NAME.provenance.json"
 (cd "$OUT" && sha256sum "$NAME.npz" "$NAME-val.npz")
 log "done in $(( SECONDS - T0 ))s: $OUT/$NAME.npz ($TRAIN_EPISODES episodes), $OUT/$NAME-val.npz ($VAL_EPISODES)"

@@ -25,6 +25,7 @@ use serde::Serialize;
 use crate::artifact::{self, ArtifactError, Provenance, TableSummary, TableWriter};
 use crate::npz::{self, ArrayHeader, NpyDtype, NpzError};
 use crate::schema::{self, Elem, ExtraColumn};
+use crate::settings;
 
 /// Output file name inside the output directory.
 pub const TABLE: &str = "transitions.parquet";
@@ -57,6 +58,15 @@ pub enum IngestError {
         found: String,
         expected: String,
         fix_dtype: String,
+    },
+    #[error(
+        "{file}: {detail}; fix: this file is not a {dataset} dataset: point the pipeline at the right file (data_dir, file) or set `dataset` to the file's own"
+    )]
+    NotThisDataset {
+        file: PathBuf,
+        dataset: String,
+        /// Which key, its row shape, the environment's, and the families the found width belongs to.
+        detail: String,
     },
     #[error("{file}: key `{key}` has shape {shape:?}, {msg}; fix: {fix}")]
     Shape {
@@ -390,6 +400,53 @@ fn first_nonfinite(bytes: &[u8]) -> Option<(usize, f32)> {
 }
 
 /// Ingest `input` into `out_dir/transitions.parquet`.
+/// Refuse a file whose observation or action shape is not that of `dataset`'s environment (for example an
+/// AntMaze file under a PointMaze pipeline), from the archive's headers alone, before any work. Datasets whose
+/// shapes gas-etl does not know (see [`settings::env_shapes`]) pass.
+pub fn check_env_shapes(input: &Path, dataset: &str) -> Result<(), IngestError> {
+    let Some(want) = settings::env_shapes(dataset) else {
+        return Ok(());
+    };
+    let headers = npz::list_arrays(input).map_err(|e| IngestError::Archive {
+        file: input.to_path_buf(),
+        source: e,
+    })?;
+    for (key, expected) in [
+        ("observations", want.observation.to_vec()),
+        ("actions", vec![want.action]),
+    ] {
+        let Some(h) = headers.iter().find(|h| h.key == key) else {
+            continue; // the ingest itself names a missing key
+        };
+        let found: Vec<u64> = h.shape.iter().skip(1).copied().collect();
+        if found
+            .iter()
+            .map(|&d| d as usize)
+            .ne(expected.iter().copied())
+        {
+            let families = match found.as_slice() {
+                [w] if key == "observations" => {
+                    settings::families_with_observation_width(*w as usize)
+                }
+                _ => Vec::new(),
+            };
+            let hint = if families.is_empty() {
+                String::new()
+            } else {
+                format!(" (that is the width of {})", families.join(", "))
+            };
+            return Err(IngestError::NotThisDataset {
+                file: input.to_path_buf(),
+                dataset: dataset.to_string(),
+                detail: format!(
+                    "`{key}` rows have shape {found:?} but {dataset} has {expected:?}{hint}"
+                ),
+            });
+        }
+    }
+    Ok(())
+}
+
 pub fn ingest(
     input: &Path,
     out_dir: &Path,

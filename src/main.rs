@@ -66,6 +66,10 @@ enum Cmd {
         /// Keep NaN / inf values instead of refusing the file.
         #[arg(long)]
         allow_nonfinite: bool,
+        /// OGBench name of the file's dataset: its observation and action shapes are checked against the
+        /// environment's before anything is written.
+        #[arg(long)]
+        dataset: Option<String>,
         /// Output directory.
         #[arg(long)]
         out: PathBuf,
@@ -628,6 +632,7 @@ fn run(cli: Cli) -> Result<()> {
             input,
             layout,
             allow_nonfinite,
+            dataset,
             out,
             force,
         } => {
@@ -636,6 +641,9 @@ fn run(cli: Cli) -> Result<()> {
                 allow_nonfinite,
             }
             .check()?;
+            if let Some(d) = dataset_defaults(dataset.as_deref())?.and(dataset.as_deref()) {
+                ingest::check_env_shapes(&input, d)?;
+            }
             let pb = bar(0, "ingest");
             let outcome = ingest::ingest(&input, &out, &cfg, force, &pb)?;
             pb.finish_and_clear();

@@ -863,6 +863,10 @@ pub fn run(p: &Pipeline, opts: &RunOptions, rep: &dyn Reporter) -> Result<Summar
             ),
         });
     }
+    // A file of another dataset (an AntMaze file under a PointMaze pipeline) is refused before any work.
+    for f in std::iter::once(&train_npz).chain(&val_npz) {
+        ingest::check_env_shapes(f, &p.dataset).map_err(stage_err(Stage::Ingest))?;
+    }
     if val_npz.is_none() {
         rep.say(&format!(
             "note: no {}-val.npz beside {}: the TDR is trained without a validation loss",

@@ -194,6 +194,60 @@ pub fn for_dataset(name: &str) -> Option<DatasetSettings> {
     Some(out)
 }
 
+/// The per-row shapes of a dataset's OGBench environment: what its files must hold and what the evaluation
+/// feeds the policy.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct EnvShapes {
+    /// One observation (`[64, 64, 3]` for pixel datasets).
+    pub observation: &'static [usize],
+    /// Action width.
+    pub action: usize,
+}
+
+/// Dataset family prefix, observation shape, action width (state-based datasets).
+const FAMILY_SHAPES: [(&str, &[usize], usize); 13] = [
+    ("pointmaze-", &[2], 2),
+    ("antmaze-", &[29], 8),
+    ("humanoidmaze-", &[69], 21),
+    ("antsoccer-", &[42], 8),
+    ("cube-single-", &[28], 5),
+    ("cube-double-", &[37], 5),
+    ("cube-triple-", &[46], 5),
+    ("cube-quadruple-", &[55], 5),
+    ("puzzle-3x3-", &[55], 5),
+    ("puzzle-4x4-", &[83], 5),
+    ("puzzle-4x5-", &[99], 5),
+    ("puzzle-4x6-", &[115], 5),
+    ("scene-", &[40], 5),
+];
+
+/// The environment shapes of a known dataset family (OGBench 1.2.2, read from `gymnasium.make(...)`'s
+/// observation and action spaces); none where gas-etl does not know them (kitchen).
+pub fn env_shapes(dataset: &str) -> Option<EnvShapes> {
+    let base = dataset.trim_start_matches("visual-");
+    let (_, obs, action) = FAMILY_SHAPES
+        .into_iter()
+        .find(|(p, _, _)| base.starts_with(p))?;
+    let observation: &'static [usize] = if dataset.starts_with("visual-") {
+        &[64, 64, 3]
+    } else {
+        obs
+    };
+    Some(EnvShapes {
+        observation,
+        action,
+    })
+}
+
+/// The dataset families whose state observations are `width` wide, for a hint when a file does not fit.
+pub fn families_with_observation_width(width: usize) -> Vec<String> {
+    FAMILY_SHAPES
+        .iter()
+        .filter(|(_, o, _)| o == &[width])
+        .map(|(p, _, _)| format!("{p}*"))
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -223,6 +277,20 @@ mod tests {
             for_dataset("antmaze-giant-stitch").is_some(),
             "-v0 may be left out"
         );
+        let ant = env_shapes("antmaze-large-explore-v0").unwrap();
+        assert_eq!((ant.observation, ant.action), (&[29][..], 8));
+        assert_eq!(
+            env_shapes("pointmaze-medium-stitch-v0")
+                .unwrap()
+                .observation,
+            &[2]
+        );
+        assert_eq!(
+            env_shapes("visual-scene-play-v0").unwrap().observation,
+            &[64, 64, 3]
+        );
+        assert_eq!(env_shapes("scene-play-v0").unwrap().action, 5);
+        assert!(env_shapes("kitchen-partial-v0").is_none());
         assert_eq!(
             closest_dataset("antmaze-large-stich-v0"),
             "antmaze-large-stitch-v0"

@@ -1,0 +1,235 @@
+//! AntMaze over the bundled samples (real output of OGBench's generator with the Ant expert in `experts/`):
+//! the 29-d ant observations and the explore layout through ingest, an AntMaze file refused by a PointMaze
+//! pipeline before any work, and a tiny-budget run evaluated in the real `antmaze-large-navigate-v0`.
+
+mod common;
+
+use std::path::Path;
+
+use common::*;
+
+fn query(root: &Path, sql: &str) -> String {
+    let (code, out, err) = run(&["query", root.to_str().unwrap(), sql]);
+    assert_eq!(code, 0, "query {sql}: {err}");
+    out
+}
+
+/// The one value of a one-row, one-column answer (the printed table's last data line).
+fn scalar(root: &Path, sql: &str) -> f64 {
+    let out = query(root, sql);
+    let line = out
+        .lines()
+        .rev()
+        .find(|l| l.trim().parse::<f64>().is_ok())
+        .unwrap_or_else(|| panic!("no number in the answer to {sql}:\n{out}"));
+    line.trim().parse().unwrap()
+}
+
+#[test]
+fn ant_samples_ingest_with_the_ant_widths_and_their_layouts() {
+    // navigate: 4 episodes of 1001 steps; explore: 4 of 501 (the regular layout drops each last row)
+    for (file, dataset, rows, episodes) in [
+        (
+            "antmaze-large-navigate-4ep.npz",
+            "antmaze-large-navigate-v0",
+            4000,
+            4,
+        ),
+        (
+            "antmaze-large-explore-4ep.npz",
+            "antmaze-large-explore-v0",
+            2000,
+            4,
+        ),
+    ] {
+        let dir = tempfile::tempdir().unwrap();
+        let (code, out, err) = run(&[
+            "ingest",
+            "--input",
+            sample(file).to_str().unwrap(),
+            "--dataset",
+            dataset,
+            "--out",
+            dir.path().to_str().unwrap(),
+        ]);
+        assert_eq!(code, 0, "{file}: {err}");
+        assert!(out.contains(&format!("{rows} transitions")), "{out}");
+        let table = dir.path().join("transitions.parquet");
+        let (code, out, err) = run(&["validate", table.to_str().unwrap()]);
+        assert_eq!(code, 0, "{err}");
+        assert!(
+            out.contains(&format!("{rows} rows, {episodes} trajectories")),
+            "{out}"
+        );
+        let (code, out, _) = run(&["inspect", table.to_str().unwrap()]);
+        assert_eq!(code, 0);
+        for needle in [
+            "observation",
+            "29",
+            "action",
+            "8",
+            "qpos",
+            "15",
+            "qvel",
+            "14",
+        ] {
+            assert!(out.contains(needle), "{file}: no `{needle}` in\n{out}");
+        }
+    }
+}
+
+#[test]
+fn an_antmaze_file_under_a_pointmaze_pipeline_is_refused_before_any_work() {
+    let dir = tempfile::tempdir().unwrap();
+    let artifacts = dir.path().join("artifacts");
+    let (code, _, err) = run(&[
+        "run",
+        repo()
+            .join("pipelines/pointmaze-medium-stitch.toml")
+            .to_str()
+            .unwrap(),
+        "--data-dir",
+        repo().join("data").to_str().unwrap(),
+        "--file-stem",
+        "antmaze-large-navigate-4ep",
+        "--artifacts",
+        artifacts.to_str().unwrap(),
+    ]);
+    assert_ne!(code, 0);
+    for needle in [
+        "antmaze-large-navigate-4ep.npz",
+        "`observations`",
+        "[29]",
+        "[2]",
+        "antmaze-*",
+        "fix:",
+    ] {
+        assert!(err.contains(needle), "no `{needle}` in: {err}");
+    }
+    assert_eq!(err.trim().lines().count(), 1, "one error line: {err}");
+    let written: Vec<String> = std::fs::read_dir(&artifacts)
+        .map(|d| {
+            d.flatten()
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .collect()
+        })
+        .unwrap_or_default();
+    assert!(written.is_empty(), "nothing may be written: {written:?}");
+
+    // the CLI ingest checks the same when told the dataset
+    let (code, _, err) = run(&[
+        "ingest",
+        "--input",
+        sample("pointmaze-medium-stitch-100ep.npz")
+            .to_str()
+            .unwrap(),
+        "--dataset",
+        "antmaze-large-navigate-v0",
+        "--out",
+        dir.path().join("t").to_str().unwrap(),
+    ]);
+    assert_ne!(code, 0);
+    assert!(err.contains("[2]") && err.contains("[29]"), "{err}");
+    assert!(!dir.path().join("t/transitions.parquet").exists());
+}
+
+/// A tiny budget cannot walk the ant to a goal; what is checked is that every stage takes the 29-d states and
+/// the real ant environment answers through the bridge: one row per episode, the environment's own success
+/// flag, per-step trajectories in the maze's xy range.
+#[test]
+fn a_tiny_antmaze_run_is_evaluated_in_the_real_ant_environment() {
+    let Some(py) = python_with_ogbench() else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("ant.toml");
+    std::fs::write(
+        &file,
+        format!(
+            r#"
+dataset = "antmaze-large-navigate-v0"
+file = "antmaze-large-navigate-4ep"
+data_dir = "{data}"
+
+[tdr]
+hidden = [32, 32]
+batch = 64
+steps = 200
+checkpoint_every = 200
+val_every = 100
+
+[policy]
+hidden = [32, 32]
+batch = 64
+steps = 100
+checkpoint_every = 100
+
+[eval]
+tasks = [1, 4]
+episodes = 1
+max_steps = 60
+save_trajectories = true
+"#,
+            data = repo().join("data").display()
+        ),
+    )
+    .unwrap();
+    let artifacts = dir.path().join("artifacts");
+    let (code, out, err) = run(&[
+        "run",
+        file.to_str().unwrap(),
+        "--artifacts",
+        artifacts.to_str().unwrap(),
+        "--python",
+        py.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{out}\n{err}");
+    let root = artifacts.join("antmaze-large-navigate-4ep");
+    assert_eq!(scalar(&root, "select count(*) as n from eval"), 2.0);
+    let ok = scalar(
+        &root,
+        "select sum(case when success = true or success = false then 1 else 0 end) as n from eval",
+    );
+    assert_eq!(ok, 2.0, "success is the environment's boolean flag");
+    assert_eq!(
+        scalar(&root, "select max(steps) as n from eval"),
+        60.0,
+        "an unsuccessful episode runs to max_steps"
+    );
+    // trajectories: one row per step of each episode, xy inside the large maze (cells of 4 m, 12 × 9)
+    let rows = scalar(&root, "select count(*) as n from trajectories");
+    assert!((120.0..=122.0).contains(&rows), "{rows} trajectory rows");
+    let inside = scalar(
+        &root,
+        "select sum(case when x > -6 and x < 42 and y > -6 and y < 30 then 1 else 0 end) as n from trajectories",
+    );
+    assert_eq!(inside, rows, "the ant stays in the maze");
+    // ψ quality with the ant's xy through the maze
+    let tdr = std::fs::read_dir(root.join("train-tdr"))
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .find(|p| p.join("stage.json").exists())
+        .expect("a train-tdr stage directory");
+    let ingest = std::fs::read_dir(root.join("ingest"))
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .find(|p| p.join("transitions.parquet").exists())
+        .expect("an ingest stage directory");
+    let (code, out, err) = run(&[
+        "tdr-eval",
+        "--tdr",
+        tdr.to_str().unwrap(),
+        "--transitions",
+        ingest.join("transitions.parquet").to_str().unwrap(),
+        "--dataset",
+        "antmaze-large-navigate-v0",
+        "--sources",
+        "20",
+        "--goals",
+        "5",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.to_lowercase().contains("spearman"), "{out}");
+}
