@@ -137,6 +137,10 @@ if [[ $SETUP_ONLY -eq 0 ]]; then
 $(echo "$RECIPES" | sed '/^$/d' | cut -d'|' -f1 | paste -sd' ')"
   IFS='|' read -r _ GEN ENV_NAME DTYPE OFF_EPISODES MAX_STEPS EXTRA <<<"$ROW"
   [[ "$SHARDS" =~ ^[1-9][0-9]*$ ]] || die "--shards must be a positive integer, got '$SHARDS'"
+  if (( SHARDS > 1 )) && (( ${EPISODES:-$OFF_EPISODES} % (10 * SHARDS) != 0 )); then
+    die "--shards $SHARDS needs a train episode count that is a multiple of $(( 10 * SHARDS )) (each shard makes
+  N/K train and N/(10K) val episodes, as one call would); got ${EPISODES:-$OFF_EPISODES}"
+  fi
   if [[ "$ENV_NAME" == antmaze-* ]]; then
     EXPERTS="${GAS_OGBENCH_EXPERTS:-$REPO_ROOT/experts}"
     EXPERT_EPOCH="$(grep -oE -- '--restore_epoch=[0-9]+' <<<"$EXTRA" | cut -d= -f2)"
@@ -244,16 +248,15 @@ log "official: $OFFICIAL"
 TRAIN_EPISODES="${EPISODES:-$OFF_EPISODES}"
 VAL_EPISODES=$(( TRAIN_EPISODES / 10 ))
 (( VAL_EPISODES >= 1 )) || VAL_EPISODES=1
-if (( SHARDS > 1 )) && (( TRAIN_EPISODES % (10 * SHARDS) != 0 )); then
-  die "--shards $SHARDS needs a train episode count that is a multiple of $(( 10 * SHARDS )) (each shard makes
-  N/K train and N/(10K) val episodes, as one call would); got $TRAIN_EPISODES"
-fi
 
 # --- 4. generate -----------------------------------------------------------------------------------
 mkdir -p "$OUT" || die "cannot create output folder $OUT"
 OUT="$(cd "$OUT" && pwd)"
 WORK="$(mktemp -d "$OUT/.ogbench-gen.XXXXXX")" || die "cannot make a temp folder in $OUT"
-trap 'rm -rf "$WORK"' EXIT
+# On any exit (a die, Ctrl-C, SIGTERM): stop the generators this run started and drop the temp folder. The
+# generators run in the background and the script waits for them, so a signal is acted on at once.
+trap 'pkill -TERM -f -- "--save_path=$WORK/" 2>/dev/null || true; rm -rf "$WORK"' EXIT
+trap 'exit 143' INT TERM
 
 PYPATH_EXTRA=""
 if [[ "$GEN" == locomaze && "$ENV_NAME" == pointmaze-* ]]; then
@@ -294,12 +297,11 @@ run_generator() { # $1 = num_episodes, $2 = save path (the generator also writes
   # shellcheck disable=SC2206  # EXTRA is a space-separated flag list without spaces inside flags
   cmd+=($EXTRA)
   log "running (in $GEN_DIR): ${cmd[*]:1}"
-  if [[ -n "${3:-}" ]]; then
-    ( cd "$GEN_DIR" && PYTHONPATH="${PYPATH_EXTRA:+$PYPATH_EXTRA:}${PYTHONPATH:-}" "${cmd[@]}" ) >"$3" 2>&1 \
-      || { tail -n 20 "$3" | tr '\r' '\n' | tail -n 20 >&2; die "generator failed for $NAME (MUJOCO_GL=$MUJOCO_GL), log above: ${cmd[*]:1}"; }
-  else
-    ( cd "$GEN_DIR" && PYTHONPATH="${PYPATH_EXTRA:+$PYPATH_EXTRA:}${PYTHONPATH:-}" "${cmd[@]}" ) \
-      || die "generator failed for $NAME (MUJOCO_GL=$MUJOCO_GL): ${cmd[*]:1}"
+  local log_file="${3:-/dev/stderr}"
+  ( cd "$GEN_DIR" && PYTHONPATH="${PYPATH_EXTRA:+$PYPATH_EXTRA:}${PYTHONPATH:-}" exec "${cmd[@]}" ) >>"$log_file" 2>&1 &
+  if ! wait $!; then
+    [[ -z "${3:-}" ]] || tail -n 20 "$3" | tr '\r' '\n' | tail -n 20 >&2
+    die "generator failed for $NAME (MUJOCO_GL=$MUJOCO_GL): ${cmd[*]:1}"
   fi
   [[ -f "$2" && -f "${2%.npz}-val.npz" ]] || die "generator did not write $2 and its -val file"
 }
@@ -313,8 +315,7 @@ if (( SHARDS > 1 )); then
     run_generator $(( TRAIN_EPISODES / SHARDS )) "$WORK/shard$i/$NAME.npz" "$WORK/shard$i.log" &
     PIDS+=($!)
   done
-  trap 'kill "${PIDS[@]}" 2>/dev/null || true; pkill -TERM -f -- "--save_path=$WORK/" || true; rm -rf "$WORK"' EXIT
-  trap 'exit 130' INT TERM
+  trap 'kill "${PIDS[@]}" 2>/dev/null || true; pkill -TERM -f -- "--save_path=$WORK/" 2>/dev/null || true; rm -rf "$WORK"' EXIT
   while :; do
     running=0
     for pid in "${PIDS[@]}"; do kill -0 "$pid" 2>/dev/null && running=1; done
