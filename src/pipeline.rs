@@ -230,6 +230,22 @@ fn merge(base: &mut toml::Table, over: &toml::Table) {
 }
 
 impl Pipeline {
+    /// The profiles `path` can be run with (`--profile NAME`), sorted.
+    pub fn profile_names(path: &Path) -> Result<Vec<String>, PipelineError> {
+        let text = std::fs::read_to_string(path).map_err(io_err(path))?;
+        let doc: toml::Table = toml::from_str(&text).map_err(|e| PipelineError::Config {
+            path: path.to_path_buf(),
+            msg: format!("not valid TOML ({})", e.to_string().replace('\n', " ")),
+            fix: "correct the syntax at the position shown".into(),
+        })?;
+        let mut names: Vec<String> = match doc.get("profile") {
+            Some(toml::Value::Table(t)) => t.keys().cloned().collect(),
+            _ => Vec::new(),
+        };
+        names.sort();
+        Ok(names)
+    }
+
     /// Read `path`, apply `[profile.<profile>]` and validate every stage's settings. `data_dir` and `file`
     /// override the file's own settings.
     pub fn load(
