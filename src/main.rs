@@ -55,6 +55,14 @@ enum Cmd {
         #[arg(long)]
         python: Option<PathBuf>,
     },
+    /// Print every key of a pipeline file for DATASET with its default and what it means (a valid pipeline file).
+    Defaults {
+        /// OGBench name, e.g. antmaze-large-navigate-v0.
+        dataset: String,
+        /// Show the values under this profile (cpu, paper: pipelines/profiles.toml).
+        #[arg(long)]
+        profile: Option<String>,
+    },
     /// Read an OGBench dataset (.npz) into DIR/transitions.parquet.
     Ingest {
         /// The dataset file, e.g. pointmaze-medium-stitch-v0.npz (or its -val file).
@@ -627,6 +635,12 @@ fn run(cli: Cli) -> Result<()> {
                 }
                 None => print!("{}", query::render(&df, max_rows)),
             }
+        }
+        Cmd::Defaults { dataset, profile } => {
+            print!(
+                "{}",
+                pipeline::Pipeline::defaults(&dataset, profile.as_deref())?.reference()
+            );
         }
         Cmd::Ingest {
             input,

@@ -390,15 +390,17 @@ fn every_pipeline_file_loads_with_each_profile() {
         if path.extension().is_none_or(|e| e != "toml") {
             continue;
         }
-        let doc: toml::Table = toml::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
-        let profiles = doc["profile"].as_table().unwrap();
+        if path.ends_with("profiles.toml") {
+            continue;
+        }
+        let profiles = Pipeline::profile_names(&path).unwrap();
         assert!(
-            profiles.contains_key("cpu") && profiles.contains_key("paper"),
+            profiles.iter().any(|p| p == "cpu") && profiles.iter().any(|p| p == "paper"),
             "{}",
             path.display()
         );
         let base = Pipeline::load(&path, None, None, None).unwrap();
-        for name in profiles.keys() {
+        for name in &profiles {
             let p = Pipeline::load(&path, Some(name), None, None)
                 .unwrap_or_else(|e| panic!("{} --profile {name}: {e}", path.display()));
             if name == "paper" {

@@ -1,0 +1,139 @@
+//! The content-hash cache around a run: the data files' cached sha256, the run lock, `<stage>/latest` and
+//! finished stages' records.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use super::{PipelineError, StageRecord, io_err};
+use crate::artifact;
+
+/// sha256 of a data file, cached by (path, size, mtime) in `cache` so that a rerun does not reread it.
+pub(super) fn input_sha256(file: &Path, cache: &Path) -> Result<String, PipelineError> {
+    let md = std::fs::metadata(file).map_err(io_err(file))?;
+    let mtime = md
+        .modified()
+        .ok()
+        .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0);
+    let key = std::fs::canonicalize(file)
+        .unwrap_or_else(|_| file.to_path_buf())
+        .display()
+        .to_string();
+    let mut entries: BTreeMap<String, (u64, u64, String)> = std::fs::read(cache)
+        .ok()
+        .and_then(|b| serde_json::from_slice(&b).ok())
+        .unwrap_or_default();
+    if let Some((len, mt, sha)) = entries.get(&key)
+        && *len == md.len()
+        && *mt == mtime
+    {
+        return Ok(sha.clone());
+    }
+    let sha = artifact::file_sha256(file)?;
+    entries.insert(key, (md.len(), mtime, sha.clone()));
+    if let Some(dir) = cache.parent() {
+        std::fs::create_dir_all(dir).map_err(io_err(dir))?;
+    }
+    let text = serde_json::to_string_pretty(&entries).expect("cache serialises");
+    artifact::write_atomic(cache, text.as_bytes())?;
+    Ok(sha)
+}
+
+/// `ARTIFACTS/<file>/run.lock`: one run at a time per tree. It holds the owner's pid; a lock whose process is
+/// gone (a killed run) is taken over.
+pub(super) struct RunLock(PathBuf);
+
+impl RunLock {
+    pub(super) fn take(root: &Path) -> Result<Self, PipelineError> {
+        let path = root.join("run.lock");
+        for _ in 0..2 {
+            match std::fs::OpenOptions::new()
+                .write(true)
+                .create_new(true)
+                .open(&path)
+            {
+                Ok(mut f) => {
+                    use std::io::Write;
+                    writeln!(f, "{}", std::process::id()).map_err(io_err(&path))?;
+                    return Ok(Self(path));
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+                    let pid: Option<i32> = std::fs::read_to_string(&path)
+                        .ok()
+                        .and_then(|t| t.trim().parse().ok());
+                    // SAFETY: kill with signal 0 only checks whether the process exists.
+                    let alive = pid.is_some_and(|p| p > 0 && unsafe { libc::kill(p, 0) } == 0);
+                    if alive && pid.is_some_and(is_gas_etl) {
+                        return Err(PipelineError::Config {
+                            path: path.clone(),
+                            msg: format!(
+                                "another `gas-etl run` (pid {}) is working on this artifact tree",
+                                pid.unwrap_or(0)
+                            ),
+                            fix: "wait for it to finish, or use another --artifacts directory"
+                                .into(),
+                        });
+                    }
+                    let _ = std::fs::remove_file(&path);
+                }
+                Err(e) => return Err(io_err(&path)(e)),
+            }
+        }
+        Err(PipelineError::Config {
+            path: path.clone(),
+            msg: "cannot take the run lock".into(),
+            fix: "remove the file if no run is active".into(),
+        })
+    }
+}
+
+/// Whether process `pid` is a gas-etl run: the same executable as this one, or `gas-etl` on its command line.
+/// A lock whose pid was reused by an unrelated process is stale. Without `/proc`, any live process counts.
+pub(super) fn is_gas_etl(pid: i32) -> bool {
+    let proc = Path::new("/proc").join(pid.to_string());
+    if !Path::new("/proc/self").exists() {
+        return true;
+    }
+    let same_exe = match (
+        std::fs::read_link(proc.join("exe")),
+        std::env::current_exe(),
+    ) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => false,
+    };
+    same_exe
+        || std::fs::read(proc.join("cmdline"))
+            .is_ok_and(|c| String::from_utf8_lossy(&c).contains("gas-etl"))
+}
+
+impl Drop for RunLock {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
+    }
+}
+
+/// Point `<stage>/latest` at `hash` (a relative symlink, replaced atomically).
+pub(super) fn set_latest(stage_dir: &Path, hash: &str) -> Result<(), PipelineError> {
+    let link = stage_dir.join("latest");
+    if std::fs::read_link(&link).is_ok_and(|t| t == Path::new(hash)) {
+        return Ok(());
+    }
+    let tmp = stage_dir.join(format!(".latest.{}", std::process::id()));
+    let _ = std::fs::remove_file(&tmp);
+    std::os::unix::fs::symlink(hash, &tmp).map_err(io_err(&tmp))?;
+    std::fs::rename(&tmp, &link).map_err(io_err(&link))
+}
+
+pub(super) fn read_record(dir: &Path) -> Option<StageRecord> {
+    serde_json::from_slice(&std::fs::read(dir.join("stage.json")).ok()?).ok()
+}
+
+/// Link (or copy) `src` to `dst`.
+pub(super) fn link_or_copy(src: &Path, dst: &Path) -> Result<(), PipelineError> {
+    let _ = std::fs::remove_file(dst);
+    if std::fs::hard_link(src, dst).is_err() {
+        std::fs::copy(src, dst).map_err(io_err(dst))?;
+    }
+    Ok(())
+}

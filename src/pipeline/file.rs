@@ -1,0 +1,907 @@
+//! Pipeline files: reading `pipelines/<dataset>.toml`, applying a profile, overlaying the per-dataset defaults
+//! and validating every stage's settings into a [`Pipeline`] before any work starts.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use serde_json::{Value, json};
+
+use super::{PipelineError, Stage, io_err};
+use crate::agent::{PolicyConfig, Subgoal};
+use crate::cluster::ClusterParams;
+use crate::eval::EvalConfig;
+use crate::graph::GraphParams;
+use crate::ingest::IngestParams;
+use crate::settings;
+use crate::tdr::TdrConfig;
+use crate::te::TeParams;
+
+/// How the evaluation is run (paper §5); `[eval]` in the pipeline file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EvalSettings {
+    /// OGBench task ids (1-based).
+    pub tasks: Vec<usize>,
+    /// Episodes per task; episode e uses seed `seed_offset + e`.
+    pub episodes: usize,
+    pub seed_offset: u64,
+    /// H_TD of the planner (default: the graph's).
+    pub way_steps: Option<f64>,
+    /// Final-goal switch: path length (nodes) at or below which the true goal is used.
+    pub final_goal_nodes: usize,
+    /// Step limit per episode (0: the environment's own).
+    pub max_steps: usize,
+    /// Also write trajectories.parquet (per-step positions and subgoals).
+    pub save_trajectories: bool,
+    /// Environment processes in parallel (0: one per core). Does not change the results.
+    pub workers: usize,
+    /// Seconds to wait for any reply of the environment bridge.
+    pub timeout_s: u64,
+}
+
+/// A pipeline file, read and validated: every stage's checked settings.
+#[derive(Debug, Clone)]
+pub struct Pipeline {
+    /// The file it was read from.
+    pub path: PathBuf,
+    pub profile: Option<String>,
+    /// OGBench name: the evaluation environment and the per-dataset defaults (docs/method.md, Per-dataset settings).
+    pub dataset: String,
+    /// Stem of the data files: `data_dir/<file>.npz` and `data_dir/<file>-val.npz` (optional).
+    pub file: String,
+    pub data_dir: PathBuf,
+    pub ingest: IngestParams,
+    pub tdr: TdrConfig,
+    pub te: TeParams,
+    pub cluster: ClusterParams,
+    pub graph: GraphParams,
+    pub policy: PolicyConfig,
+    pub eval: EvalSettings,
+    /// The validated forms the stages run with (computed once, by `load`).
+    pub checked: Checked,
+}
+
+/// The stages' checked settings (the linfa pattern: validated once, at load).
+#[derive(Debug, Clone)]
+pub struct Checked {
+    pub ingest: crate::ingest::IngestConfig,
+    pub te: crate::te::TeConfig,
+    pub cluster: crate::cluster::ClusterConfig,
+    pub graph: crate::graph::GraphConfig,
+}
+
+const SECTIONS: [&str; 8] = [
+    "ingest", "tdr", "embed", "te", "cluster", "graph", "policy", "eval",
+];
+const TOP_KEYS: [&str; 4] = ["dataset", "file", "data_dir", "way_steps"];
+
+/// Merge `over` into `base`: tables key by key (recursively), anything else replaced.
+pub(super) fn merge(base: &mut toml::Table, over: &toml::Table) {
+    for (k, v) in over {
+        match (base.get_mut(k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
+            _ => {
+                base.insert(k.clone(), v.clone());
+            }
+        }
+    }
+}
+
+/// The profiles every pipeline file can use, `pipelines/profiles.toml` (built into the binary, so a pipeline
+/// file copied elsewhere keeps them).
+const SHARED_PROFILES: &str = include_str!("../../pipelines/profiles.toml");
+
+fn shared_profiles() -> toml::Table {
+    toml::from_str(SHARED_PROFILES).expect("pipelines/profiles.toml is valid TOML (tested)")
+}
+
+fn read_doc(path: &Path) -> Result<toml::Table, PipelineError> {
+    let text = std::fs::read_to_string(path).map_err(io_err(path))?;
+    toml::from_str(&text).map_err(|e| PipelineError::Config {
+        path: path.to_path_buf(),
+        msg: format!("not valid TOML ({})", e.to_string().replace('\n', " ")),
+        fix: "correct the syntax at the position shown".into(),
+    })
+}
+
+fn config_err(path: &Path, msg: String, fix: &str) -> PipelineError {
+    PipelineError::Config {
+        path: path.to_path_buf(),
+        msg,
+        fix: fix.to_string(),
+    }
+}
+
+/// Take the file's `[profile.*]` tables out of `doc` and apply `profile`: the shared profile of that name first,
+/// then the file's own on top.
+fn apply_profile(
+    doc: &mut toml::Table,
+    profile: Option<&str>,
+    path: &Path,
+) -> Result<(), PipelineError> {
+    let own = match doc.remove("profile") {
+        None => toml::Table::new(),
+        Some(toml::Value::Table(t)) => t,
+        Some(_) => {
+            return Err(config_err(
+                path,
+                "`profile` is not a table".into(),
+                "write profiles as [profile.NAME] tables",
+            ));
+        }
+    };
+    let Some(name) = profile else {
+        return Ok(());
+    };
+    let shared = shared_profiles();
+    let mut found = false;
+    for table in [&shared, &own] {
+        match table.get(name) {
+            Some(toml::Value::Table(p)) => {
+                merge(doc, p);
+                found = true;
+            }
+            Some(_) => {
+                return Err(config_err(
+                    path,
+                    format!("[profile.{name}] is not a table"),
+                    "write it as [profile.NAME] with [profile.NAME.SECTION] tables",
+                ));
+            }
+            None => {}
+        }
+    }
+    if !found {
+        let mut known: Vec<&str> = shared
+            .keys()
+            .chain(own.keys())
+            .map(String::as_str)
+            .collect();
+        known.sort();
+        known.dedup();
+        return Err(config_err(
+            path,
+            format!("no [profile.{name}]"),
+            &format!("use one of: {}", known.join(", ")),
+        ));
+    }
+    Ok(())
+}
+
+/// Each section: the defaults (for the dataset) as JSON, overlaid with the file's keys, then deserialised into
+/// the stage's own settings type (unknown keys are refused there). `fixed` keys come from the data.
+fn overlay<T: Serialize + for<'de> Deserialize<'de>>(
+    defaults: &T,
+    keys: &toml::Table,
+    section: &str,
+    fixed: &[&str],
+    path: &Path,
+) -> Result<T, PipelineError> {
+    let with = |extra: &mut dyn Iterator<Item = (&String, &toml::Value)>| {
+        let mut v = serde_json::to_value(defaults).expect("settings serialise");
+        let obj = v.as_object_mut().expect("settings are a struct");
+        for (k, val) in extra {
+            obj.insert(
+                k.clone(),
+                serde_json::to_value(val).expect("TOML values map to JSON"),
+            );
+        }
+        serde_json::from_value::<T>(v)
+    };
+    if let Some(k) = keys.keys().find(|k| fixed.contains(&k.as_str())) {
+        return Err(config_err(
+            path,
+            format!("[{section}] {k} is taken from the data"),
+            &format!("remove `{k}`"),
+        ));
+    }
+    with(&mut keys.iter()).map_err(|e| {
+        // serde does not name the field of a type error: find the key that breaks it alone.
+        let culprit = keys
+            .iter()
+            .find(|kv| with(&mut std::iter::once(*kv)).is_err());
+        let msg = match culprit {
+            Some((k, val)) => format!("[{section}] {k} = {val}: {e}"),
+            None => format!("[{section}]: {e}"),
+        };
+        config_err(
+            path,
+            msg,
+            &format!(
+                "use the keys and value types of [{section}] (`gas-etl defaults DATASET` lists them)"
+            ),
+        )
+    })
+}
+
+/// The top-level keys and the sections of a pipeline file, after the profile is applied.
+struct Doc<'a> {
+    doc: toml::Table,
+    path: &'a Path,
+}
+
+impl Doc<'_> {
+    fn string(&self, key: &str) -> Result<Option<String>, PipelineError> {
+        match self.doc.get(key) {
+            None => Ok(None),
+            Some(toml::Value::String(s)) => Ok(Some(s.clone())),
+            Some(_) => Err(config_err(
+                self.path,
+                format!("`{key}` must be a string"),
+                "quote the value",
+            )),
+        }
+    }
+
+    fn section(&self, name: &str) -> Result<toml::Table, PipelineError> {
+        match self.doc.get(name) {
+            None => Ok(toml::Table::new()),
+            Some(toml::Value::Table(t)) => Ok(t.clone()),
+            Some(_) => Err(config_err(
+                self.path,
+                format!("`{name}` is not a table"),
+                &format!("write it as a [{name}] section"),
+            )),
+        }
+    }
+
+    fn check_keys(&self) -> Result<(), PipelineError> {
+        match self
+            .doc
+            .keys()
+            .find(|k| !TOP_KEYS.contains(&k.as_str()) && !SECTIONS.contains(&k.as_str()))
+        {
+            None => Ok(()),
+            Some(k) => Err(config_err(
+                self.path,
+                format!("unknown key `{k}`"),
+                &format!(
+                    "the top-level keys are {} and the sections [{}]",
+                    TOP_KEYS.join(", "),
+                    SECTIONS.join("], [")
+                ),
+            )),
+        }
+    }
+
+    /// The dataset's defaults, with the file's top-level `way_steps` (H_TD for every stage) applied.
+    fn dataset(&self) -> Result<(String, settings::DatasetSettings), PipelineError> {
+        let dataset = self.string("dataset")?.ok_or_else(|| {
+            config_err(
+                self.path,
+                "`dataset` is missing".into(),
+                "add dataset = \"pointmaze-medium-stitch-v0\" (the OGBench name)",
+            )
+        })?;
+        let mut d = settings::for_dataset(&dataset).ok_or_else(|| {
+            config_err(
+                self.path,
+                format!(
+                    "unknown dataset `{dataset}` (did you mean {}?)",
+                    settings::closest_dataset(&dataset)
+                ),
+                "use an exact OGBench name",
+            )
+        })?;
+        match self.doc.get("way_steps") {
+            None => {}
+            Some(toml::Value::Integer(h)) if *h >= 1 && *h <= u32::MAX as i64 => {
+                d.way_steps = *h as u32;
+            }
+            Some(v) => {
+                return Err(config_err(
+                    self.path,
+                    format!("way_steps = {v}: H_TD must be a positive whole number of steps"),
+                    "write e.g. way_steps = 8",
+                ));
+            }
+        }
+        Ok((dataset, d))
+    }
+}
+
+impl Pipeline {
+    /// The profiles `path` can be run with (`--profile NAME`): the shared ones and the file's own, sorted.
+    pub fn profile_names(path: &Path) -> Result<Vec<String>, PipelineError> {
+        let doc = read_doc(path)?;
+        let mut names: Vec<String> = shared_profiles().keys().cloned().collect();
+        if let Some(toml::Value::Table(t)) = doc.get("profile") {
+            names.extend(t.keys().cloned());
+        }
+        names.sort();
+        names.dedup();
+        Ok(names)
+    }
+
+    /// Read `path`, apply `--profile` (the shared `pipelines/profiles.toml` entry, then the file's own
+    /// `[profile.NAME]`) and validate every stage's settings over the dataset's defaults. `data_dir` and `file`
+    /// override the file's own settings.
+    pub fn load(
+        path: &Path,
+        profile: Option<&str>,
+        data_dir: Option<&Path>,
+        file: Option<&str>,
+    ) -> Result<Self, PipelineError> {
+        let doc = read_doc(path)?;
+        Self::from_doc(doc, path, profile, data_dir, file)
+    }
+
+    /// Every setting of a pipeline for `dataset` with nothing but the defaults (and `profile`).
+    pub fn defaults(dataset: &str, profile: Option<&str>) -> Result<Self, PipelineError> {
+        let mut doc = toml::Table::new();
+        doc.insert("dataset".into(), toml::Value::String(dataset.into()));
+        Self::from_doc(doc, Path::new("(defaults)"), profile, None, None)
+    }
+
+    fn from_doc(
+        mut doc: toml::Table,
+        path: &Path,
+        profile: Option<&str>,
+        data_dir: Option<&Path>,
+        file: Option<&str>,
+    ) -> Result<Self, PipelineError> {
+        apply_profile(&mut doc, profile, path)?;
+        let doc = Doc { doc, path };
+        doc.check_keys()?;
+        let (dataset, d) = doc.dataset()?;
+        let file = match file {
+            Some(f) => f.to_string(),
+            None => doc.string("file")?.unwrap_or_else(|| dataset.clone()),
+        };
+        let data_dir = match data_dir {
+            Some(p) => p.to_path_buf(),
+            None => PathBuf::from(doc.string("data_dir")?.unwrap_or_else(|| ".".into())),
+        };
+        if !doc.section("embed")?.is_empty() {
+            return Err(config_err(
+                path,
+                "[embed] takes no keys (ψ₀ of every state)".into(),
+                "remove them",
+            ));
+        }
+        let ingest = overlay(
+            &IngestParams::default(),
+            &doc.section("ingest")?,
+            "ingest",
+            &[],
+            path,
+        )?;
+        let mut tdr_defaults = TdrConfig::default();
+        tdr_defaults.apply_dataset(&d);
+        let tdr = overlay(
+            &tdr_defaults,
+            &doc.section("tdr")?,
+            "tdr",
+            &["obs_dim"],
+            path,
+        )?;
+        let h = d.way_steps as f64;
+        let te = overlay(
+            &TeParams {
+                way_steps: h,
+                thresh: d.te_thresh,
+            },
+            &doc.section("te")?,
+            "te",
+            &[],
+            path,
+        )?;
+        let cluster = overlay(
+            &ClusterParams {
+                way_steps: h,
+                xy: settings::xy_column(&dataset).map(String::from),
+                ..ClusterParams::default()
+            },
+            &doc.section("cluster")?,
+            "cluster",
+            &[],
+            path,
+        )?;
+        let graph = overlay(
+            &GraphParams { way_steps: h },
+            &doc.section("graph")?,
+            "graph",
+            &[],
+            path,
+        )?;
+        let policy = policy_section(&doc, &d)?;
+        let eval = overlay(
+            &EvalSettings::for_dataset(&d),
+            &doc.section("eval")?,
+            "eval",
+            &[],
+            path,
+        )?;
+        let p = Pipeline {
+            path: path.to_path_buf(),
+            profile: profile.map(String::from),
+            dataset,
+            file,
+            data_dir,
+            checked: Checked {
+                ingest: ingest
+                    .check()
+                    .map_err(|e| check_err(path, "ingest", e.to_string()))?,
+                te: te
+                    .check()
+                    .map_err(|e| check_err(path, "te", e.to_string()))?,
+                cluster: cluster
+                    .check()
+                    .map_err(|e| check_err(path, "cluster", e.to_string()))?,
+                graph: graph
+                    .check()
+                    .map_err(|e| check_err(path, "graph", e.to_string()))?,
+            },
+            ingest,
+            tdr,
+            te,
+            cluster,
+            graph,
+            policy,
+            eval,
+        };
+        p.check()?;
+        Ok(p)
+    }
+
+    /// The validation of the settings that have no checked type of their own, before any work.
+    fn check(&self) -> Result<(), PipelineError> {
+        let bad = |section: &str, e: String| check_err(&self.path, section, e);
+        let mut t = self.tdr.clone();
+        t.obs_dim = 1;
+        t.check().map_err(|e| bad("tdr", e.to_string()))?;
+        self.policy
+            .check()
+            .map_err(|e| bad("policy", e.to_string()))?;
+        let e = &self.eval;
+        if e.tasks.is_empty() || e.tasks.contains(&0) || e.episodes == 0 {
+            return Err(bad(
+                "eval",
+                "tasks must be a non-empty list of 1-based task ids and episodes ≥ 1".into(),
+            ));
+        }
+        if e.timeout_s == 0 || e.way_steps.is_some_and(|h| !(h.is_finite() && h > 0.0)) {
+            return Err(bad(
+                "eval",
+                "timeout_s ≥ 1 and way_steps > 0 are required".into(),
+            ));
+        }
+        if self.file.is_empty() || self.file.contains('/') {
+            return Err(PipelineError::Config {
+                path: self.path.clone(),
+                msg: format!("file = {:?} is not a file stem", self.file),
+                fix: "give the name without directory or .npz (set data_dir for the directory)"
+                    .into(),
+            });
+        }
+        Ok(())
+    }
+
+    /// `data_dir/<file>.npz` and, when it exists, `data_dir/<file>-val.npz`.
+    pub fn data_files(&self) -> (PathBuf, Option<PathBuf>) {
+        let train = self.data_dir.join(format!("{}.npz", self.file));
+        let val = self.data_dir.join(format!("{}-val.npz", self.file));
+        (train, val.exists().then_some(val))
+    }
+
+    pub(super) fn eval_config(&self) -> EvalConfig {
+        EvalConfig {
+            env: self.dataset.clone(),
+            tasks: self.eval.tasks.clone(),
+            episodes: self.eval.episodes,
+            seed_offset: self.eval.seed_offset,
+            way_steps: self.eval.way_steps.unwrap_or(self.graph.way_steps),
+            final_goal_nodes: self.eval.final_goal_nodes,
+            max_steps: self.eval.max_steps,
+        }
+    }
+
+    /// The part of a stage's settings that determines its output (hashed into its directory name).
+    pub fn stage_config(&self, stage: Stage) -> Value {
+        let v = |r: Result<Value, serde_json::Error>| r.expect("settings serialise");
+        match stage {
+            Stage::Ingest => v(serde_json::to_value(&self.ingest)),
+            Stage::TrainTdr => v(serde_json::to_value(&self.tdr)),
+            Stage::Embed => json!({"member": 0}),
+            Stage::TeFilter => v(serde_json::to_value(&self.te)),
+            Stage::Cluster => v(serde_json::to_value(&self.cluster)),
+            Stage::Graph => v(serde_json::to_value(&self.graph)),
+            Stage::TrainPolicy => v(serde_json::to_value(&self.policy)),
+            Stage::Eval => json!({
+                "eval": self.eval_config(),
+                "save_trajectories": self.eval.save_trajectories,
+            }),
+        }
+    }
+}
+
+/// `[policy]` over the dataset's defaults; `subgoal` is parsed from its text form (`ref`, `step:C`, …).
+fn policy_section(doc: &Doc, d: &settings::DatasetSettings) -> Result<PolicyConfig, PipelineError> {
+    let mut keys = doc.section("policy")?;
+    if let Some(toml::Value::String(sg)) = keys.get("subgoal").cloned() {
+        let parsed: Subgoal = sg.parse().map_err(|e: String| {
+            config_err(
+                doc.path,
+                format!("[policy] subgoal: {e}"),
+                "use ref, paper, step:C or random",
+            )
+        })?;
+        let as_toml: toml::Value = toml::Value::try_from(parsed).expect("subgoal serialises");
+        keys.insert("subgoal".into(), as_toml);
+    }
+    let mut defaults = PolicyConfig::default();
+    defaults.apply_dataset(d);
+    overlay(
+        &defaults,
+        &keys,
+        "policy",
+        &["obs_dim", "action_dim", "psi_dim"],
+        doc.path,
+    )
+}
+
+impl EvalSettings {
+    /// The evaluation protocol of the paper (§5): five tasks, 50 episodes each, seeds from 0.
+    pub fn for_dataset(d: &settings::DatasetSettings) -> Self {
+        EvalSettings {
+            tasks: vec![1, 2, 3, 4, 5],
+            episodes: 50,
+            seed_offset: 0,
+            way_steps: None,
+            final_goal_nodes: d.final_goal_nodes,
+            max_steps: 0,
+            save_trajectories: false,
+            workers: 0,
+            timeout_s: 120,
+        }
+    }
+}
+
+/// A stage's validation error as a pipeline error naming the section; the stages' own messages may carry their
+/// fix already.
+fn check_err(path: &Path, section: &str, e: String) -> PipelineError {
+    let (msg, fix) = match e.split_once("; fix: ") {
+        Some((m, f)) => (m.to_string(), f.to_string()),
+        None => (
+            e,
+            format!("correct the value in [{section}] (or in the profile that sets it)"),
+        ),
+    };
+    PipelineError::Config {
+        path: path.to_path_buf(),
+        msg: format!("[{section}] {}", msg.trim_start_matches("--")),
+        fix,
+    }
+}
+
+/// The reference of every key: (section, key, what it means). `""` is the top level. `gas-etl defaults` prints
+/// the keys in this order with these comments; a test checks that it covers every field of every section.
+const KEY_DOCS: &[(&str, &str, &str)] = &[
+    (
+        "",
+        "dataset",
+        "OGBench name: the evaluation environment and the per-dataset defaults",
+    ),
+    (
+        "",
+        "file",
+        "stem of the data files: data_dir/FILE.npz and (optional) data_dir/FILE-val.npz; default: dataset",
+    ),
+    (
+        "",
+        "data_dir",
+        "where the data files are read from, relative to the working directory (--data-dir overrides)",
+    ),
+    (
+        "",
+        "way_steps",
+        "H_TD, the one subgoal horizon of TE, cluster, graph, policy and planner (a section's own way_steps overrides it)",
+    ),
+    ("ingest", "", "the dataset file into transitions.parquet"),
+    (
+        "ingest",
+        "layout",
+        "regular: drop each episode's last row (as ogbench.load_dataset); compact: keep it, add `valid`",
+    ),
+    (
+        "ingest",
+        "allow_nonfinite",
+        "keep NaN / inf values instead of refusing the file",
+    ),
+    (
+        "tdr",
+        "",
+        "the temporal distance representation ψ (paper §3.3)",
+    ),
+    (
+        "tdr",
+        "gamma",
+        "discount γ (also the goal offset Geom(1 − γ))",
+    ),
+    ("tdr", "expectile", "expectile τ of the value loss"),
+    (
+        "tdr",
+        "hidden",
+        "hidden widths (Linear → GELU → LayerNorm each)",
+    ),
+    ("tdr", "out_dim", "ψ width"),
+    ("tdr", "ensemble", "ensemble members (member 0 is exported)"),
+    ("tdr", "batch", "batch size"),
+    ("tdr", "steps", "training steps"),
+    ("tdr", "lr", "Adam learning rate"),
+    ("tdr", "polyak", "target-network Polyak rate, every step"),
+    (
+        "tdr",
+        "p_traj_goal",
+        "goal = a future state of the same trajectory with this probability …",
+    ),
+    (
+        "tdr",
+        "p_random_goal",
+        "… else a uniformly random dataset state",
+    ),
+    ("tdr", "seed", "initialisation and batch RNG"),
+    (
+        "tdr",
+        "checkpoint_every",
+        "steps between checkpoints (an interrupted run resumes from the last one)",
+    ),
+    (
+        "tdr",
+        "val_every",
+        "steps between validation losses on FILE-val (0: never)",
+    ),
+    ("tdr", "log_every", "steps between metric rows"),
+    ("tdr", "ln_eps", "LayerNorm epsilon"),
+    (
+        "tdr",
+        "precision",
+        "matrix products: f32, bf16 (AMX or AVX-512 BF16, f32 accumulation, f32 weights) or auto",
+    ),
+    ("embed", "", "ψ₀ of every state (no settings)"),
+    ("te", "", "Temporal Efficiency filter (paper §4.2)"),
+    ("te", "way_steps", "H_TD"),
+    ("te", "thresh", "θ_TE: states with TE < θ are dropped"),
+    (
+        "cluster",
+        "",
+        "TD-aware clustering into graph nodes (paper §4.1)",
+    ),
+    (
+        "cluster",
+        "way_steps",
+        "H_TD: a state joins a node within H/2",
+    ),
+    (
+        "cluster",
+        "selector",
+        "leader (GAS); fps or kmeans++ are the ablations (then set `nodes`)",
+    ),
+    (
+        "cluster",
+        "all_states",
+        "true: cluster every state (the \"no TE filter\" ablation)",
+    ),
+    ("cluster", "seed", "k-means++ seed"),
+    (
+        "cluster",
+        "kmeans_iters",
+        "Lloyd iterations after k-means++ seeding",
+    ),
+    (
+        "cluster",
+        "nodes",
+        "node count for fps / kmeans++ (default: none, leader decides)",
+    ),
+    (
+        "cluster",
+        "xy",
+        "transitions column whose first two values place each node on the maze (observation, qpos; none outside mazes)",
+    ),
+    (
+        "graph",
+        "",
+        "edges and connectivity repair (docs/method.md, Graph edges)",
+    ),
+    (
+        "graph",
+        "way_steps",
+        "H_TD: nodes within ψ-distance H are linked",
+    ),
+    (
+        "policy",
+        "",
+        "value, 2 critics and the DDPG+BC actor on the frozen ψ (paper §4.3)",
+    ),
+    ("policy", "gamma", "discount γ"),
+    ("policy", "alpha", "BC weight α"),
+    ("policy", "way_steps", "H_TD (the F_sub threshold)"),
+    (
+        "policy",
+        "subgoal",
+        "ref = min(i + Geom(1 − γ), F_sub(i)); paper, step:C and random are the ablations",
+    ),
+    (
+        "policy",
+        "hidden",
+        "hidden widths of value, critics and actor",
+    ),
+    ("policy", "value_expectile", "expectile of the value loss"),
+    ("policy", "batch", "batch size"),
+    ("policy", "steps", "training steps"),
+    ("policy", "lr", "Adam learning rate"),
+    ("policy", "polyak", "target-critic Polyak rate"),
+    ("policy", "seed", "initialisation and batch RNG"),
+    ("policy", "checkpoint_every", "steps between checkpoints"),
+    ("policy", "log_every", "steps between metric rows"),
+    (
+        "policy",
+        "precision",
+        "matrix products of training: f32, bf16 or auto (acting is always f32)",
+    ),
+    ("eval", "", "the real OGBench environment (paper §5)"),
+    ("eval", "tasks", "OGBench task ids"),
+    (
+        "eval",
+        "episodes",
+        "per task; episode e has seed seed_offset + e",
+    ),
+    ("eval", "seed_offset", "seed of episode 0"),
+    (
+        "eval",
+        "final_goal_nodes",
+        "switch to the true goal when the path has at most this many nodes",
+    ),
+    (
+        "eval",
+        "max_steps",
+        "step limit per episode (0: the environment's own)",
+    ),
+    (
+        "eval",
+        "save_trajectories",
+        "also write trajectories.parquet (per-step xy and subgoals, for plots)",
+    ),
+    (
+        "eval",
+        "workers",
+        "environment processes in parallel (0: one per core); does not change results",
+    ),
+    (
+        "eval",
+        "timeout_s",
+        "seconds to wait for any reply of the environment bridge",
+    ),
+    (
+        "eval",
+        "way_steps",
+        "H_TD of the planner (default: [graph] way_steps)",
+    ),
+];
+
+/// One `key = value  # doc` line; a missing (none) value is written commented out.
+fn reference_line(out: &mut String, key: &str, value: Option<&Value>, doc: &str) {
+    let shown = match value {
+        Some(v) if !v.is_null() => {
+            let t: toml::Value = serde_json::from_value(v.clone()).expect("settings map to TOML");
+            format!("{key} = {t}")
+        }
+        _ => format!("# {key} = (none)"),
+    };
+    out.push_str(&format!("{shown:<28} # {doc}\n"));
+}
+
+impl Pipeline {
+    /// The sections' settings as JSON objects, in file order (the keys a pipeline file may set).
+    pub fn sections(&self) -> Vec<(&'static str, Value)> {
+        let v = |r: Result<Value, serde_json::Error>| r.expect("settings serialise");
+        let mut tdr = v(serde_json::to_value(&self.tdr));
+        let mut policy = v(serde_json::to_value(&self.policy));
+        for (obj, fixed) in [
+            (&mut tdr, &["obs_dim"][..]),
+            (&mut policy, &["obs_dim", "action_dim", "psi_dim"][..]),
+        ] {
+            let m = obj.as_object_mut().expect("a struct");
+            for k in fixed {
+                m.remove(*k);
+            }
+        }
+        vec![
+            ("ingest", v(serde_json::to_value(&self.ingest))),
+            ("tdr", tdr),
+            ("embed", json!({})),
+            ("te", v(serde_json::to_value(&self.te))),
+            ("cluster", v(serde_json::to_value(&self.cluster))),
+            ("graph", v(serde_json::to_value(&self.graph))),
+            ("policy", policy),
+            ("eval", v(serde_json::to_value(&self.eval))),
+        ]
+    }
+
+    /// The full, commented reference of every key with this pipeline's values: what `gas-etl defaults DATASET`
+    /// prints (a valid pipeline file).
+    pub fn reference(&self) -> String {
+        let mut out = format!(
+            "# Every key of a gas-etl pipeline file for {}{}, with its value. A pipeline file needs only\n\
+             # `dataset` and the keys that differ; [profile.NAME] tables override keys under --profile NAME.\n\n",
+            self.dataset,
+            self.profile
+                .as_deref()
+                .map(|p| format!(" under --profile {p}"))
+                .unwrap_or_default()
+        );
+        let top = json!({
+            "dataset": self.dataset,
+            "file": self.file,
+            "data_dir": self.data_dir,
+            "way_steps": self.graph.way_steps as u64,
+        });
+        for (_, key, doc) in KEY_DOCS.iter().filter(|(s, _, _)| s.is_empty()) {
+            reference_line(&mut out, key, top.get(*key), doc);
+        }
+        for (section, values) in self.sections() {
+            let head = KEY_DOCS
+                .iter()
+                .find(|(s, k, _)| *s == section && k.is_empty())
+                .map_or("", |d| d.2);
+            out.push_str(&format!("\n{:<28} # {head}\n", format!("[{section}]")));
+            for (_, key, doc) in KEY_DOCS
+                .iter()
+                .filter(|(s, k, _)| *s == section && !k.is_empty())
+            {
+                reference_line(&mut out, key, values.get(*key), doc);
+            }
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_reference_documents_every_key_and_parses_back() {
+        for dataset in [
+            "pointmaze-medium-stitch-v0",
+            "scene-play-v0",
+            "visual-antmaze-medium-navigate-v0",
+        ] {
+            let p = Pipeline::defaults(dataset, None).unwrap();
+            for (section, values) in p.sections() {
+                let mut have: Vec<&str> = values
+                    .as_object()
+                    .unwrap()
+                    .keys()
+                    .map(String::as_str)
+                    .collect();
+                let mut documented: Vec<&str> = KEY_DOCS
+                    .iter()
+                    .filter(|(s, k, _)| *s == section && !k.is_empty())
+                    .map(|d| d.1)
+                    .collect();
+                have.sort();
+                documented.sort();
+                assert_eq!(have, documented, "[{section}] keys and their docs");
+            }
+            let text = p.reference();
+            let doc: toml::Table = toml::from_str(&text).unwrap();
+            let again =
+                Pipeline::from_doc(doc, Path::new("(reference)"), None, None, None).unwrap();
+            for s in Stage::ALL {
+                assert_eq!(again.stage_config(s), p.stage_config(s), "{dataset} {s}");
+            }
+        }
+    }
+
+    #[test]
+    fn shared_profiles_parse_and_cpu_and_paper_exist() {
+        let t = shared_profiles();
+        assert!(t.contains_key("cpu") && t.contains_key("paper"));
+        let cpu = Pipeline::defaults("antmaze-large-navigate-v0", Some("cpu")).unwrap();
+        let paper = Pipeline::defaults("antmaze-large-navigate-v0", Some("paper")).unwrap();
+        let base = Pipeline::defaults("antmaze-large-navigate-v0", None).unwrap();
+        assert_eq!(paper.tdr, base.tdr);
+        assert!(cpu.tdr.steps < base.tdr.steps);
+    }
+}
