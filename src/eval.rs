@@ -124,18 +124,7 @@ fn load_checked(
             tdr_dir.display()
         )));
     }
-    let nodes_info = artifact::table_info(&graph_dir.join(crate::cluster::NODES))?;
-    if let Some(built) = nodes_info
-        .provenance()
-        .and_then(|p| p.inputs.get("tdr").cloned())
-        && built != model.weights_sha256
-    {
-        return Err(EvalError::Refused(format!(
-            "{}: the graph was built with another ψ; fix: rebuild it from `gas-etl embed --tdr {}`",
-            graph_dir.display(),
-            tdr_dir.display()
-        )));
-    }
+    crate::graph::check_built_with(graph_dir, &model.weights_sha256, tdr_dir)?;
     let graph = Graph::load(graph_dir)?;
     Ok((model, policy, graph))
 }

@@ -41,8 +41,48 @@ pub enum GraphError {
         "the goal is unreachable from every node (the graph has no edges to it); fix: rebuild the graph with `gas-etl graph`"
     )]
     Unreachable,
+    #[error(
+        "{graph}: the graph was built with another ψ (TDR sha256 {built}…, the given TDR is {given}…); fix: rebuild the graph from `gas-etl embed --tdr {tdr}`"
+    )]
+    OtherPsi {
+        graph: PathBuf,
+        built: String,
+        given: String,
+        tdr: PathBuf,
+    },
     #[error(transparent)]
     Artifact(#[from] ArtifactError),
+}
+
+/// Refuse a graph directory whose nodes were clustered from the embeddings of another ψ than the TDR at
+/// `tdr_dir` (whose weights hash `weights_sha256`). Used by every consumer of a graph and a ψ together.
+pub fn check_built_with(
+    graph_dir: &Path,
+    weights_sha256: &str,
+    tdr_dir: &Path,
+) -> Result<(), GraphError> {
+    let info = crate::artifact::table_info(&graph_dir.join(crate::cluster::NODES))?;
+    match info.provenance().and_then(|p| p.inputs.get("tdr").cloned()) {
+        Some(built) if built != weights_sha256 => Err(GraphError::OtherPsi {
+            graph: graph_dir.to_path_buf(),
+            built: built.chars().take(12).collect(),
+            given: weights_sha256.chars().take(12).collect(),
+            tdr: tdr_dir.to_path_buf(),
+        }),
+        _ => Ok(()),
+    }
+}
+
+/// The sha256 of a graph directory's nodes and edges tables: the inputs recorded by what is derived from it.
+pub fn table_hashes(graph_dir: &Path) -> Result<BTreeMap<String, String>, GraphError> {
+    let mut inputs = BTreeMap::new();
+    for t in [crate::cluster::NODES, EDGES] {
+        inputs.insert(
+            t.to_string(),
+            crate::artifact::file_sha256(&graph_dir.join(t))?,
+        );
+    }
+    Ok(inputs)
 }
 
 /// Unchecked parameters.

@@ -26,6 +26,9 @@ pub struct DatasetSettings {
     pub final_goal_nodes: usize,
 }
 
+/// The planner's final-goal switch (path length in nodes) wherever a dataset does not set its own.
+pub const FINAL_GOAL_NODES: usize = 2;
+
 const fn s(
     gamma: f64,
     tau: f64,
@@ -44,7 +47,7 @@ const fn s(
         tdr_steps: steps,
         policy_steps: steps,
         batch,
-        final_goal_nodes: 2,
+        final_goal_nodes: FINAL_GOAL_NODES,
     }
 }
 

@@ -604,6 +604,18 @@ pub struct TdrModel {
 }
 
 impl TdrModel {
+    /// Refuse an observation (`what` names it, e.g. `start`) whose width is not the one ψ was trained on.
+    pub fn check_observation(&self, what: &str, obs: &[f32]) -> Result<(), TdrError> {
+        let dim = self.config.obs_dim;
+        if obs.len() == dim {
+            return Ok(());
+        }
+        Err(TdrError::Param(format!(
+            "{what} has {} values but the TDR takes observations of width {dim}; fix: give {dim} numbers",
+            obs.len()
+        )))
+    }
+
     /// Load the exported model of a run directory (`DIR/model.bpk` + `DIR/config.json`), or a checkpoint dir.
     pub fn load(dir: &Path) -> Result<Self, TdrError> {
         let cfg_path = dir.join("config.json");

@@ -1,0 +1,174 @@
+//! The environment side: `eval` in the real OGBench environment and `plan` (the subgoals for one start/goal).
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::Result;
+use gas_etl::pipeline::EvalSettings;
+use gas_etl::plan::{Planner, PlannerConfig, Target};
+use gas_etl::{embeddings, env, eval, graph, settings, tdr};
+use indicatif::ProgressBar;
+
+use super::{DatasetArg, HorizonArgs, resolve_dataset, show};
+
+/// Evaluate GAS in the real OGBench environment (paper §5) and write eval.parquet.
+#[derive(clap::Args)]
+pub struct Eval {
+    #[arg(long)]
+    policy: PathBuf,
+    #[arg(long)]
+    tdr: PathBuf,
+    /// Directory holding nodes.parquet and edges.parquet.
+    #[arg(long)]
+    graph: PathBuf,
+    /// OGBench environment, e.g. pointmaze-medium-navigate-v0 (also the dataset for defaults).
+    #[arg(long)]
+    env: String,
+    /// Task ids, comma separated (default 1,2,3,4,5).
+    #[arg(long, value_delimiter = ',')]
+    tasks: Option<Vec<usize>>,
+    /// Episodes per task (default 50).
+    #[arg(long)]
+    episodes: Option<usize>,
+    /// Seed of episode 0 (default 0).
+    #[arg(long)]
+    seed_offset: Option<u64>,
+    #[arg(long)]
+    way_steps: Option<f64>,
+    #[command(flatten)]
+    dataset: DatasetArg,
+    /// Step limit per episode (default: the environment's).
+    #[arg(long)]
+    max_steps: Option<usize>,
+    /// Python with ogbench==1.2.2 (default: gas-etl's own venv, created on first use).
+    #[arg(long)]
+    python: Option<PathBuf>,
+    /// Seconds to wait for any reply of the environment bridge (default 120).
+    #[arg(long)]
+    timeout_s: Option<u64>,
+    /// Environment processes to run in parallel (default: one per core).
+    #[arg(long)]
+    workers: Option<usize>,
+    /// Also write trajectories.parquet: per-step positions and subgoals.
+    #[arg(long)]
+    save_trajectories: bool,
+    /// The transitions the graph was built from (gives subgoal positions in the trajectories).
+    #[arg(long)]
+    transitions: Option<PathBuf>,
+    /// Output directory (eval.parquet).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+impl Eval {
+    pub fn exec(self) -> Result<()> {
+        // The environment names the dataset for defaults unless --dataset says otherwise.
+        let name = self
+            .dataset
+            .dataset
+            .clone()
+            .unwrap_or_else(|| self.env.clone());
+        let d = resolve_dataset(Some(&name))?.expect("a name was given");
+        let base = EvalSettings::for_dataset(&d);
+        let cfg = eval::EvalConfig {
+            env: self.env.clone(),
+            tasks: self.tasks.unwrap_or(base.tasks),
+            episodes: self.episodes.unwrap_or(base.episodes),
+            seed_offset: self.seed_offset.unwrap_or(base.seed_offset),
+            way_steps: self.way_steps.unwrap_or(d.way_steps as f64),
+            final_goal_nodes: base.final_goal_nodes,
+            max_steps: self.max_steps.unwrap_or(base.max_steps),
+        };
+        let run = eval::EvalRun {
+            python: env::resolve_python(self.python.as_deref(), &|m| eprintln!("{m}"))?,
+            script: env::bridge_script(),
+            timeout: Duration::from_secs(self.timeout_s.unwrap_or(base.timeout_s)),
+            workers: self.workers.unwrap_or(base.workers),
+            trajectories: self.save_trajectories,
+        };
+        let pb = show::episodes_bar();
+        let o = eval::evaluate_to_dir(
+            &self.policy,
+            &self.tdr,
+            &self.graph,
+            self.transitions.as_deref(),
+            &cfg,
+            &run,
+            &self.out,
+            &pb,
+        )?;
+        pb.finish_and_clear();
+        let (rows, mean) = eval::success_table(&o.results);
+        let tasks: Vec<(usize, f64)> = rows.iter().map(|r| (r.0, r.1)).collect();
+        show::success(&cfg.env, cfg.episodes as u64, &tasks, mean);
+        println!("wrote {}", o.table.path.display());
+        if let Some(t) = o.trajectories {
+            println!("wrote {} ({} rows)", t.path.display(), t.rows);
+        }
+        Ok(())
+    }
+}
+
+/// Print the subgoal sequence the planner follows from a start to a goal observation (docs/method.md, Planner).
+#[derive(clap::Args)]
+pub struct Plan {
+    /// Directory holding nodes.parquet and edges.parquet.
+    #[arg(long)]
+    graph: PathBuf,
+    /// TDR directory (the ψ the graph was built with).
+    #[arg(long)]
+    tdr: PathBuf,
+    /// Start observation, comma separated.
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+    start: Vec<f32>,
+    /// Goal observation, comma separated.
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+    goal: Vec<f32>,
+    #[command(flatten)]
+    horizon: HorizonArgs,
+}
+
+impl Plan {
+    pub fn exec(self) -> Result<()> {
+        let d = self.horizon.dataset.settings()?;
+        let cfg = PlannerConfig {
+            way_steps: self.horizon.way_steps()?,
+            final_goal_nodes: d.map_or(settings::FINAL_GOAL_NODES, |d| d.final_goal_nodes),
+        };
+        let model = tdr::TdrModel::load(&self.tdr)?;
+        graph::check_built_with(&self.graph, &model.weights_sha256, &self.tdr)?;
+        model.check_observation("--start", &self.start)?;
+        model.check_observation("--goal", &self.goal)?;
+        let psi = model.embed_rows(
+            &[self.start.clone(), self.goal.clone()].concat(),
+            &ProgressBar::hidden(),
+        );
+        let k = model.config.out_dim;
+        let (h, goal) = (&psi[..k], &psi[k..]);
+        let g = graph::Graph::load(&self.graph)?;
+        let planner = Planner::new(&g, cfg);
+        let mut ep = planner.episode(goal)?;
+        let target = ep.step(h);
+        println!(
+            "start → goal: ψ-distance {:.2}, graph of {} nodes, goal linked to {} nodes",
+            embeddings::dist(h, goal),
+            g.nodes.len(),
+            ep.paths.goal_edges.len()
+        );
+        match target {
+            Target::Goal => println!("the goal is within reach: aim at the goal directly"),
+            Target::Node(v) => {
+                println!("subgoal now: node {v}; path ({} nodes):", ep.path().len());
+                println!("{:>8} {:>14} {:>12}", "node", "dist to goal", "d(start, ·)");
+                for &n in ep.path() {
+                    println!(
+                        "{n:>8} {:>14.2} {:>12.2}",
+                        ep.paths.dist[n as usize],
+                        embeddings::dist(h, g.nodes.row(n as usize))
+                    );
+                }
+            }
+        }
+        Ok(())
+    }
+}

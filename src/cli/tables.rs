@@ -1,0 +1,359 @@
+//! The table verbs, ingest to graph: `defaults`, `ingest`, `te-filter`, `cluster`, `graph`, `paths`,
+//! `synth-embed`, `inspect`, `validate`.
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use gas_etl::{cluster, graph, ingest, pipeline, settings, synth, te, validate};
+
+use super::{HorizonArgs, OutArgs, need, resolve_dataset, show};
+
+/// Print every key of a pipeline file for DATASET with its default and what it means (a valid pipeline file).
+#[derive(clap::Args)]
+pub struct Defaults {
+    /// OGBench name, e.g. antmaze-large-navigate-v0.
+    dataset: String,
+    /// Show the values under this profile (cpu, paper: pipelines/profiles.toml).
+    #[arg(long)]
+    profile: Option<String>,
+}
+
+impl Defaults {
+    pub fn exec(self) -> Result<()> {
+        let p = pipeline::Pipeline::defaults(&self.dataset, self.profile.as_deref())?;
+        print!("{}", p.reference());
+        Ok(())
+    }
+}
+
+/// Read an OGBench dataset (.npz) into DIR/transitions.parquet.
+#[derive(clap::Args)]
+pub struct Ingest {
+    /// The dataset file, e.g. pointmaze-medium-stitch-v0.npz (or its -val file).
+    #[arg(long)]
+    input: PathBuf,
+    /// `regular` (drop each episode's last row, as GAS and ogbench.load_dataset do) or `compact`.
+    #[arg(long)]
+    layout: Option<String>,
+    /// Keep NaN / inf values instead of refusing the file.
+    #[arg(long)]
+    allow_nonfinite: bool,
+    /// OGBench name of the file's dataset: its observation and action shapes are checked against the
+    /// environment's before anything is written.
+    #[arg(long)]
+    dataset: Option<String>,
+    #[command(flatten)]
+    out: OutArgs,
+}
+
+impl Ingest {
+    pub fn exec(self) -> Result<()> {
+        let defaults = ingest::IngestParams::default();
+        let cfg = ingest::IngestParams {
+            layout: self.layout.unwrap_or(defaults.layout),
+            allow_nonfinite: self.allow_nonfinite,
+        }
+        .check()?;
+        if resolve_dataset(self.dataset.as_deref())?.is_some()
+            && let Some(d) = &self.dataset
+        {
+            ingest::check_env_shapes(&self.input, d)?;
+        }
+        let pb = show::rows_bar("ingest");
+        let outcome = ingest::ingest(&self.input, &self.out.out, &cfg, self.out.force, &pb)?;
+        pb.finish_and_clear();
+        match outcome {
+            ingest::Outcome::Written(s) => println!(
+                "wrote {} ({} transitions, content hash {})",
+                s.path.display(),
+                s.rows,
+                &s.provenance.content_hash[..16]
+            ),
+            ingest::Outcome::UpToDate(p, prov) => println!(
+                "{} is up to date (content hash {}); use --force to rewrite it",
+                p.display(),
+                &prov.content_hash[..16]
+            ),
+        }
+        Ok(())
+    }
+}
+
+/// Temporal Efficiency scores and keep mask of an embeddings table (paper §4.2).
+#[derive(clap::Args)]
+pub struct TeFilter {
+    #[arg(long)]
+    embeddings: PathBuf,
+    #[command(flatten)]
+    horizon: HorizonArgs,
+    /// θ_TE: states with TE < θ are dropped; default from --dataset.
+    #[arg(long)]
+    thresh: Option<f64>,
+    #[command(flatten)]
+    out: OutArgs,
+}
+
+impl TeFilter {
+    pub fn exec(self) -> Result<()> {
+        let d = self.horizon.dataset.settings()?;
+        let cfg = te::TeParams {
+            way_steps: self.horizon.way_steps()?,
+            thresh: self
+                .thresh
+                .or(d.map(|d| d.te_thresh))
+                .ok_or_else(|| need("--thresh"))?,
+        }
+        .check()?;
+        match te::run(&self.embeddings, &self.out.out, &cfg, self.out.force)? {
+            te::Outcome::Written(s, kept) => println!(
+                "wrote {} ({} states, {} kept = {:.1} %)",
+                s.path.display(),
+                s.rows,
+                kept,
+                100.0 * kept as f64 / s.rows as f64
+            ),
+            te::Outcome::UpToDate(p) => show::up_to_date(&p),
+        }
+        Ok(())
+    }
+}
+
+/// TD-aware clustering of the kept states into graph nodes (paper §4.1).
+#[derive(clap::Args)]
+pub struct Cluster {
+    #[arg(long)]
+    embeddings: PathBuf,
+    /// TE table from te-filter (not needed with --all-states).
+    #[arg(long)]
+    te: Option<PathBuf>,
+    #[command(flatten)]
+    horizon: HorizonArgs,
+    /// Cluster every state (ablation: no TE filter).
+    #[arg(long)]
+    all_states: bool,
+    /// leader (GAS, the default), fps or kmeans++ (ablations).
+    #[arg(long)]
+    selector: Option<String>,
+    /// Node count for fps / kmeans++.
+    #[arg(long)]
+    nodes: Option<usize>,
+    /// RNG seed (kmeans++; default 0).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Lloyd iterations after k-means++ seeding (default 10).
+    #[arg(long)]
+    kmeans_iters: Option<usize>,
+    /// The transitions table the embeddings came from: nodes gain their members' mean observation.
+    #[arg(long)]
+    transitions: Option<PathBuf>,
+    /// Column whose first two values are the agent's xy (`observation`, `qpos` or `none`); nodes gain
+    /// their members' mean x and y. Default from --dataset (mazes), else none. Needs --transitions.
+    #[arg(long)]
+    xy: Option<String>,
+    /// Output directory (nodes.parquet, members.parquet).
+    #[command(flatten)]
+    out: OutArgs,
+}
+
+impl Cluster {
+    pub fn exec(self) -> Result<()> {
+        let defaults = cluster::ClusterParams::default();
+        let dataset = self.horizon.dataset.dataset.as_deref();
+        let xy = self.xy.clone().or_else(|| {
+            self.transitions.as_ref()?;
+            settings::xy_column(dataset?).map(String::from)
+        });
+        let cfg = cluster::ClusterParams {
+            way_steps: self.horizon.way_steps()?,
+            all_states: self.all_states,
+            selector: self.selector.unwrap_or(defaults.selector),
+            nodes: self.nodes,
+            seed: self.seed.unwrap_or(defaults.seed),
+            kmeans_iters: self.kmeans_iters.unwrap_or(defaults.kmeans_iters),
+            xy,
+        }
+        .check()?;
+        if cfg.xy.is_some() && self.transitions.is_none() {
+            anyhow::bail!("--xy needs --transitions (the table the embeddings came from)");
+        }
+        let o = &self.out;
+        match cluster::run(
+            &self.embeddings,
+            self.te.as_deref(),
+            self.transitions.as_deref(),
+            &o.out,
+            &cfg,
+            o.force,
+        )? {
+            cluster::Outcome::Written { nodes, members } => println!(
+                "wrote {} ({} nodes) and {} ({} states)",
+                nodes.path.display(),
+                nodes.rows,
+                members.path.display(),
+                members.rows
+            ),
+            cluster::Outcome::UpToDate(p) => show::up_to_date(&p),
+        }
+        Ok(())
+    }
+}
+
+/// Graph edges between nodes within H, with connectivity repair (docs/method.md, Graph edges).
+#[derive(clap::Args)]
+pub struct Graph {
+    /// DIR/nodes.parquet (members.parquet must lie beside it).
+    #[arg(long)]
+    nodes: PathBuf,
+    #[command(flatten)]
+    horizon: HorizonArgs,
+    /// Output directory (edges.parquet).
+    #[command(flatten)]
+    out: OutArgs,
+}
+
+impl Graph {
+    pub fn exec(self) -> Result<()> {
+        let cfg = graph::GraphParams {
+            way_steps: self.horizon.way_steps()?,
+        }
+        .check()?;
+        match graph::run(&self.nodes, &self.out.out, &cfg, self.out.force)? {
+            graph::Outcome::Written {
+                summary,
+                bridges,
+                stitches,
+                nodes,
+            } => println!(
+                "wrote {} ({} nodes, {} edges: {} bridges, {} stitch links)",
+                summary.path.display(),
+                nodes,
+                summary.rows,
+                bridges,
+                stitches
+            ),
+            graph::Outcome::UpToDate(p) => show::up_to_date(&p),
+        }
+        Ok(())
+    }
+}
+
+/// Shortest paths from every node to a goal ψ (paper §4.4), for inspection.
+#[derive(clap::Args)]
+pub struct Paths {
+    /// Directory holding nodes.parquet and edges.parquet.
+    #[arg(long)]
+    graph: PathBuf,
+    /// JSON array (or whitespace/comma separated list) of the goal's ψ.
+    #[arg(long)]
+    goal_psi: PathBuf,
+    #[command(flatten)]
+    horizon: HorizonArgs,
+    #[arg(long)]
+    out: PathBuf,
+}
+
+impl Paths {
+    pub fn exec(self) -> Result<()> {
+        let h = graph::GraphParams {
+            way_steps: self.horizon.way_steps()?,
+        }
+        .check()?
+        .way_steps;
+        let goal = read_vector(&self.goal_psi)?;
+        let g = graph::Graph::load(&self.graph)?;
+        let inputs = graph::table_hashes(&self.graph)?;
+        let (s, gp) = graph::write_paths(&g, &goal, h, &self.out, inputs)?;
+        let reach = gp.dist.iter().filter(|d| d.is_finite()).count();
+        println!(
+            "wrote {} ({} nodes, {} reach the goal, goal linked to {} nodes)",
+            s.path.display(),
+            s.rows,
+            reach,
+            gp.goal_edges.len()
+        );
+        Ok(())
+    }
+}
+
+/// A vector from a JSON array or a whitespace/comma separated list.
+fn read_vector(path: &std::path::Path) -> Result<Vec<f32>> {
+    let text =
+        std::fs::read_to_string(path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    if let Ok(v) = serde_json::from_str::<Vec<f32>>(&text) {
+        return Ok(v);
+    }
+    text.split(|c: char| c.is_whitespace() || c == ',')
+        .filter(|s| !s.is_empty())
+        .map(|s| {
+            s.parse::<f32>().map_err(|_| {
+                anyhow::anyhow!(
+                    "{}: `{s}` is not a number; fix: write the goal ψ as a JSON array",
+                    path.display()
+                )
+            })
+        })
+        .collect()
+}
+
+/// A fixed smooth random map of xy positions to ψ (a stand-in embedding for benchmarks and tests).
+#[derive(clap::Args)]
+pub struct SynthEmbed {
+    #[arg(long)]
+    transitions: PathBuf,
+    #[arg(long, default_value_t = synth::SynthConfig::default().dim)]
+    dim: usize,
+    #[arg(long, default_value_t = synth::SynthConfig::default().seed)]
+    seed: u64,
+    #[arg(long)]
+    out: PathBuf,
+}
+
+impl SynthEmbed {
+    pub fn exec(self) -> Result<()> {
+        let cfg = synth::SynthConfig {
+            dim: self.dim,
+            seed: self.seed,
+            ..Default::default()
+        };
+        let s = synth::run(&self.transitions, &self.out, &cfg)?;
+        println!(
+            "wrote {} ({} states, synthetic ψ of width {})",
+            s.path.display(),
+            s.rows,
+            self.dim
+        );
+        Ok(())
+    }
+}
+
+/// Print a table's schema, row count and gas metadata.
+#[derive(clap::Args)]
+pub struct Inspect {
+    path: PathBuf,
+}
+
+impl Inspect {
+    pub fn exec(self) -> Result<()> {
+        print!("{}", validate::inspect(&self.path)?);
+        Ok(())
+    }
+}
+
+/// Check a table's invariants; exits non-zero naming the first violation.
+#[derive(clap::Args)]
+pub struct Validate {
+    path: PathBuf,
+}
+
+impl Validate {
+    pub fn exec(self) -> Result<()> {
+        let r = validate::validate(&self.path)?;
+        println!(
+            "{}: valid ({} rows, {} trajectories)",
+            self.path.display(),
+            r.rows,
+            r.trajectories
+        );
+        Ok(())
+    }
+}

@@ -1,0 +1,287 @@
+//! The training verbs: `train-tdr`, `embed`, `train-policy`, `tdr-eval`.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Result;
+use gas_etl::tdr::linear::Precision;
+use gas_etl::{agent, tdr};
+use serde::de::DeserializeOwned;
+
+use super::{DatasetArg, OutArgs, need, show};
+
+/// `cfg.field = value` for every optional flag that was given.
+macro_rules! set_given {
+    ($cfg:ident, $args:ident; $($field:ident),+) => {
+        $(if let Some(v) = $args.$field {
+            $cfg.$field = v;
+        })+
+    };
+}
+
+/// Settings from `--config FILE` (any fields of `T`, as in a run's config.json), else `T::default()`.
+fn read_config<T: DeserializeOwned + Default>(path: Option<&Path>, type_name: &str) -> Result<T> {
+    let Some(p) = path else {
+        return Ok(T::default());
+    };
+    let text = std::fs::read_to_string(p).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?;
+    serde_json::from_str(&text).map_err(|e| {
+        anyhow::anyhow!(
+            "{}: {e}; fix: use the field names of {type_name} (see a run's config.json)",
+            p.display()
+        )
+    })
+}
+
+fn resumed_note(from: Option<u64>) -> String {
+    from.map(|s| format!(" (resumed at step {s})"))
+        .unwrap_or_default()
+}
+
+/// Train the temporal distance representation ψ (paper §3.3) into DIR (checkpoints, metrics, model).
+#[derive(clap::Args)]
+pub struct TrainTdr {
+    /// transitions.parquet of the training set.
+    #[arg(long)]
+    transitions: PathBuf,
+    /// transitions.parquet of the -val set (validation loss).
+    #[arg(long)]
+    val: Option<PathBuf>,
+    /// Output directory.
+    #[arg(long)]
+    out: PathBuf,
+    #[command(flatten)]
+    dataset: DatasetArg,
+    /// JSON file with any TdrConfig fields (overridden by the flags below).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    #[arg(long)]
+    steps: Option<u64>,
+    #[arg(long)]
+    batch: Option<usize>,
+    /// Hidden widths, e.g. 512,512,512.
+    #[arg(long, value_delimiter = ',')]
+    hidden: Option<Vec<usize>>,
+    #[arg(long)]
+    seed: Option<u64>,
+    #[arg(long)]
+    lr: Option<f64>,
+    #[arg(long)]
+    gamma: Option<f64>,
+    #[arg(long)]
+    expectile: Option<f64>,
+    #[arg(long)]
+    checkpoint_every: Option<u64>,
+    /// Matrix products: auto (bf16 where the CPU has AMX or AVX-512 BF16), bf16 or f32.
+    #[arg(long)]
+    precision: Option<Precision>,
+    /// Continue from the latest checkpoint in --out.
+    #[arg(long)]
+    resume: bool,
+}
+
+impl TrainTdr {
+    pub fn exec(self) -> Result<()> {
+        let mut cfg: tdr::TdrConfig = read_config(self.config.as_deref(), "TdrConfig")?;
+        if let Some(d) = self.dataset.settings()? {
+            cfg.apply_dataset(&d);
+        }
+        let a = self;
+        set_given!(cfg, a; steps, batch, hidden, seed, lr, gamma, expectile, checkpoint_every, precision);
+        let pb = show::steps_bar(cfg.steps, "train-tdr");
+        let r = tdr::train(
+            &a.transitions,
+            a.val.as_deref(),
+            &a.out,
+            &cfg,
+            a.resume,
+            &pb,
+        )?;
+        pb.finish_and_clear();
+        let last = r
+            .last
+            .map(|m| {
+                format!(
+                    "loss {:.4}, mean distance {:.2}, {:.1} steps/s",
+                    m.loss, m.mean_distance, m.steps_per_s
+                )
+            })
+            .unwrap_or_default();
+        println!(
+            "trained ψ for {} steps{} in {:.1} s into {} [{} backend]: {last}",
+            r.steps,
+            resumed_note(r.resumed_from),
+            r.wall_s,
+            r.dir.display(),
+            tdr::backend_name()
+        );
+        Ok(())
+    }
+}
+
+/// ψ₀ of every observation of a transitions table → embeddings table (docs/method.md, Embed).
+#[derive(clap::Args)]
+pub struct Embed {
+    /// Directory written by train-tdr.
+    #[arg(long)]
+    tdr: PathBuf,
+    #[arg(long)]
+    transitions: PathBuf,
+    #[command(flatten)]
+    out: OutArgs,
+}
+
+impl Embed {
+    pub fn exec(self) -> Result<()> {
+        let pb = show::rows_bar("embed");
+        let r = tdr::embed(
+            &self.tdr,
+            &self.transitions,
+            &self.out.out,
+            self.out.force,
+            &pb,
+        )?;
+        pb.finish_and_clear();
+        match r {
+            Some(s) => println!("wrote {} ({} states)", s.path.display(), s.rows),
+            None => show::up_to_date(&self.out.out),
+        }
+        Ok(())
+    }
+}
+
+/// Train the low-level policy (value, critics, DDPG+BC actor) on a frozen ψ (paper §4.3).
+#[derive(clap::Args)]
+pub struct TrainPolicy {
+    #[arg(long)]
+    transitions: PathBuf,
+    /// TDR directory (frozen ψ).
+    #[arg(long)]
+    tdr: PathBuf,
+    #[arg(long)]
+    out: PathBuf,
+    #[command(flatten)]
+    dataset: DatasetArg,
+    /// JSON file with any PolicyConfig fields.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// ref (default), paper, step:C or random.
+    #[arg(long)]
+    subgoal: Option<String>,
+    #[arg(long)]
+    steps: Option<u64>,
+    #[arg(long)]
+    batch: Option<usize>,
+    #[arg(long, value_delimiter = ',')]
+    hidden: Option<Vec<usize>>,
+    #[arg(long)]
+    alpha: Option<f64>,
+    #[arg(long)]
+    way_steps: Option<f64>,
+    #[arg(long)]
+    lr: Option<f64>,
+    #[arg(long)]
+    seed: Option<u64>,
+    #[arg(long)]
+    checkpoint_every: Option<u64>,
+    /// Matrix products: auto, bf16 or f32 (as for train-tdr).
+    #[arg(long)]
+    precision: Option<Precision>,
+    #[arg(long)]
+    resume: bool,
+}
+
+impl TrainPolicy {
+    pub fn exec(self) -> Result<()> {
+        let mut cfg: agent::PolicyConfig = read_config(self.config.as_deref(), "PolicyConfig")?;
+        if let Some(d) = self.dataset.settings()? {
+            cfg.apply_dataset(&d);
+        }
+        if let Some(v) = &self.subgoal {
+            cfg.subgoal = v.parse().map_err(anyhow::Error::msg)?;
+        }
+        let a = self;
+        set_given!(cfg, a; steps, batch, hidden, alpha, way_steps, lr, seed, checkpoint_every, precision);
+        let pb = show::steps_bar(cfg.steps, "train-policy");
+        let r = agent::train(&a.transitions, &a.tdr, &a.out, &cfg, a.resume, &pb)?;
+        pb.finish_and_clear();
+        let last = r
+            .last
+            .map(|m| format!("loss {:.4} (V {:.4}, Q {:.4}, π {:.4})", m.1, m.2, m.3, m.4))
+            .unwrap_or_default();
+        println!(
+            "trained the policy for {} steps{} in {:.1} s into {}: {last}",
+            r.steps,
+            resumed_note(r.resumed_from),
+            r.wall_s,
+            r.dir.display()
+        );
+        Ok(())
+    }
+}
+
+/// Compare ‖ψ(s) − ψ(g)‖ with the true maze distance (and the straight-line baseline) on random state pairs.
+#[derive(clap::Args)]
+pub struct TdrEval {
+    #[arg(long)]
+    tdr: PathBuf,
+    #[arg(long)]
+    transitions: PathBuf,
+    /// medium, large or giant (default: from --dataset).
+    #[arg(long)]
+    maze: Option<String>,
+    #[command(flatten)]
+    dataset: DatasetArg,
+    /// Random source states; each is paired with --goals random goal states.
+    #[arg(long, default_value_t = 200)]
+    sources: usize,
+    #[arg(long, default_value_t = 20)]
+    goals: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
+impl TdrEval {
+    pub fn exec(self) -> Result<()> {
+        self.dataset.settings()?;
+        let maze = self
+            .maze
+            .clone()
+            .or_else(|| {
+                let d = self.dataset.dataset.as_deref()?;
+                tdr::quality::maze_of_dataset(d).map(String::from)
+            })
+            .ok_or_else(|| need("--maze"))?;
+        let r = tdr::evaluate_quality(
+            &self.tdr,
+            &self.transitions,
+            &maze,
+            self.sources,
+            self.goals,
+            self.seed,
+        )?;
+        println!(
+            "maze {maze}: {} pairs, {} wall comparisons",
+            r.pairs, r.comparisons
+        );
+        println!("{:<16} {:>10} {:>16}", "", "Spearman", "wall ordering");
+        let line = |name: &str, f: &tdr::quality::Figures| {
+            println!(
+                "{name:<16} {:>10.4} {:>15.1} %",
+                f.spearman,
+                100.0 * f.wall_order
+            )
+        };
+        line("ψ", &r.psi);
+        line("straight line", &r.straight_line);
+        println!(
+            "local (maze distance ≤ {}): {} pairs, {} wall comparisons",
+            tdr::quality::LOCAL_RADIUS,
+            r.local_pairs,
+            r.local_comparisons
+        );
+        line("ψ", &r.local_psi);
+        line("straight line", &r.local_straight_line);
+        println!("{}", serde_json::to_string(&r)?);
+        Ok(())
+    }
+}
