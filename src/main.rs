@@ -40,6 +40,7 @@ enum Cmd {
     Validate(tables::Validate),
     Report(runs::Report),
     Query(runs::Query),
+    Results(runs::Results),
 }
 
 impl Cmd {
@@ -63,6 +64,7 @@ impl Cmd {
             Cmd::Validate(a) => a.exec(),
             Cmd::Report(a) => a.exec(),
             Cmd::Query(a) => a.exec(),
+            Cmd::Results(a) => a.exec(),
         }
     }
 }

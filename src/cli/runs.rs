@@ -105,3 +105,23 @@ impl Query {
         Ok(())
     }
 }
+
+/// A Markdown table of the last run of each artifact directory (from its summary.json), for docs/results.md.
+#[derive(clap::Args)]
+pub struct Results {
+    /// Artifact directories of pipelines, e.g. artifacts/antmaze-large-navigate-v0.
+    #[arg(required = true)]
+    dirs: Vec<PathBuf>,
+}
+
+impl Results {
+    pub fn exec(self) -> Result<()> {
+        let summaries = self
+            .dirs
+            .iter()
+            .map(|d| pipeline::read_summary(d))
+            .collect::<Result<Vec<_>, _>>()?;
+        print!("{}", pipeline::results_table(&summaries));
+        Ok(())
+    }
+}

@@ -262,6 +262,69 @@ pub fn read_summary(root: &Path) -> Result<Summary, PipelineError> {
     Ok(s)
 }
 
+/// A Markdown table of runs for `docs/results.md`, one row per summary: the dataset file and profile, the time
+/// each training and evaluation stage took to build, the graph, the kept fraction and the success per task.
+/// What `gas-etl results` prints.
+pub fn results_table(summaries: &[Summary]) -> String {
+    let mut out = String::from(
+        "| file | profile | tool | built in (s) | train-tdr (s) | train-policy (s) | eval (s) | nodes / edges | TE kept | success per task (%) | success (%) |\n\
+         |---|---|---|---|---|---|---|---|---|---|---|\n",
+    );
+    let secs = |x: Option<f64>| x.map_or("—".to_string(), |v| format!("{v:.0}"));
+    for s in summaries {
+        let built = |st: Stage| {
+            s.stages
+                .iter()
+                .find(|r| r.stage == st)
+                .and_then(|r| r.built_s)
+        };
+        let total: f64 = s.stages.iter().filter_map(|r| r.built_s).sum();
+        let fig = |st: Stage, k: &str| {
+            s.stages
+                .iter()
+                .find(|r| r.stage == st)
+                .and_then(|r| r.figures.get(k))
+                .and_then(Value::as_f64)
+        };
+        let graph = match (fig(Stage::Graph, "nodes"), fig(Stage::Graph, "edges")) {
+            (Some(n), Some(e)) => format!("{n:.0} / {e:.0}"),
+            _ => "—".into(),
+        };
+        let kept = fig(Stage::TeFilter, "kept_fraction")
+            .map_or("—".into(), |k| format!("{:.1} %", 100.0 * k));
+        let (per_task, overall) = match &s.eval {
+            Some(e) => {
+                let mut tasks: Vec<(usize, f64)> = e
+                    .get("success_per_task")
+                    .and_then(Value::as_object)
+                    .into_iter()
+                    .flatten()
+                    .map(|(k, v)| (k.parse().unwrap_or(0), v.as_f64().unwrap_or(f64::NAN)))
+                    .collect();
+                tasks.sort_by_key(|t| t.0);
+                let per: Vec<String> = tasks.iter().map(|t| format!("{:.0}", t.1)).collect();
+                let all = e.get("success").and_then(Value::as_f64);
+                (
+                    per.join(" / "),
+                    all.map_or("—".into(), |a| format!("{a:.1}")),
+                )
+            }
+            None => ("—".into(), "—".into()),
+        };
+        out.push_str(&format!(
+            "| {} | {} | {} | {:.0} | {} | {} | {} | {graph} | {kept} | {per_task} | {overall} |\n",
+            s.file,
+            s.profile.as_deref().unwrap_or("—"),
+            s.tool,
+            total,
+            secs(built(Stage::TrainTdr)),
+            secs(built(Stage::TrainPolicy)),
+            secs(built(Stage::Eval)),
+        ));
+    }
+    out
+}
+
 impl Summary {
     /// The directory of `stage` in this run, when it exists and is finished.
     pub fn stage_dir(&self, stage: Stage) -> Option<&Path> {
@@ -475,6 +538,28 @@ pub fn run(p: &Pipeline, opts: &RunOptions, rep: &dyn Reporter) -> Result<Summar
 mod tests {
     use super::file::merge;
     use super::*;
+
+    #[test]
+    fn results_table_rows_come_from_the_summary() {
+        let s: Summary = serde_json::from_value(json!({
+            "pipeline": "pipelines/x.toml", "profile": "cpu", "dataset": "antmaze-large-navigate-v0",
+            "file": "antmaze-large-navigate-v0", "tool": "0.3.0", "wall_s": 5.0,
+            "stages": [
+                {"stage": "train-tdr", "status": "ran", "hash": "h", "dir": "d", "wall_s": 1.0, "built_s": 1200.4, "figures": {}},
+                {"stage": "te-filter", "status": "ran", "hash": "h", "dir": "d", "wall_s": 1.0, "built_s": 2.0, "figures": {"kept_fraction": 0.4257}},
+                {"stage": "graph", "status": "up-to-date", "hash": "h", "dir": "d", "wall_s": 0.0, "built_s": 0.5, "figures": {"nodes": 255, "edges": 790}}
+            ],
+            "graph": null,
+            "eval": {"success": 93.2, "success_per_task": {"2": 90.0, "1": 100.0}}
+        }))
+        .unwrap();
+        let t = results_table(&[s]);
+        let row = t.lines().nth(2).unwrap();
+        assert_eq!(
+            row,
+            "| antmaze-large-navigate-v0 | cpu | 0.3.0 | 1203 | 1200 | — | — | 255 / 790 | 42.6 % | 100 / 90 | 93.2 |"
+        );
+    }
 
     #[test]
     fn stage_dag() {
