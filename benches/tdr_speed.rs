@@ -11,7 +11,8 @@ use burn::tensor::{Device, Tensor, TensorData};
 use gas_etl::agent::{self, PolicyConfig};
 use gas_etl::kernels::bf16::{self, MatRef};
 use gas_etl::tdr::linear::{Matmul, Precision};
-use gas_etl::tdr::{self, TdrConfig, TransitionData, model};
+use gas_etl::tdr::{self, TdrConfig, model};
+use gas_etl::transitions::TransitionData;
 use rand_chacha::ChaCha8Rng;
 use rand_core::SeedableRng;
 
@@ -208,7 +209,7 @@ fn breakdown(cfg: &TdrConfig, steps: usize) -> [f64; 5] {
     use burn::optim::{AdamConfig, GradientsParams};
     let data = synthetic_data(100_000, cfg.obs_dim);
     let device = Device::default().autodiff();
-    let matmul = Matmul::resolve(cfg.precision, tdr::backend_name()).unwrap();
+    let matmul = Matmul::resolve(cfg.precision, gas_etl::training::backend_name()).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     let mut online = model::Tdr::new(
         cfg.obs_dim,
@@ -234,7 +235,7 @@ fn breakdown(cfg: &TdrConfig, steps: usize) -> [f64; 5] {
         let t3 = Instant::now();
         online = optim.step(cfg.lr, online, grads);
         let t4 = Instant::now();
-        target = tdr::polyak(&online, target, cfg.polyak);
+        target = gas_etl::training::polyak(&online, target, cfg.polyak);
         let t5 = Instant::now();
         if step >= 3 {
             for (k, (a, b)) in [(t0, t1), (t1, t2), (t2, t3), (t3, t4), (t4, t5)]
@@ -327,7 +328,7 @@ fn main() {
     }
     println!(
         "TDR and policy update speed, burn backend `{}`, {} rayon threads, bf16 kernels: {}",
-        tdr::backend_name(),
+        gas_etl::training::backend_name(),
         rayon::current_num_threads(),
         bf16::best()
             .map(|i| i.name())
@@ -361,7 +362,7 @@ fn main() {
     }
     for (name, hidden, batch) in &profiles {
         for &precision in &precisions {
-            let mm = Matmul::resolve(precision, tdr::backend_name())
+            let mm = Matmul::resolve(precision, gas_etl::training::backend_name())
                 .unwrap()
                 .name();
             let cfg = TdrConfig {
@@ -395,7 +396,7 @@ fn main() {
     }
     for (name, hidden, batch) in &profiles {
         for &precision in &precisions {
-            let mm = Matmul::resolve(precision, tdr::backend_name())
+            let mm = Matmul::resolve(precision, gas_etl::training::backend_name())
                 .unwrap()
                 .name();
             let sps = policy_steps(

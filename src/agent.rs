@@ -15,12 +15,51 @@ use serde::{Deserialize, Serialize};
 
 use crate::artifact;
 use crate::table;
+use crate::table::ColumnError;
 use crate::tdr::linear::{self, Matmul, Precision};
 use crate::tdr::model::{Mlp, SequentialIds};
-use crate::tdr::{
-    self, ScalarF64, TdrError, TdrModel, backend_name, io, latest_checkpoint, polyak, rec_err,
-    tensor2, uniform,
+use crate::tdr::{TdrError, TdrModel};
+use crate::training::{
+    ScalarF64, TrainError, backend_name, export_latest, io, latest_checkpoint, load_checkpoint,
+    polyak, rec_err, save_checkpoint, tensor2, uniform,
 };
+use crate::transitions::{TransitionsError, read_transitions};
+
+/// Errors of the policy stage.
+#[derive(Debug, thiserror::Error)]
+pub enum PolicyError {
+    #[error("invalid policy parameter: {0}")]
+    Param(String),
+    #[error(
+        "{path}: {source}; fix: pass a transitions table written by `gas-etl ingest` (schemas/transitions.v1.json)"
+    )]
+    Column {
+        path: PathBuf,
+        #[source]
+        source: ColumnError,
+    },
+    #[error("{path}: {msg}")]
+    Data { path: PathBuf, msg: String },
+    #[error("{path}: {msg}; fix: {fix}")]
+    Checkpoint {
+        path: PathBuf,
+        msg: String,
+        fix: String,
+    },
+    #[error(
+        "the loss became non-finite at step {step}; the last good checkpoint ({last}) is kept; fix: lower the learning rate or check the data"
+    )]
+    NonFiniteLoss { step: u64, last: String },
+    /// The frozen ψ could not be loaded.
+    #[error(transparent)]
+    Tdr(#[from] TdrError),
+    #[error(transparent)]
+    Train(#[from] TrainError),
+    #[error(transparent)]
+    Transitions(#[from] TransitionsError),
+    #[error(transparent)]
+    Artifact(#[from] artifact::ArtifactError),
+}
 
 /// How the actor's subgoal is chosen for transition i (paper §4.3.2; docs/method.md, Low-level policy).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -129,8 +168,8 @@ impl PolicyConfig {
         self.steps = d.policy_steps;
     }
 
-    pub fn check(&self) -> Result<(), TdrError> {
-        let bad = |m: &str| Err(TdrError::Param(m.to_string()));
+    pub fn check(&self) -> Result<(), PolicyError> {
+        let bad = |m: &str| Err(PolicyError::Param(m.to_string()));
         if self.hidden.is_empty() || self.hidden.contains(&0) || self.batch == 0 || self.steps == 0
         {
             return bad("hidden widths, batch and steps must be ≥ 1");
@@ -228,10 +267,10 @@ pub fn load_data(
     model: &TdrModel,
     h: f64,
     progress: &ProgressBar,
-) -> Result<PolicyData, TdrError> {
-    let data = tdr::read_transitions(transitions)?;
+) -> Result<PolicyData, PolicyError> {
+    let data = read_transitions(transitions)?;
     if data.dim != model.config.obs_dim {
-        return Err(TdrError::Data {
+        return Err(PolicyError::Data {
             path: transitions.to_path_buf(),
             msg: format!(
                 "observation width {} but the TDR takes {}; fix: train the policy on the TDR's dataset",
@@ -243,7 +282,7 @@ pub fn load_data(
     let mut a_dim = 0;
     for b in artifact::read_batches_parallel(transitions, 1 << 16)? {
         a_dim = table::extend_f32_list(&b, "action", &mut actions).map_err(|source| {
-            TdrError::Column {
+            PolicyError::Column {
                 path: transitions.to_path_buf(),
                 source,
             }
@@ -468,7 +507,7 @@ pub fn train(
     cfg: &PolicyConfig,
     resume: bool,
     progress: &ProgressBar,
-) -> Result<PolicyOutcome, TdrError> {
+) -> Result<PolicyOutcome, PolicyError> {
     let started = Instant::now();
     let model = TdrModel::load(tdr_dir)?;
     let transitions_sha256 = artifact::file_sha256(transitions)?;
@@ -476,7 +515,7 @@ pub fn train(
     if let Some(trained_on) = &model.transitions_sha256
         && *trained_on != transitions_sha256
     {
-        return Err(TdrError::Data {
+        return Err(PolicyError::Data {
             path: transitions.to_path_buf(),
             msg: format!(
                 "the TDR in {} was trained on another transitions table (sha256 {}…, this one is {}…); fix: \
@@ -493,7 +532,7 @@ pub fn train(
     cfg.action_dim = data.action_dim;
     cfg.psi_dim = data.psi_dim;
     cfg.check()?;
-    let matmul = Matmul::resolve(cfg.precision, backend_name()).map_err(TdrError::Param)?;
+    let matmul = Matmul::resolve(cfg.precision, backend_name()).map_err(PolicyError::Param)?;
     let device = Device::default().autodiff();
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     let mut agent = Agent::new(&cfg, &mut rng, &device).with_matmul(matmul);
@@ -512,7 +551,7 @@ pub fn train(
         let saved: PolicyConfig = serde_json::from_str(
             &std::fs::read_to_string(ck.join("config.json")).map_err(io(&ck))?,
         )
-        .map_err(|e| TdrError::Checkpoint {
+        .map_err(|e| PolicyError::Checkpoint {
             path: ck.clone(),
             msg: e.to_string(),
             fix: fix.into(),
@@ -523,7 +562,7 @@ pub fn train(
             ..saved
         }) != cfg
         {
-            return Err(TdrError::Checkpoint {
+            return Err(PolicyError::Checkpoint {
                 path: ck,
                 msg: "the checkpoint was trained with another config".into(),
                 fix: fix.into(),
@@ -531,7 +570,7 @@ pub fn train(
         }
         let st: PolicyState =
             serde_json::from_str(&std::fs::read_to_string(ck.join("state.json")).map_err(io(&ck))?)
-                .map_err(|e| TdrError::Checkpoint {
+                .map_err(|e| PolicyError::Checkpoint {
                     path: ck.clone(),
                     msg: e.to_string(),
                     fix: fix.into(),
@@ -540,14 +579,14 @@ pub fn train(
             || st.transitions_sha256 != transitions_sha256
             || st.tdr_sha256 != model.weights_sha256
         {
-            return Err(TdrError::Checkpoint {
+            return Err(PolicyError::Checkpoint {
                 path: ck,
                 msg: "the checkpoint was trained with another backend, dataset or ψ".into(),
                 fix: fix.into(),
             });
         }
         linear::check_resume(&ck, &st.matmul, matmul)?;
-        (agent, target, optim) = tdr::load_checkpoint(&ck, agent, target, optim)?;
+        (agent, target, optim) = load_checkpoint(&ck, agent, target, optim)?;
         batch_rng.set_word_pos(st.rng_word_pos);
         step = st.step;
         metrics = st.metrics;
@@ -566,7 +605,7 @@ pub fn train(
         let (total, parts) = losses(&agent, &target, &b, &cfg, &device);
         let lv = total.clone().into_scalar_f64();
         if !lv.is_finite() {
-            return Err(TdrError::NonFiniteLoss {
+            return Err(PolicyError::NonFiniteLoss {
                 step: step + 1,
                 last: last_ckpt,
             });
@@ -606,13 +645,13 @@ pub fn train(
                 tdr_sha256: model.weights_sha256.clone(),
                 metrics: metrics.clone(),
             };
-            last_ckpt = tdr::save_checkpoint(out, &cfg, &agent, &target, &optim, &st, step)?
+            last_ckpt = save_checkpoint(out, &cfg, &agent, &target, &optim, &st, step)?
                 .display()
                 .to_string();
         }
         progress.set_position(step);
     }
-    tdr::export_latest(out)?;
+    export_latest(out)?;
     let mut inputs = std::collections::BTreeMap::new();
     inputs.insert("transitions".into(), transitions_sha256.clone());
     inputs.insert("tdr".into(), model.weights_sha256.clone());
@@ -670,18 +709,18 @@ pub struct Policy {
 }
 
 impl Policy {
-    pub fn load(dir: &Path) -> Result<Self, TdrError> {
+    pub fn load(dir: &Path) -> Result<Self, PolicyError> {
         let cfg_path = dir.join("config.json");
         let fix = "point --policy at a directory written by `gas-etl train-policy`";
         let config: PolicyConfig =
             serde_json::from_str(&std::fs::read_to_string(&cfg_path).map_err(|e| {
-                TdrError::Checkpoint {
+                PolicyError::Checkpoint {
                     path: cfg_path.clone(),
                     msg: e.to_string(),
                     fix: fix.into(),
                 }
             })?)
-            .map_err(|e| TdrError::Checkpoint {
+            .map_err(|e| PolicyError::Checkpoint {
                 path: cfg_path.clone(),
                 msg: format!("not a policy config ({e})"),
                 fix: fix.into(),
@@ -689,7 +728,7 @@ impl Policy {
         let st: PolicyState = serde_json::from_str(
             &std::fs::read_to_string(dir.join("state.json")).map_err(io(dir))?,
         )
-        .map_err(|e| TdrError::Checkpoint {
+        .map_err(|e| PolicyError::Checkpoint {
             path: dir.to_path_buf(),
             msg: e.to_string(),
             fix: fix.into(),

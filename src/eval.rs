@@ -35,6 +35,10 @@ pub enum EvalError {
     #[error(transparent)]
     Model(#[from] TdrError),
     #[error(transparent)]
+    Policy(#[from] crate::agent::PolicyError),
+    #[error(transparent)]
+    Transitions(#[from] crate::transitions::TransitionsError),
+    #[error(transparent)]
     Graph(#[from] GraphError),
     #[error(transparent)]
     Artifact(#[from] ArtifactError),
@@ -397,7 +401,7 @@ pub fn node_seed_xy(graph_dir: &Path, transitions: &Path) -> Result<Vec<[f32; 2]
         crate::table::extend_u32(&b, "seed_episode", &mut eps).map_err(col)?;
         crate::table::extend_u32(&b, "seed_t", &mut ts).map_err(col)?;
     }
-    let data = crate::tdr::read_transitions(transitions)?;
+    let data = crate::transitions::read_transitions(transitions)?;
     let at: std::collections::HashMap<(u32, u32), usize> = (0..data.len())
         .map(|i| ((data.episode[i], data.t[i]), i))
         .collect();

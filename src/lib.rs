@@ -25,4 +25,6 @@ pub mod synth;
 pub mod table;
 pub mod tdr;
 pub mod te;
+pub mod training;
+pub mod transitions;
 pub mod validate;

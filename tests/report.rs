@@ -320,7 +320,7 @@ fn nodes_know_where_they_are_and_tables_show_provenance() {
         &format!("SELECT episode, t FROM members WHERE node_id = {id}"),
     )
     .unwrap();
-    let data = gas_etl::tdr::read_transitions(
+    let data = gas_etl::transitions::read_transitions(
         &summary
             .stage_dir(Stage::Ingest)
             .unwrap()

@@ -112,7 +112,7 @@ impl TrainTdr {
             resumed_note(r.resumed_from),
             r.wall_s,
             r.dir.display(),
-            tdr::backend_name()
+            gas_etl::training::backend_name()
         );
         Ok(())
     }

@@ -56,7 +56,7 @@ pub(super) fn run_stage(
                 tdr::train(&transitions, val, out, &p.tdr, true, &bar).map_err(stage_err(stage))?;
             resumed = r.resumed_from.is_some();
             fig.insert("steps".into(), json!(r.steps));
-            fig.insert("backend".into(), json!(tdr::backend_name()));
+            fig.insert("backend".into(), json!(crate::training::backend_name()));
             if let Some(s) = r.resumed_from {
                 fig.insert("resumed_from".into(), json!(s));
             }

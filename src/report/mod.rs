@@ -437,7 +437,7 @@ fn te_section(
         .map(|d| d.join("transitions.parquet"));
     let img = match (maze, transitions) {
         (Some(walls), Some(t)) if t.is_file() => {
-            let xy = crate::tdr::read_xy(&t).map_err(|e| ReportError::Input {
+            let xy = crate::transitions::read_xy(&t).map_err(|e| ReportError::Input {
                 path: t.clone(),
                 msg: e.to_string(),
             })?;

@@ -14,18 +14,22 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use arrow_array::{ArrayRef, Float64Array, RecordBatch, UInt64Array};
-use burn::module::{Module, ModuleMapper, ModuleVisitor, Param, ParamId};
+use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams};
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::tensor::{Device, Tensor};
 use indicatif::ProgressBar;
 use rand_chacha::ChaCha8Rng;
-use rand_core::{Rng, SeedableRng};
+use rand_core::SeedableRng;
 use serde::{Deserialize, Serialize};
 
 use crate::artifact::{self, ArtifactError, Provenance, TableSummary};
 use crate::embeddings::Embeddings;
 use crate::schema;
-use crate::table::{self, ColumnError};
+use crate::training::{
+    ScalarF64, TrainError, backend_name, export_latest, io, latest_checkpoint, load_checkpoint,
+    polyak, rec_err, save_checkpoint, tensor2, uniform,
+};
+use crate::transitions::{TransitionData, TransitionsError, read_transitions, read_xy};
 use model::{Tdr, value};
 
 /// Errors of the TDR stages.
@@ -33,14 +37,6 @@ use model::{Tdr, value};
 pub enum TdrError {
     #[error("invalid TDR parameter: {0}")]
     Param(String),
-    #[error(
-        "{path}: {source}; fix: pass a transitions table written by `gas-etl ingest` (schemas/transitions.v1.json)"
-    )]
-    Column {
-        path: PathBuf,
-        #[source]
-        source: ColumnError,
-    },
     #[error("{path}: {msg}")]
     Data { path: PathBuf, msg: String },
     #[error("{path}: {msg}; fix: {fix}")]
@@ -53,6 +49,10 @@ pub enum TdrError {
         "the loss became non-finite at step {step}; the last good checkpoint ({last}) is kept; fix: lower the learning rate or check the data"
     )]
     NonFiniteLoss { step: u64, last: String },
+    #[error(transparent)]
+    Train(#[from] TrainError),
+    #[error(transparent)]
+    Transitions(#[from] TransitionsError),
     #[error(transparent)]
     Artifact(#[from] ArtifactError),
 }
@@ -166,102 +166,6 @@ impl TdrConfig {
     }
 }
 
-/// The backend that runs the network (burn's default device: see the cargo features), recorded in every
-/// checkpoint: `flex`, `ndarray`, `cube-cuda`, `cube-wgpu`, `cube-cpu`, ….
-pub fn backend_name() -> &'static str {
-    static NAME: std::sync::OnceLock<String> = std::sync::OnceLock::new();
-    NAME.get_or_init(|| backend_of(&format!("{:?}", Device::default())))
-}
-
-/// `Device<Flex(Cpu)>` → `flex`, `Device<Cube(Cuda(..))>` → `cube-cuda` (the device's Debug form).
-fn backend_of(debug: &str) -> String {
-    let debug = debug
-        .strip_prefix("Device<")
-        .and_then(|d| d.strip_suffix('>'))
-        .unwrap_or(debug);
-    let ident = |s: &str| -> String {
-        s.chars()
-            .take_while(|c| c.is_alphanumeric())
-            .collect::<String>()
-            .to_lowercase()
-    };
-    let outer = ident(debug);
-    if outer == "cube" {
-        let inner = debug.get(5..).map(ident).unwrap_or_default();
-        format!("cube-{inner}")
-    } else {
-        outer
-    }
-}
-
-/// Observations of a transitions table as contiguous arrays, with each row's trajectory end.
-#[derive(Debug, Clone)]
-pub struct TransitionData {
-    pub obs: Vec<f32>,
-    pub next_obs: Vec<f32>,
-    pub episode: Vec<u32>,
-    pub t: Vec<u32>,
-    /// Index of the last transition of each row's trajectory.
-    pub traj_end: Vec<u32>,
-    pub dim: usize,
-}
-
-impl TransitionData {
-    pub fn len(&self) -> usize {
-        self.episode.len()
-    }
-    pub fn is_empty(&self) -> bool {
-        self.episode.is_empty()
-    }
-    pub fn row(&self, i: usize) -> &[f32] {
-        &self.obs[i * self.dim..(i + 1) * self.dim]
-    }
-}
-
-/// Read observations (and next observations) of a transitions table.
-pub fn read_transitions(path: &Path) -> Result<TransitionData, TdrError> {
-    let col = |source| TdrError::Column {
-        path: path.to_path_buf(),
-        source,
-    };
-    let (mut obs, mut next, mut episode, mut t) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    let mut dim = 0;
-    for batch in artifact::read_batches_parallel(path, 1 << 16)? {
-        table::extend_u32(&batch, "episode", &mut episode).map_err(col)?;
-        table::extend_u32(&batch, "t", &mut t).map_err(col)?;
-        dim = table::extend_f32_list(&batch, "observation", &mut obs).map_err(col)?;
-        table::extend_f32_list(&batch, "next_observation", &mut next).map_err(col)?;
-    }
-    if episode.is_empty() {
-        return Err(TdrError::Data {
-            path: path.to_path_buf(),
-            msg: "the transitions table is empty; fix: ingest a non-empty dataset".into(),
-        });
-    }
-    if obs.iter().chain(&next).any(|x| !x.is_finite()) {
-        return Err(TdrError::Data { path: path.to_path_buf(), msg: "observations hold non-finite values; fix: ingest without --allow-nonfinite or clean the data".into() });
-    }
-    let starts = table::trajectory_starts(&episode);
-    let mut traj_end = vec![0u32; episode.len()];
-    for w in starts.windows(2) {
-        for e in &mut traj_end[w[0]..w[1]] {
-            *e = (w[1] - 1) as u32;
-        }
-    }
-    Ok(TransitionData {
-        obs,
-        next_obs: next,
-        episode,
-        t,
-        traj_end,
-        dim,
-    })
-}
-
-pub(crate) fn uniform(rng: &mut ChaCha8Rng) -> f64 {
-    (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-}
-
 /// One batch of (state, next state, goal) rows with reward and mask.
 pub struct Batch {
     pub s: Vec<f32>,
@@ -304,10 +208,6 @@ pub fn sample_batch(data: &TransitionData, cfg: &TdrConfig, rng: &mut ChaCha8Rng
         out.mask.push(if hit { 0.0 } else { 1.0 });
     }
     out
-}
-
-pub(crate) fn tensor2(v: &[f32], rows: usize, cols: usize, device: &Device) -> Tensor<2> {
-    Tensor::from_data(TensorData::new(v.to_vec(), [rows, cols]), device)
 }
 
 /// The expectile value loss of paper §3.3 for one batch; returns (loss, mean ψ-distance of member 0).
@@ -371,46 +271,6 @@ pub fn loss(
     (total.expect("ensemble ≥ 1"), dist0.expect("ensemble ≥ 1"))
 }
 
-/// Flattened parameter values by id.
-struct Collect(Vec<(ParamId, Tensor<1>)>);
-
-impl ModuleVisitor for Collect {
-    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-        let v = param.val().detach();
-        let n = v.shape().num_elements();
-        self.0.push((param.id, v.reshape([n])));
-    }
-}
-
-/// θ̄ ← τ θ + (1 − τ) θ̄ for every parameter with the same id.
-struct Polyak {
-    online: std::collections::HashMap<ParamId, Tensor<1>>,
-    tau: f64,
-}
-
-impl ModuleMapper for Polyak {
-    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
-        let id = param.id;
-        let Some(on) = self.online.get(&id).cloned() else {
-            return param;
-        };
-        param.map(|t| {
-            let shape = t.shape();
-            (t.detach() * (1.0 - self.tau) + on.reshape(shape) * self.tau).detach()
-        })
-    }
-}
-
-/// Polyak-average every parameter of `target` towards the parameter of `online` with the same id.
-pub fn polyak<M: Module, T: Module>(online: &M, target: T, tau: f64) -> T {
-    let mut c = Collect(Vec::new());
-    online.visit(&mut c);
-    target.map(&mut Polyak {
-        online: c.0.into_iter().collect(),
-        tau,
-    })
-}
-
 /// Training state saved in `state.json` of each checkpoint.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct TrainState {
@@ -435,161 +295,6 @@ pub struct MetricRow {
     pub mean_distance: f64,
     pub val_loss: Option<f64>,
     pub steps_per_s: f64,
-}
-
-/// Where a run keeps its checkpoints: `DIR/checkpoints/step-N/` and `DIR/checkpoints/latest` (a file naming it).
-fn ckpt_root(dir: &Path) -> PathBuf {
-    dir.join("checkpoints")
-}
-
-pub(crate) fn latest_checkpoint(dir: &Path) -> Option<PathBuf> {
-    let name = std::fs::read_to_string(ckpt_root(dir).join("latest")).ok()?;
-    let p = ckpt_root(dir).join(name.trim());
-    p.join("state.json").exists().then_some(p)
-}
-
-pub(crate) fn io(path: &Path) -> impl Fn(std::io::Error) -> TdrError + '_ {
-    move |e| TdrError::Artifact(ArtifactError::io(path, e))
-}
-
-pub(crate) fn rec_err(path: &Path, fix: &str) -> impl Fn(burn::store::RecordError) -> TdrError {
-    let path = path.to_path_buf();
-    let fix = fix.to_string();
-    move |e| {
-        let msg = e.to_string();
-        if msg.contains("No space left") || msg.contains("os error 28") {
-            TdrError::Checkpoint {
-                path: path.clone(),
-                msg: format!("the disk is full ({msg})"),
-                fix: "free space on that disk, then rerun: training resumes from the previous checkpoint, which is intact".into(),
-            }
-        } else {
-            TdrError::Checkpoint {
-                path: path.clone(),
-                msg,
-                fix: fix.clone(),
-            }
-        }
-    }
-}
-
-/// Write a checkpoint into a temporary directory and rename it into place; `latest` is replaced atomically.
-/// A failure (e.g. disk full) leaves the previous checkpoint and `latest` untouched.
-pub(crate) fn save_checkpoint<M: Module, T: Module, C: Serialize, S: Serialize>(
-    dir: &Path,
-    cfg: &C,
-    online: &M,
-    target: &T,
-    optim: &burn::optim::ModuleOptimizer,
-    state: &S,
-    step: u64,
-) -> Result<PathBuf, TdrError> {
-    let root = ckpt_root(dir);
-    std::fs::create_dir_all(&root).map_err(io(&root))?;
-    let name = format!("step-{step:010}");
-    let tmp = root.join(format!(".{name}.tmp"));
-    let _ = std::fs::remove_dir_all(&tmp);
-    std::fs::create_dir_all(&tmp).map_err(io(&tmp))?;
-    let written = write_checkpoint_files(&tmp, cfg, online, target, optim, state);
-    if written.is_err() {
-        // a failed write (disk full) leaves no partial checkpoint behind, and frees its space
-        let _ = std::fs::remove_dir_all(&tmp);
-    }
-    written?;
-    let final_dir = root.join(&name);
-    let _ = std::fs::remove_dir_all(&final_dir);
-    std::fs::rename(&tmp, &final_dir).map_err(io(&final_dir))?;
-    artifact::write_atomic(&root.join("latest"), name.as_bytes())?;
-    // keep the two newest checkpoints
-    let mut all: Vec<_> = std::fs::read_dir(&root)
-        .map_err(io(&root))?
-        .filter_map(|e| e.ok())
-        .map(|e| e.file_name().to_string_lossy().into_owned())
-        .filter(|n| n.starts_with("step-"))
-        .collect();
-    all.sort();
-    for old in all.iter().rev().skip(2) {
-        let _ = std::fs::remove_dir_all(root.join(old));
-    }
-    Ok(final_dir)
-}
-
-fn write_checkpoint_files<M: Module, T: Module, C: Serialize, S: Serialize>(
-    tmp: &Path,
-    cfg: &C,
-    online: &M,
-    target: &T,
-    optim: &burn::optim::ModuleOptimizer,
-    state: &S,
-) -> Result<(), TdrError> {
-    let fix = "free disk space and resume";
-    online
-        .clone()
-        .into_record()
-        .save(tmp.join("model.bpk"))
-        .map_err(rec_err(tmp, fix))?;
-    target
-        .clone()
-        .into_record()
-        .save(tmp.join("target.bpk"))
-        .map_err(rec_err(tmp, fix))?;
-    optim
-        .save(tmp.join("optim.bpk"))
-        .map_err(rec_err(tmp, fix))?;
-    let cfg_json = serde_json::to_string_pretty(cfg).expect("config serialises");
-    std::fs::write(tmp.join("config.json"), cfg_json).map_err(io(tmp))?;
-    std::fs::write(
-        tmp.join("state.json"),
-        serde_json::to_string(state).expect("state serialises"),
-    )
-    .map_err(io(tmp))?;
-    for f in [
-        "model.bpk",
-        "target.bpk",
-        "optim.bpk",
-        "config.json",
-        "state.json",
-    ] {
-        std::fs::File::open(tmp.join(f))
-            .and_then(|f| f.sync_all())
-            .map_err(io(tmp))?;
-    }
-    Ok(())
-}
-
-/// Copy the latest checkpoint's model, config and state to the run directory (what `TdrModel::load` and
-/// `Policy::load` read).
-pub(crate) fn export_latest(out: &Path) -> Result<(), TdrError> {
-    let ck = latest_checkpoint(out).ok_or_else(|| TdrError::Checkpoint {
-        path: out.to_path_buf(),
-        msg: "no checkpoint was written".into(),
-        fix: "rerun".into(),
-    })?;
-    for f in ["model.bpk", "config.json", "state.json"] {
-        let bytes = std::fs::read(ck.join(f)).map_err(io(&ck))?;
-        artifact::write_atomic(&out.join(f), &bytes)?;
-    }
-    Ok(())
-}
-
-/// Restore the weights, target network and optimiser state of checkpoint directory `ck`.
-pub(crate) fn load_checkpoint<M: Module, T: Module>(
-    ck: &Path,
-    online: M,
-    target: T,
-    optim: burn::optim::ModuleOptimizer,
-) -> Result<(M, T, burn::optim::ModuleOptimizer), TdrError> {
-    let fix = "restore the checkpoint or retrain";
-    let load = |f: &str| burn::store::ModuleRecord::load(ck.join(f)).map_err(rec_err(ck, fix));
-    let online = online
-        .try_load_record(load("model.bpk")?)
-        .map_err(rec_err(ck, fix))?;
-    let target = target
-        .try_load_record(load("target.bpk")?)
-        .map_err(rec_err(ck, fix))?
-        .no_grad();
-    let optim = optim.load(ck.join("optim.bpk")).map_err(rec_err(ck, fix))?;
-    Ok((online, target, optim))
 }
 
 /// A trained ψ, ready to embed: member 0 and its config.
@@ -933,19 +638,6 @@ pub fn train(
     })
 }
 
-pub(crate) trait ScalarF64 {
-    fn into_scalar_f64(self) -> f64;
-}
-
-impl ScalarF64 for Tensor<1> {
-    fn into_scalar_f64(self) -> f64 {
-        self.into_data()
-            .try_to_vec::<f32>()
-            .map(|v| v[0] as f64)
-            .unwrap_or(f64::NAN)
-    }
-}
-
 /// `gas-etl embed`: ψ₀ of every observation of a transitions table → embeddings table.
 pub fn embed(
     tdr_dir: &Path,
@@ -997,36 +689,6 @@ pub fn embed(
         dim: model.config.out_dim,
     };
     Ok(Some(crate::embeddings::write(&emb, out, prov)?))
-}
-
-/// xy positions of a transitions table's states: `qpos[0..2]` when present, else `observation[0..2]`.
-pub fn read_xy(path: &Path) -> Result<Vec<[f64; 2]>, TdrError> {
-    let col = |source| TdrError::Column {
-        path: path.to_path_buf(),
-        source,
-    };
-    let info = artifact::table_info(path)?;
-    let name = if info.schema.field_with_name("qpos").is_ok() {
-        "qpos"
-    } else {
-        "observation"
-    };
-    let mut v = Vec::new();
-    let mut w = 0;
-    for batch in artifact::read_batches_parallel(path, 1 << 16)? {
-        w = table::extend_f32_list(&batch, name, &mut v).map_err(col)?;
-    }
-    if w < 2 {
-        return Err(TdrError::Data {
-            path: path.to_path_buf(),
-            msg: format!(
-                "`{name}` has width {w}; fix: tdr-eval needs xy positions (a maze dataset)"
-            ),
-        });
-    }
-    Ok(v.chunks_exact(w)
-        .map(|r| [r[0] as f64, r[1] as f64])
-        .collect())
 }
 
 /// `gas-etl tdr-eval`: ψ against the true maze distance on `sources × goals` random dataset state pairs.
@@ -1082,27 +744,3 @@ pub fn evaluate_quality(
     Ok(quality::figures(&md, &ld, &pd))
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn backend_names() {
-        assert_eq!(backend_of("Device<Flex(Cpu)>"), "flex");
-        assert_eq!(backend_of("Flex(FlexDevice)"), "flex");
-        assert_eq!(backend_of("NdArray(Cpu)"), "ndarray");
-        assert_eq!(
-            backend_of("Cube(Cuda(CudaDevice { index: 0 }))"),
-            "cube-cuda"
-        );
-        if cfg!(not(any(
-            feature = "cuda",
-            feature = "wgpu",
-            feature = "ndarray",
-            feature = "cubecl-cpu"
-        ))) && std::env::var_os("BURN_DEVICE").is_none()
-        {
-            assert_eq!(backend_name(), "flex", "the default build runs on flex");
-        }
-    }
-}

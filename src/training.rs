@@ -1,0 +1,296 @@
+//! The training layer shared by ψ (`tdr`) and the policy (`agent`): checkpoints (save, restore, export to the
+//! run directory), exact resume's helpers, Polyak averaging, the uniform draws of batch sampling, tensors from
+//! slices, and the name of the backend a run trains on. It knows nothing of either model.
+
+use std::path::{Path, PathBuf};
+
+use burn::module::{Module, ModuleMapper, ModuleVisitor, Param, ParamId};
+use burn::tensor::{Device, Tensor, TensorData};
+use rand_chacha::ChaCha8Rng;
+use rand_core::Rng;
+use serde::Serialize;
+
+use crate::artifact::{self, ArtifactError};
+
+/// Errors of checkpointing.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    #[error("{path}: {msg}; fix: {fix}")]
+    Checkpoint {
+        path: PathBuf,
+        msg: String,
+        fix: String,
+    },
+    #[error(transparent)]
+    Artifact(#[from] ArtifactError),
+}
+
+/// The backend that runs the network (burn's default device: see the cargo features), recorded in every
+/// checkpoint: `flex`, `ndarray`, `cube-cuda`, `cube-wgpu`, `cube-cpu`, ….
+pub fn backend_name() -> &'static str {
+    static NAME: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+    NAME.get_or_init(|| backend_of(&format!("{:?}", Device::default())))
+}
+
+/// `Device<Flex(Cpu)>` → `flex`, `Device<Cube(Cuda(..))>` → `cube-cuda` (the device's Debug form).
+fn backend_of(debug: &str) -> String {
+    let debug = debug
+        .strip_prefix("Device<")
+        .and_then(|d| d.strip_suffix('>'))
+        .unwrap_or(debug);
+    let ident = |s: &str| -> String {
+        s.chars()
+            .take_while(|c| c.is_alphanumeric())
+            .collect::<String>()
+            .to_lowercase()
+    };
+    let outer = ident(debug);
+    if outer == "cube" {
+        let inner = debug.get(5..).map(ident).unwrap_or_default();
+        format!("cube-{inner}")
+    } else {
+        outer
+    }
+}
+
+pub fn uniform(rng: &mut ChaCha8Rng) -> f64 {
+    (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+}
+
+pub fn tensor2(v: &[f32], rows: usize, cols: usize, device: &Device) -> Tensor<2> {
+    Tensor::from_data(TensorData::new(v.to_vec(), [rows, cols]), device)
+}
+
+/// The value of a one-element tensor as f64 (NaN when it cannot be read).
+pub trait ScalarF64 {
+    fn into_scalar_f64(self) -> f64;
+}
+
+impl ScalarF64 for Tensor<1> {
+    fn into_scalar_f64(self) -> f64 {
+        self.into_data()
+            .try_to_vec::<f32>()
+            .map(|v| v[0] as f64)
+            .unwrap_or(f64::NAN)
+    }
+}
+
+/// Flattened parameter values by id.
+struct Collect(Vec<(ParamId, Tensor<1>)>);
+
+impl ModuleVisitor for Collect {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        let v = param.val().detach();
+        let n = v.shape().num_elements();
+        self.0.push((param.id, v.reshape([n])));
+    }
+}
+
+/// θ̄ ← τ θ + (1 − τ) θ̄ for every parameter with the same id.
+struct Polyak {
+    online: std::collections::HashMap<ParamId, Tensor<1>>,
+    tau: f64,
+}
+
+impl ModuleMapper for Polyak {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let id = param.id;
+        let Some(on) = self.online.get(&id).cloned() else {
+            return param;
+        };
+        param.map(|t| {
+            let shape = t.shape();
+            (t.detach() * (1.0 - self.tau) + on.reshape(shape) * self.tau).detach()
+        })
+    }
+}
+
+/// Polyak-average every parameter of `target` towards the parameter of `online` with the same id.
+pub fn polyak<M: Module, T: Module>(online: &M, target: T, tau: f64) -> T {
+    let mut c = Collect(Vec::new());
+    online.visit(&mut c);
+    target.map(&mut Polyak {
+        online: c.0.into_iter().collect(),
+        tau,
+    })
+}
+
+/// Where a run keeps its checkpoints: `DIR/checkpoints/step-N/` and `DIR/checkpoints/latest` (a file naming it).
+pub fn ckpt_root(dir: &Path) -> PathBuf {
+    dir.join("checkpoints")
+}
+
+pub fn latest_checkpoint(dir: &Path) -> Option<PathBuf> {
+    let name = std::fs::read_to_string(ckpt_root(dir).join("latest")).ok()?;
+    let p = ckpt_root(dir).join(name.trim());
+    p.join("state.json").exists().then_some(p)
+}
+
+pub fn io(path: &Path) -> impl Fn(std::io::Error) -> TrainError + '_ {
+    move |e| TrainError::Artifact(ArtifactError::io(path, e))
+}
+
+pub fn rec_err(path: &Path, fix: &str) -> impl Fn(burn::store::RecordError) -> TrainError {
+    let path = path.to_path_buf();
+    let fix = fix.to_string();
+    move |e| {
+        let msg = e.to_string();
+        if msg.contains("No space left") || msg.contains("os error 28") {
+            TrainError::Checkpoint {
+                path: path.clone(),
+                msg: format!("the disk is full ({msg})"),
+                fix: "free space on that disk, then rerun: training resumes from the previous checkpoint, which is intact".into(),
+            }
+        } else {
+            TrainError::Checkpoint {
+                path: path.clone(),
+                msg,
+                fix: fix.clone(),
+            }
+        }
+    }
+}
+
+/// Write a checkpoint into a temporary directory and rename it into place; `latest` is replaced atomically.
+/// A failure (e.g. disk full) leaves the previous checkpoint and `latest` untouched.
+pub fn save_checkpoint<M: Module, T: Module, C: Serialize, S: Serialize>(
+    dir: &Path,
+    cfg: &C,
+    online: &M,
+    target: &T,
+    optim: &burn::optim::ModuleOptimizer,
+    state: &S,
+    step: u64,
+) -> Result<PathBuf, TrainError> {
+    let root = ckpt_root(dir);
+    std::fs::create_dir_all(&root).map_err(io(&root))?;
+    let name = format!("step-{step:010}");
+    let tmp = root.join(format!(".{name}.tmp"));
+    let _ = std::fs::remove_dir_all(&tmp);
+    std::fs::create_dir_all(&tmp).map_err(io(&tmp))?;
+    let written = write_checkpoint_files(&tmp, cfg, online, target, optim, state);
+    if written.is_err() {
+        // a failed write (disk full) leaves no partial checkpoint behind, and frees its space
+        let _ = std::fs::remove_dir_all(&tmp);
+    }
+    written?;
+    let final_dir = root.join(&name);
+    let _ = std::fs::remove_dir_all(&final_dir);
+    std::fs::rename(&tmp, &final_dir).map_err(io(&final_dir))?;
+    artifact::write_atomic(&root.join("latest"), name.as_bytes())?;
+    // keep the two newest checkpoints
+    let mut all: Vec<_> = std::fs::read_dir(&root)
+        .map_err(io(&root))?
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with("step-"))
+        .collect();
+    all.sort();
+    for old in all.iter().rev().skip(2) {
+        let _ = std::fs::remove_dir_all(root.join(old));
+    }
+    Ok(final_dir)
+}
+
+fn write_checkpoint_files<M: Module, T: Module, C: Serialize, S: Serialize>(
+    tmp: &Path,
+    cfg: &C,
+    online: &M,
+    target: &T,
+    optim: &burn::optim::ModuleOptimizer,
+    state: &S,
+) -> Result<(), TrainError> {
+    let fix = "free disk space and resume";
+    online
+        .clone()
+        .into_record()
+        .save(tmp.join("model.bpk"))
+        .map_err(rec_err(tmp, fix))?;
+    target
+        .clone()
+        .into_record()
+        .save(tmp.join("target.bpk"))
+        .map_err(rec_err(tmp, fix))?;
+    optim
+        .save(tmp.join("optim.bpk"))
+        .map_err(rec_err(tmp, fix))?;
+    let cfg_json = serde_json::to_string_pretty(cfg).expect("config serialises");
+    std::fs::write(tmp.join("config.json"), cfg_json).map_err(io(tmp))?;
+    std::fs::write(
+        tmp.join("state.json"),
+        serde_json::to_string(state).expect("state serialises"),
+    )
+    .map_err(io(tmp))?;
+    for f in [
+        "model.bpk",
+        "target.bpk",
+        "optim.bpk",
+        "config.json",
+        "state.json",
+    ] {
+        std::fs::File::open(tmp.join(f))
+            .and_then(|f| f.sync_all())
+            .map_err(io(tmp))?;
+    }
+    Ok(())
+}
+
+/// Copy the latest checkpoint's model, config and state to the run directory (what `TdrModel::load` and
+/// `Policy::load` read).
+pub fn export_latest(out: &Path) -> Result<(), TrainError> {
+    let ck = latest_checkpoint(out).ok_or_else(|| TrainError::Checkpoint {
+        path: out.to_path_buf(),
+        msg: "no checkpoint was written".into(),
+        fix: "rerun".into(),
+    })?;
+    for f in ["model.bpk", "config.json", "state.json"] {
+        let bytes = std::fs::read(ck.join(f)).map_err(io(&ck))?;
+        artifact::write_atomic(&out.join(f), &bytes)?;
+    }
+    Ok(())
+}
+
+/// Restore the weights, target network and optimiser state of checkpoint directory `ck`.
+pub fn load_checkpoint<M: Module, T: Module>(
+    ck: &Path,
+    online: M,
+    target: T,
+    optim: burn::optim::ModuleOptimizer,
+) -> Result<(M, T, burn::optim::ModuleOptimizer), TrainError> {
+    let fix = "restore the checkpoint or retrain";
+    let load = |f: &str| burn::store::ModuleRecord::load(ck.join(f)).map_err(rec_err(ck, fix));
+    let online = online
+        .try_load_record(load("model.bpk")?)
+        .map_err(rec_err(ck, fix))?;
+    let target = target
+        .try_load_record(load("target.bpk")?)
+        .map_err(rec_err(ck, fix))?
+        .no_grad();
+    let optim = optim.load(ck.join("optim.bpk")).map_err(rec_err(ck, fix))?;
+    Ok((online, target, optim))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn backend_names() {
+        assert_eq!(backend_of("Device<Flex(Cpu)>"), "flex");
+        assert_eq!(backend_of("Flex(FlexDevice)"), "flex");
+        assert_eq!(backend_of("NdArray(Cpu)"), "ndarray");
+        assert_eq!(
+            backend_of("Cube(Cuda(CudaDevice { index: 0 }))"),
+            "cube-cuda"
+        );
+        if cfg!(not(any(
+            feature = "cuda",
+            feature = "wgpu",
+            feature = "ndarray",
+            feature = "cubecl-cpu"
+        ))) && std::env::var_os("BURN_DEVICE").is_none()
+        {
+            assert_eq!(backend_name(), "flex", "the default build runs on flex");
+        }
+    }
+}
