@@ -486,8 +486,41 @@ pub struct PolicyState {
     pub transitions_sha256: String,
     /// sha256 of the frozen TDR's weights.
     pub tdr_sha256: String,
-    /// (step, total, value, critic, actor) losses.
-    pub metrics: Vec<(u64, f64, f64, f64, f64)>,
+    /// The training curve (saved as [step, total, value, critic, actor] arrays).
+    pub metrics: Vec<PolicyMetricRow>,
+}
+
+/// One row of the policy's training curve: mean losses over the last `log_every` steps.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(from = "MetricArray", into = "MetricArray")]
+pub struct PolicyMetricRow {
+    pub step: u64,
+    /// value + critic + actor.
+    pub loss: f64,
+    pub value_loss: f64,
+    pub critic_loss: f64,
+    pub actor_loss: f64,
+}
+
+/// How `state.json` stores a metric row (unchanged since the first checkpoints).
+type MetricArray = (u64, f64, f64, f64, f64);
+
+impl From<MetricArray> for PolicyMetricRow {
+    fn from((step, loss, value_loss, critic_loss, actor_loss): MetricArray) -> Self {
+        Self {
+            step,
+            loss,
+            value_loss,
+            critic_loss,
+            actor_loss,
+        }
+    }
+}
+
+impl From<PolicyMetricRow> for MetricArray {
+    fn from(r: PolicyMetricRow) -> Self {
+        (r.step, r.loss, r.value_loss, r.critic_loss, r.actor_loss)
+    }
 }
 
 /// What `train-policy` did.
@@ -495,7 +528,7 @@ pub struct PolicyOutcome {
     pub dir: PathBuf,
     pub steps: u64,
     pub resumed_from: Option<u64>,
-    pub last: Option<(u64, f64, f64, f64, f64)>,
+    pub last: Option<PolicyMetricRow>,
     pub wall_s: f64,
 }
 
@@ -621,7 +654,13 @@ pub fn train(
         }
         if step % cfg.log_every == 0 || step == cfg.steps {
             let w = window as f64;
-            metrics.push((step, acc[0] / w, acc[1] / w, acc[2] / w, acc[3] / w));
+            metrics.push(PolicyMetricRow::from((
+                step,
+                acc[0] / w,
+                acc[1] / w,
+                acc[2] / w,
+                acc[3] / w,
+            )));
             progress.set_message(format!(
                 "loss {:.4} (V {:.4} Q {:.4} π {:.4}) {:.1} steps/s",
                 acc[0] / w,
@@ -670,25 +709,25 @@ pub fn train(
 pub const METRICS: &str = "metrics.parquet";
 
 fn metrics_table(
-    rows: &[(u64, f64, f64, f64, f64)],
+    rows: &[PolicyMetricRow],
     path: &Path,
     prov: artifact::Provenance,
 ) -> Result<artifact::TableSummary, artifact::ArtifactError> {
     use arrow_array::{ArrayRef, Float64Array, RecordBatch, UInt64Array};
     use std::sync::Arc;
-    let f = |pick: fn(&(u64, f64, f64, f64, f64)) -> f64| -> ArrayRef {
+    let f = |pick: fn(&PolicyMetricRow) -> f64| -> ArrayRef {
         Arc::new(Float64Array::from(
             rows.iter().map(pick).collect::<Vec<_>>(),
         ))
     };
     let cols: Vec<ArrayRef> = vec![
         Arc::new(UInt64Array::from(
-            rows.iter().map(|r| r.0).collect::<Vec<_>>(),
+            rows.iter().map(|r| r.step).collect::<Vec<_>>(),
         )),
-        f(|r| r.1),
-        f(|r| r.2),
-        f(|r| r.3),
-        f(|r| r.4),
+        f(|r| r.loss),
+        f(|r| r.value_loss),
+        f(|r| r.critic_loss),
+        f(|r| r.actor_loss),
     ];
     let schema = crate::schema::policy_metrics();
     let batch = RecordBatch::try_new(schema.clone(), cols).map_err(|source| {

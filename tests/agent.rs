@@ -146,7 +146,7 @@ fn trains_resumes_exactly_and_checks_its_config() {
     };
     let r = agent::train(&w.transitions, &w.tdr, &a, &cfg, false, &pb).unwrap();
     assert_eq!(r.steps, 20);
-    assert!(r.last.unwrap().1.is_finite());
+    assert!(r.last.unwrap().loss.is_finite());
     let b = w.root.join("pb");
     agent::train(
         &w.transitions,
@@ -267,7 +267,7 @@ fn policy_trains_in_bf16_and_refuses_another_precision() {
     };
     let a = w.root.join("bf16-a");
     let r = agent::train(&w.transitions, &w.tdr, &a, &cfg, false, &pb).unwrap();
-    assert!(r.last.unwrap().1.is_finite());
+    assert!(r.last.unwrap().loss.is_finite());
     let state = std::fs::read_to_string(a.join("state.json")).unwrap();
     assert!(
         state.contains(&format!("\"matmul\":\"{}\"", isa.name())),

@@ -206,7 +206,12 @@ impl TrainPolicy {
         pb.finish_and_clear();
         let last = r
             .last
-            .map(|m| format!("loss {:.4} (V {:.4}, Q {:.4}, π {:.4})", m.1, m.2, m.3, m.4))
+            .map(|m| {
+                format!(
+                    "loss {:.4} (V {:.4}, Q {:.4}, π {:.4})",
+                    m.loss, m.value_loss, m.critic_loss, m.actor_loss
+                )
+            })
             .unwrap_or_default();
         println!(
             "trained the policy for {} steps{} in {:.1} s into {}: {last}",

@@ -365,28 +365,7 @@ pub(super) fn finite(x: f64) -> Value {
 pub fn run(p: &Pipeline, opts: &RunOptions, rep: &dyn Reporter) -> Result<Summary, PipelineError> {
     let started = Instant::now();
     let root = opts.artifacts.join(&p.file);
-    let (train_npz, val_npz) = p.data_files();
-    if !train_npz.exists() {
-        return Err(PipelineError::Config {
-            path: p.path.clone(),
-            msg: format!("the dataset file {} does not exist", train_npz.display()),
-            fix: format!(
-                "pass --data-dir DIR holding {}.npz, set data_dir in the file, or generate it with scripts/ogbench-generate.sh",
-                p.file
-            ),
-        });
-    }
-    // A file of another dataset (an AntMaze file under a PointMaze pipeline) is refused before any work.
-    for f in std::iter::once(&train_npz).chain(&val_npz) {
-        ingest::check_env_shapes(f, &p.dataset).map_err(stage_err(Stage::Ingest))?;
-    }
-    if val_npz.is_none() {
-        rep.say(&format!(
-            "note: no {}-val.npz beside {}: the TDR is trained without a validation loss",
-            p.file,
-            train_npz.display()
-        ));
-    }
+    let (train_npz, val_npz) = check_data_files(p, rep)?;
     std::fs::create_dir_all(&root).map_err(io_err(&root))?;
     let _lock = RunLock::take(&root)?;
     let cache_path = root.join("verified.json");
@@ -417,13 +396,12 @@ pub fn run(p: &Pipeline, opts: &RunOptions, rep: &dyn Reporter) -> Result<Summar
             "inputs": inputs,
         }));
         let hash = sha256_hex(key.as_bytes())[..16].to_string();
-        let stage_dir = root.join(stage.name());
-        let dir = stage_dir.join(&hash);
+        let dir = root.join(stage.name()).join(&hash);
         hashes.insert(stage, hash.clone());
         dirs.insert(stage, dir.clone());
-        if !wanted(stage) {
+        let report = if !wanted(stage) {
             let rec = read_record(&dir);
-            reports.push(StageReport {
+            StageReport {
                 stage,
                 status: Status::NotRun,
                 hash,
@@ -431,85 +409,157 @@ pub fn run(p: &Pipeline, opts: &RunOptions, rep: &dyn Reporter) -> Result<Summar
                 wall_s: 0.0,
                 built_s: rec.as_ref().map(|r| r.wall_s),
                 figures: rec.map(|r| r.figures).unwrap_or_default(),
-            });
-            continue;
-        }
-        if !forced(stage)
-            && dir.join("stage.json").exists()
-            && let Some((table, why)) = artifact::damaged_table(&dir, Some(&mut verified))
-        {
-            // a finished stage whose table was truncated or edited since: rebuild it rather than trust it
-            tracing::warn!(
-                "{} is damaged ({why}); rebuilding {}",
-                table.display(),
-                stage.name()
-            );
-            std::fs::remove_dir_all(&dir).map_err(io_err(&dir))?;
-        }
-        if !forced(stage)
-            && let Some(rec) = read_record(&dir)
-        {
-            set_latest(&stage_dir, &hash)?;
-            let r = StageReport {
-                stage,
-                status: Status::UpToDate,
-                hash,
-                dir,
-                wall_s: 0.0,
-                built_s: Some(rec.wall_s),
-                figures: rec.figures,
-            };
+            }
+        } else if let Some(r) = up_to_date(stage, &hash, &dir, forced(stage), &mut verified)? {
             rep.done(&r);
-            reports.push(r);
-            continue;
-        }
-        let partial = stage_dir.join(format!("{hash}.partial"));
-        let training = matches!(stage, Stage::TrainTdr | Stage::TrainPolicy);
-        if partial.exists() && (!training || forced(stage)) {
-            std::fs::remove_dir_all(&partial).map_err(io_err(&partial))?;
-        }
-        std::fs::create_dir_all(&partial).map_err(io_err(&partial))?;
-        let t0 = Instant::now();
-        let (figures, resumed) = run_stage(p, opts, stage, &dirs, &partial, rep)?;
-        let wall_s = t0.elapsed().as_secs_f64();
-        let rec = StageRecord {
-            stage: stage.name().into(),
-            hash: hash.clone(),
-            tool: artifact::tool_version(),
-            config,
-            inputs,
-            wall_s,
-            figures: figures.clone(),
+            r
+        } else {
+            let record = StageRecord {
+                stage: stage.name().into(),
+                hash,
+                tool: artifact::tool_version(),
+                config,
+                inputs,
+                wall_s: 0.0,
+                figures: BTreeMap::new(),
+            };
+            let r = build(p, opts, stage, record, &dirs, forced(stage), rep)?;
+            rep.done(&r);
+            r
         };
-        let text = serde_json::to_string_pretty(&rec).expect("record serialises") + "\n";
-        artifact::write_atomic(&partial.join("stage.json"), text.as_bytes())
-            .map_err(stage_err(stage))?;
-        let old = stage_dir.join(format!("{hash}.old"));
-        if dir.exists() {
-            let _ = std::fs::remove_dir_all(&old);
-            std::fs::rename(&dir, &old).map_err(io_err(&dir))?;
-        }
-        std::fs::rename(&partial, &dir).map_err(io_err(&dir))?;
-        if old.exists() {
-            std::fs::remove_dir_all(&old).map_err(io_err(&old))?;
-        }
-        set_latest(&stage_dir, &hash)?;
-        let r = StageReport {
-            stage,
-            status: if resumed {
-                Status::Resumed
-            } else {
-                Status::Ran
-            },
-            hash,
-            dir,
-            wall_s,
-            built_s: Some(wall_s),
-            figures,
-        };
-        rep.done(&r);
-        reports.push(r);
+        reports.push(report);
     }
+    verified.save(&cache_path)?;
+    write_summary(p, &root, started, reports)
+}
+
+/// The data files of `p`, refused before any work when missing or of another dataset (an AntMaze file under
+/// a PointMaze pipeline: its observation width).
+fn check_data_files(
+    p: &Pipeline,
+    rep: &dyn Reporter,
+) -> Result<(PathBuf, Option<PathBuf>), PipelineError> {
+    let (train_npz, val_npz) = p.data_files();
+    if !train_npz.exists() {
+        return Err(PipelineError::Config {
+            path: p.path.clone(),
+            msg: format!("the dataset file {} does not exist", train_npz.display()),
+            fix: format!(
+                "pass --data-dir DIR holding {}.npz, set data_dir in the file, or generate it with scripts/ogbench-generate.sh",
+                p.file
+            ),
+        });
+    }
+    for f in std::iter::once(&train_npz).chain(&val_npz) {
+        ingest::check_env_shapes(f, &p.dataset).map_err(stage_err(Stage::Ingest))?;
+    }
+    if val_npz.is_none() {
+        rep.say(&format!(
+            "note: no {}-val.npz beside {}: the TDR is trained without a validation loss",
+            p.file,
+            train_npz.display()
+        ));
+    }
+    Ok((train_npz, val_npz))
+}
+
+/// The report of a finished, intact stage directory, or None when the stage must be (re)built. A finished
+/// stage whose table was truncated or edited since is removed, to be rebuilt rather than trusted.
+fn up_to_date(
+    stage: Stage,
+    hash: &str,
+    dir: &Path,
+    forced: bool,
+    verified: &mut artifact::VerifyCache,
+) -> Result<Option<StageReport>, PipelineError> {
+    if forced {
+        return Ok(None);
+    }
+    if dir.join("stage.json").exists()
+        && let Some((table, why)) = artifact::damaged_table(dir, Some(verified))
+    {
+        tracing::warn!(
+            "{} is damaged ({why}); rebuilding {}",
+            table.display(),
+            stage.name()
+        );
+        std::fs::remove_dir_all(dir).map_err(io_err(dir))?;
+    }
+    let Some(rec) = read_record(dir) else {
+        return Ok(None);
+    };
+    set_latest(dir.parent().expect("a stage directory"), hash)?;
+    Ok(Some(StageReport {
+        stage,
+        status: Status::UpToDate,
+        hash: hash.to_string(),
+        dir: dir.to_path_buf(),
+        wall_s: 0.0,
+        built_s: Some(rec.wall_s),
+        figures: rec.figures,
+    }))
+}
+
+/// Build `stage` in `<hash>.partial/` (a training stage resumes there unless forced), write its `stage.json`,
+/// and rename it into place.
+fn build(
+    p: &Pipeline,
+    opts: &RunOptions,
+    stage: Stage,
+    mut record: StageRecord,
+    dirs: &BTreeMap<Stage, PathBuf>,
+    forced: bool,
+    rep: &dyn Reporter,
+) -> Result<StageReport, PipelineError> {
+    let dir = dirs[&stage].clone();
+    let stage_dir = dir.parent().expect("a stage directory");
+    let hash = record.hash.clone();
+    let partial = stage_dir.join(format!("{hash}.partial"));
+    let training = matches!(stage, Stage::TrainTdr | Stage::TrainPolicy);
+    if partial.exists() && (!training || forced) {
+        std::fs::remove_dir_all(&partial).map_err(io_err(&partial))?;
+    }
+    std::fs::create_dir_all(&partial).map_err(io_err(&partial))?;
+    let t0 = Instant::now();
+    let stages::Built { figures, resumed } = run_stage(p, opts, stage, dirs, &partial, rep)?;
+    let wall_s = t0.elapsed().as_secs_f64();
+    record.wall_s = wall_s;
+    record.figures = figures.clone();
+    let text = serde_json::to_string_pretty(&record).expect("record serialises") + "\n";
+    artifact::write_atomic(&partial.join("stage.json"), text.as_bytes())
+        .map_err(stage_err(stage))?;
+    let old = stage_dir.join(format!("{hash}.old"));
+    if dir.exists() {
+        let _ = std::fs::remove_dir_all(&old);
+        std::fs::rename(&dir, &old).map_err(io_err(&dir))?;
+    }
+    std::fs::rename(&partial, &dir).map_err(io_err(&dir))?;
+    if old.exists() {
+        std::fs::remove_dir_all(&old).map_err(io_err(&old))?;
+    }
+    set_latest(stage_dir, &hash)?;
+    Ok(StageReport {
+        stage,
+        status: if resumed {
+            Status::Resumed
+        } else {
+            Status::Ran
+        },
+        hash,
+        dir,
+        wall_s,
+        built_s: Some(wall_s),
+        figures,
+    })
+}
+
+/// `ARTIFACTS/<file>/summary.json`: every stage's report, with the graph's and the evaluation's figures.
+fn write_summary(
+    p: &Pipeline,
+    root: &Path,
+    started: Instant,
+    reports: Vec<StageReport>,
+) -> Result<Summary, PipelineError> {
     let pick = |s: Stage| {
         reports
             .iter()
@@ -527,10 +577,8 @@ pub fn run(p: &Pipeline, opts: &RunOptions, rep: &dyn Reporter) -> Result<Summar
         eval: pick(Stage::Eval),
         stages: reports,
     };
-    verified.save(&cache_path)?;
     let text = serde_json::to_string_pretty(&summary).expect("summary serialises") + "\n";
-    let spath = root.join("summary.json");
-    artifact::write_atomic(&spath, text.as_bytes())?;
+    artifact::write_atomic(&root.join("summary.json"), text.as_bytes())?;
     Ok(summary)
 }
 

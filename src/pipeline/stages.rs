@@ -1,18 +1,53 @@
-//! The stage runners: one stage built into its `.partial` directory from its inputs' directories.
+//! The stage runners: one stage built into its `.partial` directory from its inputs' directories. Each returns
+//! what it built as a [`Built`]: the figures that `stage.json`, `summary.json` and the printed summary all show.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-
-use serde_json::{Value, json};
-
 use std::time::Duration;
+
+use indicatif::ProgressBar;
+use serde_json::{Value, json};
 
 use super::cache::link_or_copy;
 use super::{Pipeline, PipelineError, Reporter, RunOptions, Stage, finite, io_err, stage_err};
 use crate::eval::EvalRun;
 use crate::{agent, artifact, cluster, eval, graph, ingest, tdr, te};
 
-/// Build one stage into `out` (its `.partial` directory). Returns its figures and whether it resumed.
+/// What one stage built: its key figures, and whether a training stage resumed from a checkpoint.
+#[derive(Debug, Default)]
+pub(super) struct Built {
+    pub figures: BTreeMap<String, Value>,
+    pub resumed: bool,
+}
+
+impl Built {
+    fn put(&mut self, key: &str, v: Value) {
+        self.figures.insert(key.into(), v);
+    }
+}
+
+/// Everything a stage runner reads: the pipeline, the run's options, its inputs' directories, where it writes.
+struct Ctx<'a> {
+    p: &'a Pipeline,
+    opts: &'a RunOptions,
+    stage: Stage,
+    dirs: &'a BTreeMap<Stage, PathBuf>,
+    out: &'a Path,
+    rep: &'a dyn Reporter,
+    bar: ProgressBar,
+}
+
+impl Ctx<'_> {
+    fn transitions(&self) -> PathBuf {
+        self.dirs[&Stage::Ingest].join("transitions.parquet")
+    }
+
+    fn err<E: std::error::Error + Send + Sync + 'static>(&self) -> impl Fn(E) -> PipelineError {
+        stage_err(self.stage)
+    }
+}
+
+/// Build one stage into `out` (its `.partial` directory).
 pub(super) fn run_stage(
     p: &Pipeline,
     opts: &RunOptions,
@@ -20,173 +55,198 @@ pub(super) fn run_stage(
     dirs: &BTreeMap<Stage, PathBuf>,
     out: &Path,
     rep: &dyn Reporter,
-) -> Result<(BTreeMap<String, Value>, bool), PipelineError> {
-    let mut fig = BTreeMap::new();
-    let transitions = dirs[&Stage::Ingest].join("transitions.parquet");
-    let val_transitions = dirs[&Stage::Ingest].join("val/transitions.parquet");
-    let bar = rep.bar(stage);
-    let mut resumed = false;
-    match stage {
-        Stage::Ingest => {
-            let cfg = &p.checked.ingest;
-            let (train, val) = p.data_files();
-            let rows =
-                match ingest::ingest(&train, out, cfg, true, &bar).map_err(stage_err(stage))? {
-                    ingest::Outcome::Written(s) => s.rows,
-                    ingest::Outcome::UpToDate(path, _) => {
-                        artifact::table_info(&path).map_err(stage_err(stage))?.rows
-                    }
-                };
-            fig.insert("rows".into(), json!(rows));
-            if let Some(v) = val {
-                bar.reset();
-                let vdir = out.join("val");
-                if let ingest::Outcome::Written(s) =
-                    ingest::ingest(&v, &vdir, cfg, true, &bar).map_err(stage_err(stage))?
-                {
-                    fig.insert("val_rows".into(), json!(s.rows));
-                }
-            }
-        }
-        Stage::TrainTdr => {
-            let val = val_transitions
-                .exists()
-                .then_some(val_transitions.as_path());
-            let r =
-                tdr::train(&transitions, val, out, &p.tdr, true, &bar).map_err(stage_err(stage))?;
-            resumed = r.resumed_from.is_some();
-            fig.insert("steps".into(), json!(r.steps));
-            fig.insert("backend".into(), json!(crate::training::backend_name()));
-            if let Some(s) = r.resumed_from {
-                fig.insert("resumed_from".into(), json!(s));
-            }
-            if let Some(m) = r.last {
-                fig.insert("loss".into(), finite(m.loss));
-                fig.insert("mean_distance".into(), finite(m.mean_distance));
-                fig.insert("steps_per_s".into(), finite(m.steps_per_s));
-                if let Some(v) = m.val_loss {
-                    fig.insert("val_loss".into(), finite(v));
-                }
-            }
-        }
-        Stage::Embed => {
-            let s = tdr::embed(
-                &dirs[&Stage::TrainTdr],
-                &transitions,
-                &out.join("embeddings.parquet"),
-                true,
-                &bar,
-            )
-            .map_err(stage_err(stage))?;
-            if let Some(s) = s {
-                fig.insert("rows".into(), json!(s.rows));
-            }
-        }
-        Stage::TeFilter => {
-            let cfg = &p.checked.te;
-            let emb = dirs[&Stage::Embed].join("embeddings.parquet");
-            if let te::Outcome::Written(s, kept) =
-                te::run(&emb, &out.join("te.parquet"), cfg, true).map_err(stage_err(stage))?
-            {
-                fig.insert("rows".into(), json!(s.rows));
-                fig.insert("kept".into(), json!(kept));
-                fig.insert(
-                    "kept_fraction".into(),
-                    finite(kept as f64 / s.rows.max(1) as f64),
-                );
-            }
-        }
-        Stage::Cluster => {
-            let cfg = &p.checked.cluster;
-            let emb = dirs[&Stage::Embed].join("embeddings.parquet");
-            let te_path = dirs[&Stage::TeFilter].join("te.parquet");
-            let te_arg = (!p.cluster.all_states).then_some(te_path.as_path());
-            if let cluster::Outcome::Written { nodes, members } =
-                cluster::run(&emb, te_arg, Some(&transitions), out, cfg, true)
-                    .map_err(stage_err(stage))?
-            {
-                fig.insert("nodes".into(), json!(nodes.rows));
-                fig.insert("members".into(), json!(members.rows));
-            }
-        }
-        Stage::Graph => {
-            // The graph directory holds the whole graph (nodes, members and edges) for eval, plan and analysts.
-            let cdir = &dirs[&Stage::Cluster];
-            for f in [cluster::NODES, cluster::MEMBERS] {
-                link_or_copy(&cdir.join(f), &out.join(f))?;
-            }
-            // a copy, not a link: the graph stage adds its edges to this manifest
-            let manifest = cdir.join("manifest.json");
-            std::fs::copy(&manifest, out.join("manifest.json")).map_err(io_err(&manifest))?;
-            let cfg = &p.checked.graph;
-            if let graph::Outcome::Written {
-                summary,
-                bridges,
-                stitches,
-                nodes,
-            } =
-                graph::run(&out.join(cluster::NODES), out, cfg, true).map_err(stage_err(stage))?
-            {
-                fig.insert("nodes".into(), json!(nodes));
-                fig.insert("edges".into(), json!(summary.rows));
-                fig.insert("bridges".into(), json!(bridges));
-                fig.insert("stitch_links".into(), json!(stitches));
-            }
-        }
-        Stage::TrainPolicy => {
-            let r = agent::train(
-                &transitions,
-                &dirs[&Stage::TrainTdr],
-                out,
-                &p.policy,
-                true,
-                &bar,
-            )
-            .map_err(stage_err(stage))?;
-            resumed = r.resumed_from.is_some();
-            fig.insert("steps".into(), json!(r.steps));
-            if let Some(s) = r.resumed_from {
-                fig.insert("resumed_from".into(), json!(s));
-            }
-            if let Some(m) = r.last {
-                fig.insert("loss".into(), finite(m.1));
-                fig.insert("value_loss".into(), finite(m.2));
-                fig.insert("critic_loss".into(), finite(m.3));
-                fig.insert("actor_loss".into(), finite(m.4));
-            }
-        }
-        Stage::Eval => {
-            let run = EvalRun {
-                python: crate::env::resolve_python(opts.python.as_deref(), &|m| rep.say(m))
-                    .map_err(stage_err(stage))?,
-                script: crate::env::bridge_script(),
-                timeout: Duration::from_secs(p.eval.timeout_s),
-                workers: p.eval.workers,
-                trajectories: p.eval.save_trajectories,
-            };
-            let cfg = p.eval_config();
-            let o = eval::evaluate_to_dir(
-                &dirs[&Stage::TrainPolicy],
-                &dirs[&Stage::TrainTdr],
-                &dirs[&Stage::Graph],
-                Some(&transitions),
-                &cfg,
-                &run,
-                out,
-                &bar,
-            )
-            .map_err(stage_err(stage))?;
-            let (rows, mean) = eval::success_table(&o.results);
-            let per_task: BTreeMap<String, Value> = rows
-                .iter()
-                .map(|(t, pct, _)| (t.to_string(), finite(*pct)))
-                .collect();
-            fig.insert("env".into(), json!(cfg.env));
-            fig.insert("episodes_per_task".into(), json!(cfg.episodes));
-            fig.insert("success_per_task".into(), json!(per_task));
-            fig.insert("success".into(), finite(mean));
+) -> Result<Built, PipelineError> {
+    let c = Ctx {
+        p,
+        opts,
+        stage,
+        dirs,
+        out,
+        rep,
+        bar: rep.bar(stage),
+    };
+    let built = match stage {
+        Stage::Ingest => ingest_stage(&c),
+        Stage::TrainTdr => train_tdr(&c),
+        Stage::Embed => embed(&c),
+        Stage::TeFilter => te_filter(&c),
+        Stage::Cluster => cluster_stage(&c),
+        Stage::Graph => graph_stage(&c),
+        Stage::TrainPolicy => train_policy(&c),
+        Stage::Eval => eval_stage(&c),
+    }?;
+    c.bar.finish_and_clear();
+    Ok(built)
+}
+
+fn ingest_stage(c: &Ctx) -> Result<Built, PipelineError> {
+    let mut b = Built::default();
+    let cfg = &c.p.checked.ingest;
+    let (train, val) = c.p.data_files();
+    let rows = match ingest::ingest(&train, c.out, cfg, true, &c.bar).map_err(c.err())? {
+        ingest::Outcome::Written(s) => s.rows,
+        ingest::Outcome::UpToDate(path, _) => artifact::table_info(&path).map_err(c.err())?.rows,
+    };
+    b.put("rows", json!(rows));
+    if let Some(v) = val {
+        c.bar.reset();
+        let vdir = c.out.join("val");
+        if let ingest::Outcome::Written(s) =
+            ingest::ingest(&v, &vdir, cfg, true, &c.bar).map_err(c.err())?
+        {
+            b.put("val_rows", json!(s.rows));
         }
     }
-    bar.finish_and_clear();
-    Ok((fig, resumed))
+    Ok(b)
+}
+
+fn train_tdr(c: &Ctx) -> Result<Built, PipelineError> {
+    let mut b = Built::default();
+    let val_transitions = c.dirs[&Stage::Ingest].join("val/transitions.parquet");
+    let val = val_transitions
+        .exists()
+        .then_some(val_transitions.as_path());
+    let r = tdr::train(&c.transitions(), val, c.out, &c.p.tdr, true, &c.bar).map_err(c.err())?;
+    b.resumed = r.resumed_from.is_some();
+    b.put("steps", json!(r.steps));
+    b.put("backend", json!(crate::training::backend_name()));
+    if let Some(s) = r.resumed_from {
+        b.put("resumed_from", json!(s));
+    }
+    if let Some(m) = r.last {
+        b.put("loss", finite(m.loss));
+        b.put("mean_distance", finite(m.mean_distance));
+        b.put("steps_per_s", finite(m.steps_per_s));
+        if let Some(v) = m.val_loss {
+            b.put("val_loss", finite(v));
+        }
+    }
+    Ok(b)
+}
+
+fn embed(c: &Ctx) -> Result<Built, PipelineError> {
+    let mut b = Built::default();
+    let out = c.out.join("embeddings.parquet");
+    let s = tdr::embed(
+        &c.dirs[&Stage::TrainTdr],
+        &c.transitions(),
+        &out,
+        true,
+        &c.bar,
+    )
+    .map_err(c.err())?;
+    if let Some(s) = s {
+        b.put("rows", json!(s.rows));
+    }
+    Ok(b)
+}
+
+fn te_filter(c: &Ctx) -> Result<Built, PipelineError> {
+    let mut b = Built::default();
+    let emb = c.dirs[&Stage::Embed].join("embeddings.parquet");
+    let out = c.out.join("te.parquet");
+    if let te::Outcome::Written(s, kept) =
+        te::run(&emb, &out, &c.p.checked.te, true).map_err(c.err())?
+    {
+        b.put("rows", json!(s.rows));
+        b.put("kept", json!(kept));
+        b.put("kept_fraction", finite(kept as f64 / s.rows.max(1) as f64));
+    }
+    Ok(b)
+}
+
+fn cluster_stage(c: &Ctx) -> Result<Built, PipelineError> {
+    let mut b = Built::default();
+    let emb = c.dirs[&Stage::Embed].join("embeddings.parquet");
+    let te_path = c.dirs[&Stage::TeFilter].join("te.parquet");
+    let te_arg = (!c.p.cluster.all_states).then_some(te_path.as_path());
+    let t = c.transitions();
+    let cfg = &c.p.checked.cluster;
+    if let cluster::Outcome::Written { nodes, members } =
+        cluster::run(&emb, te_arg, Some(&t), c.out, cfg, true).map_err(c.err())?
+    {
+        b.put("nodes", json!(nodes.rows));
+        b.put("members", json!(members.rows));
+    }
+    Ok(b)
+}
+
+fn graph_stage(c: &Ctx) -> Result<Built, PipelineError> {
+    let mut b = Built::default();
+    // The graph directory holds the whole graph (nodes, members and edges) for eval, plan and analysts.
+    let cdir = &c.dirs[&Stage::Cluster];
+    for f in [cluster::NODES, cluster::MEMBERS] {
+        link_or_copy(&cdir.join(f), &c.out.join(f))?;
+    }
+    // a copy, not a link: the graph stage adds its edges to this manifest
+    let manifest = cdir.join("manifest.json");
+    std::fs::copy(&manifest, c.out.join("manifest.json")).map_err(io_err(&manifest))?;
+    let nodes_path = c.out.join(cluster::NODES);
+    if let graph::Outcome::Written {
+        summary,
+        bridges,
+        stitches,
+        nodes,
+    } = graph::run(&nodes_path, c.out, &c.p.checked.graph, true).map_err(c.err())?
+    {
+        b.put("nodes", json!(nodes));
+        b.put("edges", json!(summary.rows));
+        b.put("bridges", json!(bridges));
+        b.put("stitch_links", json!(stitches));
+    }
+    Ok(b)
+}
+
+fn train_policy(c: &Ctx) -> Result<Built, PipelineError> {
+    let mut b = Built::default();
+    let tdr_dir = &c.dirs[&Stage::TrainTdr];
+    let r = agent::train(&c.transitions(), tdr_dir, c.out, &c.p.policy, true, &c.bar)
+        .map_err(c.err())?;
+    b.resumed = r.resumed_from.is_some();
+    b.put("steps", json!(r.steps));
+    if let Some(s) = r.resumed_from {
+        b.put("resumed_from", json!(s));
+    }
+    if let Some(m) = r.last {
+        b.put("loss", finite(m.loss));
+        b.put("value_loss", finite(m.value_loss));
+        b.put("critic_loss", finite(m.critic_loss));
+        b.put("actor_loss", finite(m.actor_loss));
+    }
+    Ok(b)
+}
+
+fn eval_stage(c: &Ctx) -> Result<Built, PipelineError> {
+    let mut b = Built::default();
+    let e = &c.p.eval;
+    let run = EvalRun {
+        python: crate::env::resolve_python(c.opts.python.as_deref(), &|m| c.rep.say(m))
+            .map_err(c.err())?,
+        script: crate::env::bridge_script(),
+        timeout: Duration::from_secs(e.timeout_s),
+        workers: e.workers,
+        trajectories: e.save_trajectories,
+    };
+    let cfg = c.p.eval_config();
+    let o = eval::evaluate_to_dir(
+        &c.dirs[&Stage::TrainPolicy],
+        &c.dirs[&Stage::TrainTdr],
+        &c.dirs[&Stage::Graph],
+        Some(&c.transitions()),
+        &cfg,
+        &run,
+        c.out,
+        &c.bar,
+    )
+    .map_err(c.err())?;
+    let (rows, mean) = eval::success_table(&o.results);
+    let per_task: BTreeMap<String, Value> = rows
+        .iter()
+        .map(|(t, pct, _)| (t.to_string(), finite(*pct)))
+        .collect();
+    b.put("env", json!(cfg.env));
+    b.put("episodes_per_task", json!(cfg.episodes));
+    b.put("success_per_task", json!(per_task));
+    b.put("success", finite(mean));
+    Ok(b)
 }

@@ -743,4 +743,3 @@ pub fn evaluate_quality(
     }
     Ok(quality::figures(&md, &ld, &pd))
 }
-
