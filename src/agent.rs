@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 use crate::artifact;
 use crate::table;
 use crate::table::ColumnError;
-use crate::tdr::linear::{self, Matmul, Precision};
+use crate::tdr::linear::{Matmul, Precision};
 use crate::tdr::model::{Mlp, SequentialIds};
 use crate::tdr::{TdrError, TdrModel};
 use crate::training::{
@@ -480,7 +480,7 @@ pub struct PolicyState {
     pub rng_word_pos: u128,
     pub backend: String,
     /// The matrix products that trained it (`f32`, `amx-bf16`, `avx512-bf16`); older checkpoints are f32.
-    #[serde(default = "linear::f32_name")]
+    #[serde(default = "crate::training::f32_matmul_name")]
     pub matmul: String,
     pub tool_version: String,
     pub transitions_sha256: String,
@@ -488,6 +488,18 @@ pub struct PolicyState {
     pub tdr_sha256: String,
     /// The training curve (saved as [step, total, value, critic, actor] arrays).
     pub metrics: Vec<PolicyMetricRow>,
+}
+
+impl crate::training::ResumeState for PolicyState {
+    fn backend(&self) -> &str {
+        &self.backend
+    }
+    fn matmul(&self) -> &str {
+        &self.matmul
+    }
+    fn transitions_sha256(&self) -> &str {
+        &self.transitions_sha256
+    }
 }
 
 /// One row of the policy's training curve: mean losses over the last `log_every` steps.
@@ -579,46 +591,25 @@ pub fn train(
     let mut metrics = Vec::new();
     let mut resumed_from = None;
     if resume && let Some(ck) = latest_checkpoint(out) {
-        let fix =
-            "resume with the same settings (only --steps may grow), or train into a new directory";
-        let saved: PolicyConfig = serde_json::from_str(
-            &std::fs::read_to_string(ck.join("config.json")).map_err(io(&ck))?,
-        )
-        .map_err(|e| PolicyError::Checkpoint {
-            path: ck.clone(),
-            msg: e.to_string(),
-            fix: fix.into(),
-        })?;
-        if (PolicyConfig {
-            steps: cfg.steps,
-            precision: cfg.precision,
-            ..saved
-        }) != cfg
-        {
+        let st: PolicyState = crate::training::read_resume(
+            &ck,
+            &cfg,
+            |saved: PolicyConfig| PolicyConfig {
+                steps: cfg.steps,
+                precision: cfg.precision,
+                ..saved
+            },
+            matmul,
+            &transitions_sha256,
+        )?;
+        if st.tdr_sha256 != model.weights_sha256 {
             return Err(PolicyError::Checkpoint {
                 path: ck,
-                msg: "the checkpoint was trained with another config".into(),
-                fix: fix.into(),
+                msg: "the checkpoint was trained on another ψ".into(),
+                fix: "resume with the --tdr it was trained with, or train into a new directory"
+                    .into(),
             });
         }
-        let st: PolicyState =
-            serde_json::from_str(&std::fs::read_to_string(ck.join("state.json")).map_err(io(&ck))?)
-                .map_err(|e| PolicyError::Checkpoint {
-                    path: ck.clone(),
-                    msg: e.to_string(),
-                    fix: fix.into(),
-                })?;
-        if st.backend != backend_name()
-            || st.transitions_sha256 != transitions_sha256
-            || st.tdr_sha256 != model.weights_sha256
-        {
-            return Err(PolicyError::Checkpoint {
-                path: ck,
-                msg: "the checkpoint was trained with another backend, dataset or ψ".into(),
-                fix: fix.into(),
-            });
-        }
-        linear::check_resume(&ck, &st.matmul, matmul)?;
         (agent, target, optim) = load_checkpoint(&ck, agent, target, optim)?;
         batch_rng.set_word_pos(st.rng_word_pos);
         step = st.step;

@@ -9,8 +9,10 @@ use burn::tensor::{Device, Tensor, TensorData};
 use rand_chacha::ChaCha8Rng;
 use rand_core::Rng;
 use serde::Serialize;
+use serde::de::DeserializeOwned;
 
 use crate::artifact::{self, ArtifactError};
+use crate::tdr::linear::Matmul;
 
 /// Errors of checkpointing.
 #[derive(Debug, thiserror::Error)]
@@ -268,6 +270,96 @@ pub fn load_checkpoint<M: Module, T: Module>(
         .no_grad();
     let optim = optim.load(ck.join("optim.bpk")).map_err(rec_err(ck, fix))?;
     Ok((online, target, optim))
+}
+
+/// The products older checkpoints (written before the precision setting existed) are read with.
+pub fn f32_matmul_name() -> String {
+    Matmul::F32.name().into()
+}
+
+/// The fields of a checkpoint's `state.json` that an exact resume checks, whatever the model.
+pub trait ResumeState: DeserializeOwned {
+    /// The backend that wrote it ([`backend_name`]).
+    fn backend(&self) -> &str;
+    /// The matrix products that trained it (`Matmul::name`).
+    fn matmul(&self) -> &str;
+    /// sha256 of the transitions table it was trained on.
+    fn transitions_sha256(&self) -> &str;
+}
+
+/// Read checkpoint `ck` for an exact resume and return its state. Refused unless its `config.json` equals `cfg`
+/// once `relax` has copied over what may change between runs (more steps, the precision setting), and unless it
+/// was written by this backend, with the products `matmul` and on the table whose sha256 is `transitions`.
+pub fn read_resume<C, S>(
+    ck: &Path,
+    cfg: &C,
+    relax: impl Fn(C) -> C,
+    matmul: Matmul,
+    transitions: &str,
+) -> Result<S, TrainError>
+where
+    C: DeserializeOwned + PartialEq,
+    S: ResumeState,
+{
+    let bad = |path: &Path, msg: String, fix: &str| TrainError::Checkpoint {
+        path: path.to_path_buf(),
+        msg,
+        fix: fix.into(),
+    };
+    let new_dir =
+        "resume with the same settings (only --steps may grow), or train into a new directory";
+    let cfg_path = ck.join("config.json");
+    let saved: C =
+        serde_json::from_str(&std::fs::read_to_string(&cfg_path).map_err(io(&cfg_path))?)
+            .map_err(|e| bad(&cfg_path, e.to_string(), new_dir))?;
+    if relax(saved) != *cfg {
+        return Err(bad(
+            &cfg_path,
+            "the checkpoint was trained with another config".into(),
+            new_dir,
+        ));
+    }
+    let state_path = ck.join("state.json");
+    let state: S =
+        serde_json::from_str(&std::fs::read_to_string(&state_path).map_err(io(&state_path))?)
+            .map_err(|e| bad(ck, e.to_string(), "restore the checkpoint or retrain"))?;
+    if state.backend() != backend_name() {
+        return Err(bad(
+            ck,
+            format!(
+                "written by the `{}` backend, this build runs `{}`",
+                state.backend(),
+                backend_name()
+            ),
+            "resume with a build of that backend",
+        ));
+    }
+    if state.matmul() != matmul.name() {
+        let was = if state.matmul() == "f32" {
+            "f32"
+        } else {
+            "bf16"
+        };
+        return Err(bad(
+            ck,
+            format!(
+                "trained with {} matrix products, this run would use {}",
+                state.matmul(),
+                matmul.name()
+            ),
+            &format!(
+                "resume with the precision it was trained with (precision \"{was}\"), or train into a new directory"
+            ),
+        ));
+    }
+    if state.transitions_sha256() != transitions {
+        return Err(bad(
+            ck,
+            "the checkpoint was trained on another transitions table".into(),
+            "resume with the same --transitions",
+        ));
+    }
+    Ok(state)
 }
 
 #[cfg(test)]

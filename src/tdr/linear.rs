@@ -94,33 +94,6 @@ impl Matmul {
     }
 }
 
-/// The name older checkpoints (written before the setting existed) are read with.
-pub(crate) fn f32_name() -> String {
-    Matmul::F32.name().into()
-}
-
-/// Refuses to resume a checkpoint trained with other matrix products than `now`.
-pub(crate) fn check_resume(
-    ck: &std::path::Path,
-    saved: &str,
-    now: Matmul,
-) -> Result<(), super::TdrError> {
-    if saved == now.name() {
-        return Ok(());
-    }
-    Err(super::TdrError::Checkpoint {
-        path: ck.to_path_buf(),
-        msg: format!(
-            "trained with {saved} matrix products, this run would use {}",
-            now.name()
-        ),
-        fix: format!(
-            "resume with the precision it was trained with (precision \"{}\"), or train into a new directory",
-            if saved == "f32" { "f32" } else { "bf16" }
-        ),
-    })
-}
-
 /// `lin(x)` with the given products (the bias is required on the bf16 path: every layer of this crate has one).
 pub fn forward(lin: &Linear, x: Tensor<2>, matmul: Matmul) -> Tensor<2> {
     let Matmul::Bf16(isa) = matmul else {

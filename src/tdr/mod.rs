@@ -26,8 +26,8 @@ use crate::artifact::{self, ArtifactError, Provenance, TableSummary};
 use crate::embeddings::Embeddings;
 use crate::schema;
 use crate::training::{
-    ScalarF64, TrainError, backend_name, export_latest, io, latest_checkpoint, load_checkpoint,
-    polyak, rec_err, save_checkpoint, tensor2, uniform,
+    ScalarF64, TrainError, backend_name, export_latest, latest_checkpoint, load_checkpoint, polyak,
+    rec_err, save_checkpoint, tensor2, uniform,
 };
 use crate::transitions::{TransitionData, TransitionsError, read_transitions, read_xy};
 use model::{Tdr, value};
@@ -279,12 +279,24 @@ pub struct TrainState {
     pub rng_word_pos: u128,
     pub backend: String,
     /// The matrix products that trained it (`f32`, `amx-bf16`, `avx512-bf16`); older checkpoints are f32.
-    #[serde(default = "linear::f32_name")]
+    #[serde(default = "crate::training::f32_matmul_name")]
     pub matmul: String,
     pub tool_version: String,
     /// sha256 of the training transitions table.
     pub transitions_sha256: String,
     pub metrics: Vec<MetricRow>,
+}
+
+impl crate::training::ResumeState for TrainState {
+    fn backend(&self) -> &str {
+        &self.backend
+    }
+    fn matmul(&self) -> &str {
+        &self.matmul
+    }
+    fn transitions_sha256(&self) -> &str {
+        &self.transitions_sha256
+    }
 }
 
 /// One row of the metrics table.
@@ -490,49 +502,18 @@ pub fn train(
     let mut metrics: Vec<MetricRow> = Vec::new();
     let mut resumed_from = None;
     if resume && let Some(ck) = latest_checkpoint(out) {
-        let cfg_path = ck.join("config.json");
-        let saved: TdrConfig =
-            serde_json::from_str(&std::fs::read_to_string(&cfg_path).map_err(io(&cfg_path))?)
-                .map_err(|e| TdrError::Checkpoint {
-                    path: cfg_path.clone(),
-                    msg: e.to_string(),
-                    fix: "remove the run directory or drop --resume".into(),
-                })?;
-        // only --steps may grow; the precision is checked below against the products the checkpoint used
-        let same = TdrConfig {
-            steps: cfg.steps,
-            precision: cfg.precision,
-            ..saved.clone()
-        } == cfg;
-        if !same {
-            return Err(TdrError::Checkpoint { path: cfg_path, msg: "the checkpoint was trained with another config".into(), fix: "resume with the same settings (only --steps may grow), or train into a new directory".into() });
-        }
-        let state: TrainState =
-            serde_json::from_str(&std::fs::read_to_string(ck.join("state.json")).map_err(io(&ck))?)
-                .map_err(|e| TdrError::Checkpoint {
-                    path: ck.clone(),
-                    msg: e.to_string(),
-                    fix: "restore the checkpoint or retrain".into(),
-                })?;
-        if state.backend != backend_name() {
-            return Err(TdrError::Checkpoint {
-                path: ck.clone(),
-                msg: format!(
-                    "written by the `{}` backend, this build runs `{}`",
-                    state.backend,
-                    backend_name()
-                ),
-                fix: "resume with a build of that backend".into(),
-            });
-        }
-        linear::check_resume(&ck, &state.matmul, matmul)?;
-        if state.transitions_sha256 != transitions_sha256 {
-            return Err(TdrError::Checkpoint {
-                path: ck.clone(),
-                msg: "the checkpoint was trained on another transitions table".into(),
-                fix: "resume with the same --transitions".into(),
-            });
-        }
+        // only --steps may grow; the products are checked against the ones the checkpoint used
+        let state: TrainState = crate::training::read_resume(
+            &ck,
+            &cfg,
+            |saved: TdrConfig| TdrConfig {
+                steps: cfg.steps,
+                precision: cfg.precision,
+                ..saved
+            },
+            matmul,
+            &transitions_sha256,
+        )?;
         (online, target, optim) = load_checkpoint(&ck, online, target, optim)?;
         batch_rng.set_word_pos(state.rng_word_pos);
         step = state.step;
