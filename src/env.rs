@@ -78,6 +78,32 @@ pub fn resolve_python(python: Option<&Path>, say: &dyn Fn(&str)) -> Result<PathB
 /// Marker file of a venv that gas-etl created (and may therefore rebuild).
 const VENV_MARKER: &str = "gas-etl-venv.txt";
 
+/// Run one set-up command of the venv; its failure names the command, the last lines of its stderr and a fix.
+fn run_setup(dir: &Path, cmd: &mut Command, what: &str) -> Result<(), EnvError> {
+    let out = cmd
+        .stdin(Stdio::null())
+        .output()
+        .map_err(|e| EnvError::Setup {
+            dir: dir.to_path_buf(),
+            detail: format!("{what}: {e}"),
+            fix: "install python3 with the venv module (Debian: apt install python3-venv), or pass --python PATH".into(),
+        })?;
+    if out.status.success() {
+        return Ok(());
+    }
+    let err = String::from_utf8_lossy(&out.stderr);
+    let tail: Vec<&str> = err.lines().rev().take(3).collect();
+    Err(EnvError::Setup {
+        dir: dir.to_path_buf(),
+        detail: format!(
+            "{what} failed ({}): {}",
+            out.status,
+            tail.into_iter().rev().collect::<Vec<_>>().join(" | ")
+        ),
+        fix: "check the network access to PyPI and python3-venv, or pass --python PATH to a python with ogbench==1.2.2".into(),
+    })
+}
+
 /// The python of the venv `dir`, created with the pinned requirements on first use. `say` reports each
 /// step (creation takes a minute or two: it downloads mujoco, jax and ogbench).
 pub fn ensure_venv(dir: &Path, say: &dyn Fn(&str)) -> Result<PathBuf, EnvError> {
@@ -117,31 +143,8 @@ pub fn ensure_venv(dir: &Path, say: &dyn Fn(&str)) -> Result<PathBuf, EnvError> 
         Path::new(&base).display(),
         dir.display()
     ));
-    let run = |cmd: &mut Command, what: &str| -> Result<(), EnvError> {
-        let out = cmd
-            .stdin(Stdio::null())
-            .output()
-            .map_err(|e| EnvError::Setup {
-                dir: dir.to_path_buf(),
-                detail: format!("{what}: {e}"),
-                fix: "install python3 with the venv module (Debian: apt install python3-venv), or pass --python PATH".into(),
-            })?;
-        if out.status.success() {
-            return Ok(());
-        }
-        let err = String::from_utf8_lossy(&out.stderr);
-        let tail: Vec<&str> = err.lines().rev().take(3).collect();
-        Err(EnvError::Setup {
-            dir: dir.to_path_buf(),
-            detail: format!(
-                "{what} failed ({}): {}",
-                out.status,
-                tail.into_iter().rev().collect::<Vec<_>>().join(" | ")
-            ),
-            fix: "check the network access to PyPI and python3-venv, or pass --python PATH to a python with ogbench==1.2.2".into(),
-        })
-    };
-    run(
+    run_setup(
+        dir,
         Command::new(&base).arg("-m").arg("venv").arg(dir),
         "python3 -m venv",
     )?;
@@ -164,7 +167,8 @@ pub fn ensure_venv(dir: &Path, say: &dyn Fn(&str)) -> Result<PathBuf, EnvError> 
         "installing ogbench=={OGBENCH_VERSION} and its pinned dependencies into {} (a minute or two)",
         dir.display()
     ));
-    run(
+    run_setup(
+        dir,
         Command::new(&python)
             .args([
                 "-m",

@@ -418,20 +418,7 @@ impl Pipeline {
             dataset,
             file,
             data_dir,
-            checked: Checked {
-                ingest: ingest
-                    .check()
-                    .map_err(|e| check_err(path, "ingest", e.to_string()))?,
-                te: te
-                    .check()
-                    .map_err(|e| check_err(path, "te", e.to_string()))?,
-                cluster: cluster
-                    .check()
-                    .map_err(|e| check_err(path, "cluster", e.to_string()))?,
-                graph: graph
-                    .check()
-                    .map_err(|e| check_err(path, "graph", e.to_string()))?,
-            },
+            checked: Checked::new(path, &ingest, &te, &cluster, &graph)?,
             ingest,
             tdr,
             te,
@@ -512,6 +499,25 @@ impl Pipeline {
                 "save_trajectories": self.eval.save_trajectories,
             }),
         }
+    }
+}
+
+impl Checked {
+    /// Validate the sections that have a checked form; an error names the section.
+    fn new(
+        path: &Path,
+        ingest: &IngestParams,
+        te: &TeParams,
+        cluster: &ClusterParams,
+        graph: &GraphParams,
+    ) -> Result<Self, PipelineError> {
+        let bad = |section: &'static str| move |e: String| check_err(path, section, e);
+        Ok(Checked {
+            ingest: ingest.check().map_err(|e| bad("ingest")(e.to_string()))?,
+            te: te.check().map_err(|e| bad("te")(e.to_string()))?,
+            cluster: cluster.check().map_err(|e| bad("cluster")(e.to_string()))?,
+            graph: graph.check().map_err(|e| bad("graph")(e.to_string()))?,
+        })
     }
 }
 
