@@ -544,6 +544,28 @@ pub struct PolicyOutcome {
     pub wall_s: f64,
 }
 
+/// ψ and the policy learn from one dataset: refuse a TDR trained on another transitions table.
+fn same_dataset(
+    transitions: &Path,
+    transitions_sha256: &str,
+    tdr_dir: &Path,
+    model: &TdrModel,
+) -> Result<(), PolicyError> {
+    match &model.transitions_sha256 {
+        Some(trained_on) if trained_on != transitions_sha256 => Err(PolicyError::Data {
+            path: transitions.to_path_buf(),
+            msg: format!(
+                "the TDR in {} was trained on another transitions table (sha256 {}…, this one is {}…); fix: \
+                 train the policy on the transitions its ψ was trained on",
+                tdr_dir.display(),
+                &trained_on[..12.min(trained_on.len())],
+                &transitions_sha256[..12]
+            ),
+        }),
+        _ => Ok(()),
+    }
+}
+
 /// `gas-etl train-policy`.
 pub fn train(
     transitions: &Path,
@@ -556,21 +578,7 @@ pub fn train(
     let started = Instant::now();
     let model = TdrModel::load(tdr_dir)?;
     let transitions_sha256 = artifact::file_sha256(transitions)?;
-    // ψ and the policy learn from one dataset: refuse a TDR trained on another transitions table
-    if let Some(trained_on) = &model.transitions_sha256
-        && *trained_on != transitions_sha256
-    {
-        return Err(PolicyError::Data {
-            path: transitions.to_path_buf(),
-            msg: format!(
-                "the TDR in {} was trained on another transitions table (sha256 {}…, this one is {}…); fix: \
-                 train the policy on the transitions its ψ was trained on",
-                tdr_dir.display(),
-                &trained_on[..12.min(trained_on.len())],
-                &transitions_sha256[..12]
-            ),
-        });
-    }
+    same_dataset(transitions, &transitions_sha256, tdr_dir, &model)?;
     let data = load_data(transitions, &model, cfg.way_steps, progress)?;
     let mut cfg = cfg.clone();
     cfg.obs_dim = data.obs_dim;

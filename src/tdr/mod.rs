@@ -447,6 +447,50 @@ fn metrics_table(
     artifact::write_table(path, schema, &[batch], prov)
 }
 
+/// The training table and, when given, the validation table, which must have the same observation width.
+fn read_train_val(
+    transitions: &Path,
+    val: Option<&Path>,
+) -> Result<(TransitionData, Option<TransitionData>), TdrError> {
+    let data = read_transitions(transitions)?;
+    let Some(v) = val else {
+        return Ok((data, None));
+    };
+    let val_data = read_transitions(v)?;
+    if val_data.dim != data.dim {
+        return Err(TdrError::Data {
+            path: v.to_path_buf(),
+            msg: format!(
+                "observation width {} differs from the training table's {}; fix: pass the -val file of the same dataset",
+                val_data.dim, data.dim
+            ),
+        });
+    }
+    Ok((data, Some(val_data)))
+}
+
+/// The loss on one validation batch (drawn from a seed fixed by `step`, so the curve is reproducible), without
+/// gradients.
+fn validation_loss(
+    online: &Tdr,
+    target: &Tdr,
+    v: &TransitionData,
+    cfg: &TdrConfig,
+    step: u64,
+    device: &Device,
+) -> f64 {
+    let mut vr = ChaCha8Rng::seed_from_u64(cfg.seed.wrapping_add(step));
+    let vb = sample_batch(v, cfg, &mut vr);
+    let (vl, _) = loss(
+        &online.valid(),
+        &target.valid(),
+        &vb,
+        cfg,
+        &device.clone().inner(),
+    );
+    vl.into_scalar_f64()
+}
+
 /// `gas-etl train-tdr`: train ψ on a transitions table, checkpointing into `out`; `resume` continues from the
 /// latest checkpoint exactly (same weights, optimiser state and batch RNG as an uninterrupted run).
 pub fn train(
@@ -458,25 +502,10 @@ pub fn train(
     progress: &ProgressBar,
 ) -> Result<TrainOutcome, TdrError> {
     let started = Instant::now();
-    let data = read_transitions(transitions)?;
-    let val_data = match val {
-        Some(v) => Some(read_transitions(v)?),
-        None => None,
-    };
+    let (data, val_data) = read_train_val(transitions, val)?;
     let mut cfg = cfg.clone();
     cfg.obs_dim = data.dim;
     cfg.check()?;
-    if let Some(v) = &val_data
-        && v.dim != data.dim
-    {
-        return Err(TdrError::Data {
-            path: val.unwrap().to_path_buf(),
-            msg: format!(
-                "observation width {} differs from the training table's {}; fix: pass the -val file of the same dataset",
-                v.dim, data.dim
-            ),
-        });
-    }
     let matmul = linear::Matmul::resolve(cfg.precision, backend_name()).map_err(TdrError::Param)?;
     let transitions_sha256 = artifact::file_sha256(transitions)?;
     let device = Device::default().autodiff();
@@ -568,16 +597,7 @@ pub fn train(
             let sps = window_steps as f64 / window_start.elapsed().as_secs_f64().max(1e-9);
             let val_loss = match (&val_data, cfg.val_every) {
                 (Some(v), e) if e > 0 && (step.is_multiple_of(e) || step == cfg.steps) => {
-                    let mut vr = ChaCha8Rng::seed_from_u64(cfg.seed.wrapping_add(step));
-                    let vb = sample_batch(v, &cfg, &mut vr);
-                    let (vl, _) = loss(
-                        &online.valid(),
-                        &target.valid(),
-                        &vb,
-                        &cfg,
-                        &device.clone().inner(),
-                    );
-                    Some(vl.into_scalar_f64())
+                    Some(validation_loss(&online, &target, v, &cfg, step, &device))
                 }
                 _ => None,
             };
