@@ -598,26 +598,20 @@ pub fn places(
     Ok(Places { obs_mean, xy })
 }
 
-/// `gas-etl cluster`: embeddings (+ TE, + transitions for where nodes lie) → DIR/nodes.parquet and
-/// DIR/members.parquet.
-pub fn run(
+/// The inputs every table of the graph records: the embeddings, the ψ that made them (the TDR weights' sha256,
+/// recorded by `embed`, so planners can refuse a graph built with another ψ). The transitions, when given, must
+/// be the ones the embeddings were computed from.
+fn lineage(
     emb_path: &Path,
-    te_path: Option<&Path>,
+    emb_sha: &str,
     transitions: Option<&Path>,
-    out_dir: &Path,
-    cfg: &ClusterConfig,
-    force: bool,
-) -> Result<Outcome, ClusterError> {
-    let emb_sha = artifact::file_sha256(emb_path)?;
+) -> Result<BTreeMap<String, String>, ClusterError> {
     let mut inputs = BTreeMap::new();
-    inputs.insert("embeddings".to_string(), emb_sha.clone());
+    inputs.insert("embeddings".to_string(), emb_sha.to_string());
     let emb_prov = artifact::table_info(emb_path)?.provenance();
-    // Carry the ψ's identity (the TDR weights' sha256, recorded by `embed`) so planners can refuse a graph
-    // built with another ψ.
     if let Some(tdr) = emb_prov.as_ref().and_then(|p| p.inputs.get("tdr").cloned()) {
         inputs.insert("tdr".to_string(), tdr);
     }
-    // The transitions must be the ones the embeddings were computed from.
     if let Some(t) = transitions
         && let Some(h) = emb_prov.as_ref().and_then(|p| p.inputs.get("transitions"))
     {
@@ -634,6 +628,53 @@ pub fn run(
             });
         }
     }
+    Ok(inputs)
+}
+
+/// fps / k-means++ asked for more nodes than there are distinct points: a node would be empty.
+fn check_no_empty_node(
+    a: &Assignment,
+    emb: &Embeddings,
+    rows: &[usize],
+    cfg: &ClusterConfig,
+    emb_path: &Path,
+) -> Result<(), ClusterError> {
+    let mut used = vec![false; a.seed.len()];
+    for &n in &a.node {
+        used[n as usize] = true;
+    }
+    let asked = match cfg.selector {
+        Selector::Leader => a.seed.len(),
+        Selector::Fps | Selector::KmeansPp => cfg.nodes.unwrap_or(1),
+    };
+    if !used.contains(&false) && a.seed.len() >= asked {
+        return Ok(());
+    }
+    let mut distinct: Vec<Vec<u32>> = rows
+        .iter()
+        .map(|&r| emb.row(r).iter().map(|v| v.to_bits()).collect())
+        .collect();
+    distinct.sort_unstable();
+    distinct.dedup();
+    Err(ClusterError::TooManyNodes {
+        path: emb_path.to_path_buf(),
+        asked,
+        distinct: distinct.len(),
+    })
+}
+
+/// `gas-etl cluster`: embeddings (+ TE, + transitions for where nodes lie) → DIR/nodes.parquet and
+/// DIR/members.parquet.
+pub fn run(
+    emb_path: &Path,
+    te_path: Option<&Path>,
+    transitions: Option<&Path>,
+    out_dir: &Path,
+    cfg: &ClusterConfig,
+    force: bool,
+) -> Result<Outcome, ClusterError> {
+    let emb_sha = artifact::file_sha256(emb_path)?;
+    let mut inputs = lineage(emb_path, &emb_sha, transitions)?;
     let te_path = if cfg.all_states {
         None
     } else {
@@ -672,28 +713,7 @@ pub fn run(
         });
     }
     let a = assign(&emb, &rows, cfg);
-    let mut used = vec![false; a.seed.len()];
-    for &n in &a.node {
-        used[n as usize] = true;
-    }
-    let asked = match cfg.selector {
-        Selector::Leader => a.seed.len(),
-        Selector::Fps | Selector::KmeansPp => cfg.nodes.unwrap_or(1),
-    };
-    if used.contains(&false) || a.seed.len() < asked {
-        // fps / k-means++ asked for more nodes than there are distinct points: a node would be empty
-        let mut distinct: Vec<Vec<u32>> = rows
-            .iter()
-            .map(|&r| emb.row(r).iter().map(|v| v.to_bits()).collect())
-            .collect();
-        distinct.sort_unstable();
-        distinct.dedup();
-        return Err(ClusterError::TooManyNodes {
-            path: emb_path.to_path_buf(),
-            asked,
-            distinct: distinct.len(),
-        });
-    }
+    check_no_empty_node(&a, &emb, &rows, cfg, emb_path)?;
     let places = match transitions {
         Some(p) => Some(places(p, &emb, &rows, &a.node, a.seed.len(), cfg.xy)?),
         None => None,
