@@ -211,6 +211,40 @@ fn kv_table(rows: &[(&str, String)]) -> String {
     s + "</table>\n"
 }
 
+/// The edges table as (src, dst, kind), refused when an edge names a node the graph does not have.
+fn read_edges(edges_path: &Path, k: usize) -> Result<Vec<(u32, u32, EdgeKind)>, ReportError> {
+    let (mut src, mut dst) = (Vec::new(), Vec::new());
+    let (mut bridge, mut stitch) = (Vec::new(), Vec::new());
+    for b in artifact::read_batches_parallel(edges_path, 1 << 16)? {
+        let e = column_err(edges_path);
+        table::extend_u32(&b, "src", &mut src).map_err(&e)?;
+        table::extend_u32(&b, "dst", &mut dst).map_err(&e)?;
+        table::extend_bool(&b, "bridge", &mut bridge).map_err(&e)?;
+        table::extend_bool(&b, "stitch", &mut stitch).map_err(&e)?;
+    }
+    if let Some(i) = (0..src.len()).find(|&i| src[i] as usize >= k || dst[i] as usize >= k) {
+        return Err(ReportError::Input {
+            path: edges_path.to_path_buf(),
+            msg: format!(
+                "edge {i} joins node {} and {}, but there are {k} nodes; fix: rerun the graph stage",
+                src[i], dst[i]
+            ),
+        });
+    }
+    Ok((0..src.len())
+        .map(|i| {
+            let kind = if bridge[i] {
+                EdgeKind::Bridge
+            } else if stitch[i] {
+                EdgeKind::Stitch
+            } else {
+                EdgeKind::Plain
+            };
+            (src[i], dst[i], kind)
+        })
+        .collect())
+}
+
 /// The graph over the environment (or over ψ's first two principal components). Returns the node
 /// positions used, when they are environment xy.
 fn graph_section(
@@ -258,37 +292,8 @@ fn graph_section(
             "Nodes at the first two principal components of their ψ (the dataset has no xy)",
         )
     };
-    let (mut src, mut dst) = (Vec::new(), Vec::new());
-    let (mut bridge, mut stitch) = (Vec::new(), Vec::new());
-    for b in artifact::read_batches_parallel(&edges_path, 1 << 16)? {
-        let e = column_err(&edges_path);
-        table::extend_u32(&b, "src", &mut src).map_err(&e)?;
-        table::extend_u32(&b, "dst", &mut dst).map_err(&e)?;
-        table::extend_bool(&b, "bridge", &mut bridge).map_err(&e)?;
-        table::extend_bool(&b, "stitch", &mut stitch).map_err(&e)?;
-    }
+    let edges = read_edges(&edges_path, positions.len())?;
     let k = positions.len();
-    if let Some(i) = (0..src.len()).find(|&i| src[i] as usize >= k || dst[i] as usize >= k) {
-        return Err(ReportError::Input {
-            path: edges_path,
-            msg: format!(
-                "edge {i} joins node {} and {}, but there are {k} nodes; fix: rerun the graph stage",
-                src[i], dst[i]
-            ),
-        });
-    }
-    let edges: Vec<(u32, u32, EdgeKind)> = (0..src.len())
-        .map(|i| {
-            let kind = if bridge[i] {
-                EdgeKind::Bridge
-            } else if stitch[i] {
-                EdgeKind::Stitch
-            } else {
-                EdgeKind::Plain
-            };
-            (src[i], dst[i], kind)
-        })
-        .collect();
     let no_walls: Vec<Rect> = Vec::new();
     let walls = if xy {
         maze.unwrap_or(&no_walls)
