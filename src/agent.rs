@@ -46,10 +46,6 @@ pub enum PolicyError {
         msg: String,
         fix: String,
     },
-    #[error(
-        "the loss became non-finite at step {step}; the last good checkpoint ({last}) is kept; fix: lower the learning rate or check the data"
-    )]
-    NonFiniteLoss { step: u64, last: String },
     /// The frozen ψ could not be loaded.
     #[error(transparent)]
     Tdr(#[from] TdrError),
@@ -637,10 +633,11 @@ pub fn train(
         let (total, parts) = losses(&agent, &target, &b, &cfg, &device);
         let lv = total.clone().into_scalar_f64();
         if !lv.is_finite() {
-            return Err(PolicyError::NonFiniteLoss {
+            return Err(TrainError::NonFiniteLoss {
                 step: step + 1,
                 last: last_ckpt,
-            });
+            }
+            .into());
         }
         let grads = GradientsParams::from_grads(total.backward(), &agent);
         agent = optim.step(cfg.lr, agent, grads);

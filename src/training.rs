@@ -23,6 +23,10 @@ pub enum TrainError {
         msg: String,
         fix: String,
     },
+    #[error(
+        "the loss became non-finite at step {step}; the last good checkpoint ({last}) is kept; fix: lower the learning rate or check the data"
+    )]
+    NonFiniteLoss { step: u64, last: String },
     #[error(transparent)]
     Artifact(#[from] ArtifactError),
 }

@@ -11,11 +11,40 @@ use super::{DatasetArg, OutArgs, need, show};
 
 /// `cfg.field = value` for every optional flag that was given.
 macro_rules! set_given {
-    ($cfg:ident, $args:ident; $($field:ident),+) => {
-        $(if let Some(v) = $args.$field {
+    ($cfg:ident, $args:expr; $($field:ident),+) => {
+        $(if let Some(v) = $args.$field.take() {
             $cfg.$field = v;
         })+
     };
+}
+
+/// The flags both trainers take: dataset defaults, a config file, the budget, the seed and the products.
+#[derive(clap::Args)]
+struct TrainingFlags {
+    #[command(flatten)]
+    dataset: DatasetArg,
+    /// JSON file with any fields of the trainer's config (see a run's config.json; the flags override it).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    #[arg(long)]
+    steps: Option<u64>,
+    #[arg(long)]
+    batch: Option<usize>,
+    /// Hidden widths, e.g. 512,512,512.
+    #[arg(long, value_delimiter = ',')]
+    hidden: Option<Vec<usize>>,
+    #[arg(long)]
+    seed: Option<u64>,
+    #[arg(long)]
+    lr: Option<f64>,
+    #[arg(long)]
+    checkpoint_every: Option<u64>,
+    /// Matrix products: auto (bf16 where the CPU has AMX or AVX-512 BF16), bf16 or f32.
+    #[arg(long)]
+    precision: Option<Precision>,
+    /// Continue from the latest checkpoint in --out.
+    #[arg(long)]
+    resume: bool,
 }
 
 /// Settings from `--config FILE` (any fields of `T`, as in a run's config.json), else `T::default()`.
@@ -50,50 +79,29 @@ pub struct TrainTdr {
     #[arg(long)]
     out: PathBuf,
     #[command(flatten)]
-    dataset: DatasetArg,
-    /// JSON file with any TdrConfig fields (overridden by the flags below).
-    #[arg(long)]
-    config: Option<PathBuf>,
-    #[arg(long)]
-    steps: Option<u64>,
-    #[arg(long)]
-    batch: Option<usize>,
-    /// Hidden widths, e.g. 512,512,512.
-    #[arg(long, value_delimiter = ',')]
-    hidden: Option<Vec<usize>>,
-    #[arg(long)]
-    seed: Option<u64>,
-    #[arg(long)]
-    lr: Option<f64>,
+    common: TrainingFlags,
     #[arg(long)]
     gamma: Option<f64>,
     #[arg(long)]
     expectile: Option<f64>,
-    #[arg(long)]
-    checkpoint_every: Option<u64>,
-    /// Matrix products: auto (bf16 where the CPU has AMX or AVX-512 BF16), bf16 or f32.
-    #[arg(long)]
-    precision: Option<Precision>,
-    /// Continue from the latest checkpoint in --out.
-    #[arg(long)]
-    resume: bool,
 }
 
 impl TrainTdr {
     pub fn exec(self) -> Result<()> {
-        let mut cfg: tdr::TdrConfig = read_config(self.config.as_deref(), "TdrConfig")?;
-        if let Some(d) = self.dataset.settings()? {
+        let mut a = self;
+        let mut cfg: tdr::TdrConfig = read_config(a.common.config.as_deref(), "TdrConfig")?;
+        if let Some(d) = a.common.dataset.settings()? {
             cfg.apply_dataset(&d);
         }
-        let a = self;
-        set_given!(cfg, a; steps, batch, hidden, seed, lr, gamma, expectile, checkpoint_every, precision);
+        set_given!(cfg, a.common; steps, batch, hidden, seed, lr, checkpoint_every, precision);
+        set_given!(cfg, a; gamma, expectile);
         let pb = show::steps_bar(cfg.steps, "train-tdr");
         let r = tdr::train(
             &a.transitions,
             a.val.as_deref(),
             &a.out,
             &cfg,
-            a.resume,
+            a.common.resume,
             &pb,
         )?;
         pb.finish_and_clear();
@@ -160,49 +168,30 @@ pub struct TrainPolicy {
     #[arg(long)]
     out: PathBuf,
     #[command(flatten)]
-    dataset: DatasetArg,
-    /// JSON file with any PolicyConfig fields.
-    #[arg(long)]
-    config: Option<PathBuf>,
+    common: TrainingFlags,
     /// ref (default), paper, step:C or random.
     #[arg(long)]
     subgoal: Option<String>,
     #[arg(long)]
-    steps: Option<u64>,
-    #[arg(long)]
-    batch: Option<usize>,
-    #[arg(long, value_delimiter = ',')]
-    hidden: Option<Vec<usize>>,
-    #[arg(long)]
     alpha: Option<f64>,
     #[arg(long)]
     way_steps: Option<f64>,
-    #[arg(long)]
-    lr: Option<f64>,
-    #[arg(long)]
-    seed: Option<u64>,
-    #[arg(long)]
-    checkpoint_every: Option<u64>,
-    /// Matrix products: auto, bf16 or f32 (as for train-tdr).
-    #[arg(long)]
-    precision: Option<Precision>,
-    #[arg(long)]
-    resume: bool,
 }
 
 impl TrainPolicy {
     pub fn exec(self) -> Result<()> {
-        let mut cfg: agent::PolicyConfig = read_config(self.config.as_deref(), "PolicyConfig")?;
-        if let Some(d) = self.dataset.settings()? {
+        let mut a = self;
+        let mut cfg: agent::PolicyConfig = read_config(a.common.config.as_deref(), "PolicyConfig")?;
+        if let Some(d) = a.common.dataset.settings()? {
             cfg.apply_dataset(&d);
         }
-        if let Some(v) = &self.subgoal {
+        if let Some(v) = &a.subgoal {
             cfg.subgoal = v.parse().map_err(anyhow::Error::msg)?;
         }
-        let a = self;
-        set_given!(cfg, a; steps, batch, hidden, alpha, way_steps, lr, seed, checkpoint_every, precision);
+        set_given!(cfg, a.common; steps, batch, hidden, seed, lr, checkpoint_every, precision);
+        set_given!(cfg, a; alpha, way_steps);
         let pb = show::steps_bar(cfg.steps, "train-policy");
-        let r = agent::train(&a.transitions, &a.tdr, &a.out, &cfg, a.resume, &pb)?;
+        let r = agent::train(&a.transitions, &a.tdr, &a.out, &cfg, a.common.resume, &pb)?;
         pb.finish_and_clear();
         let last = r
             .last

@@ -45,10 +45,6 @@ pub enum TdrError {
         msg: String,
         fix: String,
     },
-    #[error(
-        "the loss became non-finite at step {step}; the last good checkpoint ({last}) is kept; fix: lower the learning rate or check the data"
-    )]
-    NonFiniteLoss { step: u64, last: String },
     #[error(transparent)]
     Train(#[from] TrainError),
     #[error(transparent)]
@@ -581,10 +577,11 @@ pub fn train(
         let (l, dist) = loss(&online, &target, &batch, &cfg, &device);
         let lv: f64 = l.clone().into_scalar_f64();
         if !lv.is_finite() {
-            return Err(TdrError::NonFiniteLoss {
+            return Err(TrainError::NonFiniteLoss {
                 step: step + 1,
                 last: last_ckpt,
-            });
+            }
+            .into());
         }
         let grads = GradientsParams::from_grads(l.backward(), &online);
         online = optim.step(cfg.lr, online, grads);
