@@ -2,8 +2,17 @@
 use std::process::Command;
 
 fn main() {
+    // Rerun when HEAD moves (a checkout) and when the branch it names moves (a commit): watching `.git/refs`
+    // alone misses commits, because a ref file changing inside `refs/heads/` does not touch that directory.
     println!("cargo:rerun-if-changed=.git/HEAD");
-    println!("cargo:rerun-if-changed=.git/refs");
+    if let Ok(head) = std::fs::read_to_string(".git/HEAD")
+        && let Some(branch) = head.trim().strip_prefix("ref: ")
+    {
+        println!("cargo:rerun-if-changed=.git/{branch}");
+    }
+    if std::path::Path::new(".git/packed-refs").exists() {
+        println!("cargo:rerun-if-changed=.git/packed-refs");
+    }
     let commit = Command::new("git")
         .args(["rev-parse", "--short=12", "HEAD"])
         .output()
