@@ -20,8 +20,8 @@ use crate::tdr::linear::{Matmul, Precision};
 use crate::tdr::model::{Mlp, SequentialIds};
 use crate::tdr::{TdrError, TdrModel};
 use crate::training::{
-    ScalarF64, TrainError, backend_name, export_latest, io, latest_checkpoint, load_checkpoint,
-    polyak, rec_err, save_checkpoint, tensor2, uniform,
+    LossWindow, ScalarF64, TrainError, backend_name, export_latest, io, latest_checkpoint,
+    load_checkpoint, polyak, rec_err, save_checkpoint, tensor2, uniform,
 };
 use crate::transitions::{TransitionsError, read_transitions};
 
@@ -625,9 +625,7 @@ pub fn train(
     let mut last_ckpt = latest_checkpoint(out)
         .map(|p| p.display().to_string())
         .unwrap_or_else(|| "none".into());
-    let mut acc = [0.0f64; 4];
-    let mut window = 0u64;
-    let mut window_start = Instant::now();
+    let mut window = LossWindow::<4>::new();
     while step < cfg.steps {
         let b = sample(&data, &cfg, &mut batch_rng);
         let (total, parts) = losses(&agent, &target, &b, &cfg, &device);
@@ -643,31 +641,22 @@ pub fn train(
         agent = optim.step(cfg.lr, agent, grads);
         target = polyak(&agent, target, cfg.polyak);
         step += 1;
-        window += 1;
-        acc[0] += lv;
-        for (k, p) in parts.into_iter().enumerate() {
-            acc[k + 1] += p.into_scalar_f64();
-        }
+        let [v, q, pi] = parts.map(|p| p.into_scalar_f64());
+        window.add([lv, v, q, pi]);
         if step % cfg.log_every == 0 || step == cfg.steps {
-            let w = window as f64;
-            metrics.push(PolicyMetricRow::from((
+            let [loss, value_loss, critic_loss, actor_loss] = window.means();
+            metrics.push(PolicyMetricRow {
                 step,
-                acc[0] / w,
-                acc[1] / w,
-                acc[2] / w,
-                acc[3] / w,
-            )));
+                loss,
+                value_loss,
+                critic_loss,
+                actor_loss,
+            });
             progress.set_message(format!(
-                "loss {:.4} (V {:.4} Q {:.4} π {:.4}) {:.1} steps/s",
-                acc[0] / w,
-                acc[1] / w,
-                acc[2] / w,
-                acc[3] / w,
-                w / window_start.elapsed().as_secs_f64().max(1e-9)
+                "loss {loss:.4} (V {value_loss:.4} Q {critic_loss:.4} π {actor_loss:.4}) {:.1} steps/s",
+                window.steps_per_s()
             ));
-            acc = [0.0; 4];
-            window = 0;
-            window_start = Instant::now();
+            window = LossWindow::new();
         }
         if step % cfg.checkpoint_every == 0 || step == cfg.steps {
             let st = PolicyState {

@@ -276,6 +276,48 @@ pub fn load_checkpoint<M: Module, T: Module>(
     Ok((online, target, optim))
 }
 
+/// The running sums of `N` losses over one metrics window (`log_every` steps), and the window's speed.
+pub struct LossWindow<const N: usize> {
+    start: std::time::Instant,
+    steps: u64,
+    sums: [f64; N],
+}
+
+impl<const N: usize> LossWindow<N> {
+    pub fn new() -> Self {
+        LossWindow {
+            start: std::time::Instant::now(),
+            steps: 0,
+            sums: [0.0; N],
+        }
+    }
+
+    /// One step's losses.
+    pub fn add(&mut self, losses: [f64; N]) {
+        self.steps += 1;
+        for (s, l) in self.sums.iter_mut().zip(losses) {
+            *s += l;
+        }
+    }
+
+    /// The mean of each loss over the window so far.
+    pub fn means(&self) -> [f64; N] {
+        let n = self.steps as f64;
+        self.sums.map(|s| s / n)
+    }
+
+    /// Steps per second since the window started.
+    pub fn steps_per_s(&self) -> f64 {
+        self.steps as f64 / self.start.elapsed().as_secs_f64().max(1e-9)
+    }
+}
+
+impl<const N: usize> Default for LossWindow<N> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
 /// The products older checkpoints (written before the precision setting existed) are read with.
 pub fn f32_matmul_name() -> String {
     Matmul::F32.name().into()

@@ -26,8 +26,8 @@ use crate::artifact::{self, ArtifactError, Provenance, TableSummary};
 use crate::embeddings::Embeddings;
 use crate::schema;
 use crate::training::{
-    ScalarF64, TrainError, backend_name, export_latest, latest_checkpoint, load_checkpoint, polyak,
-    rec_err, save_checkpoint, tensor2, uniform,
+    LossWindow, ScalarF64, TrainError, backend_name, export_latest, latest_checkpoint,
+    load_checkpoint, polyak, rec_err, save_checkpoint, tensor2, uniform,
 };
 use crate::transitions::{TransitionData, TransitionsError, read_transitions, read_xy};
 use model::{Tdr, value};
@@ -443,6 +443,32 @@ fn metrics_table(
     artifact::write_table(path, schema, &[batch], prov)
 }
 
+/// ψ's ensemble, its target (a copy without gradients) and Adam, from the config's seed.
+fn init_nets(
+    cfg: &TdrConfig,
+    matmul: linear::Matmul,
+    device: &Device,
+) -> (Tdr, Tdr, burn::optim::ModuleOptimizer) {
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+    let online = Tdr::new(
+        cfg.obs_dim,
+        &cfg.hidden,
+        cfg.out_dim,
+        cfg.ensemble,
+        cfg.ln_eps,
+        &mut rng,
+        device,
+    )
+    .with_matmul(matmul);
+    let target = online.clone().no_grad();
+    let optim = AdamConfig::new()
+        .with_beta_1(0.9)
+        .with_beta_2(0.999)
+        .with_epsilon(1e-8)
+        .init();
+    (online, target, optim)
+}
+
 /// The training table and, when given, the validation table, which must have the same observation width.
 fn read_train_val(
     transitions: &Path,
@@ -505,23 +531,7 @@ pub fn train(
     let matmul = linear::Matmul::resolve(cfg.precision, backend_name()).map_err(TdrError::Param)?;
     let transitions_sha256 = artifact::file_sha256(transitions)?;
     let device = Device::default().autodiff();
-    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
-    let mut online = Tdr::new(
-        cfg.obs_dim,
-        &cfg.hidden,
-        cfg.out_dim,
-        cfg.ensemble,
-        cfg.ln_eps,
-        &mut rng,
-        &device,
-    )
-    .with_matmul(matmul);
-    let mut target = online.clone().no_grad();
-    let mut optim = AdamConfig::new()
-        .with_beta_1(0.9)
-        .with_beta_2(0.999)
-        .with_epsilon(1e-8)
-        .init();
+    let (mut online, mut target, mut optim) = init_nets(&cfg, matmul, &device);
     let mut batch_rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x9e37_79b9_7f4a_7c15);
     let mut step = 0u64;
     let mut metrics: Vec<MetricRow> = Vec::new();
@@ -551,10 +561,7 @@ pub fn train(
     let mut last_ckpt = latest_checkpoint(out)
         .map(|p| p.display().to_string())
         .unwrap_or_else(|| "none".into());
-    let mut window_start = Instant::now();
-    let mut window_steps = 0u64;
-    let mut acc_loss = 0.0;
-    let mut acc_dist = 0.0;
+    let mut window = LossWindow::<2>::new();
     let save = |online: &Tdr,
                 target: &Tdr,
                 optim: &burn::optim::ModuleOptimizer,
@@ -587,11 +594,9 @@ pub fn train(
         online = optim.step(cfg.lr, online, grads);
         target = polyak(&online, target, cfg.polyak);
         step += 1;
-        window_steps += 1;
-        acc_loss += lv;
-        acc_dist += dist.into_scalar_f64();
+        window.add([lv, dist.into_scalar_f64()]);
         if step.is_multiple_of(cfg.log_every) || step == cfg.steps {
-            let sps = window_steps as f64 / window_start.elapsed().as_secs_f64().max(1e-9);
+            let ([loss, mean_distance], steps_per_s) = (window.means(), window.steps_per_s());
             let val_loss = match (&val_data, cfg.val_every) {
                 (Some(v), e) if e > 0 && (step.is_multiple_of(e) || step == cfg.steps) => {
                     Some(validation_loss(&online, &target, v, &cfg, step, &device))
@@ -600,20 +605,17 @@ pub fn train(
             };
             let row = MetricRow {
                 step,
-                loss: acc_loss / window_steps as f64,
-                mean_distance: acc_dist / window_steps as f64,
+                loss,
+                mean_distance,
                 val_loss,
-                steps_per_s: sps,
+                steps_per_s,
             };
             progress.set_message(format!(
                 "loss {:.4} dist {:.2} {:.1} steps/s",
-                row.loss, row.mean_distance, sps
+                row.loss, row.mean_distance, row.steps_per_s
             ));
             metrics.push(row);
-            window_start = Instant::now();
-            window_steps = 0;
-            acc_loss = 0.0;
-            acc_dist = 0.0;
+            window = LossWindow::new();
         }
         if step.is_multiple_of(cfg.checkpoint_every) || step == cfg.steps {
             last_ckpt = save(&online, &target, &optim, step, &batch_rng, &metrics)?
