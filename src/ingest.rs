@@ -181,75 +181,6 @@ struct Column {
 }
 
 /// Validate the archive's headers (keys, dtypes, shapes, lengths) before reading any data.
-/// The dataset keys ingest reads; any other key is ignored with a warning.
-const KNOWN_KEYS: [&str; 6] = [
-    "observations",
-    "actions",
-    "terminals",
-    "qpos",
-    "qvel",
-    "button_states",
-];
-
-fn dtype_err(file: &Path, h: &ArrayHeader, expected: &str, fix: &str) -> IngestError {
-    IngestError::Dtype {
-        file: file.to_path_buf(),
-        key: h.key.clone(),
-        found: h.descr.clone(),
-        expected: expected.into(),
-        fix_dtype: fix.into(),
-    }
-}
-
-fn shape_err(file: &Path, h: &ArrayHeader, msg: &str, fix: &str) -> IngestError {
-    IngestError::Shape {
-        file: file.to_path_buf(),
-        key: h.key.clone(),
-        shape: h.shape.clone(),
-        msg: msg.into(),
-        fix: fix.into(),
-    }
-}
-
-/// The optional per-step arrays that become extra columns (`qpos`, `qvel`, `button_states`), checked.
-fn extra_columns(file: &Path, headers: &[ArrayHeader]) -> Result<Vec<Column>, IngestError> {
-    let mut extras = Vec::new();
-    for (key, want) in [
-        ("qpos", Elem::F32),
-        ("qvel", Elem::F32),
-        ("button_states", Elem::I64),
-    ] {
-        let Some(h) = headers.iter().find(|h| h.key == key).cloned() else {
-            continue;
-        };
-        let ok = matches!(
-            (want, h.dtype),
-            (Elem::F32, NpyDtype::F32) | (Elem::I64, NpyDtype::I64)
-        );
-        if !ok {
-            let (exp, fix) = if want == Elem::F32 {
-                ("float32 (<f4)", "np.float32")
-            } else {
-                ("int64 (<i8)", "np.int64")
-            };
-            return Err(dtype_err(file, &h, exp, fix));
-        }
-        if h.shape.is_empty() || h.row_elems() == 0 {
-            return Err(shape_err(
-                file,
-                &h,
-                "expected (N, K)",
-                "store one vector per row",
-            ));
-        }
-        extras.push(Column {
-            header: h,
-            elem: want,
-        });
-    }
-    Ok(extras)
-}
-
 fn plan(
     file: &Path,
     headers: &[ArrayHeader],
@@ -261,8 +192,20 @@ fn plan(
             key: key.into(),
         })
     };
-    let dtype_err = |h: &ArrayHeader, expected: &str, fix: &str| dtype_err(file, h, expected, fix);
-    let shape_err = |h: &ArrayHeader, msg: &str, fix: &str| shape_err(file, h, msg, fix);
+    let dtype_err = |h: &ArrayHeader, expected: &str, fix: &str| IngestError::Dtype {
+        file: file.to_path_buf(),
+        key: h.key.clone(),
+        found: h.descr.clone(),
+        expected: expected.into(),
+        fix_dtype: fix.into(),
+    };
+    let shape_err = |h: &ArrayHeader, msg: &str, fix: &str| IngestError::Shape {
+        file: file.to_path_buf(),
+        key: h.key.clone(),
+        shape: h.shape.clone(),
+        msg: msg.into(),
+        fix: fix.into(),
+    };
     let obs = need("observations")?;
     let act = need("actions")?;
     let term = need("terminals")?;
@@ -310,7 +253,34 @@ fn plan(
         return Err(shape_err(&term, "expected (N,)", "store one flag per row"));
     }
     let n = obs.rows();
-    let extras = extra_columns(file, headers)?;
+    let mut extras = Vec::new();
+    for (key, want) in [
+        ("qpos", Elem::F32),
+        ("qvel", Elem::F32),
+        ("button_states", Elem::I64),
+    ] {
+        if let Some(h) = get(key) {
+            let ok = matches!(
+                (want, h.dtype),
+                (Elem::F32, NpyDtype::F32) | (Elem::I64, NpyDtype::I64)
+            );
+            if !ok {
+                let (exp, fix) = if want == Elem::F32 {
+                    ("float32 (<f4)", "np.float32")
+                } else {
+                    ("int64 (<i8)", "np.int64")
+                };
+                return Err(dtype_err(&h, exp, fix));
+            }
+            if h.shape.is_empty() || h.row_elems() == 0 {
+                return Err(shape_err(&h, "expected (N, K)", "store one vector per row"));
+            }
+            extras.push(Column {
+                header: h,
+                elem: want,
+            });
+        }
+    }
     for h in [&act, &term]
         .into_iter()
         .chain(extras.iter().map(|c| &c.header))
@@ -329,11 +299,19 @@ fn plan(
             file: file.to_path_buf(),
         });
     }
-    for h in headers
-        .iter()
-        .filter(|h| !KNOWN_KEYS.contains(&h.key.as_str()))
-    {
-        tracing::warn!(key = %h.key, "ignoring unknown key in {}", file.display());
+    for h in headers {
+        if ![
+            "observations",
+            "actions",
+            "terminals",
+            "qpos",
+            "qvel",
+            "button_states",
+        ]
+        .contains(&h.key.as_str())
+        {
+            tracing::warn!(key = %h.key, "ignoring unknown key in {}", file.display());
+        }
     }
     Ok((
         Column {
