@@ -12,8 +12,9 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
 
-use gas_etl::embeddings::Embeddings;
-use gas_etl::{cluster, graph, ingest, synth, te};
+use gas_etl::graph::embeddings::Embeddings;
+use gas_etl::graph::{cluster, edges, synth, te};
+use gas_etl::ingest;
 
 fn work_dir() -> PathBuf {
     let d = std::env::temp_dir().join("gas-etl-bench");
@@ -96,8 +97,8 @@ fn pipeline(e: &Embeddings, h: f64, theta: f64, all_states: bool) -> Timing {
     let (nodes, _members) = cluster::tables(e, &rows, &a, None, Path::new("bench")).unwrap();
     let t2 = Instant::now();
     let mut psi = Vec::new();
-    gas_etl::table::extend_f32_list(&nodes, "psi", &mut psi).unwrap();
-    let edges = graph::build_edges(&graph::Nodes { psi, dim: e.dim }, h);
+    gas_etl::artifact::table::extend_f32_list(&nodes, "psi", &mut psi).unwrap();
+    let edges = edges::build_edges(&edges::Nodes { psi, dim: e.dim }, h);
     let t3 = Instant::now();
     Timing {
         te: (t1 - t0).as_secs_f64(),
@@ -156,7 +157,7 @@ fn cli_case(data: &Path) {
     let dir = work_dir();
     let emb_path = dir.join("emb.parquet");
     let e = embedding(data, 1_000_000);
-    gas_etl::embeddings::write(
+    gas_etl::graph::embeddings::write(
         &e,
         &emb_path,
         gas_etl::artifact::Provenance::new("embeddings.v1", &(), Default::default()),

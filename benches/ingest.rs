@@ -9,7 +9,7 @@ use std::path::Path;
 use std::process::Command;
 use std::time::Instant;
 
-use gas_etl::{ingest, npz};
+use gas_etl::ingest::{self, npz};
 
 fn case(path: &Path, layout: &str) {
     let raw: u64 = npz::list_arrays(path)

@@ -5,8 +5,9 @@
 use std::path::Path;
 use std::time::Instant;
 
-use gas_etl::plan::{Planner, PlannerConfig, Target};
-use gas_etl::{cluster, graph, ingest, synth};
+use gas_etl::eval::plan::{Planner, PlannerConfig, Target};
+use gas_etl::graph::{cluster, edges, synth};
+use gas_etl::ingest;
 
 fn main() {
     let data =
@@ -27,10 +28,10 @@ fn main() {
         let a = cluster::leader(&e, &rows, h / 2.0);
         let (nodes, _) = cluster::tables(&e, &rows, &a, None, Path::new("bench")).unwrap();
         let mut psi = Vec::new();
-        gas_etl::table::extend_f32_list(&nodes, "psi", &mut psi).unwrap();
-        let nodes = graph::Nodes { psi, dim: e.dim };
-        let edges = graph::build_edges(&nodes, h);
-        let g = graph::Graph::from_edges(nodes, &edges);
+        gas_etl::artifact::table::extend_f32_list(&nodes, "psi", &mut psi).unwrap();
+        let nodes = edges::Nodes { psi, dim: e.dim };
+        let edges = edges::build_edges(&nodes, h);
+        let g = edges::Graph::from_edges(nodes, &edges);
         let planner = Planner::new(
             &g,
             PlannerConfig {

@@ -8,11 +8,11 @@
 use std::time::Instant;
 
 use burn::tensor::{Device, Tensor, TensorData};
-use gas_etl::agent::{self, PolicyConfig};
 use gas_etl::kernels::bf16::{self, MatRef};
+use gas_etl::policy::{self, PolicyConfig};
 use gas_etl::tdr::linear::{Matmul, Precision};
 use gas_etl::tdr::{self, TdrConfig, model};
-use gas_etl::transitions::TransitionData;
+use gas_etl::training::transitions::TransitionData;
 use rand_chacha::ChaCha8Rng;
 use rand_core::SeedableRng;
 
@@ -97,7 +97,13 @@ fn write_transitions(d: &TransitionData, path: &std::path::Path) {
         false,
     ));
     let n = d.len();
-    let schema = gas_etl::schema::transitions(gas_etl::schema::Elem::F32, d.dim, 2, &[], false);
+    let schema = gas_etl::artifact::schema::transitions(
+        gas_etl::artifact::schema::Elem::F32,
+        d.dim,
+        2,
+        &[],
+        false,
+    );
     let cols: Vec<ArrayRef> = vec![
         Arc::new(UInt32Array::from(d.episode.clone())),
         Arc::new(UInt32Array::from(d.t.clone())),
@@ -305,7 +311,7 @@ fn policy_steps(hidden: &[usize], batch: usize, precision: Precision, steps: u64
             ..PolicyConfig::default()
         };
         let t = Instant::now();
-        agent::train(&path, &tdr_dir, &dir.path().join(out), &cfg, false, &pb).unwrap();
+        policy::train(&path, &tdr_dir, &dir.path().join(out), &cfg, false, &pb).unwrap();
         t.elapsed().as_secs_f64()
     };
     let base = run(3, "p0");

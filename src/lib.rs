@@ -1,30 +1,30 @@
 //! gas-etl: Graph-Assisted Stitching (GAS, ICML 2025) for offline goal-conditioned hierarchical RL, as
 //! columnar pipelines around graph artifacts.
 //!
-//! One module per paper stage over a shared artifact layer; stages talk to each other only through
-//! tables on disk (see `schemas/`, `docs/tables.md` and `docs/method.md`).
+//! The folders follow the method's DAG (docs/method.md); stages talk to each other only through tables and
+//! checkpoints on disk (see `schemas/` and `docs/tables.md`):
+//!
+//! ```text
+//! ingest ──► tdr (train-tdr, embed) ──► graph (te-filter ──► cluster ──► edges) ──► policy ──► eval
+//! ```
+//!
+//! - [`artifact`]: the layer every stage writes through (provenance, atomic writes, manifests, schemas);
+//! - [`ingest`]: OGBench / D4RL `.npz` files into the transitions table;
+//! - [`tdr`]: the temporal distance representation ψ (paper §3.2);
+//! - [`graph`]: Temporal Efficiency, clustering and the graph's edges (paper §4.1–4.2);
+//! - [`policy`]: the low-level agent (paper §4.3); [`training`]: what both trainers share;
+//! - [`eval`]: the planner and the real environment (paper §5);
+//! - [`pipeline`]: whole runs with a content-hash cache; [`report`]: the report page and SQL;
+//! - [`settings`]: the per-dataset defaults; [`kernels`]: the hand-written numeric kernels.
 
-pub mod agent;
 pub mod artifact;
-pub mod cluster;
-pub mod embeddings;
-pub mod env;
 pub mod eval;
 pub mod graph;
-pub mod index;
 pub mod ingest;
 pub mod kernels;
-pub mod npz;
 pub mod pipeline;
-pub mod plan;
-pub mod query;
+pub mod policy;
 pub mod report;
-pub mod schema;
 pub mod settings;
-pub mod synth;
-pub mod table;
 pub mod tdr;
-pub mod te;
 pub mod training;
-pub mod transitions;
-pub mod validate;

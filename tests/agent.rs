@@ -8,8 +8,8 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use common::*;
-use gas_etl::agent::{self, PolicyConfig, Subgoal};
 use gas_etl::eval::{self, EvalConfig};
+use gas_etl::policy::{self, PolicyConfig, Subgoal};
 
 fn s(p: &Path) -> String {
     p.to_str().unwrap().to_string()
@@ -144,11 +144,11 @@ fn trains_resumes_exactly_and_checks_its_config() {
         checkpoint_every: 10,
         ..small(20)
     };
-    let r = agent::train(&w.transitions, &w.tdr, &a, &cfg, false, &pb).unwrap();
+    let r = policy::train(&w.transitions, &w.tdr, &a, &cfg, false, &pb).unwrap();
     assert_eq!(r.steps, 20);
     assert!(r.last.unwrap().loss.is_finite());
     let b = w.root.join("pb");
-    agent::train(
+    policy::train(
         &w.transitions,
         &w.tdr,
         &b,
@@ -160,13 +160,13 @@ fn trains_resumes_exactly_and_checks_its_config() {
         &pb,
     )
     .unwrap();
-    let r = agent::train(&w.transitions, &w.tdr, &b, &cfg, true, &pb).unwrap();
+    let r = policy::train(&w.transitions, &w.tdr, &b, &cfg, true, &pb).unwrap();
     assert_eq!(r.resumed_from, Some(10));
     assert!(
         std::fs::read(a.join("model.bpk")).unwrap() == std::fs::read(b.join("model.bpk")).unwrap(),
         "resumed weights differ"
     );
-    let e = agent::train(
+    let e = policy::train(
         &w.transitions,
         &w.tdr,
         &b,
@@ -266,7 +266,7 @@ fn policy_trains_in_bf16_and_refuses_another_precision() {
         ..small(20)
     };
     let a = w.root.join("bf16-a");
-    let r = agent::train(&w.transitions, &w.tdr, &a, &cfg, false, &pb).unwrap();
+    let r = policy::train(&w.transitions, &w.tdr, &a, &cfg, false, &pb).unwrap();
     assert!(r.last.unwrap().loss.is_finite());
     let state = std::fs::read_to_string(a.join("state.json")).unwrap();
     assert!(
@@ -278,8 +278,8 @@ fn policy_trains_in_bf16_and_refuses_another_precision() {
         steps: 10,
         ..cfg.clone()
     };
-    agent::train(&w.transitions, &w.tdr, &b, &half, false, &pb).unwrap();
-    agent::train(&w.transitions, &w.tdr, &b, &cfg, true, &pb).unwrap();
+    policy::train(&w.transitions, &w.tdr, &b, &half, false, &pb).unwrap();
+    policy::train(&w.transitions, &w.tdr, &b, &cfg, true, &pb).unwrap();
     assert!(
         std::fs::read(a.join("model.bpk")).unwrap() == std::fs::read(b.join("model.bpk")).unwrap(),
         "resumed bf16 weights differ"
@@ -311,24 +311,24 @@ fn policy_trains_in_bf16_and_refuses_another_precision() {
 fn subgoal_rules_follow_the_spec() {
     let w = world();
     let m = gas_etl::tdr::TdrModel::load(&w.tdr).unwrap();
-    let d = agent::load_data(&w.transitions, &m, 2.0, &indicatif::ProgressBar::hidden()).unwrap();
+    let d = policy::load_data(&w.transitions, &m, 2.0, &indicatif::ProgressBar::hidden()).unwrap();
     let mut rng = <rand_chacha::ChaCha8Rng as rand_core::SeedableRng>::seed_from_u64(0);
     for i in [0usize, 7, 29, 31, 200] {
         let f = d.f_sub[i] as usize;
         assert!(f >= i && f <= d.traj_end[i] as usize);
         assert_eq!(
-            agent::subgoal_index(&d, i, Subgoal::Paper, 0.99, &mut rng),
+            policy::subgoal_index(&d, i, Subgoal::Paper, 0.99, &mut rng),
             Some(f)
         );
-        let r = agent::subgoal_index(&d, i, Subgoal::Ref, 0.99, &mut rng).unwrap();
+        let r = policy::subgoal_index(&d, i, Subgoal::Ref, 0.99, &mut rng).unwrap();
         assert!(r > i.min(f) || r == f, "ref subgoal {r} for {i}");
         assert!(r <= f);
         assert_eq!(
-            agent::subgoal_index(&d, i, Subgoal::Step(3), 0.99, &mut rng),
+            policy::subgoal_index(&d, i, Subgoal::Step(3), 0.99, &mut rng),
             Some((i + 3).min(d.traj_end[i] as usize))
         );
         assert_eq!(
-            agent::subgoal_index(&d, i, Subgoal::Random, 0.99, &mut rng),
+            policy::subgoal_index(&d, i, Subgoal::Random, 0.99, &mut rng),
             None
         );
     }
@@ -407,7 +407,7 @@ fn evaluates_real_ogbench_episodes_and_refuses_mismatches() {
     let w = world();
     let pb = indicatif::ProgressBar::hidden();
     let p = w.root.join("policy");
-    agent::train(&w.transitions, &w.tdr, &p, &small(10), false, &pb).unwrap();
+    policy::train(&w.transitions, &w.tdr, &p, &small(10), false, &pb).unwrap();
     let evaluate = |tdr: &Path, env: &str, python: &Path, script: &Path, secs: u64, workers| {
         let run = er(python, script, Duration::from_secs(secs), workers);
         eval::evaluate(&p, tdr, &w.graph, &cfg(env), &run, &pb)
@@ -462,7 +462,7 @@ fn evaluates_real_ogbench_episodes_and_refuses_mismatches() {
             &w.tdr,
             "pointmaze-medium-navigate-v0",
             &py,
-            &gas_etl::env::bridge_script(),
+            &gas_etl::eval::env::bridge_script(),
             120,
             1,
         )
@@ -477,7 +477,7 @@ fn evaluates_real_ogbench_episodes_and_refuses_mismatches() {
             &w.tdr,
             "pointmaze-medium-navigate-v0",
             &py,
-            &gas_etl::env::bridge_script(),
+            &gas_etl::eval::env::bridge_script(),
             120,
             2,
         )
@@ -496,7 +496,7 @@ fn evaluates_real_ogbench_episodes_and_refuses_mismatches() {
             &w.tdr,
             "scene-play-v0",
             &py,
-            &gas_etl::env::bridge_script(),
+            &gas_etl::eval::env::bridge_script(),
             120,
             1,
         )
@@ -530,7 +530,7 @@ fn evaluates_real_ogbench_episodes_and_refuses_mismatches() {
         &other,
         "x",
         Path::new("python3"),
-        &gas_etl::env::bridge_script(),
+        &gas_etl::eval::env::bridge_script(),
         5,
         1,
     )

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use common::python_with_ogbench;
-use gas_etl::env::{Bridge, EnvError, bridge_script};
+use gas_etl::eval::env::{Bridge, EnvError, bridge_script};
 
 #[test]
 fn real_pointmaze_episode_through_the_bridge() {
@@ -112,7 +112,7 @@ fn the_venv_is_used_when_ready_and_a_foreign_directory_is_never_touched() {
     std::fs::create_dir_all(&foreign).unwrap();
     std::fs::write(foreign.join("keep.txt"), "mine").unwrap();
     let said = std::cell::RefCell::new(Vec::<String>::new());
-    let e = gas_etl::env::ensure_venv(&foreign, &|m| said.borrow_mut().push(m.to_string()))
+    let e = gas_etl::eval::env::ensure_venv(&foreign, &|m| said.borrow_mut().push(m.to_string()))
         .unwrap_err()
         .to_string();
     assert!(
@@ -128,8 +128,9 @@ fn the_venv_is_used_when_ready_and_a_foreign_directory_is_never_touched() {
     if let Some(py) = python_with_ogbench() {
         let venv = py.parent().and_then(Path::parent).unwrap();
         if venv.join("bin/python") == py {
-            let got = gas_etl::env::ensure_venv(venv, &|m| said.borrow_mut().push(m.to_string()))
-                .unwrap();
+            let got =
+                gas_etl::eval::env::ensure_venv(venv, &|m| said.borrow_mut().push(m.to_string()))
+                    .unwrap();
             assert_eq!(got, py);
             assert!(said.borrow().is_empty(), "{:?}", said.borrow());
         }

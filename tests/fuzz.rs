@@ -150,7 +150,7 @@ fn targets(scratch: &Path) -> Vec<Target> {
             run: Box::new(move |p| {
                 let bar = indicatif::ProgressBar::hidden();
                 catch_unwind(AssertUnwindSafe(|| {
-                    let _ = gas_etl::npz::list_arrays(p);
+                    let _ = gas_etl::ingest::npz::list_arrays(p);
                     let _ = gas_etl::ingest::ingest(p, &out, &cfg, true, &bar);
                 }))
                 .map_err(panic_text)

@@ -7,8 +7,8 @@ use std::path::{Path, PathBuf};
 
 use common::*;
 use gas_etl::artifact::Provenance;
-use gas_etl::embeddings::{self, Embeddings};
-use gas_etl::{cluster, graph, te};
+use gas_etl::graph::embeddings::{self, Embeddings};
+use gas_etl::graph::{cluster, edges, te};
 
 /// Ingest + synthetic ψ of a dataset into `dir`; returns the embeddings path.
 fn embed(input: &Path, dir: &Path) -> PathBuf {
@@ -61,15 +61,15 @@ fn check_exact(emb: &Embeddings, h: u32, thresh: f64, all_states_rows: usize) {
         );
         let (nodes, _) = cluster::tables(emb, rows, &a, None, Path::new("mem")).unwrap();
         let mut psi = Vec::new();
-        gas_etl::table::extend_f32_list(&nodes, "psi", &mut psi).unwrap();
-        let fast_edges = graph::build_edges(
-            &graph::Nodes {
+        gas_etl::artifact::table::extend_f32_list(&nodes, "psi", &mut psi).unwrap();
+        let fast_edges = edges::build_edges(
+            &edges::Nodes {
                 psi: psi.clone(),
                 dim: emb.dim,
             },
             h as f64,
         );
-        let slow_edges = graph::edges_brute_force(&psi, emb.dim, h as f64);
+        let slow_edges = edges::edges_brute_force(&psi, emb.dim, h as f64);
         assert!(
             fast_edges == slow_edges,
             "edges differ from brute force ({} vs {})",
@@ -118,9 +118,9 @@ fn exact_with_repair_on_a_sparse_graph() {
     let a = cluster::leader(&e, &rows, 1.0);
     let (nodes, _) = cluster::tables(&e, &rows, &a, None, Path::new("mem")).unwrap();
     let mut psi = Vec::new();
-    gas_etl::table::extend_f32_list(&nodes, "psi", &mut psi).unwrap();
-    let fast = graph::build_edges(
-        &graph::Nodes {
+    gas_etl::artifact::table::extend_f32_list(&nodes, "psi", &mut psi).unwrap();
+    let fast = edges::build_edges(
+        &edges::Nodes {
             psi: psi.clone(),
             dim: e.dim,
         },
@@ -130,7 +130,7 @@ fn exact_with_repair_on_a_sparse_graph() {
         fast.iter().any(|x| x.bridge),
         "expected a disconnected graph to repair"
     );
-    assert!(fast == graph::edges_brute_force(&psi, e.dim, 0.7));
+    assert!(fast == edges::edges_brute_force(&psi, e.dim, 0.7));
 }
 
 #[test]
@@ -254,7 +254,7 @@ fn cli_pipeline_writes_documented_tables_reproducibly() {
         .rows;
     assert!(out.contains(&format!("{n_nodes} reach the goal")), "{out}");
     // following next hops from any node reaches the goal with decreasing distance
-    let gr = graph::Graph::load(&g).unwrap();
+    let gr = edges::Graph::load(&g).unwrap();
     let gp = gr.goal_paths(e.row(e.len() - 1), 8.0).unwrap();
     for v in 0..n_nodes as u32 {
         let p = gp.path(v).unwrap();
@@ -305,7 +305,7 @@ fn cli_pipeline_writes_documented_tables_reproducibly() {
 }
 
 fn write_emb(path: &Path, e: &Embeddings) {
-    gas_etl::embeddings::write(
+    gas_etl::graph::embeddings::write(
         e,
         path,
         Provenance::new("embeddings.v1", &(), Default::default()),
@@ -492,10 +492,10 @@ fn bad_input_is_refused() {
             Arc::new(Float64Array::from(vec![0.0; 30])),
             Arc::new(BooleanArray::from(vec![false; 30])),
         ];
-        let b = RecordBatch::try_new(gas_etl::schema::te(), cols).unwrap();
+        let b = RecordBatch::try_new(gas_etl::artifact::schema::te(), cols).unwrap();
         gas_etl::artifact::write_table(
             &kept_none,
-            gas_etl::schema::te(),
+            gas_etl::artifact::schema::te(),
             &[b],
             Provenance::new("te.v1", &(), Default::default()),
         )
@@ -726,7 +726,7 @@ fn tables_in_every_common_codec_are_read() {
     let kept = |p: &Path| {
         let mut v = Vec::new();
         for b in gas_etl::artifact::read_batches_parallel(p, 1 << 16).unwrap() {
-            gas_etl::table::extend_bool(&b, "kept", &mut v).unwrap();
+            gas_etl::artifact::table::extend_bool(&b, "kept", &mut v).unwrap();
         }
         v
     };
@@ -834,6 +834,6 @@ fn tables_from_other_lineages_are_refused() {
     let (code, _, err) = graph_of(&b, "6");
     assert_eq!(code, 0, "{err}");
     std::fs::copy(b.join("edges.parquet"), a.join("edges.parquet")).unwrap();
-    let e = graph::Graph::load(&a).unwrap_err().to_string();
+    let e = edges::Graph::load(&a).unwrap_err().to_string();
     assert!(e.contains("another nodes table"), "{e}");
 }

@@ -215,13 +215,14 @@ fn the_documented_queries_answer() {
     // an answer checked against the summary
     let summary = pipeline::read_summary(root).unwrap();
     let nodes = summary.graph.as_ref().unwrap()["nodes"].as_u64().unwrap();
-    let df = gas_etl::query::query(root, "SELECT count(*) AS n, sum(n_members) AS m FROM nodes")
-        .unwrap();
+    let df =
+        gas_etl::report::query::query(root, "SELECT count(*) AS n, sum(n_members) AS m FROM nodes")
+            .unwrap();
     assert_eq!(
         df.column("n").unwrap().get(0).unwrap().extract::<u64>(),
         Some(nodes)
     );
-    let members = gas_etl::query::query(root, "SELECT count(*) AS n FROM members").unwrap();
+    let members = gas_etl::report::query::query(root, "SELECT count(*) AS n FROM members").unwrap();
     assert_eq!(
         df.column("m").unwrap().get(0).unwrap().extract::<u64>(),
         members
@@ -296,7 +297,7 @@ fn nodes_know_where_they_are_and_tables_show_provenance() {
     let graph = summary.stage_dir(Stage::Graph).unwrap();
     let nodes = graph.join("nodes.parquet");
     // x, y are the members' mean observation[0..2]: check one node through SQL over members ⋈ transitions
-    let df = gas_etl::query::query(
+    let df = gas_etl::report::query::query(
         root,
         "SELECT n.node_id, n.x, n.y, n.obs_mean FROM nodes n ORDER BY n.n_members DESC LIMIT 1",
     )
@@ -315,12 +316,12 @@ fn nodes_know_where_they_are_and_tables_show_provenance() {
         .unwrap()
         .extract::<f64>()
         .unwrap();
-    let members = gas_etl::query::query(
+    let members = gas_etl::report::query::query(
         root,
         &format!("SELECT episode, t FROM members WHERE node_id = {id}"),
     )
     .unwrap();
-    let data = gas_etl::transitions::read_transitions(
+    let data = gas_etl::training::transitions::read_transitions(
         &summary
             .stage_dir(Stage::Ingest)
             .unwrap()
@@ -447,7 +448,7 @@ fn pca_places_nodes_without_xy() {
 fn a_scene_run_reports_over_psi() {
     let (_dir, root) = run_until_graph("scene-play-v0", "scene-play-2ep");
     // no xy for scene: the nodes have obs_mean but no x, y
-    let cols = gas_etl::query::query(&root, "SELECT * FROM nodes LIMIT 1").unwrap();
+    let cols = gas_etl::report::query::query(&root, "SELECT * FROM nodes LIMIT 1").unwrap();
     let names: Vec<String> = cols
         .get_column_names()
         .iter()

@@ -1,6 +1,6 @@
-//! `schemas/*.json` and the Arrow schemas built in `src/schema.rs` say the same thing, column by column.
+//! `schemas/*.json` and the Arrow schemas built in `src/artifact/schema.rs` say the same thing, column by column.
 
-use gas_etl::schema::{self, Elem, ExtraColumn, type_name};
+use gas_etl::artifact::schema::{self, Elem, ExtraColumn, type_name};
 
 fn json(id: &str) -> serde_json::Value {
     let p = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))

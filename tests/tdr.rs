@@ -74,7 +74,7 @@ fn learns_the_order_of_a_chain() {
         .flat_map(|k| [k as f32 / 21.0, 0.5])
         .collect();
     let psi = m.embed_rows(&obs, &indicatif::ProgressBar::hidden());
-    let d = |i: usize| gas_etl::embeddings::dist(&psi[0..8], &psi[i * 8..(i + 1) * 8]);
+    let d = |i: usize| gas_etl::graph::embeddings::dist(&psi[0..8], &psi[i * 8..(i + 1) * 8]);
     let ds: Vec<f64> = (1..11).map(d).collect();
     println!("distances from state 0: {ds:?}");
     let ordered = ds.windows(2).filter(|w| w[1] > w[0]).count();
@@ -445,7 +445,7 @@ fn bf16_training_learns_resumes_and_refuses_another_precision() {
         .collect();
     let psi = m.embed_rows(&obs, &pb);
     let ds: Vec<f64> = (1..11)
-        .map(|i| gas_etl::embeddings::dist(&psi[0..8], &psi[i * 8..(i + 1) * 8]))
+        .map(|i| gas_etl::graph::embeddings::dist(&psi[0..8], &psi[i * 8..(i + 1) * 8]))
         .collect();
     let ordered = ds.windows(2).filter(|w| w[1] > w[0]).count();
     assert!(

@@ -4,9 +4,11 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::Result;
+use gas_etl::eval::plan::{Planner, PlannerConfig, Target};
+use gas_etl::eval::{self, env};
+use gas_etl::graph::{edges, embeddings};
 use gas_etl::pipeline::EvalSettings;
-use gas_etl::plan::{Planner, PlannerConfig, Target};
-use gas_etl::{embeddings, env, eval, graph, settings, tdr};
+use gas_etl::{settings, tdr};
 use indicatif::ProgressBar;
 
 use super::{DatasetArg, HorizonArgs, resolve_dataset, show};
@@ -136,7 +138,7 @@ impl Plan {
             final_goal_nodes: d.map_or(settings::FINAL_GOAL_NODES, |d| d.final_goal_nodes),
         };
         let model = tdr::TdrModel::load(&self.tdr)?;
-        graph::check_built_with(&self.graph, &model.weights_sha256, &self.tdr)?;
+        edges::check_built_with(&self.graph, &model.weights_sha256, &self.tdr)?;
         model.check_observation("--start", &self.start)?;
         model.check_observation("--goal", &self.goal)?;
         let psi = model.embed_rows(
@@ -145,7 +147,7 @@ impl Plan {
         );
         let k = model.config.out_dim;
         let (h, goal) = (&psi[..k], &psi[k..]);
-        let g = graph::Graph::load(&self.graph)?;
+        let g = edges::Graph::load(&self.graph)?;
         let planner = Planner::new(&g, cfg);
         let mut ep = planner.episode(goal)?;
         let target = ep.step(h);

@@ -3,7 +3,8 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
-use gas_etl::{pipeline, query};
+use gas_etl::pipeline;
+use gas_etl::report::query;
 
 use super::show;
 

@@ -4,7 +4,9 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
-use gas_etl::{cluster, graph, ingest, pipeline, settings, synth, te, validate};
+use gas_etl::artifact::validate;
+use gas_etl::graph::{cluster, edges, synth, te};
+use gas_etl::{ingest, pipeline, settings};
 
 use super::{HorizonArgs, OutArgs, need, resolve_dataset, show};
 
@@ -213,12 +215,12 @@ pub struct Graph {
 
 impl Graph {
     pub fn exec(self) -> Result<()> {
-        let cfg = graph::GraphParams {
+        let cfg = edges::GraphParams {
             way_steps: self.horizon.way_steps()?,
         }
         .check()?;
-        match graph::run(&self.nodes, &self.out.out, &cfg, self.out.force)? {
-            graph::Outcome::Written {
+        match edges::run(&self.nodes, &self.out.out, &cfg, self.out.force)? {
+            edges::Outcome::Written {
                 summary,
                 bridges,
                 stitches,
@@ -231,7 +233,7 @@ impl Graph {
                 bridges,
                 stitches
             ),
-            graph::Outcome::UpToDate(p) => show::up_to_date(&p),
+            edges::Outcome::UpToDate(p) => show::up_to_date(&p),
         }
         Ok(())
     }
@@ -254,15 +256,15 @@ pub struct Paths {
 
 impl Paths {
     pub fn exec(self) -> Result<()> {
-        let h = graph::GraphParams {
+        let h = edges::GraphParams {
             way_steps: self.horizon.way_steps()?,
         }
         .check()?
         .way_steps;
         let goal = read_vector(&self.goal_psi)?;
-        let g = graph::Graph::load(&self.graph)?;
-        let inputs = graph::table_hashes(&self.graph)?;
-        let (s, gp) = graph::write_paths(&g, &goal, h, &self.out, inputs)?;
+        let g = edges::Graph::load(&self.graph)?;
+        let inputs = edges::table_hashes(&self.graph)?;
+        let (s, gp) = edges::write_paths(&g, &goal, h, &self.out, inputs)?;
         let reach = gp.dist.iter().filter(|d| d.is_finite()).count();
         println!(
             "wrote {} ({} nodes, {} reach the goal, goal linked to {} nodes)",

@@ -4,7 +4,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Result;
 use gas_etl::tdr::linear::Precision;
-use gas_etl::{agent, tdr};
+use gas_etl::{policy, tdr};
 use serde::de::DeserializeOwned;
 
 use super::{DatasetArg, OutArgs, need, show};
@@ -181,7 +181,8 @@ pub struct TrainPolicy {
 impl TrainPolicy {
     pub fn exec(self) -> Result<()> {
         let mut a = self;
-        let mut cfg: agent::PolicyConfig = read_config(a.common.config.as_deref(), "PolicyConfig")?;
+        let mut cfg: policy::PolicyConfig =
+            read_config(a.common.config.as_deref(), "PolicyConfig")?;
         if let Some(d) = a.common.dataset.settings()? {
             cfg.apply_dataset(&d);
         }
@@ -191,7 +192,7 @@ impl TrainPolicy {
         set_given!(cfg, a.common; steps, batch, hidden, seed, lr, checkpoint_every, precision);
         set_given!(cfg, a; alpha, way_steps);
         let pb = show::steps_bar(cfg.steps, "train-policy");
-        let r = agent::train(&a.transitions, &a.tdr, &a.out, &cfg, a.common.resume, &pb)?;
+        let r = policy::train(&a.transitions, &a.tdr, &a.out, &cfg, a.common.resume, &pb)?;
         pb.finish_and_clear();
         let last = r
             .last

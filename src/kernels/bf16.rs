@@ -9,7 +9,7 @@
 //! Layouts (all padded with zeros; K to 32, M and N to 32):
 //! - A row-major with its rows padded to a multiple of 32 (a tile of it is 16 rows × 64 bytes at that stride);
 //! - B in the VNNI pair layout, `[n-tile][k-tile][16 k-pairs][16 columns][2]`, which is what both `tdpbf16ps`
-//!   and `vdpbf16ps` read: the pair (B[2p][n], B[2p+1][n]) is one 32-bit lane.
+//!   and `vdpbf16ps` read: the pair `(B[2p][n], B[2p+1][n])` is one 32-bit lane.
 //!
 //! The AMX kernel keeps a 32 × 32 block of C in four tile registers (2 × 2 blocking); the AVX-512 kernel a
 //! 8 × 32 block in sixteen zmm registers.

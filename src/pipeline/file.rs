@@ -7,14 +7,14 @@ use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 
 use super::{PipelineError, Stage, io_err};
-use crate::agent::{PolicyConfig, Subgoal};
-use crate::cluster::ClusterParams;
 use crate::eval::EvalConfig;
-use crate::graph::GraphParams;
+use crate::graph::cluster::ClusterParams;
+use crate::graph::edges::GraphParams;
+use crate::graph::te::TeParams;
 use crate::ingest::IngestParams;
+use crate::policy::{PolicyConfig, Subgoal};
 use crate::settings;
 use crate::tdr::TdrConfig;
-use crate::te::TeParams;
 
 /// How the evaluation is run (paper §5); `[eval]` in the pipeline file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -65,9 +65,9 @@ pub struct Pipeline {
 #[derive(Debug, Clone)]
 pub struct Checked {
     pub ingest: crate::ingest::IngestConfig,
-    pub te: crate::te::TeConfig,
-    pub cluster: crate::cluster::ClusterConfig,
-    pub graph: crate::graph::GraphConfig,
+    pub te: crate::graph::te::TeConfig,
+    pub cluster: crate::graph::cluster::ClusterConfig,
+    pub graph: crate::graph::edges::GraphConfig,
 }
 
 const SECTIONS: [&str; 8] = [

@@ -11,7 +11,8 @@ use serde_json::{Value, json};
 use super::cache::link_or_copy;
 use super::{Pipeline, PipelineError, Reporter, RunOptions, Stage, finite, io_err, stage_err};
 use crate::eval::EvalRun;
-use crate::{agent, artifact, cluster, eval, graph, ingest, tdr, te};
+use crate::graph::{cluster, edges, te};
+use crate::{artifact, eval, ingest, policy, tdr};
 
 /// What one stage built: its key figures, and whether a training stage resumed from a checkpoint.
 #[derive(Debug, Default)]
@@ -182,12 +183,12 @@ fn graph_stage(c: &Ctx) -> Result<Built, PipelineError> {
     let manifest = cdir.join("manifest.json");
     std::fs::copy(&manifest, c.out.join("manifest.json")).map_err(io_err(&manifest))?;
     let nodes_path = c.out.join(cluster::NODES);
-    if let graph::Outcome::Written {
+    if let edges::Outcome::Written {
         summary,
         bridges,
         stitches,
         nodes,
-    } = graph::run(&nodes_path, c.out, &c.p.checked.graph, true).map_err(c.err())?
+    } = edges::run(&nodes_path, c.out, &c.p.checked.graph, true).map_err(c.err())?
     {
         b.put("nodes", json!(nodes));
         b.put("edges", json!(summary.rows));
@@ -200,7 +201,7 @@ fn graph_stage(c: &Ctx) -> Result<Built, PipelineError> {
 fn train_policy(c: &Ctx) -> Result<Built, PipelineError> {
     let mut b = Built::default();
     let tdr_dir = &c.dirs[&Stage::TrainTdr];
-    let r = agent::train(&c.transitions(), tdr_dir, c.out, &c.p.policy, true, &c.bar)
+    let r = policy::train(&c.transitions(), tdr_dir, c.out, &c.p.policy, true, &c.bar)
         .map_err(c.err())?;
     b.resumed = r.resumed_from.is_some();
     b.put("steps", json!(r.steps));
@@ -220,9 +221,9 @@ fn eval_stage(c: &Ctx) -> Result<Built, PipelineError> {
     let mut b = Built::default();
     let e = &c.p.eval;
     let run = EvalRun {
-        python: crate::env::resolve_python(c.opts.python.as_deref(), &|m| c.rep.say(m))
+        python: crate::eval::env::resolve_python(c.opts.python.as_deref(), &|m| c.rep.say(m))
             .map_err(c.err())?,
-        script: crate::env::bridge_script(),
+        script: crate::eval::env::bridge_script(),
         timeout: Duration::from_secs(e.timeout_s),
         workers: e.workers,
         trajectories: e.save_trajectories,

@@ -6,6 +6,8 @@
 //! built in `ARTIFACTS/<file>/.report.partial/`, then renamed to `report/`, so a reader never sees half a
 //! report. A section whose inputs do not exist yet (no evaluation, say) is left out with a note saying why.
 
+pub mod query;
+
 pub mod plot;
 
 use std::collections::BTreeMap;
@@ -15,9 +17,9 @@ use std::path::{Path, PathBuf};
 use indicatif::ProgressBar;
 use serde_json::Value;
 
+use crate::artifact::table::{self, ColumnError};
 use crate::artifact::{self, ArtifactError};
 use crate::pipeline::{self, PipelineError, Stage, StageRecord, Summary};
-use crate::table::{self, ColumnError};
 use plot::{EdgeKind, Rect};
 
 #[derive(Debug, thiserror::Error)]
@@ -261,8 +263,8 @@ fn graph_section(
         );
         return Ok(None);
     };
-    let nodes_path = dir.join(crate::cluster::NODES);
-    let edges_path = dir.join(crate::graph::EDGES);
+    let nodes_path = dir.join(crate::graph::cluster::NODES);
+    let edges_path = dir.join(crate::graph::edges::EDGES);
     let schema = artifact::table_info(&nodes_path)?.schema;
     let xy = schema.field_with_name("x").is_ok() && schema.field_with_name("y").is_ok();
     let c = numbers(
@@ -442,7 +444,7 @@ fn te_section(
         .map(|d| d.join("transitions.parquet"));
     let img = match (maze, transitions) {
         (Some(walls), Some(t)) if t.is_file() => {
-            let xy = crate::transitions::read_xy(&t).map_err(|e| ReportError::Input {
+            let xy = crate::training::transitions::read_xy(&t).map_err(|e| ReportError::Input {
                 path: t.clone(),
                 msg: e.to_string(),
             })?;
@@ -681,10 +683,10 @@ fn training_section(page: &mut Page, summary: &Summary) -> Result<(), ReportErro
         any = true;
     }
     if let Some(dir) = summary.stage_dir(Stage::TrainPolicy)
-        && dir.join(crate::agent::METRICS).is_file()
+        && dir.join(crate::policy::METRICS).is_file()
     {
         let c = numbers(
-            &dir.join(crate::agent::METRICS),
+            &dir.join(crate::policy::METRICS),
             &["step", "value_loss", "critic_loss", "actor_loss"],
         )?;
         let panels = [

@@ -57,7 +57,7 @@ macro_rules! multiversion {
 }
 
 /// GELU (tanh approximation) followed by LayerNorm over the last axis: `h` is [N, D], `gamma` and `beta` are
-/// [D]; the variance is the biased one, as in burn's and flax's LayerNorm.
+/// \[D\]; the variance is the biased one, as in burn's and flax's LayerNorm.
 pub fn gelu_layer_norm(h: Tensor<2>, gamma: Tensor<1>, beta: Tensor<1>, epsilon: f64) -> Tensor<2> {
     let h = h.into_dispatch();
     if is_flex(&h.kind) {

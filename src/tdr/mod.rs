@@ -22,14 +22,14 @@ use rand_chacha::ChaCha8Rng;
 use rand_core::SeedableRng;
 use serde::{Deserialize, Serialize};
 
+use crate::artifact::schema;
 use crate::artifact::{self, ArtifactError, Provenance, TableSummary};
-use crate::embeddings::Embeddings;
-use crate::schema;
+use crate::graph::embeddings::Embeddings;
+use crate::training::transitions::{TransitionData, TransitionsError, read_transitions, read_xy};
 use crate::training::{
     LossWindow, ScalarF64, TrainError, backend_name, export_latest, latest_checkpoint,
     load_checkpoint, polyak, rec_err, save_checkpoint, tensor2, uniform,
 };
-use crate::transitions::{TransitionData, TransitionsError, read_transitions, read_xy};
 use model::{Tdr, value};
 
 /// Errors of the TDR stages.
@@ -419,7 +419,7 @@ fn metrics_table(
     path: &Path,
     prov: Provenance,
 ) -> Result<TableSummary, ArtifactError> {
-    let schema = crate::schema::tdr_metrics();
+    let schema = crate::artifact::schema::tdr_metrics();
     let cols: Vec<ArrayRef> = vec![
         Arc::new(UInt64Array::from(
             rows.iter().map(|r| r.step).collect::<Vec<_>>(),
@@ -627,7 +627,7 @@ pub fn train(
     export_latest(out)?;
     let mut inputs = BTreeMap::new();
     inputs.insert("transitions".into(), transitions_sha256.clone());
-    let prov = Provenance::new(crate::schema::TDR_METRICS, &cfg, inputs);
+    let prov = Provenance::new(crate::artifact::schema::TDR_METRICS, &cfg, inputs);
     metrics_table(&metrics, &out.join("metrics.parquet"), prov)?;
     Ok(TrainOutcome {
         dir: out.to_path_buf(),
@@ -688,7 +688,7 @@ pub fn embed(
         psi,
         dim: model.config.out_dim,
     };
-    Ok(Some(crate::embeddings::write(&emb, out, prov)?))
+    Ok(Some(crate::graph::embeddings::write(&emb, out, prov)?))
 }
 
 /// `gas-etl tdr-eval`: ψ against the true maze distance on `sources × goals` random dataset state pairs.
@@ -736,7 +736,7 @@ pub fn evaluate_quality(
         );
         pd.push(
             (0..gs.len())
-                .map(|j| crate::embeddings::dist(prow(si), prow(at + j)))
+                .map(|j| crate::graph::embeddings::dist(prow(si), prow(at + j)))
                 .collect(),
         );
         at += gs.len();

@@ -13,9 +13,9 @@ use arrow_array::{ArrayRef, BooleanArray, Float64Array, RecordBatch, UInt32Array
 use rayon::prelude::*;
 use serde::Serialize;
 
+use crate::artifact::schema;
 use crate::artifact::{self, ArtifactError, Provenance, TableSummary};
-use crate::embeddings::{self, Embeddings, EmbeddingsError};
-use crate::schema;
+use crate::graph::embeddings::{self, Embeddings, EmbeddingsError};
 
 pub const TABLE: &str = "te.parquet";
 
@@ -111,7 +111,7 @@ pub fn te_cos(origin: &[f32], reached: &[f32], opt: &[f32]) -> f64 {
 }
 
 /// F(i) for every state of one trajectory (rows `psi[0..T]`): the first j > i with d(ψ_i, ψ_j) ≥ `h`, else
-/// T − 1. The scan skips states that are provably closer than h: d(i, j') ≤ d(i, j) + (L[j'] − L[j]) with L
+/// T − 1. The scan skips states that are provably closer than h: d(i, j') ≤ d(i, j) + (L\[j'\] − L\[j\]) with L
 /// the path-length prefix; the margin covers the rounding of L. Equal to the plain scan (see the tests).
 pub fn first_far(psi: &[f32], dim: usize, h: f64) -> Vec<usize> {
     let n = psi.len() / dim;

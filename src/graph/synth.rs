@@ -12,10 +12,10 @@ use rand_chacha::ChaCha8Rng;
 use rand_core::{Rng, SeedableRng};
 use serde::Serialize;
 
+use crate::artifact::schema;
+use crate::artifact::table::{self, ColumnError};
 use crate::artifact::{self, ArtifactError, Provenance, TableSummary};
-use crate::embeddings::{Embeddings, dist};
-use crate::schema;
-use crate::table::{self, ColumnError};
+use crate::graph::embeddings::{Embeddings, dist};
 
 #[derive(Debug, thiserror::Error)]
 pub enum SynthError {
@@ -171,5 +171,5 @@ pub fn run(transitions: &Path, out: &Path, cfg: &SynthConfig) -> Result<TableSum
         synthetic: &'a SynthConfig,
     }
     let prov = Provenance::new(schema::EMBEDDINGS, &Cfg { synthetic: cfg }, inputs);
-    Ok(crate::embeddings::write(&emb, out, prov)?)
+    Ok(crate::graph::embeddings::write(&emb, out, prov)?)
 }

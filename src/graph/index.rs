@@ -2,7 +2,7 @@
 //!
 //! Projection onto orthonormal directions never increases distances (‖P(x − y)‖ ≤ ‖x − y‖), so every point
 //! within radius r of a query lies in the 3^k grid cells (side ≥ r) around the query's cell. Candidates are then
-//! decided with the exact f64 distance of [`crate::embeddings::dist`], so results equal a brute-force scan.
+//! decided with the exact f64 distance of [`crate::graph::embeddings::dist`], so results equal a brute-force scan.
 //! The directions are the top principal axes of a deterministic sample of the data (orthogonal iteration on
 //! the covariance); their quality affects speed only, never the result.
 
@@ -198,7 +198,7 @@ impl Grid {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::embeddings::dist;
+    use crate::graph::embeddings::dist;
 
     #[test]
     fn candidates_contain_every_point_within_radius() {

@@ -10,6 +10,8 @@
 //! The archive is streamed: one thread per array decompresses its member in row chunks, so memory stays
 //! bounded by a few chunks plus one Parquet row group whatever the file size.
 
+pub mod npz;
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -22,10 +24,10 @@ use indicatif::ProgressBar;
 use rayon::prelude::*;
 use serde::Serialize;
 
+use crate::artifact::schema::{self, Elem, ExtraColumn};
 use crate::artifact::{self, ArtifactError, Provenance, TableSummary, TableWriter};
-use crate::npz::{self, ArrayHeader, NpyDtype, NpzError};
-use crate::schema::{self, Elem, ExtraColumn};
 use crate::settings;
+use npz::{ArrayHeader, NpyDtype, NpzError};
 
 /// Output file name inside the output directory.
 pub const TABLE: &str = "transitions.parquet";

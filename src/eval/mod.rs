@@ -2,6 +2,9 @@
 //! environment runs in the bridge process. Tasks × episodes with seeds; an episode ends on success or at the
 //! time limit. The results table is written only when every episode finished.
 
+pub mod env;
+pub mod plan;
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -12,11 +15,11 @@ use arrow_array::{ArrayRef, BooleanArray, Float64Array, RecordBatch, UInt32Array
 use indicatif::ProgressBar;
 use serde::Serialize;
 
-use crate::agent::Policy;
 use crate::artifact::{self, ArtifactError, Provenance, TableSummary};
-use crate::env::{Bridge, EnvError};
-use crate::graph::{Graph, GraphError};
-use crate::plan::{Planner, PlannerConfig, Target};
+use crate::eval::env::{Bridge, EnvError};
+use crate::eval::plan::{Planner, PlannerConfig, Target};
+use crate::graph::edges::{Graph, GraphError};
+use crate::policy::Policy;
 use crate::tdr::{TdrError, TdrModel};
 
 #[derive(Debug, thiserror::Error)]
@@ -35,9 +38,9 @@ pub enum EvalError {
     #[error(transparent)]
     Model(#[from] TdrError),
     #[error(transparent)]
-    Policy(#[from] crate::agent::PolicyError),
+    Policy(#[from] crate::policy::PolicyError),
     #[error(transparent)]
-    Transitions(#[from] crate::transitions::TransitionsError),
+    Transitions(#[from] crate::training::transitions::TransitionsError),
     #[error(transparent)]
     Graph(#[from] GraphError),
     #[error(transparent)]
@@ -128,7 +131,7 @@ fn load_checked(
             tdr_dir.display()
         )));
     }
-    crate::graph::check_built_with(graph_dir, &model.weights_sha256, tdr_dir)?;
+    crate::graph::edges::check_built_with(graph_dir, &model.weights_sha256, tdr_dir)?;
     let graph = Graph::load(graph_dir)?;
     Ok((model, policy, graph))
 }
@@ -366,7 +369,7 @@ pub fn write_results(
     cfg: &EvalConfig,
     inputs: BTreeMap<String, String>,
 ) -> Result<TableSummary, ArtifactError> {
-    let schema = crate::schema::eval();
+    let schema = crate::artifact::schema::eval();
     let cols: Vec<ArrayRef> = vec![
         Arc::new(UInt32Array::from(
             results.iter().map(|r| r.task as u32).collect::<Vec<_>>(),
@@ -387,21 +390,29 @@ pub fn write_results(
             results.iter().map(|r| r.ret).collect::<Vec<_>>(),
         )),
     ];
-    write_one_batch(out, schema, cols, crate::schema::EVAL, cfg, inputs)
+    write_one_batch(
+        out,
+        schema,
+        cols,
+        crate::artifact::schema::EVAL,
+        cfg,
+        inputs,
+    )
 }
 
 /// The xy of every node's seed state (for trajectory plots), looked up in the transitions table the graph
 /// was built from.
 pub fn node_seed_xy(graph_dir: &Path, transitions: &Path) -> Result<Vec<[f32; 2]>, EvalError> {
-    let nodes = graph_dir.join(crate::cluster::NODES);
+    let nodes = graph_dir.join(crate::graph::cluster::NODES);
     let (mut eps, mut ts) = (Vec::new(), Vec::new());
     for b in artifact::read_batches_parallel(&nodes, 1 << 16)? {
-        let col =
-            |e: crate::table::ColumnError| EvalError::Refused(format!("{}: {e}", nodes.display()));
-        crate::table::extend_u32(&b, "seed_episode", &mut eps).map_err(col)?;
-        crate::table::extend_u32(&b, "seed_t", &mut ts).map_err(col)?;
+        let col = |e: crate::artifact::table::ColumnError| {
+            EvalError::Refused(format!("{}: {e}", nodes.display()))
+        };
+        crate::artifact::table::extend_u32(&b, "seed_episode", &mut eps).map_err(col)?;
+        crate::artifact::table::extend_u32(&b, "seed_t", &mut ts).map_err(col)?;
     }
-    let data = crate::transitions::read_transitions(transitions)?;
+    let data = crate::training::transitions::read_transitions(transitions)?;
     let at: std::collections::HashMap<(u32, u32), usize> = (0..data.len())
         .map(|i| ((data.episode[i], data.t[i]), i))
         .collect();
@@ -479,7 +490,7 @@ pub fn write_trajectories(
             }
         }
     }
-    let schema = crate::schema::trajectories();
+    let schema = crate::artifact::schema::trajectories();
     let cols: Vec<ArrayRef> = vec![
         Arc::new(task.finish()),
         Arc::new(episode.finish()),
@@ -493,7 +504,14 @@ pub fn write_trajectories(
         Arc::new(gx.finish()),
         Arc::new(gy.finish()),
     ];
-    write_one_batch(out, schema, cols, crate::schema::TRAJECTORIES, cfg, inputs)
+    write_one_batch(
+        out,
+        schema,
+        cols,
+        crate::artifact::schema::TRAJECTORIES,
+        cfg,
+        inputs,
+    )
 }
 
 /// Per-task success rates (%), in task order, and their mean.
@@ -549,7 +567,7 @@ pub fn evaluate_to_dir(
     );
     inputs.insert(
         "edges".into(),
-        artifact::file_sha256(&graph_dir.join(crate::graph::EDGES))?,
+        artifact::file_sha256(&graph_dir.join(crate::graph::edges::EDGES))?,
     );
     std::fs::create_dir_all(out).map_err(|e| ArtifactError::io(out, e))?;
     let trajectories = if run.trajectories {

@@ -1,6 +1,8 @@
-//! The training layer shared by ψ (`tdr`) and the policy (`agent`): checkpoints (save, restore, export to the
+//! The training layer shared by ψ (`tdr`) and the policy (`policy`): checkpoints (save, restore, export to the
 //! run directory), exact resume's helpers, Polyak averaging, the uniform draws of batch sampling, tensors from
 //! slices, and the name of the backend a run trains on. It knows nothing of either model.
+
+pub mod transitions;
 
 use std::path::{Path, PathBuf};
 

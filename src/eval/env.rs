@@ -13,10 +13,10 @@ use serde::Deserialize;
 pub const PROTOCOL: &str = "gas-bridge/1";
 
 /// The bridge script shipped with the crate, embedded so that an installed binary can still find it.
-const BRIDGE_PY: &str = include_str!("../python/ogbench_bridge.py");
+const BRIDGE_PY: &str = include_str!("../../python/ogbench_bridge.py");
 
 /// The pinned Python requirements of the bridge (ogbench 1.2.2 and everything it imports, frozen).
-pub const REQUIREMENTS: &str = include_str!("../python/requirements-ogbench.txt");
+pub const REQUIREMENTS: &str = include_str!("../../python/requirements-ogbench.txt");
 
 /// The ogbench version the bridge is pinned to.
 pub const OGBENCH_VERSION: &str = "1.2.2";

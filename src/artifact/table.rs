@@ -30,7 +30,7 @@ fn column<'a>(batch: &'a RecordBatch, name: &str) -> Result<&'a dyn Array, Colum
 fn type_err(name: &str, found: &DataType, expected: &str) -> ColumnError {
     ColumnError::Type {
         name: name.into(),
-        found: crate::schema::type_name(found),
+        found: crate::artifact::schema::type_name(found),
         expected: expected.into(),
     }
 }

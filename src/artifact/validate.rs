@@ -8,9 +8,9 @@ use arrow_array::types::{Float32Type, Float64Type};
 use arrow_array::{Array, RecordBatch};
 use arrow_schema::DataType;
 
+use crate::artifact::schema;
+use crate::artifact::table::{self, OrderChecker};
 use crate::artifact::{self, ArtifactError};
-use crate::schema;
-use crate::table::{self, OrderChecker};
 
 #[derive(Debug, thiserror::Error)]
 pub enum ValidateError {

@@ -17,11 +17,11 @@ use rand_core::{Rng, SeedableRng};
 use rayon::prelude::*;
 use serde::Serialize;
 
+use crate::artifact::schema;
+use crate::artifact::table::{self, ColumnError};
 use crate::artifact::{self, ArtifactError, Provenance, TableSummary};
-use crate::embeddings::{self, Embeddings, EmbeddingsError, dist, dist2};
-use crate::index::{Grid, Projection};
-use crate::schema;
-use crate::table::{self, ColumnError};
+use crate::graph::embeddings::{self, Embeddings, EmbeddingsError, dist, dist2};
+use crate::graph::index::{Grid, Projection};
 
 pub const NODES: &str = "nodes.parquet";
 pub const MEMBERS: &str = "members.parquet";

@@ -11,11 +11,11 @@ use petgraph::unionfind::UnionFind;
 use rayon::prelude::*;
 use serde::Serialize;
 
+use crate::artifact::schema;
+use crate::artifact::table::{self, ColumnError};
 use crate::artifact::{self, ArtifactError, Provenance, TableSummary};
-use crate::embeddings::dist;
-use crate::index::{Grid, Projection};
-use crate::schema;
-use crate::table::{self, ColumnError};
+use crate::graph::embeddings::dist;
+use crate::graph::index::{Grid, Projection};
 
 pub const EDGES: &str = "edges.parquet";
 
@@ -61,7 +61,7 @@ pub fn check_built_with(
     weights_sha256: &str,
     tdr_dir: &Path,
 ) -> Result<(), GraphError> {
-    let info = crate::artifact::table_info(&graph_dir.join(crate::cluster::NODES))?;
+    let info = crate::artifact::table_info(&graph_dir.join(crate::graph::cluster::NODES))?;
     match info.provenance().and_then(|p| p.inputs.get("tdr").cloned()) {
         Some(built) if built != weights_sha256 => Err(GraphError::OtherPsi {
             graph: graph_dir.to_path_buf(),
@@ -76,7 +76,7 @@ pub fn check_built_with(
 /// The sha256 of a graph directory's nodes and edges tables: the inputs recorded by what is derived from it.
 pub fn table_hashes(graph_dir: &Path) -> Result<BTreeMap<String, String>, GraphError> {
     let mut inputs = BTreeMap::new();
-    for t in [crate::cluster::NODES, EDGES] {
+    for t in [crate::graph::cluster::NODES, EDGES] {
         inputs.insert(
             t.to_string(),
             crate::artifact::file_sha256(&graph_dir.join(t))?,
@@ -421,7 +421,7 @@ pub fn run(
     cfg: &GraphConfig,
     force: bool,
 ) -> Result<Outcome, GraphError> {
-    let members_path = nodes_path.with_file_name(crate::cluster::MEMBERS);
+    let members_path = nodes_path.with_file_name(crate::graph::cluster::MEMBERS);
     artifact::check_not_inputs(&[&out_dir.join(EDGES)], &[nodes_path, &members_path])?;
     same_clustering(nodes_path, &members_path)?;
     let mut inputs = BTreeMap::new();
@@ -536,7 +536,7 @@ impl GoalPaths {
 impl Graph {
     /// Load `DIR/nodes.parquet` and `DIR/edges.parquet`.
     pub fn load(dir: &Path) -> Result<Self, GraphError> {
-        let nodes_path = dir.join(crate::cluster::NODES);
+        let nodes_path = dir.join(crate::graph::cluster::NODES);
         let nodes = read_nodes(&nodes_path)?;
         let path = dir.join(EDGES);
         // the edges must have been built from these nodes

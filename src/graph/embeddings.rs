@@ -8,9 +8,9 @@ use std::sync::Arc;
 use arrow_array::{ArrayRef, FixedSizeListArray, Float32Array, RecordBatch, UInt32Array};
 use arrow_schema::{DataType, Field};
 
+use crate::artifact::schema;
+use crate::artifact::table::{self, ColumnError, OrderChecker};
 use crate::artifact::{self, ArtifactError, Provenance, TableSummary};
-use crate::schema;
-use crate::table::{self, ColumnError, OrderChecker};
 
 /// Errors reading a ψ table.
 #[derive(Debug, thiserror::Error)]

@@ -9,6 +9,10 @@
 //! - `gas.content_hash`: sha256 of schema, config and inputs. Two runs with the same inputs and config
 //!   produce the same hash, and the same bytes.
 
+pub mod schema;
+pub mod table;
+pub mod validate;
+
 use std::collections::BTreeMap;
 use std::fs::{self, File};
 use std::io::{self, BufReader, Read, Write};

@@ -3,8 +3,8 @@
 
 use std::path::{Path, PathBuf};
 
+use crate::artifact::table::{self, ColumnError};
 use crate::artifact::{self, ArtifactError};
-use crate::table::{self, ColumnError};
 
 /// Errors of reading a transitions table.
 #[derive(Debug, thiserror::Error)]

@@ -14,16 +14,16 @@ use rand_core::SeedableRng;
 use serde::{Deserialize, Serialize};
 
 use crate::artifact;
-use crate::table;
-use crate::table::ColumnError;
+use crate::artifact::table;
+use crate::artifact::table::ColumnError;
 use crate::tdr::linear::{Matmul, Precision};
 use crate::tdr::model::{Mlp, SequentialIds};
 use crate::tdr::{TdrError, TdrModel};
+use crate::training::transitions::{TransitionsError, read_transitions};
 use crate::training::{
     LossWindow, ScalarF64, TrainError, backend_name, export_latest, io, latest_checkpoint,
     load_checkpoint, polyak, rec_err, save_checkpoint, tensor2, uniform,
 };
-use crate::transitions::{TransitionsError, read_transitions};
 
 /// Errors of the policy stage.
 #[derive(Debug, thiserror::Error)]
@@ -290,7 +290,7 @@ pub fn load_data(
     let k = model.config.out_dim;
     let mut f_sub = vec![0u32; data.len()];
     for w in table::trajectory_starts(&data.episode).windows(2) {
-        let far = crate::te::first_far(&psi[w[0] * k..w[1] * k], k, h);
+        let far = crate::graph::te::first_far(&psi[w[0] * k..w[1] * k], k, h);
         for (i, f) in far.into_iter().enumerate() {
             f_sub[w[0] + i] = (w[0] + f) as u32;
         }
@@ -679,7 +679,7 @@ pub fn train(
     let mut inputs = std::collections::BTreeMap::new();
     inputs.insert("transitions".into(), transitions_sha256.clone());
     inputs.insert("tdr".into(), model.weights_sha256.clone());
-    let prov = artifact::Provenance::new(crate::schema::POLICY_METRICS, &cfg, inputs);
+    let prov = artifact::Provenance::new(crate::artifact::schema::POLICY_METRICS, &cfg, inputs);
     metrics_table(&metrics, &out.join(METRICS), prov)?;
     Ok(PolicyOutcome {
         dir: out.to_path_buf(),
@@ -714,7 +714,7 @@ fn metrics_table(
         f(|r| r.critic_loss),
         f(|r| r.actor_loss),
     ];
-    let schema = crate::schema::policy_metrics();
+    let schema = crate::artifact::schema::policy_metrics();
     let batch = RecordBatch::try_new(schema.clone(), cols).map_err(|source| {
         artifact::ArtifactError::Arrow {
             path: path.to_path_buf(),

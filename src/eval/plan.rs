@@ -6,9 +6,9 @@
 //! h (else the path's first node). When the chosen path has at most `final_goal_nodes` nodes the planner
 //! switches, for the rest of the episode, to the true goal ψ(g).
 
-use crate::embeddings::dist;
-use crate::graph::{GoalPaths, Graph, GraphError};
-use crate::index::{Grid, Projection};
+use crate::graph::edges::{GoalPaths, Graph, GraphError};
+use crate::graph::embeddings::dist;
+use crate::graph::index::{Grid, Projection};
 
 /// What the actor should aim at this step.
 #[derive(Debug, Clone, PartialEq)]
@@ -141,7 +141,7 @@ impl EpisodePlan<'_, '_> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::graph::{Nodes, build_edges};
+    use crate::graph::edges::{Nodes, build_edges};
 
     fn line_graph(n: usize) -> Graph {
         let psi: Vec<f32> = (0..n).flat_map(|i| [i as f32 * 2.0, 0.0]).collect();
