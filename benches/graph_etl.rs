@@ -81,7 +81,7 @@ struct Timing {
 fn pipeline(e: &Embeddings, h: f64, theta: f64, all_states: bool) -> Timing {
     let t0 = Instant::now();
     let cfg = te::TeParams {
-        way_steps: h.round().max(1.0),
+        way_steps: h.round().max(1.0) as u32,
         thresh: theta,
     }
     .check()

@@ -9,12 +9,15 @@ use std::time::Instant;
 
 use burn::tensor::{Device, Tensor, TensorData};
 use gas_etl::kernels::bf16::{self, MatRef};
-use gas_etl::policy::{self, PolicyConfig};
+use gas_etl::policy::{self, PolicyParams};
 use gas_etl::tdr::linear::{Matmul, Precision};
-use gas_etl::tdr::{self, TdrConfig, model};
+use gas_etl::tdr::{self, TdrParams, model};
 use gas_etl::training::transitions::TransitionData;
 use rand_chacha::ChaCha8Rng;
 use rand_core::SeedableRng;
+
+/// The observation width of the synthetic data (maze xy).
+const OBS_DIM: usize = 2;
 
 fn synthetic_data(n: usize, dim: usize) -> TransitionData {
     let len = 200;
@@ -38,8 +41,8 @@ fn synthetic_data(n: usize, dim: usize) -> TransitionData {
     }
 }
 
-fn time_steps(cfg: &TdrConfig, steps: usize) -> f64 {
-    let data = synthetic_data(100_000, cfg.obs_dim);
+fn time_steps(cfg: &TdrParams, steps: usize) -> f64 {
+    let data = synthetic_data(100_000, OBS_DIM);
     let device = Device::default().autodiff();
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     let dir = tempfile::tempdir().unwrap();
@@ -53,7 +56,7 @@ fn time_steps(cfg: &TdrConfig, steps: usize) -> f64 {
     let path = dir.path().join("t.parquet");
     write_transitions(&data, &path);
     let pb = indicatif::ProgressBar::hidden();
-    let r = tdr::train(&path, None, dir.path(), &c, false, &pb).unwrap();
+    let r = tdr::train(&path, None, dir.path(), &c.check().unwrap(), false, &pb).unwrap();
     let _ = r;
     // steps/s from the metrics table (skip the 3 warm-up steps)
     let rows = metrics(&dir.path().join("metrics.parquet"));
@@ -68,18 +71,17 @@ fn embed_throughput(hidden: Vec<usize>) -> f64 {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("t.parquet");
     write_transitions(&data, &path);
-    let cfg = TdrConfig {
-        obs_dim: 2,
+    let cfg = TdrParams {
         hidden,
         batch: 64,
         steps: 2,
         checkpoint_every: 1_000_000,
         val_every: 0,
-        ..TdrConfig::default()
+        ..TdrParams::default()
     };
     let pb = indicatif::ProgressBar::hidden();
     let tdr_dir = dir.path().join("tdr");
-    tdr::train(&path, None, &tdr_dir, &cfg, false, &pb).unwrap();
+    tdr::train(&path, None, &tdr_dir, &cfg.check().unwrap(), false, &pb).unwrap();
     let out = dir.path().join("e.parquet");
     let t = Instant::now();
     tdr::embed(&tdr_dir, &path, &out, true, &pb).unwrap();
@@ -199,8 +201,8 @@ fn pieces(batch: usize, width: usize) -> f64 {
 
 /// Matmul FLOPs of one TDR update: the target net over [s'; s; g] and the online net over [s; g], forward, and
 /// the online net's backward (weight gradients everywhere, input gradients below the first layer).
-fn update_flops(cfg: &TdrConfig) -> f64 {
-    let mut dims = vec![cfg.obs_dim];
+fn update_flops(cfg: &TdrParams) -> f64 {
+    let mut dims = vec![OBS_DIM];
     dims.extend(&cfg.hidden);
     dims.push(cfg.out_dim);
     let per_row: f64 = dims.windows(2).map(|p| 2.0 * (p[0] * p[1]) as f64).sum();
@@ -210,25 +212,13 @@ fn update_flops(cfg: &TdrConfig) -> f64 {
 }
 
 /// Milliseconds per TDR update in each part: batch sampling, forward + loss, backward, Adam, Polyak.
-fn breakdown(cfg: &TdrConfig, steps: usize) -> [f64; 5] {
-    use burn::module::Module;
-    use burn::optim::{AdamConfig, GradientsParams};
-    let data = synthetic_data(100_000, cfg.obs_dim);
+fn breakdown(cfg: &TdrParams, steps: usize) -> [f64; 5] {
+    use burn::optim::GradientsParams;
+    let cfg = &cfg.check().unwrap();
+    let data = synthetic_data(100_000, OBS_DIM);
     let device = Device::default().autodiff();
-    let matmul = Matmul::resolve(cfg.precision, gas_etl::training::backend_name()).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(0);
-    let mut online = model::Tdr::new(
-        cfg.obs_dim,
-        &cfg.hidden,
-        cfg.out_dim,
-        cfg.ensemble,
-        cfg.ln_eps,
-        &mut rng,
-        &device,
-    )
-    .with_matmul(matmul);
-    let mut target = online.clone().no_grad();
-    let mut optim = AdamConfig::new().init();
+    let (mut online, mut target, mut optim) = tdr::init_nets(cfg, OBS_DIM, &device);
     let mut total = [0f64; 5];
     for step in 0..steps + 3 {
         let t0 = Instant::now();
@@ -289,28 +279,28 @@ fn policy_steps(hidden: &[usize], batch: usize, precision: Precision, steps: u64
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("t.parquet");
     write_transitions(&data, &path);
-    let tdr_cfg = TdrConfig {
-        obs_dim: 2,
+    let tdr_cfg = TdrParams {
         hidden: vec![64],
         batch: 64,
         steps: 2,
         checkpoint_every: 1_000_000,
         val_every: 0,
-        ..TdrConfig::default()
+        ..TdrParams::default()
     };
     let pb = indicatif::ProgressBar::hidden();
     let tdr_dir = dir.path().join("tdr");
-    tdr::train(&path, None, &tdr_dir, &tdr_cfg, false, &pb).unwrap();
+    tdr::train(&path, None, &tdr_dir, &tdr_cfg.check().unwrap(), false, &pb).unwrap();
     let run = |n: u64, out: &str| {
-        let cfg = PolicyConfig {
+        let cfg = PolicyParams {
             hidden: hidden.to_vec(),
             batch,
             steps: n,
             checkpoint_every: 1_000_000,
             precision,
-            ..PolicyConfig::default()
+            ..PolicyParams::default()
         };
         let t = Instant::now();
+        let cfg = cfg.check().unwrap();
         policy::train(&path, &tdr_dir, &dir.path().join(out), &cfg, false, &pb).unwrap();
         t.elapsed().as_secs_f64()
     };
@@ -323,10 +313,9 @@ fn main() {
     let quick = std::env::args().any(|a| a == "quick");
     if std::env::args().any(|a| a == "profile") {
         // one configuration only, for `perf record`: the paper-size TDR update with the best products
-        let cfg = TdrConfig {
-            obs_dim: 2,
+        let cfg = TdrParams {
             precision: Precision::Auto,
-            ..TdrConfig::default()
+            ..TdrParams::default()
         };
         let b = breakdown(&cfg, 20);
         println!("per update (ms): sample, forward+loss, backward, Adam, Polyak = {b:.1?}");
@@ -371,12 +360,11 @@ fn main() {
             let mm = Matmul::resolve(precision, gas_etl::training::backend_name())
                 .unwrap()
                 .name();
-            let cfg = TdrConfig {
-                obs_dim: 2,
+            let cfg = TdrParams {
                 hidden: hidden.clone(),
                 batch: *batch,
                 precision,
-                ..TdrConfig::default()
+                ..TdrParams::default()
             };
             let sps = time_steps(&cfg, if *batch >= 1024 { 10 } else { 40 });
             let flops = update_flops(&cfg);

@@ -22,6 +22,7 @@ pub mod eval;
 pub mod graph;
 pub mod ingest;
 pub mod kernels;
+pub mod params;
 pub mod pipeline;
 pub mod policy;
 pub mod report;

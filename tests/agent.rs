@@ -9,7 +9,8 @@ use std::time::Duration;
 
 use common::*;
 use gas_etl::eval::{self, EvalConfig};
-use gas_etl::policy::{self, PolicyConfig, Subgoal};
+use gas_etl::policy::{self, PolicyParams, Subgoal};
+use indicatif::ProgressBar;
 
 fn s(p: &Path) -> String {
     p.to_str().unwrap().to_string()
@@ -54,23 +55,22 @@ fn world() -> World {
     assert_eq!(run(&["ingest", "--input", &s(&npz), "--out", &s(&d)]).0, 0);
     let t = d.join("transitions.parquet");
     let tdr = d.join("tdr");
-    let (code, _, err) = run(&[
-        "train-tdr",
-        "--transitions",
-        &s(&t),
-        "--out",
-        &s(&tdr),
-        "--steps",
-        "60",
-        "--batch",
-        "64",
-        "--hidden",
-        "32,32",
-        "--lr",
-        "0.001",
-        "--checkpoint-every",
-        "60",
-    ]);
+    let (code, _, err) = train_tdr(
+        &t,
+        &tdr,
+        &[
+            "--steps",
+            "60",
+            "--batch",
+            "64",
+            "--hidden",
+            "32,32",
+            "--lr",
+            "0.001",
+            "--checkpoint-every",
+            "60",
+        ],
+    );
     assert_eq!(code, 0, "{err}");
     let e = d.join("e.parquet");
     assert_eq!(
@@ -123,15 +123,27 @@ fn world() -> World {
     }
 }
 
-fn small(steps: u64) -> PolicyConfig {
-    PolicyConfig {
+/// `policy::train` over unchecked settings (checked here, as every caller of the library does first).
+fn train(
+    t: &Path,
+    tdr: &Path,
+    out: &Path,
+    p: &PolicyParams,
+    resume: bool,
+    pb: &ProgressBar,
+) -> Result<policy::PolicyOutcome, policy::PolicyError> {
+    policy::train(t, tdr, out, &p.check()?, resume, pb)
+}
+
+fn small(steps: u64) -> PolicyParams {
+    PolicyParams {
         hidden: vec![32, 32],
         batch: 64,
         steps,
-        way_steps: 2.0,
+        way_steps: 2,
         checkpoint_every: 1000,
         log_every: 5,
-        ..PolicyConfig::default()
+        ..PolicyParams::default()
     }
 }
 
@@ -140,19 +152,19 @@ fn trains_resumes_exactly_and_checks_its_config() {
     let w = world();
     let pb = indicatif::ProgressBar::hidden();
     let a = w.root.join("pa");
-    let cfg = PolicyConfig {
+    let cfg = PolicyParams {
         checkpoint_every: 10,
         ..small(20)
     };
-    let r = policy::train(&w.transitions, &w.tdr, &a, &cfg, false, &pb).unwrap();
+    let r = train(&w.transitions, &w.tdr, &a, &cfg, false, &pb).unwrap();
     assert_eq!(r.steps, 20);
     assert!(r.last.unwrap().loss.is_finite());
     let b = w.root.join("pb");
-    policy::train(
+    train(
         &w.transitions,
         &w.tdr,
         &b,
-        &PolicyConfig {
+        &PolicyParams {
             steps: 10,
             ..cfg.clone()
         },
@@ -160,17 +172,17 @@ fn trains_resumes_exactly_and_checks_its_config() {
         &pb,
     )
     .unwrap();
-    let r = policy::train(&w.transitions, &w.tdr, &b, &cfg, true, &pb).unwrap();
+    let r = train(&w.transitions, &w.tdr, &b, &cfg, true, &pb).unwrap();
     assert_eq!(r.resumed_from, Some(10));
     assert!(
         std::fs::read(a.join("model.bpk")).unwrap() == std::fs::read(b.join("model.bpk")).unwrap(),
         "resumed weights differ"
     );
-    let e = policy::train(
+    let e = train(
         &w.transitions,
         &w.tdr,
         &b,
-        &PolicyConfig {
+        &PolicyParams {
             alpha: 3.0,
             steps: 30,
             ..cfg
@@ -184,40 +196,31 @@ fn trains_resumes_exactly_and_checks_its_config() {
     assert!(e.contains("another config"), "{e}");
     // every subgoal rule trains
     for rule in ["paper", "step:5", "random"] {
-        let (code, _, err) = run(&[
-            "train-policy",
-            "--transitions",
-            &s(&w.transitions),
-            "--tdr",
-            &s(&w.tdr),
-            "--out",
-            &s(&w.root.join(rule.replace(':', "-"))),
-            "--subgoal",
-            rule,
-            "--steps",
-            "5",
-            "--batch",
-            "32",
-            "--hidden",
-            "16,16",
-            "--way-steps",
-            "2",
-        ]);
+        let (code, _, err) = train_policy(
+            &w.transitions,
+            &w.tdr,
+            &w.root.join(rule.replace(':', "-")),
+            &[
+                "--subgoal",
+                rule,
+                "--steps",
+                "5",
+                "--batch",
+                "32",
+                "--hidden",
+                "16,16",
+                "--way-steps",
+                "2",
+            ],
+        );
         assert_eq!(code, 0, "{rule}: {err}");
     }
-    let (code, _, err) = run(&[
-        "train-policy",
-        "--transitions",
-        &s(&w.transitions),
-        "--tdr",
-        &s(&w.tdr),
-        "--out",
-        &s(&w.root.join("x")),
-        "--subgoal",
-        "sideways",
-        "--steps",
-        "5",
-    ]);
+    let (code, _, err) = train_policy(
+        &w.transitions,
+        &w.tdr,
+        &w.root.join("x"),
+        &["--subgoal", "sideways", "--steps", "5"],
+    );
     assert_eq!(code, 2);
     assert!(err.contains("unknown subgoal rule"), "{err}");
     // a ψ trained on another dataset (same observation width) is refused
@@ -230,17 +233,12 @@ fn trains_resumes_exactly_and_checks_its_config() {
         &s(&other),
     ]);
     assert_eq!(code, 0, "{err}");
-    let (code, _, err) = run(&[
-        "train-policy",
-        "--transitions",
-        &s(&other.join("transitions.parquet")),
-        "--tdr",
-        &s(&w.tdr),
-        "--out",
-        &s(&w.root.join("mismatch")),
-        "--steps",
-        "5",
-    ]);
+    let (code, _, err) = train_policy(
+        &other.join("transitions.parquet"),
+        &w.tdr,
+        &w.root.join("mismatch"),
+        &["--steps", "5"],
+    );
     assert_eq!(code, 2, "{err}");
     assert!(
         err.contains("trained on another transitions table"),
@@ -260,13 +258,13 @@ fn policy_trains_in_bf16_and_refuses_another_precision() {
     };
     let w = world();
     let pb = indicatif::ProgressBar::hidden();
-    let cfg = PolicyConfig {
+    let cfg = PolicyParams {
         checkpoint_every: 10,
         precision: Precision::Bf16,
         ..small(20)
     };
     let a = w.root.join("bf16-a");
-    let r = policy::train(&w.transitions, &w.tdr, &a, &cfg, false, &pb).unwrap();
+    let r = train(&w.transitions, &w.tdr, &a, &cfg, false, &pb).unwrap();
     assert!(r.last.unwrap().loss.is_finite());
     let state = std::fs::read_to_string(a.join("state.json")).unwrap();
     assert!(
@@ -274,32 +272,30 @@ fn policy_trains_in_bf16_and_refuses_another_precision() {
         "{state}"
     );
     let b = w.root.join("bf16-b");
-    let half = PolicyConfig {
+    let half = PolicyParams {
         steps: 10,
         ..cfg.clone()
     };
-    policy::train(&w.transitions, &w.tdr, &b, &half, false, &pb).unwrap();
-    policy::train(&w.transitions, &w.tdr, &b, &cfg, true, &pb).unwrap();
+    train(&w.transitions, &w.tdr, &b, &half, false, &pb).unwrap();
+    train(&w.transitions, &w.tdr, &b, &cfg, true, &pb).unwrap();
     assert!(
         std::fs::read(a.join("model.bpk")).unwrap() == std::fs::read(b.join("model.bpk")).unwrap(),
         "resumed bf16 weights differ"
     );
-    let (code, _, err) = run(&[
-        "train-policy",
-        "--transitions",
-        &s(&w.transitions),
-        "--tdr",
-        &s(&w.tdr),
-        "--out",
-        &s(&a),
-        "--config",
-        &s(&a.join("config.json")),
-        "--steps",
-        "30",
-        "--precision",
-        "f32",
-        "--resume",
-    ]);
+    let (code, _, err) = train_policy(
+        &w.transitions,
+        &w.tdr,
+        &a,
+        &[
+            "--config",
+            &s(&a.join("config.json")),
+            "--steps",
+            "30",
+            "--precision",
+            "f32",
+            "--resume",
+        ],
+    );
     assert_eq!(code, 2, "{err}");
     assert!(
         err.contains(isa.name()) && err.contains("precision"),
@@ -384,9 +380,11 @@ fn er(python: &Path, script: &Path, timeout: Duration, workers: usize) -> eval::
     eval::EvalRun {
         python: python.to_path_buf(),
         script: script.to_path_buf(),
-        timeout,
-        workers,
-        trajectories: false,
+        knobs: eval::EvalKnobs {
+            save_trajectories: false,
+            workers,
+            timeout,
+        },
     }
 }
 
@@ -407,7 +405,7 @@ fn evaluates_real_ogbench_episodes_and_refuses_mismatches() {
     let w = world();
     let pb = indicatif::ProgressBar::hidden();
     let p = w.root.join("policy");
-    policy::train(&w.transitions, &w.tdr, &p, &small(10), false, &pb).unwrap();
+    train(&w.transitions, &w.tdr, &p, &small(10), false, &pb).unwrap();
     let evaluate = |tdr: &Path, env: &str, python: &Path, script: &Path, secs: u64, workers| {
         let run = er(python, script, Duration::from_secs(secs), workers);
         eval::evaluate(&p, tdr, &w.graph, &cfg(env), &run, &pb)
@@ -510,21 +508,13 @@ fn evaluates_real_ogbench_episodes_and_refuses_mismatches() {
     }
     // a policy trained with another ψ: refused
     let other = w.root.join("tdr2");
-    let (code, _, err) = run(&[
-        "train-tdr",
-        "--transitions",
-        &s(&w.transitions),
-        "--out",
-        &s(&other),
-        "--steps",
-        "5",
-        "--batch",
-        "32",
-        "--hidden",
-        "32,32",
-        "--seed",
-        "9",
-    ]);
+    let (code, _, err) = train_tdr(
+        &w.transitions,
+        &other,
+        &[
+            "--steps", "5", "--batch", "32", "--hidden", "32,32", "--seed", "9",
+        ],
+    );
     assert_eq!(code, 0, "{err}");
     let e = evaluate(
         &other,

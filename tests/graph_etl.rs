@@ -35,7 +35,7 @@ fn embed(input: &Path, dir: &Path) -> PathBuf {
 /// Full comparison of fast and brute-force stages on one embedding.
 fn check_exact(emb: &Embeddings, h: u32, thresh: f64, all_states_rows: usize) {
     let cfg = te::TeParams {
-        way_steps: h as f64,
+        way_steps: h,
         thresh,
     }
     .check()

@@ -22,14 +22,15 @@ fn every_pipeline_matches_the_paper_table() {
             path.display()
         );
         let s = for_dataset(name).unwrap_or_else(|| panic!("{name}: no settings"));
-        let h = s.way_steps as f64;
+        let h = s.way_steps;
         assert_eq!(p.tdr.gamma, s.gamma, "{name}");
         assert_eq!(p.tdr.expectile, s.tdr_expectile, "{name}");
         assert_eq!(p.tdr.batch, s.batch, "{name}");
         assert_eq!(p.tdr.steps, s.tdr_steps, "{name}");
         assert_eq!((p.te.way_steps, p.te.thresh), (h, s.te_thresh), "{name}");
-        assert_eq!(p.cluster.way_steps, h, "{name}");
-        assert_eq!(p.graph.way_steps, h, "{name}");
+        assert_eq!(p.cluster.way_steps, h as f64, "{name}");
+        assert_eq!(p.graph.way_steps, h as f64, "{name}");
+        assert_eq!(p.eval.way_steps, h as f64, "{name}");
         assert_eq!(p.policy.alpha, s.alpha, "{name}");
         assert_eq!(p.policy.way_steps, h, "{name}");
         assert!(

@@ -6,7 +6,8 @@ mod common;
 use std::path::Path;
 
 use common::*;
-use gas_etl::tdr::{self, TdrConfig};
+use gas_etl::tdr::{self, TdrParams};
+use indicatif::ProgressBar;
 
 /// A chain dataset: `episodes` trajectories walking from x = 0 to x = len − 1 in unit steps.
 fn chain(dir: &Path, episodes: usize, len: usize) -> std::path::PathBuf {
@@ -36,8 +37,20 @@ fn chain(dir: &Path, episodes: usize, len: usize) -> std::path::PathBuf {
     dir.join("transitions.parquet")
 }
 
-fn small(steps: u64) -> TdrConfig {
-    TdrConfig {
+/// `tdr::train` over unchecked settings (checked here, as every caller of the library does first).
+fn train(
+    t: &Path,
+    val: Option<&Path>,
+    out: &Path,
+    p: &TdrParams,
+    resume: bool,
+    pb: &ProgressBar,
+) -> Result<tdr::TrainOutcome, tdr::TdrError> {
+    tdr::train(t, val, out, &p.check()?, resume, pb)
+}
+
+fn small(steps: u64) -> TdrParams {
+    TdrParams {
         hidden: vec![64, 64],
         out_dim: 8,
         batch: 128,
@@ -48,7 +61,7 @@ fn small(steps: u64) -> TdrConfig {
         log_every: 10,
         gamma: 0.97,
         expectile: 0.9,
-        ..TdrConfig::default()
+        ..TdrParams::default()
     }
 }
 
@@ -57,7 +70,7 @@ fn learns_the_order_of_a_chain() {
     let dir = tempfile::tempdir().unwrap();
     let t = chain(dir.path(), 20, 21);
     let out = dir.path().join("tdr");
-    let r = tdr::train(
+    let r = train(
         &t,
         None,
         &out,
@@ -96,13 +109,13 @@ fn resume_gives_the_weights_of_an_uninterrupted_run() {
     let a = dir.path().join("a");
     let mut cfg = small(12);
     cfg.checkpoint_every = 6;
-    tdr::train(&t, None, &a, &cfg, false, &pb).unwrap();
+    train(&t, None, &a, &cfg, false, &pb).unwrap();
     let b = dir.path().join("b");
-    tdr::train(
+    train(
         &t,
         None,
         &b,
-        &TdrConfig {
+        &TdrParams {
             steps: 6,
             ..cfg.clone()
         },
@@ -110,19 +123,19 @@ fn resume_gives_the_weights_of_an_uninterrupted_run() {
         &pb,
     )
     .unwrap();
-    let r = tdr::train(&t, None, &b, &cfg, true, &pb).unwrap();
+    let r = train(&t, None, &b, &cfg, true, &pb).unwrap();
     assert_eq!(r.resumed_from, Some(6));
     assert!(
         std::fs::read(a.join("model.bpk")).unwrap() == std::fs::read(b.join("model.bpk")).unwrap(),
         "resumed weights differ"
     );
     // another config cannot resume this run
-    let other = TdrConfig {
+    let other = TdrParams {
         hidden: vec![32, 32],
         steps: 20,
         ..cfg
     };
-    let e = tdr::train(&t, None, &b, &other, true, &pb)
+    let e = train(&t, None, &b, &other, true, &pb)
         .unwrap_err()
         .to_string();
     assert!(e.contains("another config"), "{e}");
@@ -134,11 +147,11 @@ fn nan_loss_stops_and_keeps_the_last_checkpoint() {
     let t = chain(dir.path(), 5, 11);
     let out = dir.path().join("tdr");
     let pb = indicatif::ProgressBar::hidden();
-    tdr::train(
+    train(
         &t,
         None,
         &out,
-        &TdrConfig {
+        &TdrParams {
             checkpoint_every: 5,
             ..small(5)
         },
@@ -147,13 +160,13 @@ fn nan_loss_stops_and_keeps_the_last_checkpoint() {
     )
     .unwrap();
     let before = std::fs::read(out.join("checkpoints/latest")).unwrap();
-    let cfg = TdrConfig {
+    let cfg = TdrParams {
         lr: 1e30,
         steps: 50,
         checkpoint_every: 5,
         ..small(50)
     };
-    let e = tdr::train(&t, None, &out, &cfg, false, &pb);
+    let e = train(&t, None, &out, &cfg, false, &pb);
     // a fresh run into the same directory with an absurd learning rate must diverge
     let msg = e.unwrap_err().to_string();
     assert!(
@@ -173,21 +186,20 @@ fn embed_feeds_the_graph_stages() {
     let dir = tempfile::tempdir().unwrap();
     let t = chain(dir.path(), 10, 21);
     let out = dir.path().join("tdr");
-    let (code, o, err) = run(&[
-        "train-tdr",
-        "--transitions",
-        t.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "--steps",
-        "30",
-        "--batch",
-        "64",
-        "--hidden",
-        "32,32",
-        "--checkpoint-every",
-        "30",
-    ]);
+    let (code, o, err) = train_tdr(
+        &t,
+        &out,
+        &[
+            "--steps",
+            "30",
+            "--batch",
+            "64",
+            "--hidden",
+            "32,32",
+            "--checkpoint-every",
+            "30",
+        ],
+    );
     assert_eq!(code, 0, "{err}");
     assert!(o.contains("flex backend"), "{o}");
     let cfg: serde_json::Value =
@@ -268,15 +280,11 @@ fn embed_feeds_the_graph_stages() {
     assert_eq!(code, 2);
     assert!(err.contains("config.json"), "{err}");
     // a missing transitions table
-    let (code, _, err) = run(&[
-        "train-tdr",
-        "--transitions",
-        "/nonexistent/t.parquet",
-        "--out",
-        dir.path().join("x").to_str().unwrap(),
-        "--steps",
-        "1",
-    ]);
+    let (code, _, err) = train_tdr(
+        Path::new("/nonexistent/t.parquet"),
+        &dir.path().join("x"),
+        &["--steps", "1"],
+    );
     assert_eq!(code, 2);
     assert!(err.contains("/nonexistent/t.parquet"), "{err}");
 }
@@ -288,29 +296,28 @@ fn plan_follows_the_graph_and_refuses_another_psi() {
     let t = chain(d, 10, 41);
     let s = |p: &Path| p.to_str().unwrap().to_string();
     let train = |out: &Path, seed: &str| {
-        let (code, _, err) = run(&[
-            "train-tdr",
-            "--transitions",
-            &s(&t),
-            "--out",
-            &s(out),
-            "--steps",
-            "200",
-            "--batch",
-            "64",
-            "--hidden",
-            "32,32",
-            "--lr",
-            "0.001",
-            "--gamma",
-            "0.97",
-            "--expectile",
-            "0.9",
-            "--seed",
-            seed,
-            "--checkpoint-every",
-            "200",
-        ]);
+        let (code, _, err) = train_tdr(
+            &t,
+            out,
+            &[
+                "--steps",
+                "200",
+                "--batch",
+                "64",
+                "--hidden",
+                "32,32",
+                "--lr",
+                "0.001",
+                "--gamma",
+                "0.97",
+                "--expectile",
+                "0.9",
+                "--seed",
+                seed,
+                "--checkpoint-every",
+                "200",
+            ],
+        );
         assert_eq!(code, 0, "{err}");
     };
     let tdr_a = d.join("tdr-a");
@@ -426,13 +433,13 @@ fn bf16_training_learns_resumes_and_refuses_another_precision() {
     let dir = tempfile::tempdir().unwrap();
     let t = chain(dir.path(), 20, 21);
     let pb = indicatif::ProgressBar::hidden();
-    let cfg = TdrConfig {
+    let cfg = TdrParams {
         precision: Precision::Bf16,
         checkpoint_every: 400,
         ..small(800)
     };
     let out = dir.path().join("bf16");
-    tdr::train(&t, None, &out, &cfg, false, &pb).unwrap();
+    train(&t, None, &out, &cfg, false, &pb).unwrap();
     let state = std::fs::read_to_string(out.join("state.json")).unwrap();
     assert!(
         state.contains(&format!("\"matmul\":\"{}\"", isa.name())),
@@ -454,11 +461,11 @@ fn bf16_training_learns_resumes_and_refuses_another_precision() {
     );
     // resume: 400 + 400 steps give the 800-step weights
     let half = dir.path().join("half");
-    tdr::train(
+    train(
         &t,
         None,
         &half,
-        &TdrConfig {
+        &TdrParams {
             steps: 400,
             ..cfg.clone()
         },
@@ -466,19 +473,19 @@ fn bf16_training_learns_resumes_and_refuses_another_precision() {
         &pb,
     )
     .unwrap();
-    tdr::train(&t, None, &half, &cfg, true, &pb).unwrap();
+    train(&t, None, &half, &cfg, true, &pb).unwrap();
     assert!(
         std::fs::read(out.join("model.bpk")).unwrap()
             == std::fs::read(half.join("model.bpk")).unwrap(),
         "resumed bf16 weights differ"
     );
     // the same run with f32 products cannot continue it
-    let f32_cfg = TdrConfig {
+    let f32_cfg = TdrParams {
         precision: Precision::F32,
         steps: 1200,
         ..cfg
     };
-    let e = tdr::train(&t, None, &out, &f32_cfg, true, &pb)
+    let e = train(&t, None, &out, &f32_cfg, true, &pb)
         .unwrap_err()
         .to_string();
     assert!(e.contains(isa.name()) && e.contains("precision"), "{e}");

@@ -103,148 +103,204 @@ pub fn validate(path: &Path) -> Result<ValidReport, ValidateError> {
         .and_then(|c| c.get("allow_nonfinite").and_then(|v| v.as_bool()))
         .unwrap_or(false);
     let has = |n: &str| info.schema.field_with_name(n).is_ok();
-    let ordered = has("episode") && has("t");
-    let has_terminal = has("terminal");
-    let has_next = has("observation") && has("next_observation");
     let is_edges = has("src") && has("dst");
-    let col_err = |e| ValidateError::Column {
-        path: path.to_path_buf(),
-        source: e,
-    };
-    let violation = |row: u64, msg: String| ValidateError::Violation {
-        path: path.to_path_buf(),
-        row,
-        msg,
-    };
-
     // The members table holds a subset of the states (the kept ones): t may skip.
-    let mut order = match info.provenance() {
+    let order = match info.provenance() {
         Some(p) if p.schema == schema::MEMBERS => OrderChecker::sparse(),
         _ => OrderChecker::default(),
     };
-    let mut trajectories = 0u64;
+    let mut trajectories = (has("episode") && has("t")).then(|| Trajectories {
+        order,
+        count: 0,
+        prev: None,
+        has_terminal: has("terminal"),
+        has_valid: has("valid"),
+        has_next: has("observation") && has("next_observation"),
+    });
+    let fail = |e: Failure| match e {
+        Failure::Row(row, msg) => ValidateError::Violation {
+            path: path.to_path_buf(),
+            row,
+            msg,
+        },
+        Failure::Column(source) => ValidateError::Column {
+            path: path.to_path_buf(),
+            source,
+        },
+    };
     let mut row0 = 0u64;
-    // Carried from the previous batch: (episode, terminal, observation row) of the last row.
-    let mut prev: Option<(u32, bool, Option<Vec<u8>>)> = None;
-    let reader = artifact::open_batches(path, 65536)?;
-    for batch in reader {
+    for batch in artifact::open_batches(path, 65536)? {
         let batch: RecordBatch = batch.map_err(|e| ArtifactError::Arrow {
             path: path.to_path_buf(),
             source: e,
         })?;
-        let n = batch.num_rows();
         if !allow_nonfinite {
-            for (i, f) in batch.schema().fields().iter().enumerate() {
-                if let Some(r) = first_nonfinite(batch.column(i).as_ref()) {
-                    return Err(violation(
-                        row0 + r as u64,
-                        format!("column `{}` holds a non-finite value", f.name()),
-                    ));
-                }
-            }
+            check_finite(&batch, row0).map_err(fail)?;
         }
         if is_edges {
-            let (mut s, mut d) = (Vec::new(), Vec::new());
-            table::extend_u32(&batch, "src", &mut s).map_err(col_err)?;
-            table::extend_u32(&batch, "dst", &mut d).map_err(col_err)?;
-            if let Some(i) = s.iter().zip(&d).position(|(a, b)| a >= b) {
-                return Err(violation(
-                    row0 + i as u64,
-                    format!("edge src {} ≥ dst {}", s[i], d[i]),
-                ));
-            }
+            check_edges(&batch, row0).map_err(fail)?;
         }
-        if ordered {
-            let (mut eps, mut ts) = (Vec::with_capacity(n), Vec::with_capacity(n));
-            table::extend_u32(&batch, "episode", &mut eps).map_err(col_err)?;
-            table::extend_u32(&batch, "t", &mut ts).map_err(col_err)?;
-            let mut term = Vec::new();
-            if has_terminal {
-                table::extend_bool(&batch, "terminal", &mut term).map_err(col_err)?;
-            }
-            let mut valid = Vec::new();
-            if has("valid") {
-                table::extend_bool(&batch, "valid", &mut valid).map_err(col_err)?;
-            }
-            let obs_rows = |name: &str| -> Option<(Vec<u8>, usize)> {
-                let c = batch.column_by_name(name)?;
-                let l = c.as_fixed_size_list_opt()?;
-                let w = l.value_length() as usize;
-                let data = l.values().to_data();
-                let bytes_per = data.data_type().primitive_width()?;
-                let buf = &data.buffers()[0];
-                let start = (data.offset() + l.offset() * w) * bytes_per;
-                Some((
-                    buf.as_slice()[start..start + l.len() * w * bytes_per].to_vec(),
-                    w * bytes_per,
-                ))
-            };
-            let (obs, next) = if has_next {
-                (obs_rows("observation"), obs_rows("next_observation"))
-            } else {
-                (None, None)
-            };
-            for i in 0..n {
-                let row = row0 + i as u64;
-                order
-                    .push(eps[i], ts[i])
-                    .map_err(|v| violation(v.row, v.msg))?;
-                let new_traj = prev.as_ref().is_none_or(|(pe, _, _)| *pe != eps[i]);
-                if new_traj {
-                    trajectories += 1;
-                }
-                if has_terminal && let Some((pe, pterm, pobs)) = &prev {
-                    if *pe == eps[i] && *pterm {
-                        return Err(violation(
-                            row - 1,
-                            format!(
-                                "`terminal` is true inside episode {pe} (at t = {})",
-                                ts[i] - 1
-                            ),
-                        ));
-                    }
-                    if *pe != eps[i] && !*pterm {
-                        return Err(violation(
-                            row - 1,
-                            format!("episode {pe} ends without `terminal`"),
-                        ));
-                    }
-                    // previous row's next_observation must equal this row's observation
-                    if *pe == eps[i]
-                        && let (Some(pn), Some((o, w))) = (pobs, &obs)
-                        && pn.as_slice() != &o[i * w..(i + 1) * w]
-                    {
-                        return Err(violation(
-                            row - 1,
-                            "`next_observation` differs from the next row's `observation`".into(),
-                        ));
-                    }
-                }
-                let cur_next = match &next {
-                    Some((nb, w)) if valid.get(i).copied().unwrap_or(true) => {
-                        Some(nb[i * w..(i + 1) * w].to_vec())
-                    }
-                    _ => None,
-                };
-                prev = Some((eps[i], term.get(i).copied().unwrap_or(false), cur_next));
-            }
+        if let Some(tr) = &mut trajectories {
+            tr.check(&batch, row0).map_err(fail)?;
         }
-        row0 += n as u64;
+        row0 += batch.num_rows() as u64;
     }
-    if has_terminal
-        && let Some((pe, pterm, _)) = &prev
-        && !*pterm
-    {
-        return Err(violation(
-            row0 - 1,
-            format!("episode {pe} ends without `terminal` (last row)"),
-        ));
+    if let Some(tr) = &trajectories {
+        tr.finish(row0).map_err(fail)?;
     }
     if row0 == 0 {
-        return Err(violation(0, "the table is empty".into()));
+        return Err(fail(Failure::Row(0, "the table is empty".into())));
     }
     Ok(ValidReport {
         rows: row0,
-        trajectories,
+        trajectories: trajectories.map_or(0, |t| t.count),
     })
+}
+
+/// A broken invariant, before the table's path is attached.
+enum Failure {
+    /// The row and what is wrong with it.
+    Row(u64, String),
+    Column(table::ColumnError),
+}
+
+impl From<table::ColumnError> for Failure {
+    fn from(e: table::ColumnError) -> Self {
+        Failure::Column(e)
+    }
+}
+
+/// Every float of the batch (whose first row is `row0`) is finite.
+fn check_finite(batch: &RecordBatch, row0: u64) -> Result<(), Failure> {
+    for (i, f) in batch.schema().fields().iter().enumerate() {
+        if let Some(r) = first_nonfinite(batch.column(i).as_ref()) {
+            return Err(Failure::Row(
+                row0 + r as u64,
+                format!("column `{}` holds a non-finite value", f.name()),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// `src < dst` on every edge.
+fn check_edges(batch: &RecordBatch, row0: u64) -> Result<(), Failure> {
+    let (mut s, mut d) = (Vec::new(), Vec::new());
+    table::extend_u32(batch, "src", &mut s)?;
+    table::extend_u32(batch, "dst", &mut d)?;
+    match s.iter().zip(&d).position(|(a, b)| a >= b) {
+        Some(i) => Err(Failure::Row(
+            row0 + i as u64,
+            format!("edge src {} ≥ dst {}", s[i], d[i]),
+        )),
+        None => Ok(()),
+    }
+}
+
+/// The rows of a list column as raw bytes, with the bytes per row.
+fn list_rows(batch: &RecordBatch, name: &str) -> Option<(Vec<u8>, usize)> {
+    let c = batch.column_by_name(name)?;
+    let l = c.as_fixed_size_list_opt()?;
+    let w = l.value_length() as usize;
+    let data = l.values().to_data();
+    let bytes_per = data.data_type().primitive_width()?;
+    let buf = &data.buffers()[0];
+    let start = (data.offset() + l.offset() * w) * bytes_per;
+    Some((
+        buf.as_slice()[start..start + l.len() * w * bytes_per].to_vec(),
+        w * bytes_per,
+    ))
+}
+
+/// The trajectory invariants of a table with `episode` and `t`, checked batch by batch.
+struct Trajectories {
+    order: OrderChecker,
+    /// Trajectories seen so far.
+    count: u64,
+    /// Carried from the previous row: its episode, its terminal flag and its next observation (valid rows).
+    prev: Option<(u32, bool, Option<Vec<u8>>)>,
+    has_terminal: bool,
+    has_valid: bool,
+    has_next: bool,
+}
+
+impl Trajectories {
+    fn check(&mut self, batch: &RecordBatch, row0: u64) -> Result<(), Failure> {
+        let n = batch.num_rows();
+        let (mut eps, mut ts) = (Vec::with_capacity(n), Vec::with_capacity(n));
+        table::extend_u32(batch, "episode", &mut eps)?;
+        table::extend_u32(batch, "t", &mut ts)?;
+        let (mut term, mut valid) = (Vec::new(), Vec::new());
+        if self.has_terminal {
+            table::extend_bool(batch, "terminal", &mut term)?;
+        }
+        if self.has_valid {
+            table::extend_bool(batch, "valid", &mut valid)?;
+        }
+        let (obs, next) = if self.has_next {
+            (
+                list_rows(batch, "observation"),
+                list_rows(batch, "next_observation"),
+            )
+        } else {
+            (None, None)
+        };
+        for i in 0..n {
+            let row = row0 + i as u64;
+            self.order
+                .push(eps[i], ts[i])
+                .map_err(|v| Failure::Row(v.row, v.msg))?;
+            if self.prev.as_ref().is_none_or(|(pe, _, _)| *pe != eps[i]) {
+                self.count += 1;
+            }
+            if self.has_terminal
+                && let Some((pe, pterm, pobs)) = &self.prev
+            {
+                if *pe == eps[i] && *pterm {
+                    return Err(Failure::Row(
+                        row - 1,
+                        format!(
+                            "`terminal` is true inside episode {pe} (at t = {})",
+                            ts[i] - 1
+                        ),
+                    ));
+                }
+                if *pe != eps[i] && !*pterm {
+                    return Err(Failure::Row(
+                        row - 1,
+                        format!("episode {pe} ends without `terminal`"),
+                    ));
+                }
+                // previous row's next_observation must equal this row's observation
+                if *pe == eps[i]
+                    && let (Some(pn), Some((o, w))) = (pobs, &obs)
+                    && pn.as_slice() != &o[i * w..(i + 1) * w]
+                {
+                    return Err(Failure::Row(
+                        row - 1,
+                        "`next_observation` differs from the next row's `observation`".into(),
+                    ));
+                }
+            }
+            let cur_next = match &next {
+                Some((nb, w)) if valid.get(i).copied().unwrap_or(true) => {
+                    Some(nb[i * w..(i + 1) * w].to_vec())
+                }
+                _ => None,
+            };
+            self.prev = Some((eps[i], term.get(i).copied().unwrap_or(false), cur_next));
+        }
+        Ok(())
+    }
+
+    /// The last trajectory ends with `terminal` (tables that have it); `rows` is the table's row count.
+    fn finish(&self, rows: u64) -> Result<(), Failure> {
+        match &self.prev {
+            Some((pe, false, _)) if self.has_terminal => Err(Failure::Row(
+                rows - 1,
+                format!("episode {pe} ends without `terminal` (last row)"),
+            )),
+            _ => Ok(()),
+        }
+    }
 }

@@ -1,13 +1,11 @@
 //! The environment side: `eval` in the real OGBench environment and `plan` (the subgoals for one start/goal).
 
 use std::path::PathBuf;
-use std::time::Duration;
 
 use anyhow::Result;
 use gas_etl::eval::plan::{Planner, PlannerConfig, Target};
 use gas_etl::eval::{self, env};
 use gas_etl::graph::{edges, embeddings};
-use gas_etl::pipeline::EvalSettings;
 use gas_etl::{settings, tdr};
 use indicatif::ProgressBar;
 
@@ -35,8 +33,9 @@ pub struct Eval {
     /// Seed of episode 0 (default 0).
     #[arg(long)]
     seed_offset: Option<u64>,
+    /// H_TD of the planner, a whole number of steps; default from --dataset.
     #[arg(long)]
-    way_steps: Option<f64>,
+    way_steps: Option<u32>,
     #[command(flatten)]
     dataset: DatasetArg,
     /// Step limit per episode (default: the environment's).
@@ -71,22 +70,25 @@ impl Eval {
             .clone()
             .unwrap_or_else(|| self.env.clone());
         let d = resolve_dataset(Some(&name))?.expect("a name was given");
-        let base = EvalSettings::for_dataset(&d);
-        let cfg = eval::EvalConfig {
-            env: self.env.clone(),
+        let base = eval::EvalParams::for_dataset(&d);
+        let params = eval::EvalParams {
             tasks: self.tasks.unwrap_or(base.tasks),
             episodes: self.episodes.unwrap_or(base.episodes),
             seed_offset: self.seed_offset.unwrap_or(base.seed_offset),
-            way_steps: self.way_steps.unwrap_or(d.way_steps as f64),
-            final_goal_nodes: base.final_goal_nodes,
+            way_steps: self.way_steps,
             max_steps: self.max_steps.unwrap_or(base.max_steps),
+            save_trajectories: self.save_trajectories,
+            workers: self.workers.unwrap_or(base.workers),
+            timeout_s: self.timeout_s.unwrap_or(base.timeout_s),
+            ..base
         };
+        let cfg = params
+            .check(&self.env, d.way_steps)
+            .map_err(super::flag_error)?;
         let run = eval::EvalRun {
             python: env::resolve_python(self.python.as_deref(), &|m| eprintln!("{m}"))?,
             script: env::bridge_script(),
-            timeout: Duration::from_secs(self.timeout_s.unwrap_or(base.timeout_s)),
-            workers: self.workers.unwrap_or(base.workers),
-            trajectories: self.save_trajectories,
+            knobs: params.knobs(),
         };
         let pb = show::episodes_bar();
         let o = eval::evaluate_to_dir(
@@ -134,7 +136,7 @@ impl Plan {
     pub fn exec(self) -> Result<()> {
         let d = self.horizon.dataset.settings()?;
         let cfg = PlannerConfig {
-            way_steps: self.horizon.way_steps()?,
+            way_steps: self.horizon.way_steps()? as f64,
             final_goal_nodes: d.map_or(settings::FINAL_GOAL_NODES, |d| d.final_goal_nodes),
         };
         let model = tdr::TdrModel::load(&self.tdr)?;
@@ -145,7 +147,7 @@ impl Plan {
             &[self.start.clone(), self.goal.clone()].concat(),
             &ProgressBar::hidden(),
         );
-        let k = model.config.out_dim;
+        let k = model.config.params.out_dim;
         let (h, goal) = (&psi[..k], &psi[k..]);
         let g = edges::Graph::load(&self.graph)?;
         let planner = Planner::new(&g, cfg);

@@ -12,6 +12,7 @@ pub mod train;
 use std::path::PathBuf;
 
 use anyhow::Result;
+use gas_etl::params::ParamError;
 use gas_etl::settings::{self, DatasetSettings};
 
 /// `--dataset NAME`: the per-dataset defaults (docs/method.md, Per-dataset settings) for flags not given.
@@ -45,18 +46,18 @@ pub fn resolve_dataset(name: Option<&str>) -> Result<Option<DatasetSettings>> {
 /// `--way-steps H` with `--dataset` as its fallback: H_TD for the verbs that need only it.
 #[derive(clap::Args, Debug, Clone)]
 pub struct HorizonArgs {
-    /// H_TD; default from --dataset.
+    /// H_TD, a whole number of steps; default from --dataset.
     #[arg(long)]
-    pub way_steps: Option<f64>,
+    pub way_steps: Option<u32>,
     #[command(flatten)]
     pub dataset: DatasetArg,
 }
 
 impl HorizonArgs {
-    pub fn way_steps(&self) -> Result<f64> {
+    pub fn way_steps(&self) -> Result<u32> {
         let d = self.dataset.settings()?;
         self.way_steps
-            .or(d.map(|d| d.way_steps as f64))
+            .or(d.map(|d| d.way_steps))
             .ok_or_else(|| need("--way-steps"))
     }
 }
@@ -77,4 +78,15 @@ pub fn need(flag: &str) -> anyhow::Error {
     anyhow::anyhow!(
         "{flag} is required; fix: pass {flag}, or --dataset NAME to use the paper's setting"
     )
+}
+
+/// A library parameter error in the command line's words: the field becomes its flag (`way_steps` →
+/// `--way-steps`; nested fields such as `adam.beta_1` have no flag and are set in `--config`).
+pub fn flag_error(e: ParamError) -> anyhow::Error {
+    let name = if e.field.contains('.') {
+        format!("{} (in --config)", e.field)
+    } else {
+        format!("--{}", e.field.replace('_', "-"))
+    };
+    anyhow::anyhow!("{name} {}; fix: {}", e.problem, e.fix)
 }

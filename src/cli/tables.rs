@@ -55,10 +55,10 @@ impl Ingest {
             layout: self.layout.unwrap_or(defaults.layout),
             allow_nonfinite: self.allow_nonfinite,
         }
-        .check()?;
-        if resolve_dataset(self.dataset.as_deref())?.is_some()
-            && let Some(d) = &self.dataset
-        {
+        .check()
+        .map_err(super::flag_error)?;
+        if let Some(d) = &self.dataset {
+            resolve_dataset(Some(d))?; // an unknown name is refused with a suggestion
             ingest::check_env_shapes(&self.input, d)?;
         }
         let pb = show::rows_bar("ingest");
@@ -105,7 +105,8 @@ impl TeFilter {
                 .or(d.map(|d| d.te_thresh))
                 .ok_or_else(|| need("--thresh"))?,
         }
-        .check()?;
+        .check()
+        .map_err(super::flag_error)?;
         match te::run(&self.embeddings, &self.out.out, &cfg, self.out.force)? {
             te::Outcome::Written(s, kept) => println!(
                 "wrote {} ({} states, {} kept = {:.1} %)",
@@ -174,7 +175,8 @@ impl Cluster {
             kmeans_iters: self.kmeans_iters.unwrap_or(defaults.kmeans_iters),
             xy,
         }
-        .check()?;
+        .check()
+        .map_err(super::flag_error)?;
         if cfg.xy.is_some() && self.transitions.is_none() {
             anyhow::bail!("--xy needs --transitions (the table the embeddings came from)");
         }
@@ -218,7 +220,8 @@ impl Graph {
         let cfg = edges::GraphParams {
             way_steps: self.horizon.way_steps()?,
         }
-        .check()?;
+        .check()
+        .map_err(super::flag_error)?;
         match edges::run(&self.nodes, &self.out.out, &cfg, self.out.force)? {
             edges::Outcome::Written {
                 summary,
@@ -259,7 +262,8 @@ impl Paths {
         let h = edges::GraphParams {
             way_steps: self.horizon.way_steps()?,
         }
-        .check()?
+        .check()
+        .map_err(super::flag_error)?
         .way_steps;
         let goal = read_vector(&self.goal_psi)?;
         let g = edges::Graph::load(&self.graph)?;

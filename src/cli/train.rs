@@ -47,15 +47,30 @@ struct TrainingFlags {
     resume: bool,
 }
 
-/// Settings from `--config FILE` (any fields of `T`, as in a run's config.json), else `T::default()`.
-fn read_config<T: DeserializeOwned + Default>(path: Option<&Path>, type_name: &str) -> Result<T> {
+/// `base` overlaid with `--config FILE` (any fields of the trainer's settings, e.g. a run's config.json,
+/// whose widths from the data are ignored); unknown fields are refused.
+fn read_config<T: DeserializeOwned + serde::Serialize>(base: T, path: Option<&Path>) -> Result<T> {
     let Some(p) = path else {
-        return Ok(T::default());
+        return Ok(base);
     };
     let text = std::fs::read_to_string(p).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?;
-    serde_json::from_str(&text).map_err(|e| {
+    let file: serde_json::Map<String, serde_json::Value> =
+        serde_json::from_str(&text).map_err(|e| {
+            anyhow::anyhow!(
+                "{}: not a JSON object ({e}); fix: write the settings as {{\"field\": value, …}}",
+                p.display()
+            )
+        })?;
+    let mut v = serde_json::to_value(base)?;
+    let obj = v.as_object_mut().expect("settings are a struct");
+    for (k, val) in file {
+        if !["obs_dim", "action_dim", "psi_dim"].contains(&k.as_str()) {
+            obj.insert(k, val);
+        }
+    }
+    serde_json::from_value(v).map_err(|e| {
         anyhow::anyhow!(
-            "{}: {e}; fix: use the field names of {type_name} (see a run's config.json)",
+            "{}: {e}; fix: use the fields `gas-etl defaults DATASET` lists for this trainer",
             p.display()
         )
     })
@@ -89,12 +104,14 @@ pub struct TrainTdr {
 impl TrainTdr {
     pub fn exec(self) -> Result<()> {
         let mut a = self;
-        let mut cfg: tdr::TdrConfig = read_config(a.common.config.as_deref(), "TdrConfig")?;
-        if let Some(d) = a.common.dataset.settings()? {
-            cfg.apply_dataset(&d);
-        }
+        let base = match a.common.dataset.settings()? {
+            Some(d) => tdr::TdrParams::for_dataset(&d),
+            None => tdr::TdrParams::default(),
+        };
+        let mut cfg = read_config(base, a.common.config.as_deref())?;
         set_given!(cfg, a.common; steps, batch, hidden, seed, lr, checkpoint_every, precision);
         set_given!(cfg, a; gamma, expectile);
+        let cfg = cfg.check().map_err(super::flag_error)?;
         let pb = show::steps_bar(cfg.steps, "train-tdr");
         let r = tdr::train(
             &a.transitions,
@@ -174,23 +191,25 @@ pub struct TrainPolicy {
     subgoal: Option<String>,
     #[arg(long)]
     alpha: Option<f64>,
+    /// H_TD, a whole number of steps; default from --dataset.
     #[arg(long)]
-    way_steps: Option<f64>,
+    way_steps: Option<u32>,
 }
 
 impl TrainPolicy {
     pub fn exec(self) -> Result<()> {
         let mut a = self;
-        let mut cfg: policy::PolicyConfig =
-            read_config(a.common.config.as_deref(), "PolicyConfig")?;
-        if let Some(d) = a.common.dataset.settings()? {
-            cfg.apply_dataset(&d);
-        }
+        let base = match a.common.dataset.settings()? {
+            Some(d) => policy::PolicyParams::for_dataset(&d),
+            None => policy::PolicyParams::default(),
+        };
+        let mut cfg = read_config(base, a.common.config.as_deref())?;
         if let Some(v) = &a.subgoal {
             cfg.subgoal = v.parse().map_err(anyhow::Error::msg)?;
         }
         set_given!(cfg, a.common; steps, batch, hidden, seed, lr, checkpoint_every, precision);
         set_given!(cfg, a; alpha, way_steps);
+        let cfg = cfg.check().map_err(super::flag_error)?;
         let pb = show::steps_bar(cfg.steps, "train-policy");
         let r = policy::train(&a.transitions, &a.tdr, &a.out, &cfg, a.common.resume, &pb)?;
         pb.finish_and_clear();

@@ -13,7 +13,9 @@ use std::time::Duration;
 
 use arrow_array::{ArrayRef, BooleanArray, Float64Array, RecordBatch, UInt32Array, UInt64Array};
 use indicatif::ProgressBar;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
+
+use crate::params::{self, ParamError};
 
 use crate::artifact::{self, ArtifactError, Provenance, TableSummary};
 use crate::eval::env::{Bridge, EnvError};
@@ -47,7 +49,92 @@ pub enum EvalError {
     Artifact(#[from] ArtifactError),
 }
 
-/// Evaluation settings.
+/// How the evaluation is run (paper §5), unchecked; `[eval]` in a pipeline file. [`EvalParams::check`] gives
+/// the [`EvalConfig`] the episodes run with, [`EvalParams::knobs`] how they are run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EvalParams {
+    /// OGBench task ids (1-based).
+    pub tasks: Vec<usize>,
+    /// Episodes per task; episode e uses seed `seed_offset + e`.
+    pub episodes: usize,
+    pub seed_offset: u64,
+    /// H_TD of the planner (default: the graph's).
+    pub way_steps: Option<u32>,
+    /// Final-goal switch: path length (nodes) at or below which the true goal is used.
+    pub final_goal_nodes: usize,
+    /// Step limit per episode (0: the environment's own).
+    pub max_steps: usize,
+    /// Also write trajectories.parquet (per-step positions and subgoals).
+    pub save_trajectories: bool,
+    /// Environment processes in parallel (0: one per core). Does not change the results.
+    pub workers: usize,
+    /// Seconds to wait for any reply of the environment bridge.
+    pub timeout_s: u64,
+}
+
+impl EvalParams {
+    /// The evaluation protocol of the paper (§5): five tasks, 50 episodes each, seeds from 0.
+    pub fn for_dataset(d: &crate::settings::DatasetSettings) -> Self {
+        EvalParams {
+            tasks: vec![1, 2, 3, 4, 5],
+            episodes: 50,
+            seed_offset: 0,
+            way_steps: None,
+            final_goal_nodes: d.final_goal_nodes,
+            max_steps: 0,
+            save_trajectories: false,
+            workers: 0,
+            timeout_s: 120,
+        }
+    }
+
+    /// Validate for environment `env`; the planner's H is `way_steps`, else `graph_way_steps` (the graph's).
+    pub fn check(&self, env: &str, graph_way_steps: u32) -> Result<EvalConfig, ParamError> {
+        if self.tasks.is_empty() || self.tasks.contains(&0) {
+            return Err(ParamError::new(
+                "tasks",
+                format!("must list 1-based task ids (got {:?})", self.tasks),
+                "give e.g. [1, 2, 3, 4, 5]",
+            ));
+        }
+        params::at_least_one("episodes", self.episodes as u64, "50")?;
+        params::at_least_one("timeout_s", self.timeout_s, "120")?;
+        let h = self.way_steps.unwrap_or(graph_way_steps);
+        params::way_steps(h)?;
+        Ok(EvalConfig {
+            env: env.to_string(),
+            tasks: self.tasks.clone(),
+            episodes: self.episodes,
+            seed_offset: self.seed_offset,
+            way_steps: h as f64,
+            final_goal_nodes: self.final_goal_nodes,
+            max_steps: self.max_steps,
+        })
+    }
+
+    /// How the episodes are run (none of it changes the success figures).
+    pub fn knobs(&self) -> EvalKnobs {
+        EvalKnobs {
+            save_trajectories: self.save_trajectories,
+            workers: self.workers,
+            timeout: Duration::from_secs(self.timeout_s),
+        }
+    }
+}
+
+/// How the episodes are run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EvalKnobs {
+    /// Also write trajectories.parquet.
+    pub save_trajectories: bool,
+    /// Environment processes in parallel (0: one per core).
+    pub workers: usize,
+    /// Time to wait for any reply of the bridge.
+    pub timeout: Duration,
+}
+
+/// Checked evaluation settings (written into `gas.config`).
 #[derive(Debug, Clone, Serialize)]
 pub struct EvalConfig {
     /// OGBench environment name, e.g. pointmaze-medium-navigate-v0.
@@ -101,12 +188,7 @@ pub struct EvalRun {
     /// Python with ogbench==1.2.2, and the bridge script.
     pub python: PathBuf,
     pub script: PathBuf,
-    /// Seconds to wait for any reply of a bridge.
-    pub timeout: Duration,
-    /// Environment processes run in parallel (each with its own bridge); 0: one per core.
-    pub workers: usize,
-    /// Record per-step positions and subgoals.
-    pub trajectories: bool,
+    pub knobs: EvalKnobs,
 }
 
 fn xy(obs: &[f32]) -> [f32; 2] {
@@ -136,7 +218,7 @@ fn load_checked(
     Ok((model, policy, graph))
 }
 
-/// Run every episode, spread over `run.workers` bridge processes; results come back ordered by task (in
+/// Run every episode, spread over `run.knobs.workers` bridge processes; results come back ordered by task (in
 /// `cfg.tasks` order) then episode, whatever the number of workers.
 pub fn evaluate(
     policy_dir: &Path,
@@ -154,7 +236,7 @@ pub fn evaluate(
             final_goal_nodes: cfg.final_goal_nodes,
         },
     );
-    let first = Bridge::start(&run.python, &run.script, &cfg.env, run.timeout)
+    let first = Bridge::start(&run.python, &run.script, &cfg.env, run.knobs.timeout)
         .map_err(EvalError::StartEnv)?;
     if first.info.obs_dim != policy.config.obs_dim
         || first.info.action_dim != policy.config.action_dim
@@ -180,7 +262,7 @@ pub fn evaluate(
         .flat_map(|&t| (0..cfg.episodes).map(move |e| (t, e)))
         .collect();
     progress.set_length(jobs.len() as u64);
-    let workers = match run.workers {
+    let workers = match run.knobs.workers {
         0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
         n => n,
     }
@@ -193,7 +275,7 @@ pub fn evaluate(
         planner: &planner,
         cfg,
         limit,
-        record: run.trajectories,
+        record: run.knobs.save_trajectories,
         jobs: &jobs,
         next: &next,
         abort: &abort,
@@ -208,7 +290,7 @@ pub fn evaluate(
             handles.push(scope.spawn(move || {
                 let bridge = match bridge {
                     Some(b) => b,
-                    None => Bridge::start(&run.python, &run.script, &cfg.env, run.timeout)
+                    None => Bridge::start(&run.python, &run.script, &cfg.env, run.knobs.timeout)
                         .map_err(|e| (0, EvalError::StartEnv(e)))?,
                 };
                 ctx.run(bridge)
@@ -537,7 +619,7 @@ pub struct EvalOutcome {
     pub trajectories: Option<TableSummary>,
 }
 
-/// Evaluate and write `out/eval.parquet` (and `out/trajectories.parquet` when `run.trajectories`; the
+/// Evaluate and write `out/eval.parquet` (and `out/trajectories.parquet` when `run.knobs.save_trajectories`; the
 /// subgoal positions need the `transitions` the graph was built from). Nothing is written unless every
 /// episode finished.
 #[allow(clippy::too_many_arguments)]
@@ -551,7 +633,7 @@ pub fn evaluate_to_dir(
     out: &Path,
     progress: &ProgressBar,
 ) -> Result<EvalOutcome, EvalError> {
-    let node_xy = match (run.trajectories, transitions) {
+    let node_xy = match (run.knobs.save_trajectories, transitions) {
         (true, Some(t)) => Some(node_seed_xy(graph_dir, t)?),
         _ => None,
     };
@@ -570,7 +652,7 @@ pub fn evaluate_to_dir(
         artifact::file_sha256(&graph_dir.join(crate::graph::edges::EDGES))?,
     );
     std::fs::create_dir_all(out).map_err(|e| ArtifactError::io(out, e))?;
-    let trajectories = if run.trajectories {
+    let trajectories = if run.knobs.save_trajectories {
         Some(write_trajectories(
             &results,
             node_xy.as_deref(),

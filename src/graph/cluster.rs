@@ -22,22 +22,17 @@ use crate::artifact::table::{self, ColumnError};
 use crate::artifact::{self, ArtifactError, Provenance, TableSummary};
 use crate::graph::embeddings::{self, Embeddings, EmbeddingsError, dist, dist2};
 use crate::graph::index::{Grid, Projection};
+use crate::params::ParamError;
 
 pub const NODES: &str = "nodes.parquet";
 pub const MEMBERS: &str = "members.parquet";
 
 #[derive(Debug, thiserror::Error)]
 pub enum ClusterError {
-    #[error("--way-steps must be > 0 (got {0}); fix: pass e.g. --way-steps 8")]
-    WaySteps(f64),
-    #[error("unknown selector `{0}`; fix: use --selector leader (GAS), fps or kmeans++")]
-    Selector(String),
+    #[error(transparent)]
+    Param(#[from] ParamError),
     #[error(
-        "--selector {0} needs --nodes K ≥ 1; fix: pass the node count to select (e.g. the leader clustering's)"
-    )]
-    NodeCount(String),
-    #[error(
-        "--te is required unless --all-states is given; fix: run `gas-etl te-filter` first or pass --all-states"
+        "no TE table was given and all_states is off; fix: run `gas-etl te-filter` first, or cluster all states"
     )]
     NoTe,
     #[error(
@@ -50,7 +45,7 @@ pub enum ClusterError {
         #[source]
         source: ColumnError,
     },
-    #[error("{path}: no state is kept; fix: lower the TE threshold or pass --all-states")]
+    #[error("{path}: no state is kept; fix: lower the TE threshold or cluster all states")]
     NothingKept { path: PathBuf },
     #[error(
         "{path}: {asked} nodes were asked for, but the states to cluster hold only {distinct} distinct ψ; fix: \
@@ -61,8 +56,6 @@ pub enum ClusterError {
         asked: usize,
         distinct: usize,
     },
-    #[error("unknown xy column `{0}`; fix: use --xy observation, qpos or none")]
-    Xy(String),
     #[error("{path}: {msg}; fix: pass the transitions table the embeddings were computed from")]
     TransitionsMismatch { path: PathBuf, msg: String },
     #[error("{path}: {source}; fix: the table must follow schemas/transitions.v1.json")]
@@ -96,7 +89,8 @@ pub enum Selector {
 #[serde(deny_unknown_fields)]
 pub struct ClusterParams {
     /// H_TD: states join a seed within H/2.
-    pub way_steps: f64,
+    #[serde(deserialize_with = "crate::params::whole_u32")]
+    pub way_steps: u32,
     /// Cluster every state (the "no TE filter" ablation).
     pub all_states: bool,
     /// `leader`, `fps` or `kmeans++`.
@@ -116,7 +110,7 @@ pub struct ClusterParams {
 impl Default for ClusterParams {
     fn default() -> Self {
         Self {
-            way_steps: 8.0,
+            way_steps: 8,
             all_states: false,
             selector: "leader".into(),
             nodes: None,
@@ -158,31 +152,47 @@ pub struct ClusterConfig {
 }
 
 impl ClusterParams {
-    pub fn check(&self) -> Result<ClusterConfig, ClusterError> {
-        if !(self.way_steps.is_finite() && self.way_steps > 0.0) {
-            return Err(ClusterError::WaySteps(self.way_steps));
-        }
+    pub fn check(&self) -> Result<ClusterConfig, ParamError> {
+        crate::params::way_steps(self.way_steps)?;
         let selector = match self.selector.as_str() {
             "leader" => Selector::Leader,
             "fps" => Selector::Fps,
             "kmeans++" | "kmeanspp" => Selector::KmeansPp,
-            other => return Err(ClusterError::Selector(other.into())),
+            other => {
+                return Err(ParamError::new(
+                    "selector",
+                    format!("`{other}` is not a node selector"),
+                    "use leader (GAS), fps or kmeans++",
+                ));
+            }
         };
         let xy = match self.xy.as_deref() {
             None | Some("none") => None,
             Some("observation") => Some(XyColumn::Observation),
             Some("qpos") => Some(XyColumn::Qpos),
-            Some(other) => return Err(ClusterError::Xy(other.into())),
+            Some(other) => {
+                return Err(ParamError::new(
+                    "xy",
+                    format!("`{other}` is not an xy column"),
+                    "use observation, qpos or none",
+                ));
+            }
         };
         let nodes = match selector {
             Selector::Leader => None,
             _ => match self.nodes {
                 Some(k) if k >= 1 => Some(k),
-                _ => return Err(ClusterError::NodeCount(self.selector.clone())),
+                _ => {
+                    return Err(ParamError::new(
+                        "nodes",
+                        format!("must be a count ≥ 1 for the {} selector", self.selector),
+                        "give the node count to select (e.g. the leader clustering's)",
+                    ));
+                }
             },
         };
         Ok(ClusterConfig {
-            way_steps: self.way_steps,
+            way_steps: self.way_steps as f64,
             all_states: self.all_states,
             selector,
             nodes,
@@ -918,7 +928,7 @@ mod tests {
         );
         assert!(
             ClusterParams {
-                way_steps: -1.0,
+                way_steps: 0,
                 ..Default::default()
             }
             .check()

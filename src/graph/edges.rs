@@ -16,13 +16,14 @@ use crate::artifact::table::{self, ColumnError};
 use crate::artifact::{self, ArtifactError, Provenance, TableSummary};
 use crate::graph::embeddings::dist;
 use crate::graph::index::{Grid, Projection};
+use crate::params::ParamError;
 
 pub const EDGES: &str = "edges.parquet";
 
 #[derive(Debug, thiserror::Error)]
 pub enum GraphError {
-    #[error("--way-steps must be > 0 (got {0}); fix: pass e.g. --way-steps 8")]
-    WaySteps(f64),
+    #[error(transparent)]
+    Param(#[from] ParamError),
     #[error("{path}: {source}; fix: the table must follow its schema in schemas/")]
     Column {
         path: PathBuf,
@@ -90,7 +91,8 @@ pub fn table_hashes(graph_dir: &Path) -> Result<BTreeMap<String, String>, GraphE
 #[serde(deny_unknown_fields)]
 pub struct GraphParams {
     /// H_TD: nodes within ψ-distance H are linked.
-    pub way_steps: f64,
+    #[serde(deserialize_with = "crate::params::whole_u32")]
+    pub way_steps: u32,
 }
 
 /// Checked configuration.
@@ -100,12 +102,10 @@ pub struct GraphConfig {
 }
 
 impl GraphParams {
-    pub fn check(&self) -> Result<GraphConfig, GraphError> {
-        if !(self.way_steps.is_finite() && self.way_steps > 0.0) {
-            return Err(GraphError::WaySteps(self.way_steps));
-        }
+    pub fn check(&self) -> Result<GraphConfig, ParamError> {
+        crate::params::way_steps(self.way_steps)?;
         Ok(GraphConfig {
-            way_steps: self.way_steps,
+            way_steps: self.way_steps as f64,
         })
     }
 }

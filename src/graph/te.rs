@@ -16,20 +16,17 @@ use serde::Serialize;
 use crate::artifact::schema;
 use crate::artifact::{self, ArtifactError, Provenance, TableSummary};
 use crate::graph::embeddings::{self, Embeddings, EmbeddingsError};
+use crate::params::ParamError;
 
 pub const TABLE: &str = "te.parquet";
 
 #[derive(Debug, thiserror::Error)]
 pub enum TeError {
+    #[error(transparent)]
+    Param(#[from] ParamError),
     #[error(
-        "--way-steps must be a whole number from 1 to 4294967295 (got {0}); fix: pass e.g. --way-steps 8, or --dataset NAME for its default"
+        "{path}: no state is kept at θ = {thresh}; fix: lower thresh (θ_TE) or check the embedding"
     )]
-    WaySteps(f64),
-    #[error(
-        "--thresh must lie in [-1, 1] (got {0}); fix: TE is a cosine, the paper uses 0.99 (0.9 for kitchen and pixels)"
-    )]
-    Thresh(f64),
-    #[error("{path}: no state is kept at θ = {thresh}; fix: lower --thresh or check the embedding")]
     NothingKept { path: PathBuf, thresh: f64 },
     #[error(transparent)]
     Embeddings(#[from] EmbeddingsError),
@@ -42,7 +39,8 @@ pub enum TeError {
 #[serde(deny_unknown_fields)]
 pub struct TeParams {
     /// H_TD ("way steps"): a step count for `reached` and a ψ-distance for `opt`.
-    pub way_steps: f64,
+    #[serde(deserialize_with = "crate::params::whole_u32")]
+    pub way_steps: u32,
     /// θ_TE: states with TE < θ are dropped.
     pub thresh: f64,
 }
@@ -55,16 +53,17 @@ pub struct TeConfig {
 }
 
 impl TeParams {
-    pub fn check(&self) -> Result<TeConfig, TeError> {
-        let h = self.way_steps;
-        if !(h.is_finite() && h >= 1.0 && h.fract() == 0.0 && h <= u32::MAX as f64) {
-            return Err(TeError::WaySteps(h));
-        }
+    pub fn check(&self) -> Result<TeConfig, ParamError> {
+        crate::params::way_steps(self.way_steps)?;
         if !(self.thresh.is_finite() && (-1.0..=1.0).contains(&self.thresh)) {
-            return Err(TeError::Thresh(self.thresh));
+            return Err(ParamError::new(
+                "thresh",
+                format!("must lie in [-1, 1] (got {})", self.thresh),
+                "TE is a cosine: the paper uses 0.99 (0.9 for kitchen and pixels)",
+            ));
         }
         Ok(TeConfig {
-            way_steps: h as u32,
+            way_steps: self.way_steps,
             thresh: self.thresh,
         })
     }
@@ -288,7 +287,7 @@ mod tests {
         let pts: Vec<[f32; 2]> = (0..20).map(|i| [i as f32, 0.0]).collect();
         let e = emb(&pts, &[0; 20]);
         let cfg = TeParams {
-            way_steps: 4.0,
+            way_steps: 4,
             thresh: 0.99,
         }
         .check()
@@ -311,7 +310,7 @@ mod tests {
         eps.extend(vec![1u32; 10]);
         let e = emb(&pts, &eps);
         let cfg = TeParams {
-            way_steps: 3.0,
+            way_steps: 3,
             thresh: 0.5,
         }
         .check()
@@ -325,25 +324,25 @@ mod tests {
     }
 
     #[test]
-    fn a_huge_way_steps_names_the_upper_bound() {
-        let e = TeParams {
-            way_steps: 1e12,
-            thresh: 0.9,
-        }
-        .check()
-        .unwrap_err()
-        .to_string();
+    fn a_huge_or_fractional_way_steps_names_the_range() {
+        let parse = |v: &str| {
+            serde_json::from_str::<TeParams>(&format!(r#"{{"way_steps": {v}, "thresh": 0.9}}"#))
+                .map(|p| p.way_steps)
+        };
+        let e = parse("1e12").unwrap_err().to_string();
         assert!(
             e.contains("from 1 to 4294967295") && e.contains("1000000000000"),
             "{e}"
         );
+        assert!(parse("2.5").is_err());
+        assert_eq!(parse("8.0").unwrap(), 8);
     }
 
     #[test]
     fn params_are_checked() {
         assert!(
             TeParams {
-                way_steps: 0.0,
+                way_steps: 0,
                 thresh: 0.9
             }
             .check()
@@ -351,15 +350,7 @@ mod tests {
         );
         assert!(
             TeParams {
-                way_steps: 2.5,
-                thresh: 0.9
-            }
-            .check()
-            .is_err()
-        );
-        assert!(
-            TeParams {
-                way_steps: 8.0,
+                way_steps: 8,
                 thresh: 1.5
             }
             .check()
@@ -367,7 +358,7 @@ mod tests {
         );
         assert!(
             TeParams {
-                way_steps: 8.0,
+                way_steps: 8,
                 thresh: f64::NAN
             }
             .check()

@@ -19,13 +19,14 @@ use std::sync::mpsc::{Receiver, sync_channel};
 
 use arrow_array::{ArrayRef, BooleanArray, FixedSizeListArray, RecordBatch, UInt32Array};
 use arrow_array::{Float32Array, Int64Array, UInt8Array};
-use arrow_schema::Field;
+use arrow_schema::{Field, SchemaRef};
 use indicatif::ProgressBar;
 use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::artifact::schema::{self, Elem, ExtraColumn};
 use crate::artifact::{self, ArtifactError, Provenance, TableSummary, TableWriter};
+use crate::params::ParamError;
 use crate::settings;
 use npz::{ArrayHeader, NpyDtype, NpzError};
 
@@ -35,10 +36,8 @@ pub const TABLE: &str = "transitions.parquet";
 /// Errors of `ingest`. Every message names the file, the key and the fix.
 #[derive(Debug, thiserror::Error)]
 pub enum IngestError {
-    #[error(
-        "unknown layout `{0}`; fix: use --layout regular (the GAS default) or --layout compact"
-    )]
-    UnknownLayout(String),
+    #[error(transparent)]
+    Param(#[from] ParamError),
     #[error(
         "{file}: {source}; fix: the file is truncated or corrupt, regenerate it with scripts/ogbench-generate.sh or copy it again"
     )]
@@ -154,11 +153,17 @@ pub struct IngestConfig {
 }
 
 impl IngestParams {
-    pub fn check(&self) -> Result<IngestConfig, IngestError> {
+    pub fn check(&self) -> Result<IngestConfig, ParamError> {
         let layout = match self.layout.as_str() {
             "regular" => Layout::Regular,
             "compact" => Layout::Compact,
-            other => return Err(IngestError::UnknownLayout(other.to_string())),
+            other => {
+                return Err(ParamError::new(
+                    "layout",
+                    format!("`{other}` is not a layout"),
+                    "use regular (the GAS default) or compact",
+                ));
+            }
         };
         Ok(IngestConfig {
             layout,
@@ -183,6 +188,75 @@ struct Column {
 }
 
 /// Validate the archive's headers (keys, dtypes, shapes, lengths) before reading any data.
+/// The dataset keys ingest reads; any other key is ignored with a warning.
+const KNOWN_KEYS: [&str; 6] = [
+    "observations",
+    "actions",
+    "terminals",
+    "qpos",
+    "qvel",
+    "button_states",
+];
+
+fn dtype_err(file: &Path, h: &ArrayHeader, expected: &str, fix: &str) -> IngestError {
+    IngestError::Dtype {
+        file: file.to_path_buf(),
+        key: h.key.clone(),
+        found: h.descr.clone(),
+        expected: expected.into(),
+        fix_dtype: fix.into(),
+    }
+}
+
+fn shape_err(file: &Path, h: &ArrayHeader, msg: &str, fix: &str) -> IngestError {
+    IngestError::Shape {
+        file: file.to_path_buf(),
+        key: h.key.clone(),
+        shape: h.shape.clone(),
+        msg: msg.into(),
+        fix: fix.into(),
+    }
+}
+
+/// The optional per-step arrays that become extra columns (`qpos`, `qvel`, `button_states`), checked.
+fn extra_columns(file: &Path, headers: &[ArrayHeader]) -> Result<Vec<Column>, IngestError> {
+    let mut extras = Vec::new();
+    for (key, want) in [
+        ("qpos", Elem::F32),
+        ("qvel", Elem::F32),
+        ("button_states", Elem::I64),
+    ] {
+        let Some(h) = headers.iter().find(|h| h.key == key).cloned() else {
+            continue;
+        };
+        let ok = matches!(
+            (want, h.dtype),
+            (Elem::F32, NpyDtype::F32) | (Elem::I64, NpyDtype::I64)
+        );
+        if !ok {
+            let (exp, fix) = if want == Elem::F32 {
+                ("float32 (<f4)", "np.float32")
+            } else {
+                ("int64 (<i8)", "np.int64")
+            };
+            return Err(dtype_err(file, &h, exp, fix));
+        }
+        if h.shape.is_empty() || h.row_elems() == 0 {
+            return Err(shape_err(
+                file,
+                &h,
+                "expected (N, K)",
+                "store one vector per row",
+            ));
+        }
+        extras.push(Column {
+            header: h,
+            elem: want,
+        });
+    }
+    Ok(extras)
+}
+
 fn plan(
     file: &Path,
     headers: &[ArrayHeader],
@@ -194,20 +268,8 @@ fn plan(
             key: key.into(),
         })
     };
-    let dtype_err = |h: &ArrayHeader, expected: &str, fix: &str| IngestError::Dtype {
-        file: file.to_path_buf(),
-        key: h.key.clone(),
-        found: h.descr.clone(),
-        expected: expected.into(),
-        fix_dtype: fix.into(),
-    };
-    let shape_err = |h: &ArrayHeader, msg: &str, fix: &str| IngestError::Shape {
-        file: file.to_path_buf(),
-        key: h.key.clone(),
-        shape: h.shape.clone(),
-        msg: msg.into(),
-        fix: fix.into(),
-    };
+    let dtype_err = |h: &ArrayHeader, expected: &str, fix: &str| dtype_err(file, h, expected, fix);
+    let shape_err = |h: &ArrayHeader, msg: &str, fix: &str| shape_err(file, h, msg, fix);
     let obs = need("observations")?;
     let act = need("actions")?;
     let term = need("terminals")?;
@@ -255,34 +317,7 @@ fn plan(
         return Err(shape_err(&term, "expected (N,)", "store one flag per row"));
     }
     let n = obs.rows();
-    let mut extras = Vec::new();
-    for (key, want) in [
-        ("qpos", Elem::F32),
-        ("qvel", Elem::F32),
-        ("button_states", Elem::I64),
-    ] {
-        if let Some(h) = get(key) {
-            let ok = matches!(
-                (want, h.dtype),
-                (Elem::F32, NpyDtype::F32) | (Elem::I64, NpyDtype::I64)
-            );
-            if !ok {
-                let (exp, fix) = if want == Elem::F32 {
-                    ("float32 (<f4)", "np.float32")
-                } else {
-                    ("int64 (<i8)", "np.int64")
-                };
-                return Err(dtype_err(&h, exp, fix));
-            }
-            if h.shape.is_empty() || h.row_elems() == 0 {
-                return Err(shape_err(&h, "expected (N, K)", "store one vector per row"));
-            }
-            extras.push(Column {
-                header: h,
-                elem: want,
-            });
-        }
-    }
+    let extras = extra_columns(file, headers)?;
     for h in [&act, &term]
         .into_iter()
         .chain(extras.iter().map(|c| &c.header))
@@ -301,19 +336,11 @@ fn plan(
             file: file.to_path_buf(),
         });
     }
-    for h in headers {
-        if ![
-            "observations",
-            "actions",
-            "terminals",
-            "qpos",
-            "qvel",
-            "button_states",
-        ]
-        .contains(&h.key.as_str())
-        {
-            tracing::warn!(key = %h.key, "ignoring unknown key in {}", file.display());
-        }
+    for h in headers
+        .iter()
+        .filter(|h| !KNOWN_KEYS.contains(&h.key.as_str()))
+    {
+        tracing::warn!(key = %h.key, "ignoring unknown key in {}", file.display());
     }
     Ok((
         Column {
@@ -348,6 +375,251 @@ impl Window {
         if n > 0 {
             self.bytes.drain(..(n - 1) * self.row_bytes);
         }
+    }
+}
+
+/// The transitions table's schema for these members and layout.
+fn output_schema(obs: &Column, act: &Column, extras: &[Column], compact: bool) -> SchemaRef {
+    let extra_cols: Vec<ExtraColumn> = extras
+        .iter()
+        .map(|c| ExtraColumn {
+            name: c.header.key.clone(),
+            elem: c.elem,
+            width: c.header.row_elems(),
+        })
+        .collect();
+    schema::transitions(
+        obs.elem,
+        obs.header.row_elems(),
+        act.header.row_elems(),
+        &extra_cols,
+        compact,
+    )
+}
+
+/// How many rows ingest reads per chunk of a member, and writes per row group.
+#[derive(Clone, Copy)]
+struct Sizes {
+    /// About 8 MiB of the widest member per chunk.
+    chunk_rows: usize,
+    /// About 128 MiB of output per row group.
+    group_rows: usize,
+}
+
+/// The members ingest streams (observations, actions, terminals, then the extra columns) and its sizes.
+fn streams(
+    obs: &Column,
+    act: &Column,
+    term: &ArrayHeader,
+    extras: &[Column],
+) -> (Vec<Column>, Sizes) {
+    let mut streams: Vec<Column> = vec![
+        obs.clone(),
+        act.clone(),
+        Column {
+            header: term.clone(),
+            elem: Elem::U8,
+        },
+    ];
+    streams.extend(extras.iter().cloned());
+    let max_row_bytes = streams
+        .iter()
+        .map(|c| c.header.row_bytes())
+        .max()
+        .unwrap_or(1)
+        .max(1);
+    let out_row_bytes = 2 * obs.header.row_bytes()
+        + act.header.row_bytes()
+        + 16
+        + extras.iter().map(|c| c.header.row_bytes()).sum::<usize>();
+    let sizes = Sizes {
+        chunk_rows: ((8usize << 20) / max_row_bytes).clamp(16, 65536),
+        group_rows: ((128usize << 20) / out_row_bytes).clamp(1024, 1 << 18),
+    };
+    (streams, sizes)
+}
+
+/// Receive the next chunk of every stream into its window (refusing non-finite floats unless allowed);
+/// `base` is the global row of the chunk's first row. Returns the rows received.
+fn receive(
+    rxs: &[Receiver<Result<Vec<u8>, NpzError>>],
+    streams: &[Column],
+    windows: &mut [Window],
+    base: u64,
+    cfg: &IngestConfig,
+    input: &Path,
+) -> Result<usize, IngestError> {
+    let archive_err = |e: NpzError| IngestError::Archive {
+        file: input.to_path_buf(),
+        source: e,
+    };
+    let mut got = 0usize;
+    for (i, rx) in rxs.iter().enumerate() {
+        let c = &streams[i];
+        let chunk = rx
+            .recv()
+            .map_err(|_| {
+                archive_err(NpzError::Member {
+                    key: c.header.key.clone(),
+                    msg: "reader stopped early".into(),
+                })
+            })?
+            .map_err(archive_err)?;
+        if !cfg.allow_nonfinite
+            && c.elem == Elem::F32
+            && c.header.dtype == NpyDtype::F32
+            && let Some((pos, value)) = first_nonfinite(&chunk)
+        {
+            return Err(IngestError::NonFinite {
+                file: input.to_path_buf(),
+                key: c.header.key.clone(),
+                row: base + (pos / c.header.row_elems()) as u64,
+                value,
+            });
+        }
+        got = chunk.len() / windows[i].row_bytes;
+        windows[i].bytes.extend_from_slice(&chunk);
+    }
+    Ok(got)
+}
+
+/// The episode and step of the next transition written.
+#[derive(Default)]
+struct Cursor {
+    episode: u32,
+    t: u32,
+}
+
+/// The terminals window and how to read it; `first` is the global row of its row 0 (for messages).
+struct Terminals<'a> {
+    window: &'a Window,
+    dtype: NpyDtype,
+    first: u64,
+    file: &'a Path,
+}
+
+/// The rows of one window that become transitions, and their per-row output columns.
+#[derive(Default)]
+struct Selection {
+    sel: Vec<usize>,
+    next_sel: Vec<usize>,
+    terminal: Vec<bool>,
+    valid: Vec<bool>,
+    episode: Vec<u32>,
+    t: Vec<u32>,
+}
+
+impl Terminals<'_> {
+    /// Row `k`'s terminal flag; anything but exactly 0 or 1 is refused.
+    fn is_terminal(&self, k: usize) -> Result<bool, IngestError> {
+        let r = self.window.row(k);
+        let (flag, shown) = match self.dtype {
+            NpyDtype::F32 => {
+                let v = f32::from_le_bytes([r[0], r[1], r[2], r[3]]);
+                ((v == 0.0 || v == 1.0).then_some(v == 1.0), v.to_string())
+            }
+            _ => ((r[0] <= 1).then_some(r[0] == 1), r[0].to_string()),
+        };
+        flag.ok_or_else(|| IngestError::TerminalValue {
+            file: self.file.to_path_buf(),
+            row: self.first + k as u64,
+            value: shown,
+        })
+    }
+
+    /// Which of rows `0..upto` (of `n` in the window) become transitions, and with which successor, in the
+    /// regular layout (a terminal row starts no transition) or the compact one (every row does).
+    fn select(
+        &self,
+        n: usize,
+        upto: usize,
+        compact: bool,
+        cursor: &mut Cursor,
+    ) -> Result<Selection, IngestError> {
+        let mut out = Selection::default();
+        for k in 0..upto {
+            let term_k = self.is_terminal(k)?;
+            let has_next = k + 1 < n;
+            if !has_next && !term_k {
+                return Err(IngestError::LastNotTerminal {
+                    file: self.file.to_path_buf(),
+                    row: self.first + k as u64,
+                });
+            }
+            let (emit, next, terminal_out, ends) = if compact {
+                (true, if term_k { k } else { k + 1 }, term_k, term_k)
+            } else if term_k {
+                (false, k, false, false)
+            } else {
+                let tn = self.is_terminal(k + 1)?;
+                (true, k + 1, tn, tn)
+            };
+            if emit {
+                out.sel.push(k);
+                out.next_sel.push(next);
+                out.terminal.push(terminal_out);
+                out.valid.push(!term_k);
+                out.episode.push(cursor.episode);
+                out.t.push(cursor.t);
+                if ends {
+                    cursor.episode += 1;
+                    cursor.t = 0;
+                } else {
+                    cursor.t += 1;
+                }
+            }
+        }
+        Ok(out)
+    }
+}
+
+impl Selection {
+    /// The output batch: episode, t, then observation, next observation and action (gathered in parallel),
+    /// terminal, valid (compact layout) and the extra columns.
+    fn batch(
+        self,
+        windows: &[Window],
+        streams: &[Column],
+        compact: bool,
+        schema: &SchemaRef,
+        dest: &Path,
+    ) -> Result<RecordBatch, IngestError> {
+        let mut cols: Vec<ArrayRef> = Vec::with_capacity(schema.fields().len());
+        cols.push(Arc::new(UInt32Array::from(self.episode)));
+        cols.push(Arc::new(UInt32Array::from(self.t)));
+        let mut jobs: Vec<(usize, &[usize])> = vec![
+            (0, &self.sel[..]),
+            (0, &self.next_sel[..]),
+            (1, &self.sel[..]),
+        ];
+        for i in 3..streams.len() {
+            jobs.push((i, &self.sel[..]));
+        }
+        let arrays: Vec<ArrayRef> = jobs
+            .par_iter()
+            .map(|&(s, idx)| {
+                gather(
+                    &windows[s],
+                    idx,
+                    streams[s].elem,
+                    streams[s].header.row_elems(),
+                )
+            })
+            .collect();
+        let mut arrays = arrays.into_iter();
+        cols.extend(arrays.by_ref().take(3));
+        cols.push(Arc::new(BooleanArray::from(self.terminal)));
+        if compact {
+            cols.push(Arc::new(BooleanArray::from(self.valid)));
+        }
+        cols.extend(arrays);
+        RecordBatch::try_new(schema.clone(), cols).map_err(|e| {
+            ArtifactError::Arrow {
+                path: dest.to_path_buf(),
+                source: e,
+            }
+            .into()
+        })
     }
 }
 
@@ -473,55 +745,19 @@ pub fn ingest(
     }
 
     let compact = cfg.layout == Layout::Compact;
-    let extra_cols: Vec<ExtraColumn> = extras
-        .iter()
-        .map(|c| ExtraColumn {
-            name: c.header.key.clone(),
-            elem: c.elem,
-            width: c.header.row_elems(),
-        })
-        .collect();
-    let out_schema = schema::transitions(
-        obs.elem,
-        obs.header.row_elems(),
-        act.header.row_elems(),
-        &extra_cols,
-        compact,
-    );
+    let out_schema = output_schema(&obs, &act, &extras, compact);
     let n_rows = obs.header.rows();
 
-    // Streams: observations, actions, terminals, then extras.
-    let mut streams: Vec<Column> = vec![
-        obs.clone(),
-        act.clone(),
-        Column {
-            header: term.clone(),
-            elem: Elem::U8,
-        },
-    ];
-    streams.extend(extras.iter().cloned());
-    let max_row_bytes = streams
-        .iter()
-        .map(|c| c.header.row_bytes())
-        .max()
-        .unwrap_or(1)
-        .max(1);
-    let chunk_rows = ((8usize << 20) / max_row_bytes).clamp(16, 65536);
-    let out_row_bytes = 2 * obs.header.row_bytes()
-        + act.header.row_bytes()
-        + 16
-        + extras.iter().map(|c| c.header.row_bytes()).sum::<usize>();
-    let group_rows = ((128usize << 20) / out_row_bytes).clamp(1024, 1 << 18);
-
+    let (streams, sizes) = streams(&obs, &act, &term, &extras);
     progress.set_length(n_rows);
-    let mut writer = TableWriter::create(&dest, out_schema.clone(), prov, group_rows)?;
+    let mut writer = TableWriter::create(&dest, out_schema.clone(), prov, sizes.group_rows)?;
 
     std::thread::scope(|scope| -> Result<(), IngestError> {
         let mut rxs: Vec<Receiver<Result<Vec<u8>, NpzError>>> = Vec::new();
         for c in &streams {
             let (tx, rx) = sync_channel(2);
             let key = c.header.key.clone();
-            scope.spawn(move || npz::stream_rows(input, &key, chunk_rows, tx));
+            scope.spawn(move || npz::stream_rows(input, &key, sizes.chunk_rows, tx));
             rxs.push(rx);
         }
         let mut windows: Vec<Window> = streams
@@ -531,140 +767,26 @@ pub fn ingest(
                 row_bytes: c.header.row_bytes(),
             })
             .collect();
-        let term_dtype = term.dtype;
-        // `first` is the global row of the window's row 0 (for the message)
-        let is_term = |w: &Window, k: usize, first: u64| -> Result<bool, IngestError> {
-            let r = w.row(k);
-            let (flag, shown) = match term_dtype {
-                NpyDtype::F32 => {
-                    let v = f32::from_le_bytes([r[0], r[1], r[2], r[3]]);
-                    ((v == 0.0 || v == 1.0).then_some(v == 1.0), v.to_string())
-                }
-                _ => ((r[0] <= 1).then_some(r[0] == 1), r[0].to_string()),
-            };
-            flag.ok_or_else(|| IngestError::TerminalValue {
-                file: input.to_path_buf(),
-                row: first + k as u64,
-                value: shown,
-            })
-        };
         let mut read_rows: u64 = 0; // rows received so far
-        let mut episode: u32 = 0;
-        let mut t: u32 = 0;
+        let mut cursor = Cursor::default();
         let mut written_any = false;
         loop {
-            let at_end = read_rows == n_rows;
-            if !at_end {
-                let base = read_rows;
-                let mut got = 0usize;
-                for (i, rx) in rxs.iter().enumerate() {
-                    let chunk = rx
-                        .recv()
-                        .map_err(|_| {
-                            archive_err(NpzError::Member {
-                                key: streams[i].header.key.clone(),
-                                msg: "reader stopped early".into(),
-                            })
-                        })?
-                        .map_err(archive_err)?;
-                    let c = &streams[i];
-                    if !cfg.allow_nonfinite
-                        && c.elem == Elem::F32
-                        && c.header.dtype == NpyDtype::F32
-                        && let Some((pos, value)) = first_nonfinite(&chunk)
-                    {
-                        return Err(IngestError::NonFinite {
-                            file: input.to_path_buf(),
-                            key: c.header.key.clone(),
-                            row: base + (pos / c.header.row_elems()) as u64,
-                            value,
-                        });
-                    }
-                    got = chunk.len() / windows[i].row_bytes;
-                    windows[i].bytes.extend_from_slice(&chunk);
-                }
-                read_rows += got as u64;
+            if read_rows < n_rows {
+                read_rows += receive(&rxs, &streams, &mut windows, read_rows, cfg, input)? as u64;
             }
             let n = windows[0].rows();
             // Rows 0..n-1 have their successor in the window; at the end the last row is handled too.
             let last_done = read_rows == n_rows;
             let upto = if last_done { n } else { n.saturating_sub(1) };
-            let first_global = read_rows - n as u64;
-            let mut sel = Vec::with_capacity(upto);
-            let mut next_sel = Vec::with_capacity(upto);
-            let mut terminal = Vec::with_capacity(upto);
-            let mut valid = Vec::with_capacity(upto);
-            let mut eps = Vec::with_capacity(upto);
-            let mut ts = Vec::with_capacity(upto);
-            let tw = &windows[2];
-            for k in 0..upto {
-                let term_k = is_term(tw, k, first_global)?;
-                let has_next = k + 1 < n;
-                if !has_next && !term_k {
-                    return Err(IngestError::LastNotTerminal {
-                        file: input.to_path_buf(),
-                        row: first_global + k as u64,
-                    });
-                }
-                let (emit, next, terminal_out, ends) = if compact {
-                    (true, if term_k { k } else { k + 1 }, term_k, term_k)
-                } else if term_k {
-                    (false, k, false, false)
-                } else {
-                    let tn = is_term(tw, k + 1, first_global)?;
-                    (true, k + 1, tn, tn)
-                };
-                if emit {
-                    sel.push(k);
-                    next_sel.push(next);
-                    terminal.push(terminal_out);
-                    valid.push(!term_k);
-                    eps.push(episode);
-                    ts.push(t);
-                    if ends {
-                        episode += 1;
-                        t = 0;
-                    } else {
-                        t += 1;
-                    }
-                }
-            }
-            if !sel.is_empty() {
-                let mut cols: Vec<ArrayRef> = Vec::with_capacity(out_schema.fields().len());
-                cols.push(Arc::new(UInt32Array::from(eps)));
-                cols.push(Arc::new(UInt32Array::from(ts)));
-                // observation, next_observation, action, extras: gathered in parallel.
-                let mut jobs: Vec<(usize, &[usize])> =
-                    vec![(0, &sel[..]), (0, &next_sel[..]), (1, &sel[..])];
-                for i in 0..extras.len() {
-                    jobs.push((3 + i, &sel[..]));
-                }
-                let arrays: Vec<ArrayRef> = jobs
-                    .par_iter()
-                    .map(|&(s, idx)| {
-                        gather(
-                            &windows[s],
-                            idx,
-                            streams[s].elem,
-                            streams[s].header.row_elems(),
-                        )
-                    })
-                    .collect();
-                let mut arrays = arrays.into_iter();
-                cols.push(arrays.next().unwrap());
-                cols.push(arrays.next().unwrap());
-                cols.push(arrays.next().unwrap());
-                cols.push(Arc::new(BooleanArray::from(terminal)));
-                if compact {
-                    cols.push(Arc::new(BooleanArray::from(valid)));
-                }
-                cols.extend(arrays);
-                let batch = RecordBatch::try_new(out_schema.clone(), cols).map_err(|e| {
-                    ArtifactError::Arrow {
-                        path: dest.clone(),
-                        source: e,
-                    }
-                })?;
+            let terminals = Terminals {
+                window: &windows[2],
+                dtype: term.dtype,
+                first: read_rows - n as u64,
+                file: input,
+            };
+            let rows = terminals.select(n, upto, compact, &mut cursor)?;
+            if !rows.sel.is_empty() {
+                let batch = rows.batch(&windows, &streams, compact, &out_schema, &dest)?;
                 writer.write(&batch)?;
                 written_any = true;
             }

@@ -7,39 +7,18 @@ use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 
 use super::{PipelineError, Stage, io_err};
-use crate::eval::EvalConfig;
-use crate::graph::cluster::ClusterParams;
-use crate::graph::edges::GraphParams;
-use crate::graph::te::TeParams;
-use crate::ingest::IngestParams;
-use crate::policy::{PolicyConfig, Subgoal};
+use crate::eval::{EvalConfig, EvalKnobs, EvalParams};
+use crate::graph::cluster::{ClusterConfig, ClusterParams};
+use crate::graph::edges::{GraphConfig, GraphParams};
+use crate::graph::te::{TeConfig, TeParams};
+use crate::ingest::{IngestConfig, IngestParams};
+use crate::params::ParamError;
+use crate::policy::{PolicyConfig, PolicyParams, Subgoal};
 use crate::settings;
-use crate::tdr::TdrConfig;
+use crate::tdr::{TdrConfig, TdrParams};
 
-/// How the evaluation is run (paper §5); `[eval]` in the pipeline file.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct EvalSettings {
-    /// OGBench task ids (1-based).
-    pub tasks: Vec<usize>,
-    /// Episodes per task; episode e uses seed `seed_offset + e`.
-    pub episodes: usize,
-    pub seed_offset: u64,
-    /// H_TD of the planner (default: the graph's).
-    pub way_steps: Option<f64>,
-    /// Final-goal switch: path length (nodes) at or below which the true goal is used.
-    pub final_goal_nodes: usize,
-    /// Step limit per episode (0: the environment's own).
-    pub max_steps: usize,
-    /// Also write trajectories.parquet (per-step positions and subgoals).
-    pub save_trajectories: bool,
-    /// Environment processes in parallel (0: one per core). Does not change the results.
-    pub workers: usize,
-    /// Seconds to wait for any reply of the environment bridge.
-    pub timeout_s: u64,
-}
-
-/// A pipeline file, read and validated: every stage's checked settings.
+/// A pipeline file, read and validated: every stage's checked settings (the linfa pattern: validated once, at
+/// load, before any work). Only these are run with and hashed.
 #[derive(Debug, Clone)]
 pub struct Pipeline {
     /// The file it was read from.
@@ -50,24 +29,18 @@ pub struct Pipeline {
     /// Stem of the data files: `data_dir/<file>.npz` and `data_dir/<file>-val.npz` (optional).
     pub file: String,
     pub data_dir: PathBuf,
-    pub ingest: IngestParams,
+    pub ingest: IngestConfig,
     pub tdr: TdrConfig,
-    pub te: TeParams,
-    pub cluster: ClusterParams,
-    pub graph: GraphParams,
+    pub te: TeConfig,
+    pub cluster: ClusterConfig,
+    pub graph: GraphConfig,
     pub policy: PolicyConfig,
-    pub eval: EvalSettings,
-    /// The validated forms the stages run with (computed once, by `load`).
-    pub checked: Checked,
-}
-
-/// The stages' checked settings (the linfa pattern: validated once, at load).
-#[derive(Debug, Clone)]
-pub struct Checked {
-    pub ingest: crate::ingest::IngestConfig,
-    pub te: crate::graph::te::TeConfig,
-    pub cluster: crate::graph::cluster::ClusterConfig,
-    pub graph: crate::graph::edges::GraphConfig,
+    pub eval: EvalConfig,
+    /// How the evaluation runs (workers, time-outs, trajectories); the results do not depend on it but for
+    /// `save_trajectories`, which adds a table.
+    pub eval_knobs: EvalKnobs,
+    /// The sections' keys as resolved before checking, for `gas-etl defaults` (see [`Pipeline::reference`]).
+    sections: Vec<(&'static str, Value)>,
 }
 
 const SECTIONS: [&str; 8] = [
@@ -300,6 +273,104 @@ impl Doc<'_> {
     }
 }
 
+/// Every section's settings, unchecked: the file's keys over the dataset's defaults.
+struct Sections {
+    ingest: IngestParams,
+    tdr: TdrParams,
+    te: TeParams,
+    cluster: ClusterParams,
+    graph: GraphParams,
+    policy: PolicyParams,
+    eval: EvalParams,
+}
+
+impl Sections {
+    /// The sections as JSON objects in file order, for [`Pipeline::reference`].
+    fn json(&self) -> Vec<(&'static str, Value)> {
+        let v = |r: Result<Value, serde_json::Error>| r.expect("settings serialise");
+        vec![
+            ("ingest", v(serde_json::to_value(&self.ingest))),
+            ("tdr", v(serde_json::to_value(&self.tdr))),
+            ("embed", json!({})),
+            ("te", v(serde_json::to_value(&self.te))),
+            ("cluster", v(serde_json::to_value(&self.cluster))),
+            ("graph", v(serde_json::to_value(&self.graph))),
+            ("policy", v(serde_json::to_value(&self.policy))),
+            ("eval", v(serde_json::to_value(&self.eval))),
+        ]
+    }
+}
+
+impl Doc<'_> {
+    /// Each section's keys over `dataset`'s defaults `d`, into the stage's settings type.
+    fn sections(
+        &self,
+        dataset: &str,
+        d: &settings::DatasetSettings,
+    ) -> Result<Sections, PipelineError> {
+        let ingest = overlay(
+            &IngestParams::default(),
+            &self.section("ingest")?,
+            "ingest",
+            &[],
+            self.path,
+        )?;
+        let tdr = overlay(
+            &TdrParams::for_dataset(d),
+            &self.section("tdr")?,
+            "tdr",
+            &["obs_dim"],
+            self.path,
+        )?;
+        let h = d.way_steps;
+        let te = overlay(
+            &TeParams {
+                way_steps: h,
+                thresh: d.te_thresh,
+            },
+            &self.section("te")?,
+            "te",
+            &[],
+            self.path,
+        )?;
+        let cluster = overlay(
+            &ClusterParams {
+                way_steps: h,
+                xy: settings::xy_column(dataset).map(String::from),
+                ..ClusterParams::default()
+            },
+            &self.section("cluster")?,
+            "cluster",
+            &[],
+            self.path,
+        )?;
+        let graph = overlay(
+            &GraphParams { way_steps: h },
+            &self.section("graph")?,
+            "graph",
+            &[],
+            self.path,
+        )?;
+        let policy = policy_section(self, d)?;
+        let eval = overlay(
+            &EvalParams::for_dataset(d),
+            &self.section("eval")?,
+            "eval",
+            &[],
+            self.path,
+        )?;
+        Ok(Sections {
+            ingest,
+            tdr,
+            te,
+            cluster,
+            graph,
+            policy,
+            eval,
+        })
+    }
+}
+
 impl Pipeline {
     /// The profiles `path` can be run with (`--profile NAME`): the shared ones and the file's own, sorted.
     pub fn profile_names(path: &Path) -> Result<Vec<String>, PipelineError> {
@@ -359,66 +430,9 @@ impl Pipeline {
                 "remove them",
             ));
         }
-        let ingest = overlay(
-            &IngestParams::default(),
-            &doc.section("ingest")?,
-            "ingest",
-            &[],
-            path,
-        )?;
-        let mut tdr_defaults = TdrConfig::default();
-        tdr_defaults.apply_dataset(&d);
-        let tdr = overlay(
-            &tdr_defaults,
-            &doc.section("tdr")?,
-            "tdr",
-            &["obs_dim"],
-            path,
-        )?;
-        let h = d.way_steps as f64;
-        let te = overlay(
-            &TeParams {
-                way_steps: h,
-                thresh: d.te_thresh,
-            },
-            &doc.section("te")?,
-            "te",
-            &[],
-            path,
-        )?;
-        let cluster = overlay(
-            &ClusterParams {
-                way_steps: h,
-                xy: settings::xy_column(&dataset).map(String::from),
-                ..ClusterParams::default()
-            },
-            &doc.section("cluster")?,
-            "cluster",
-            &[],
-            path,
-        )?;
-        let graph = overlay(
-            &GraphParams { way_steps: h },
-            &doc.section("graph")?,
-            "graph",
-            &[],
-            path,
-        )?;
-        let policy = policy_section(&doc, &d)?;
-        let eval = overlay(
-            &EvalSettings::for_dataset(&d),
-            &doc.section("eval")?,
-            "eval",
-            &[],
-            path,
-        )?;
-        let p = Pipeline {
-            path: path.to_path_buf(),
-            profile: profile.map(String::from),
-            dataset,
-            file,
-            data_dir,
-            checked: Checked::new(path, &ingest, &te, &cluster, &graph)?,
+        let read = doc.sections(&dataset, &d)?;
+        let sections = read.json();
+        let Sections {
             ingest,
             tdr,
             te,
@@ -426,42 +440,35 @@ impl Pipeline {
             graph,
             policy,
             eval,
-        };
-        p.check()?;
-        Ok(p)
-    }
-
-    /// The validation of the settings that have no checked type of their own, before any work.
-    fn check(&self) -> Result<(), PipelineError> {
-        let bad = |section: &str, e: String| check_err(&self.path, section, e);
-        let mut t = self.tdr.clone();
-        t.obs_dim = 1;
-        t.check().map_err(|e| bad("tdr", e.to_string()))?;
-        self.policy
-            .check()
-            .map_err(|e| bad("policy", e.to_string()))?;
-        let e = &self.eval;
-        if e.tasks.is_empty() || e.tasks.contains(&0) || e.episodes == 0 {
-            return Err(bad(
-                "eval",
-                "tasks must be a non-empty list of 1-based task ids and episodes ≥ 1".into(),
-            ));
-        }
-        if e.timeout_s == 0 || e.way_steps.is_some_and(|h| !(h.is_finite() && h > 0.0)) {
-            return Err(bad(
-                "eval",
-                "timeout_s ≥ 1 and way_steps > 0 are required".into(),
-            ));
-        }
-        if self.file.is_empty() || self.file.contains('/') {
+        } = read;
+        if file.is_empty() || file.contains('/') {
             return Err(PipelineError::Config {
-                path: self.path.clone(),
-                msg: format!("file = {:?} is not a file stem", self.file),
+                path: path.to_path_buf(),
+                msg: format!("file = {file:?} is not a file stem"),
                 fix: "give the name without directory or .npz (set data_dir for the directory)"
                     .into(),
             });
         }
-        Ok(())
+        let bad = |section: &'static str| move |e: ParamError| check_err(path, section, e);
+        let graph = graph.check().map_err(bad("graph"))?;
+        Ok(Pipeline {
+            path: path.to_path_buf(),
+            profile: profile.map(String::from),
+            ingest: ingest.check().map_err(bad("ingest"))?,
+            tdr: tdr.check().map_err(bad("tdr"))?,
+            te: te.check().map_err(bad("te"))?,
+            cluster: cluster.check().map_err(bad("cluster"))?,
+            policy: policy.check().map_err(bad("policy"))?,
+            eval: eval
+                .check(&dataset, graph.way_steps as u32)
+                .map_err(bad("eval"))?,
+            eval_knobs: eval.knobs(),
+            graph,
+            dataset,
+            file,
+            data_dir,
+            sections,
+        })
     }
 
     /// `data_dir/<file>.npz` and, when it exists, `data_dir/<file>-val.npz`.
@@ -471,58 +478,28 @@ impl Pipeline {
         (train, val.exists().then_some(val))
     }
 
-    pub(super) fn eval_config(&self) -> EvalConfig {
-        EvalConfig {
-            env: self.dataset.clone(),
-            tasks: self.eval.tasks.clone(),
-            episodes: self.eval.episodes,
-            seed_offset: self.eval.seed_offset,
-            way_steps: self.eval.way_steps.unwrap_or(self.graph.way_steps),
-            final_goal_nodes: self.eval.final_goal_nodes,
-            max_steps: self.eval.max_steps,
-        }
-    }
-
-    /// The part of a stage's settings that determines its output (hashed into its directory name).
+    /// The part of a stage's settings that determines its output (hashed into its directory name): its
+    /// checked settings.
     pub fn stage_config(&self, stage: Stage) -> Value {
         let v = |r: Result<Value, serde_json::Error>| r.expect("settings serialise");
         match stage {
             Stage::Ingest => v(serde_json::to_value(&self.ingest)),
             Stage::TrainTdr => v(serde_json::to_value(&self.tdr)),
             Stage::Embed => json!({"member": 0}),
-            Stage::TeFilter => v(serde_json::to_value(&self.te)),
+            Stage::TeFilter => v(serde_json::to_value(self.te)),
             Stage::Cluster => v(serde_json::to_value(&self.cluster)),
-            Stage::Graph => v(serde_json::to_value(&self.graph)),
+            Stage::Graph => v(serde_json::to_value(self.graph)),
             Stage::TrainPolicy => v(serde_json::to_value(&self.policy)),
             Stage::Eval => json!({
-                "eval": self.eval_config(),
-                "save_trajectories": self.eval.save_trajectories,
+                "eval": self.eval,
+                "save_trajectories": self.eval_knobs.save_trajectories,
             }),
         }
     }
 }
 
-impl Checked {
-    /// Validate the sections that have a checked form; an error names the section.
-    fn new(
-        path: &Path,
-        ingest: &IngestParams,
-        te: &TeParams,
-        cluster: &ClusterParams,
-        graph: &GraphParams,
-    ) -> Result<Self, PipelineError> {
-        let bad = |section: &'static str| move |e: String| check_err(path, section, e);
-        Ok(Checked {
-            ingest: ingest.check().map_err(|e| bad("ingest")(e.to_string()))?,
-            te: te.check().map_err(|e| bad("te")(e.to_string()))?,
-            cluster: cluster.check().map_err(|e| bad("cluster")(e.to_string()))?,
-            graph: graph.check().map_err(|e| bad("graph")(e.to_string()))?,
-        })
-    }
-}
-
 /// `[policy]` over the dataset's defaults; `subgoal` is parsed from its text form (`ref`, `step:C`, …).
-fn policy_section(doc: &Doc, d: &settings::DatasetSettings) -> Result<PolicyConfig, PipelineError> {
+fn policy_section(doc: &Doc, d: &settings::DatasetSettings) -> Result<PolicyParams, PipelineError> {
     let mut keys = doc.section("policy")?;
     if let Some(toml::Value::String(sg)) = keys.get("subgoal").cloned() {
         let parsed: Subgoal = sg.parse().map_err(|e: String| {
@@ -535,10 +512,8 @@ fn policy_section(doc: &Doc, d: &settings::DatasetSettings) -> Result<PolicyConf
         let as_toml: toml::Value = toml::Value::try_from(parsed).expect("subgoal serialises");
         keys.insert("subgoal".into(), as_toml);
     }
-    let mut defaults = PolicyConfig::default();
-    defaults.apply_dataset(d);
     overlay(
-        &defaults,
+        &PolicyParams::for_dataset(d),
         &keys,
         "policy",
         &["obs_dim", "action_dim", "psi_dim"],
@@ -546,37 +521,12 @@ fn policy_section(doc: &Doc, d: &settings::DatasetSettings) -> Result<PolicyConf
     )
 }
 
-impl EvalSettings {
-    /// The evaluation protocol of the paper (§5): five tasks, 50 episodes each, seeds from 0.
-    pub fn for_dataset(d: &settings::DatasetSettings) -> Self {
-        EvalSettings {
-            tasks: vec![1, 2, 3, 4, 5],
-            episodes: 50,
-            seed_offset: 0,
-            way_steps: None,
-            final_goal_nodes: d.final_goal_nodes,
-            max_steps: 0,
-            save_trajectories: false,
-            workers: 0,
-            timeout_s: 120,
-        }
-    }
-}
-
-/// A stage's validation error as a pipeline error naming the section; the stages' own messages may carry their
-/// fix already.
-fn check_err(path: &Path, section: &str, e: String) -> PipelineError {
-    let (msg, fix) = match e.split_once("; fix: ") {
-        Some((m, f)) => (m.to_string(), f.to_string()),
-        None => (
-            e,
-            format!("correct the value in [{section}] (or in the profile that sets it)"),
-        ),
-    };
+/// A stage's parameter error as a pipeline error naming the section and key.
+fn check_err(path: &Path, section: &str, e: ParamError) -> PipelineError {
     PipelineError::Config {
         path: path.to_path_buf(),
-        msg: format!("[{section}] {}", msg.trim_start_matches("--")),
-        fix,
+        msg: format!("[{section}] {} {}", e.field, e.problem),
+        fix: format!("{} (in [{section}] or in the profile that sets it)", e.fix),
     }
 }
 
@@ -635,6 +585,11 @@ const KEY_DOCS: &[(&str, &str, &str)] = &[
     ("tdr", "batch", "batch size"),
     ("tdr", "steps", "training steps"),
     ("tdr", "lr", "Adam learning rate"),
+    (
+        "tdr",
+        "adam",
+        "Adam's beta_1, beta_2 and epsilon (the authors' optax defaults)",
+    ),
     ("tdr", "polyak", "target-network Polyak rate, every step"),
     (
         "tdr",
@@ -736,6 +691,11 @@ const KEY_DOCS: &[(&str, &str, &str)] = &[
     ("policy", "batch", "batch size"),
     ("policy", "steps", "training steps"),
     ("policy", "lr", "Adam learning rate"),
+    (
+        "policy",
+        "adam",
+        "Adam's beta_1, beta_2 and epsilon (ε 1e-5 as every policy so far; optax uses 1e-8)",
+    ),
     ("policy", "polyak", "target-critic Polyak rate"),
     ("policy", "seed", "initialisation and batch RNG"),
     ("policy", "checkpoint_every", "steps between checkpoints"),
@@ -799,29 +759,8 @@ fn reference_line(out: &mut String, key: &str, value: Option<&Value>, doc: &str)
 
 impl Pipeline {
     /// The sections' settings as JSON objects, in file order (the keys a pipeline file may set).
-    pub fn sections(&self) -> Vec<(&'static str, Value)> {
-        let v = |r: Result<Value, serde_json::Error>| r.expect("settings serialise");
-        let mut tdr = v(serde_json::to_value(&self.tdr));
-        let mut policy = v(serde_json::to_value(&self.policy));
-        for (obj, fixed) in [
-            (&mut tdr, &["obs_dim"][..]),
-            (&mut policy, &["obs_dim", "action_dim", "psi_dim"][..]),
-        ] {
-            let m = obj.as_object_mut().expect("a struct");
-            for k in fixed {
-                m.remove(*k);
-            }
-        }
-        vec![
-            ("ingest", v(serde_json::to_value(&self.ingest))),
-            ("tdr", tdr),
-            ("embed", json!({})),
-            ("te", v(serde_json::to_value(&self.te))),
-            ("cluster", v(serde_json::to_value(&self.cluster))),
-            ("graph", v(serde_json::to_value(&self.graph))),
-            ("policy", policy),
-            ("eval", v(serde_json::to_value(&self.eval))),
-        ]
+    pub fn sections(&self) -> &[(&'static str, Value)] {
+        &self.sections
     }
 
     /// The full, commented reference of every key with this pipeline's values: what `gas-etl defaults DATASET`
@@ -846,6 +785,7 @@ impl Pipeline {
             reference_line(&mut out, key, top.get(*key), doc);
         }
         for (section, values) in self.sections() {
+            let section = *section;
             let head = KEY_DOCS
                 .iter()
                 .find(|(s, k, _)| *s == section && k.is_empty())
@@ -883,7 +823,7 @@ mod tests {
                     .collect();
                 let mut documented: Vec<&str> = KEY_DOCS
                     .iter()
-                    .filter(|(s, k, _)| *s == section && !k.is_empty())
+                    .filter(|(s, k, _)| s == section && !k.is_empty())
                     .map(|d| d.1)
                     .collect();
                 have.sort();

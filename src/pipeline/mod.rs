@@ -158,7 +158,7 @@ mod stages;
 use cache::{RunLock, input_sha256, read_record, set_latest};
 use stages::run_stage;
 
-pub use file::{Checked, EvalSettings, Pipeline};
+pub use file::Pipeline;
 
 /// How to run a pipeline (none of this changes the results).
 #[derive(Debug, Clone, Default)]

@@ -3,7 +3,6 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::time::Duration;
 
 use indicatif::ProgressBar;
 use serde_json::{Value, json};
@@ -82,7 +81,7 @@ pub(super) fn run_stage(
 
 fn ingest_stage(c: &Ctx) -> Result<Built, PipelineError> {
     let mut b = Built::default();
-    let cfg = &c.p.checked.ingest;
+    let cfg = &c.p.ingest;
     let (train, val) = c.p.data_files();
     let rows = match ingest::ingest(&train, c.out, cfg, true, &c.bar).map_err(c.err())? {
         ingest::Outcome::Written(s) => s.rows,
@@ -146,9 +145,7 @@ fn te_filter(c: &Ctx) -> Result<Built, PipelineError> {
     let mut b = Built::default();
     let emb = c.dirs[&Stage::Embed].join("embeddings.parquet");
     let out = c.out.join("te.parquet");
-    if let te::Outcome::Written(s, kept) =
-        te::run(&emb, &out, &c.p.checked.te, true).map_err(c.err())?
-    {
+    if let te::Outcome::Written(s, kept) = te::run(&emb, &out, &c.p.te, true).map_err(c.err())? {
         b.put("rows", json!(s.rows));
         b.put("kept", json!(kept));
         b.put("kept_fraction", finite(kept as f64 / s.rows.max(1) as f64));
@@ -162,7 +159,7 @@ fn cluster_stage(c: &Ctx) -> Result<Built, PipelineError> {
     let te_path = c.dirs[&Stage::TeFilter].join("te.parquet");
     let te_arg = (!c.p.cluster.all_states).then_some(te_path.as_path());
     let t = c.transitions();
-    let cfg = &c.p.checked.cluster;
+    let cfg = &c.p.cluster;
     if let cluster::Outcome::Written { nodes, members } =
         cluster::run(&emb, te_arg, Some(&t), c.out, cfg, true).map_err(c.err())?
     {
@@ -188,7 +185,7 @@ fn graph_stage(c: &Ctx) -> Result<Built, PipelineError> {
         bridges,
         stitches,
         nodes,
-    } = edges::run(&nodes_path, c.out, &c.p.checked.graph, true).map_err(c.err())?
+    } = edges::run(&nodes_path, c.out, &c.p.graph, true).map_err(c.err())?
     {
         b.put("nodes", json!(nodes));
         b.put("edges", json!(summary.rows));
@@ -219,22 +216,19 @@ fn train_policy(c: &Ctx) -> Result<Built, PipelineError> {
 
 fn eval_stage(c: &Ctx) -> Result<Built, PipelineError> {
     let mut b = Built::default();
-    let e = &c.p.eval;
     let run = EvalRun {
         python: crate::eval::env::resolve_python(c.opts.python.as_deref(), &|m| c.rep.say(m))
             .map_err(c.err())?,
         script: crate::eval::env::bridge_script(),
-        timeout: Duration::from_secs(e.timeout_s),
-        workers: e.workers,
-        trajectories: e.save_trajectories,
+        knobs: c.p.eval_knobs,
     };
-    let cfg = c.p.eval_config();
+    let cfg = &c.p.eval;
     let o = eval::evaluate_to_dir(
         &c.dirs[&Stage::TrainPolicy],
         &c.dirs[&Stage::TrainTdr],
         &c.dirs[&Stage::Graph],
         Some(&c.transitions()),
-        &cfg,
+        cfg,
         &run,
         c.out,
         &c.bar,

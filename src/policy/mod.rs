@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use burn::module::Module;
-use burn::optim::{AdamConfig, GradientsParams};
+use burn::optim::GradientsParams;
 use burn::tensor::{Device, Tensor};
 use indicatif::ProgressBar;
 use rand_chacha::ChaCha8Rng;
@@ -16,20 +16,21 @@ use serde::{Deserialize, Serialize};
 use crate::artifact;
 use crate::artifact::table;
 use crate::artifact::table::ColumnError;
+use crate::params::{self, ParamError};
 use crate::tdr::linear::{Matmul, Precision};
 use crate::tdr::model::{Mlp, SequentialIds};
 use crate::tdr::{TdrError, TdrModel};
 use crate::training::transitions::{TransitionsError, read_transitions};
 use crate::training::{
-    LossWindow, ScalarF64, TrainError, backend_name, export_latest, io, latest_checkpoint,
-    load_checkpoint, polyak, rec_err, save_checkpoint, tensor2, uniform,
+    AdamParams, LossWindow, ScalarF64, TrainError, backend_name, export_latest, io,
+    latest_checkpoint, load_checkpoint, polyak, rec_err, save_checkpoint, tensor2, uniform,
 };
 
 /// Errors of the policy stage.
 #[derive(Debug, thiserror::Error)]
 pub enum PolicyError {
-    #[error("invalid policy parameter: {0}")]
-    Param(String),
+    #[error(transparent)]
+    Param(#[from] ParamError),
     #[error(
         "{path}: {source}; fix: pass a transitions table written by `gas-etl ingest` (schemas/transitions.v1.json)"
     )]
@@ -40,12 +41,6 @@ pub enum PolicyError {
     },
     #[error("{path}: {msg}")]
     Data { path: PathBuf, msg: String },
-    #[error("{path}: {msg}; fix: {fix}")]
-    Checkpoint {
-        path: PathBuf,
-        msg: String,
-        fix: String,
-    },
     /// The frozen ψ could not be loaded.
     #[error(transparent)]
     Tdr(#[from] TdrError),
@@ -88,16 +83,11 @@ impl std::str::FromStr for Subgoal {
     }
 }
 
-/// Every hyperparameter of the low-level agent.
+/// Every setting of the low-level agent, unchecked, with the paper's defaults (paper App. D); `[policy]` in a
+/// pipeline file. [`PolicyParams::check`] gives the [`PolicyConfig`] the trainer takes.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct PolicyConfig {
-    /// Observation width (from the data).
-    pub obs_dim: usize,
-    /// Action width (from the data).
-    pub action_dim: usize,
-    /// ψ width (from the TDR).
-    pub psi_dim: usize,
+pub struct PolicyParams {
     /// Hidden widths of value, critic and actor (paper: 512, 512, 512).
     pub hidden: Vec<usize>,
     /// Discount γ.
@@ -107,11 +97,16 @@ pub struct PolicyConfig {
     /// BC weight α.
     pub alpha: f64,
     /// H_TD (F_sub threshold).
-    pub way_steps: f64,
+    #[serde(deserialize_with = "crate::params::whole_u32")]
+    pub way_steps: u32,
     /// Subgoal rule.
     pub subgoal: Subgoal,
     /// Adam learning rate.
     pub lr: f64,
+    /// Adam's betas and epsilon. ε is 1e-5 (burn's default, which every policy so far was trained with);
+    /// the authors' optax uses 1e-8.
+    #[serde(default = "policy_adam")]
+    pub adam: AdamParams,
     /// Polyak rate of the target critic.
     pub polyak: f64,
     /// Batch size.
@@ -130,19 +125,24 @@ pub struct PolicyConfig {
     pub precision: Precision,
 }
 
-impl Default for PolicyConfig {
+fn policy_adam() -> AdamParams {
+    AdamParams {
+        epsilon: 1e-5,
+        ..AdamParams::default()
+    }
+}
+
+impl Default for PolicyParams {
     fn default() -> Self {
         Self {
-            obs_dim: 0,
-            action_dim: 0,
-            psi_dim: 0,
             hidden: vec![512, 512, 512],
             gamma: 0.99,
             value_expectile: 0.7,
             alpha: 1.0,
-            way_steps: 8.0,
+            way_steps: 8,
             subgoal: Subgoal::Ref,
             lr: 3e-4,
+            adam: policy_adam(),
             polyak: 0.005,
             batch: 1024,
             steps: 1_000_000,
@@ -154,41 +154,125 @@ impl Default for PolicyConfig {
     }
 }
 
-impl PolicyConfig {
-    /// Take the settings of a dataset (γ, α, H, batch, steps); every other field is kept.
-    pub fn apply_dataset(&mut self, d: &crate::settings::DatasetSettings) {
-        self.gamma = d.gamma;
-        self.alpha = d.alpha;
-        self.way_steps = d.way_steps as f64;
-        self.batch = d.batch;
-        self.steps = d.policy_steps;
+impl PolicyParams {
+    /// The paper's settings for a dataset (γ, α, H, batch, steps over the defaults).
+    pub fn for_dataset(d: &crate::settings::DatasetSettings) -> Self {
+        Self {
+            gamma: d.gamma,
+            alpha: d.alpha,
+            way_steps: d.way_steps,
+            batch: d.batch,
+            steps: d.policy_steps,
+            ..Self::default()
+        }
     }
 
-    pub fn check(&self) -> Result<(), PolicyError> {
-        let bad = |m: &str| Err(PolicyError::Param(m.to_string()));
-        if self.hidden.is_empty() || self.hidden.contains(&0) || self.batch == 0 || self.steps == 0
-        {
-            return bad("hidden widths, batch and steps must be ≥ 1");
+    /// Validate once, before any work: the checked form is the only one the trainer takes.
+    pub fn check(&self) -> Result<PolicyConfig, ParamError> {
+        params::widths("hidden", &self.hidden)?;
+        params::open_unit("gamma", self.gamma, "0.99")?;
+        params::open_unit("value_expectile", self.value_expectile, "0.7")?;
+        params::non_negative("alpha", self.alpha, "1")?;
+        params::way_steps(self.way_steps)?;
+        if let Subgoal::Step(0) = self.subgoal {
+            return Err(ParamError::new(
+                "subgoal",
+                "step:C needs C ≥ 1 (got step:0)",
+                "use ref, paper, step:C with C ≥ 1, or random",
+            ));
         }
-        if !(0.0 < self.gamma
-            && self.gamma < 1.0
-            && 0.0 < self.value_expectile
-            && self.value_expectile < 1.0)
-        {
-            return bad("gamma and value_expectile must lie in (0, 1)");
+        params::positive("lr", self.lr, "3e-4")?;
+        self.adam.check()?;
+        params::unit_rate("polyak", self.polyak, "0.005")?;
+        params::at_least_one("batch", self.batch as u64, "1024")?;
+        params::at_least_one("steps", self.steps, "1000000")?;
+        params::at_least_one("checkpoint_every", self.checkpoint_every, "10000")?;
+        params::at_least_one("log_every", self.log_every, "100")?;
+        let matmul = Matmul::resolve(self.precision, backend_name())?;
+        Ok(PolicyConfig {
+            params: self.clone(),
+            matmul,
+        })
+    }
+}
+
+/// Checked settings of the agent's training: made only by [`PolicyParams::check`]. Serialises as its params.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PolicyConfig {
+    #[serde(flatten)]
+    params: PolicyParams,
+    #[serde(skip)]
+    matmul: Matmul,
+}
+
+impl std::ops::Deref for PolicyConfig {
+    type Target = PolicyParams;
+    fn deref(&self) -> &PolicyParams {
+        &self.params
+    }
+}
+
+impl PolicyConfig {
+    pub fn params(&self) -> &PolicyParams {
+        &self.params
+    }
+
+    /// The products the dense layers use in training.
+    pub fn matmul(&self) -> Matmul {
+        self.matmul
+    }
+}
+
+/// The agent's network shapes: value V(s, z), two critics Q(s, a, z) and the actor, over these widths. Built
+/// with [`AgentNet::init`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AgentNet {
+    /// Observation width (from the data).
+    pub obs_dim: usize,
+    /// Action width (from the data).
+    pub action_dim: usize,
+    /// ψ width (from the TDR).
+    pub psi_dim: usize,
+    pub hidden: Vec<usize>,
+}
+
+impl AgentNet {
+    /// Fresh weights drawn from `rng`, parameter ids 1, 2, 3, ….
+    pub fn init(&self, rng: &mut ChaCha8Rng, device: &Device) -> Agent {
+        let (o, a, z) = (self.obs_dim, self.action_dim, self.psi_dim);
+        let value = Mlp::new(o + z, &self.hidden, 1, 1e-6, rng, device);
+        let critics = (0..2)
+            .map(|_| Mlp::new(o + a + z, &self.hidden, 1, 1e-6, rng, device))
+            .collect();
+        let actor = Mlp::build(o + z, &self.hidden, a, None, 1e-2, rng, device);
+        Agent {
+            value,
+            critics,
+            actor,
         }
-        if !(self.alpha >= 0.0
-            && self.way_steps > 0.0
-            && self.lr > 0.0
-            && 0.0 < self.polyak
-            && self.polyak <= 1.0)
-        {
-            return bad("alpha ≥ 0, way_steps > 0, lr > 0 and polyak in (0, 1] are required");
+        .map(&mut SequentialIds(1))
+    }
+}
+
+/// What `config.json` beside the agent's weights holds: the widths from the data and ψ, and the settings it
+/// was trained with.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunConfig {
+    pub obs_dim: usize,
+    pub action_dim: usize,
+    pub psi_dim: usize,
+    #[serde(flatten)]
+    pub params: PolicyParams,
+}
+
+impl RunConfig {
+    pub fn net(&self) -> AgentNet {
+        AgentNet {
+            obs_dim: self.obs_dim,
+            action_dim: self.action_dim,
+            psi_dim: self.psi_dim,
+            hidden: self.params.hidden.clone(),
         }
-        if self.checkpoint_every == 0 || self.log_every == 0 {
-            return bad("checkpoint_every and log_every must be ≥ 1");
-        }
-        Ok(())
     }
 }
 
@@ -207,21 +291,6 @@ pub struct Critics {
 }
 
 impl Agent {
-    pub fn new(cfg: &PolicyConfig, rng: &mut ChaCha8Rng, device: &Device) -> Self {
-        let (o, a, z) = (cfg.obs_dim, cfg.action_dim, cfg.psi_dim);
-        let value = Mlp::new(o + z, &cfg.hidden, 1, 1e-6, rng, device);
-        let critics = (0..2)
-            .map(|_| Mlp::new(o + a + z, &cfg.hidden, 1, 1e-6, rng, device))
-            .collect();
-        let actor = Mlp::build(o + z, &cfg.hidden, a, None, 1e-2, rng, device);
-        Self {
-            value,
-            critics,
-            actor,
-        }
-        .map(&mut SequentialIds(1))
-    }
-
     /// The same agent with its dense layers multiplying as `matmul` says.
     pub fn with_matmul(self, matmul: Matmul) -> Self {
         Self {
@@ -287,7 +356,7 @@ pub fn load_data(
     progress.set_length(2 * data.len() as u64);
     let psi = model.embed_rows(&data.obs, progress);
     let next_psi = model.embed_rows(&data.next_obs, progress);
-    let k = model.config.out_dim;
+    let k = model.config.params.out_dim;
     let mut f_sub = vec![0u32; data.len()];
     for w in table::trajectory_starts(&data.episode).windows(2) {
         let far = crate::graph::te::first_far(&psi[w[0] * k..w[1] * k], k, h);
@@ -411,10 +480,11 @@ fn losses(
     target: &Critics,
     b: &PolicyBatch,
     cfg: &PolicyConfig,
+    net: &AgentNet,
     device: &Device,
 ) -> (Tensor<1>, [Tensor<1>; 3]) {
     let n = b.r.len();
-    let (o, ad, k) = (cfg.obs_dim, cfg.action_dim, cfg.psi_dim);
+    let (o, ad, k) = (net.obs_dim, net.action_dim, net.psi_dim);
     let s = tensor2(&b.s, n, o, device);
     let s_next = tensor2(&b.s_next, n, o, device);
     let a = tensor2(&b.a, n, ad, device);
@@ -562,6 +632,50 @@ fn same_dataset(
     }
 }
 
+/// The state of checkpoint `ck` for an exact resume of `run` on the ψ whose weights hash to `tdr_sha256`: only
+/// the steps (and the precision setting, whose products are checked by name) may differ.
+fn resume_state(
+    ck: &Path,
+    run: &RunConfig,
+    cfg: &PolicyConfig,
+    transitions_sha256: &str,
+    tdr_sha256: &str,
+) -> Result<PolicyState, PolicyError> {
+    let relax = |saved: RunConfig| RunConfig {
+        params: PolicyParams {
+            steps: cfg.steps,
+            precision: cfg.precision,
+            ..saved.params
+        },
+        ..saved
+    };
+    let st: PolicyState =
+        crate::training::read_resume(ck, run, relax, cfg.matmul(), transitions_sha256)?;
+    if st.tdr_sha256 != tdr_sha256 {
+        return Err(TrainError::Checkpoint {
+            path: ck.to_path_buf(),
+            msg: "the checkpoint was trained on another ψ".into(),
+            fix: "resume with the ψ it was trained with, or train into a new directory".into(),
+        }
+        .into());
+    }
+    Ok(st)
+}
+
+impl PolicyMetricRow {
+    /// The row of the window that ends at `step`.
+    fn of(step: u64, window: &LossWindow<4>) -> Self {
+        let [loss, value_loss, critic_loss, actor_loss] = window.means();
+        PolicyMetricRow {
+            step,
+            loss,
+            value_loss,
+            critic_loss,
+            actor_loss,
+        }
+    }
+}
+
 /// `gas-etl train-policy`.
 pub fn train(
     transitions: &Path,
@@ -575,45 +689,29 @@ pub fn train(
     let model = TdrModel::load(tdr_dir)?;
     let transitions_sha256 = artifact::file_sha256(transitions)?;
     same_dataset(transitions, &transitions_sha256, tdr_dir, &model)?;
-    let data = load_data(transitions, &model, cfg.way_steps, progress)?;
-    let mut cfg = cfg.clone();
-    cfg.obs_dim = data.obs_dim;
-    cfg.action_dim = data.action_dim;
-    cfg.psi_dim = data.psi_dim;
-    cfg.check()?;
-    let matmul = Matmul::resolve(cfg.precision, backend_name()).map_err(PolicyError::Param)?;
+    let data = load_data(transitions, &model, cfg.way_steps as f64, progress)?;
+    let run = RunConfig {
+        obs_dim: data.obs_dim,
+        action_dim: data.action_dim,
+        psi_dim: data.psi_dim,
+        params: cfg.params().clone(),
+    };
+    let net = run.net();
+    let matmul = cfg.matmul();
     let device = Device::default().autodiff();
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
-    let mut agent = Agent::new(&cfg, &mut rng, &device).with_matmul(matmul);
+    let mut agent = net.init(&mut rng, &device).with_matmul(matmul);
     let mut target = Critics {
         members: agent.critics.clone(),
     }
     .no_grad();
-    let mut optim = AdamConfig::new().init();
+    let mut optim = cfg.adam.init();
     let mut batch_rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x5851_f42d_4c95_7f2d);
     let mut step = 0;
     let mut metrics = Vec::new();
     let mut resumed_from = None;
     if resume && let Some(ck) = latest_checkpoint(out) {
-        let st: PolicyState = crate::training::read_resume(
-            &ck,
-            &cfg,
-            |saved: PolicyConfig| PolicyConfig {
-                steps: cfg.steps,
-                precision: cfg.precision,
-                ..saved
-            },
-            matmul,
-            &transitions_sha256,
-        )?;
-        if st.tdr_sha256 != model.weights_sha256 {
-            return Err(PolicyError::Checkpoint {
-                path: ck,
-                msg: "the checkpoint was trained on another ψ".into(),
-                fix: "resume with the --tdr it was trained with, or train into a new directory"
-                    .into(),
-            });
-        }
+        let st = resume_state(&ck, &run, cfg, &transitions_sha256, &model.weights_sha256)?;
         (agent, target, optim) = load_checkpoint(&ck, agent, target, optim)?;
         batch_rng.set_word_pos(st.rng_word_pos);
         step = st.step;
@@ -627,8 +725,8 @@ pub fn train(
         .unwrap_or_else(|| "none".into());
     let mut window = LossWindow::<4>::new();
     while step < cfg.steps {
-        let b = sample(&data, &cfg, &mut batch_rng);
-        let (total, parts) = losses(&agent, &target, &b, &cfg, &device);
+        let b = sample(&data, cfg, &mut batch_rng);
+        let (total, parts) = losses(&agent, &target, &b, cfg, &net, &device);
         let lv = total.clone().into_scalar_f64();
         if !lv.is_finite() {
             return Err(TrainError::NonFiniteLoss {
@@ -644,18 +742,16 @@ pub fn train(
         let [v, q, pi] = parts.map(|p| p.into_scalar_f64());
         window.add([lv, v, q, pi]);
         if step % cfg.log_every == 0 || step == cfg.steps {
-            let [loss, value_loss, critic_loss, actor_loss] = window.means();
-            metrics.push(PolicyMetricRow {
-                step,
-                loss,
-                value_loss,
-                critic_loss,
-                actor_loss,
-            });
+            let row = PolicyMetricRow::of(step, &window);
             progress.set_message(format!(
-                "loss {loss:.4} (V {value_loss:.4} Q {critic_loss:.4} π {actor_loss:.4}) {:.1} steps/s",
+                "loss {:.4} (V {:.4} Q {:.4} π {:.4}) {:.1} steps/s",
+                row.loss,
+                row.value_loss,
+                row.critic_loss,
+                row.actor_loss,
                 window.steps_per_s()
             ));
+            metrics.push(row);
             window = LossWindow::new();
         }
         if step % cfg.checkpoint_every == 0 || step == cfg.steps {
@@ -669,7 +765,7 @@ pub fn train(
                 tdr_sha256: model.weights_sha256.clone(),
                 metrics: metrics.clone(),
             };
-            last_ckpt = save_checkpoint(out, &cfg, &agent, &target, &optim, &st, step)?
+            last_ckpt = save_checkpoint(out, &run, &agent, &target, &optim, &st, step)?
                 .display()
                 .to_string();
         }
@@ -679,7 +775,7 @@ pub fn train(
     let mut inputs = std::collections::BTreeMap::new();
     inputs.insert("transitions".into(), transitions_sha256.clone());
     inputs.insert("tdr".into(), model.weights_sha256.clone());
-    let prov = artifact::Provenance::new(crate::artifact::schema::POLICY_METRICS, &cfg, inputs);
+    let prov = artifact::Provenance::new(crate::artifact::schema::POLICY_METRICS, &run, inputs);
     metrics_table(&metrics, &out.join(METRICS), prov)?;
     Ok(PolicyOutcome {
         dir: out.to_path_buf(),
@@ -726,7 +822,7 @@ fn metrics_table(
 
 /// A trained policy for execution: the actor and its config.
 pub struct Policy {
-    pub config: PolicyConfig,
+    pub config: RunConfig,
     pub agent: Agent,
     pub device: Device,
     pub tdr_sha256: String,
@@ -736,15 +832,15 @@ impl Policy {
     pub fn load(dir: &Path) -> Result<Self, PolicyError> {
         let cfg_path = dir.join("config.json");
         let fix = "point --policy at a directory written by `gas-etl train-policy`";
-        let config: PolicyConfig =
+        let config: RunConfig =
             serde_json::from_str(&std::fs::read_to_string(&cfg_path).map_err(|e| {
-                PolicyError::Checkpoint {
+                TrainError::Checkpoint {
                     path: cfg_path.clone(),
                     msg: e.to_string(),
                     fix: fix.into(),
                 }
             })?)
-            .map_err(|e| PolicyError::Checkpoint {
+            .map_err(|e| TrainError::Checkpoint {
                 path: cfg_path.clone(),
                 msg: format!("not a policy config ({e})"),
                 fix: fix.into(),
@@ -752,14 +848,14 @@ impl Policy {
         let st: PolicyState = serde_json::from_str(
             &std::fs::read_to_string(dir.join("state.json")).map_err(io(dir))?,
         )
-        .map_err(|e| PolicyError::Checkpoint {
+        .map_err(|e| TrainError::Checkpoint {
             path: dir.to_path_buf(),
             msg: e.to_string(),
             fix: fix.into(),
         })?;
         let device = Device::default();
-        let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
-        let agent = Agent::new(&config, &mut rng, &device);
+        let mut rng = ChaCha8Rng::seed_from_u64(config.params.seed);
+        let agent = config.net().init(&mut rng, &device);
         let w = dir.join("model.bpk");
         let agent = agent
             .try_load_record(burn::store::ModuleRecord::load(&w).map_err(rec_err(&w, fix))?)
@@ -783,5 +879,51 @@ impl Policy {
             .into_data()
             .try_to_vec::<f32>()
             .unwrap_or_default()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A `config.json` as gas-etl 0.3 wrote it beside the agent's weights (`way_steps` a float, no `adam`).
+    const CONFIG_0_3: &str = r#"{"obs_dim": 29, "action_dim": 8, "psi_dim": 32, "hidden": [256, 256],
+        "gamma": 0.99, "value_expectile": 0.7, "alpha": 1.0, "way_steps": 8.0, "subgoal": "ref",
+        "lr": 0.0003, "polyak": 0.005, "batch": 256, "steps": 30000, "seed": 0, "checkpoint_every": 2500,
+        "log_every": 100, "precision": "f32"}"#;
+
+    #[test]
+    fn run_configs_of_earlier_versions_load_with_the_adam_they_trained_with() {
+        let run: RunConfig = serde_json::from_str(CONFIG_0_3).unwrap();
+        assert_eq!((run.obs_dim, run.action_dim, run.psi_dim), (29, 8, 32));
+        assert_eq!(run.params.way_steps, 8);
+        // burn's default ε, which every policy before the setting existed was trained with
+        assert_eq!(run.params.adam.epsilon, 1e-5);
+        assert_eq!(run.params.adam, PolicyParams::default().adam);
+        let bad = CONFIG_0_3.replace("\"alpha\"", "\"alfa\"");
+        assert!(serde_json::from_str::<RunConfig>(&bad).is_err());
+    }
+
+    #[test]
+    fn params_are_checked_by_field() {
+        let field = |p: PolicyParams| p.check().unwrap_err().field;
+        let d = PolicyParams::default;
+        assert_eq!(
+            field(PolicyParams {
+                way_steps: 0,
+                ..d()
+            }),
+            "way_steps"
+        );
+        assert_eq!(field(PolicyParams { alpha: -1.0, ..d() }), "alpha");
+        assert_eq!(
+            field(PolicyParams {
+                subgoal: Subgoal::Step(0),
+                ..d()
+            }),
+            "subgoal"
+        );
+        assert_eq!(field(PolicyParams { polyak: 0.0, ..d() }), "polyak");
+        assert!(d().check().is_ok());
     }
 }

@@ -22,6 +22,7 @@ use serde::{Deserialize, Serialize};
 
 use super::fused::{contiguous_f32, new_tensor};
 use crate::kernels::bf16::{self, Isa, MatRef};
+use crate::params::ParamError;
 
 /// The precision setting of the dense layers' matrix products (`precision` in the TDR and policy settings).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -64,7 +65,7 @@ pub enum Matmul {
 impl Matmul {
     /// The concrete kernel for `precision` on this CPU and the backend named `backend`; `Err` names the
     /// missing CPU feature (or the backend) when bf16 was asked for and cannot run.
-    pub fn resolve(precision: Precision, backend: &str) -> Result<Self, String> {
+    pub fn resolve(precision: Precision, backend: &str) -> Result<Self, ParamError> {
         let isa = bf16::best();
         match precision {
             Precision::F32 => Ok(Self::F32),
@@ -72,14 +73,20 @@ impl Matmul {
                 Some(isa) if backend == "flex" => Self::Bf16(isa),
                 _ => Self::F32,
             }),
-            Precision::Bf16 if backend != "flex" => Err(format!(
-                "bf16 products run on the `flex` backend only, this build runs `{backend}`; use precision \"f32\""
+            Precision::Bf16 if backend != "flex" => Err(ParamError::new(
+                "precision",
+                format!("bf16 runs on the `flex` backend only, this build runs `{backend}`"),
+                "use precision \"f32\" or \"auto\"",
             )),
             Precision::Bf16 => isa.map(Self::Bf16).ok_or_else(|| {
-                format!(
-                    "this CPU has neither {} nor {}; use precision \"f32\" or \"auto\"",
-                    Isa::Amx.cpu_feature(),
-                    Isa::Avx512Bf16.cpu_feature()
+                ParamError::new(
+                    "precision",
+                    format!(
+                        "bf16 needs a CPU with {} or {}, this one has neither",
+                        Isa::Amx.cpu_feature(),
+                        Isa::Avx512Bf16.cpu_feature()
+                    ),
+                    "use precision \"f32\" or \"auto\"",
                 )
             }),
         }
@@ -345,6 +352,7 @@ mod tests {
         assert!(
             Matmul::resolve(Precision::Bf16, "ndarray")
                 .unwrap_err()
+                .to_string()
                 .contains("flex")
         );
         match bf16::best() {
@@ -363,6 +371,7 @@ mod tests {
                 assert!(
                     Matmul::resolve(Precision::Bf16, "flex")
                         .unwrap_err()
+                        .to_string()
                         .contains("avx512_bf16")
                 );
             }

@@ -1,7 +1,8 @@
 //! The temporal distance representation ψ (paper §3.3): `gas-etl train-tdr` and `gas-etl embed`.
 //!
-//! Every hyperparameter lives in [`TdrConfig`] with a one-line comment; the config is saved as JSON beside
-//! every checkpoint (the burn Config / Record split), and the weights as burnpack records.
+//! Every setting lives in [`TdrParams`] with a one-line comment, checked once into [`TdrConfig`]; the network's
+//! shape is [`PsiNet`] (`init`), and [`RunConfig`] is saved as JSON beside every checkpoint (the burn Config /
+//! Record split), the weights as burnpack records.
 
 pub mod fused;
 pub mod linear;
@@ -15,7 +16,7 @@ use std::time::Instant;
 
 use arrow_array::{ArrayRef, Float64Array, RecordBatch, UInt64Array};
 use burn::module::Module;
-use burn::optim::{AdamConfig, GradientsParams};
+use burn::optim::GradientsParams;
 use burn::tensor::{Device, Tensor};
 use indicatif::ProgressBar;
 use rand_chacha::ChaCha8Rng;
@@ -25,25 +26,29 @@ use serde::{Deserialize, Serialize};
 use crate::artifact::schema;
 use crate::artifact::{self, ArtifactError, Provenance, TableSummary};
 use crate::graph::embeddings::Embeddings;
+use crate::params::{self, ParamError};
+use crate::training::AdamParams;
 use crate::training::transitions::{TransitionData, TransitionsError, read_transitions, read_xy};
 use crate::training::{
     LossWindow, ScalarF64, TrainError, backend_name, export_latest, latest_checkpoint,
     load_checkpoint, polyak, rec_err, save_checkpoint, tensor2, uniform,
 };
-use model::{Tdr, value};
+use model::{PsiNet, Tdr, value};
 
 /// Errors of the TDR stages.
 #[derive(Debug, thiserror::Error)]
 pub enum TdrError {
-    #[error("invalid TDR parameter: {0}")]
-    Param(String),
+    #[error(transparent)]
+    Param(#[from] ParamError),
     #[error("{path}: {msg}")]
     Data { path: PathBuf, msg: String },
-    #[error("{path}: {msg}; fix: {fix}")]
-    Checkpoint {
-        path: PathBuf,
-        msg: String,
-        fix: String,
+    #[error(
+        "{what} has {got} values but the TDR takes observations of width {want}; fix: give {want} numbers"
+    )]
+    Width {
+        what: String,
+        got: usize,
+        want: usize,
     },
     #[error(transparent)]
     Train(#[from] TrainError),
@@ -53,12 +58,11 @@ pub enum TdrError {
     Artifact(#[from] ArtifactError),
 }
 
-/// All hyperparameters of the TDR, with the paper's defaults (paper App. D).
+/// Every setting of ψ and its training, unchecked, with the paper's defaults (paper App. D); `[tdr]` in a
+/// pipeline file. [`TdrParams::check`] gives the [`TdrConfig`] the trainer takes.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct TdrConfig {
-    /// Observation width (set from the transitions table).
-    pub obs_dim: usize,
+pub struct TdrParams {
     /// Hidden layer widths (paper: 512, 512, 512).
     pub hidden: Vec<usize>,
     /// ψ width (paper: 32).
@@ -73,6 +77,9 @@ pub struct TdrConfig {
     pub expectile: f64,
     /// Adam learning rate.
     pub lr: f64,
+    /// Adam's betas and epsilon (the authors' optax defaults).
+    #[serde(default)]
+    pub adam: AdamParams,
     /// Polyak rate of the target network, applied after every step.
     pub polyak: f64,
     /// Batch size.
@@ -97,10 +104,9 @@ pub struct TdrConfig {
     pub precision: linear::Precision,
 }
 
-impl Default for TdrConfig {
+impl Default for TdrParams {
     fn default() -> Self {
         Self {
-            obs_dim: 0,
             hidden: vec![512, 512, 512],
             out_dim: 32,
             ensemble: 2,
@@ -108,6 +114,7 @@ impl Default for TdrConfig {
             gamma: 0.99,
             expectile: 0.999,
             lr: 3e-4,
+            adam: AdamParams::default(),
             polyak: 0.005,
             batch: 1024,
             steps: 1_000_000,
@@ -122,43 +129,112 @@ impl Default for TdrConfig {
     }
 }
 
-impl TdrConfig {
-    /// Take the settings of a dataset (γ, τ, batch, steps); every other field is kept.
-    pub fn apply_dataset(&mut self, d: &crate::settings::DatasetSettings) {
-        self.gamma = d.gamma;
-        self.expectile = d.tdr_expectile;
-        self.batch = d.batch;
-        self.steps = d.tdr_steps;
+impl TdrParams {
+    /// The paper's settings for a dataset (γ, τ, batch, steps over the defaults).
+    pub fn for_dataset(d: &crate::settings::DatasetSettings) -> Self {
+        Self {
+            gamma: d.gamma,
+            expectile: d.tdr_expectile,
+            batch: d.batch,
+            steps: d.tdr_steps,
+            ..Self::default()
+        }
     }
 
-    /// Validate once, before any work.
-    pub fn check(&self) -> Result<(), TdrError> {
-        let bad = |m: &str| Err(TdrError::Param(m.to_string()));
-        if self.hidden.is_empty() || self.hidden.contains(&0) {
-            return bad("hidden widths must be ≥ 1 (e.g. --hidden 512,512,512)");
-        }
-        if self.out_dim == 0 || self.ensemble == 0 || self.batch == 0 || self.steps == 0 {
-            return bad("out_dim, ensemble, batch and steps must be ≥ 1");
-        }
-        if !(0.0 < self.gamma && self.gamma < 1.0) {
-            return bad("gamma must lie in (0, 1)");
-        }
-        if !(0.0 < self.expectile && self.expectile < 1.0) {
-            return bad("expectile must lie in (0, 1)");
-        }
-        if !(self.lr > 0.0 && self.lr.is_finite() && 0.0 < self.polyak && self.polyak <= 1.0) {
-            return bad("lr must be > 0 and polyak in (0, 1]");
-        }
-        if (self.p_traj_goal + self.p_random_goal - 1.0).abs() > 1e-9
-            || self.p_traj_goal < 0.0
-            || self.p_random_goal < 0.0
+    /// Validate once, before any work: the checked form is the only one the trainer takes.
+    pub fn check(&self) -> Result<TdrConfig, ParamError> {
+        params::widths("hidden", &self.hidden)?;
+        params::at_least_one("out_dim", self.out_dim as u64, "32")?;
+        params::at_least_one("ensemble", self.ensemble as u64, "2")?;
+        params::positive("ln_eps", self.ln_eps, "1e-6")?;
+        params::open_unit("gamma", self.gamma, "0.99")?;
+        params::open_unit("expectile", self.expectile, "0.999")?;
+        params::positive("lr", self.lr, "3e-4")?;
+        self.adam.check()?;
+        params::unit_rate("polyak", self.polyak, "0.005")?;
+        params::at_least_one("batch", self.batch as u64, "1024")?;
+        params::at_least_one("steps", self.steps, "1000000")?;
+        if !(self.p_traj_goal >= 0.0
+            && self.p_random_goal >= 0.0
+            && (self.p_traj_goal + self.p_random_goal - 1.0).abs() <= 1e-9)
         {
-            return bad("p_traj_goal + p_random_goal must be 1");
+            return Err(ParamError::new(
+                "p_traj_goal",
+                format!(
+                    "and p_random_goal must be ≥ 0 and add up to 1 (got {} + {})",
+                    self.p_traj_goal, self.p_random_goal
+                ),
+                "give e.g. 0.625 and 0.375 (the paper's)",
+            ));
         }
-        if self.checkpoint_every == 0 || self.log_every == 0 {
-            return bad("checkpoint_every and log_every must be ≥ 1");
+        params::at_least_one("checkpoint_every", self.checkpoint_every, "10000")?;
+        params::at_least_one("log_every", self.log_every, "100")?;
+        let matmul = linear::Matmul::resolve(self.precision, backend_name())?;
+        Ok(TdrConfig {
+            params: self.clone(),
+            matmul,
+        })
+    }
+}
+
+/// Checked settings of ψ's training: made only by [`TdrParams::check`]. Serialises as its params.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TdrConfig {
+    #[serde(flatten)]
+    params: TdrParams,
+    /// The dense layers' products `precision` resolved to on this CPU.
+    #[serde(skip)]
+    matmul: linear::Matmul,
+}
+
+impl std::ops::Deref for TdrConfig {
+    type Target = TdrParams;
+    fn deref(&self) -> &TdrParams {
+        &self.params
+    }
+}
+
+impl TdrConfig {
+    pub fn params(&self) -> &TdrParams {
+        &self.params
+    }
+
+    /// The products the dense layers use in training.
+    pub fn matmul(&self) -> linear::Matmul {
+        self.matmul
+    }
+
+    /// ψ's network for observations `obs_dim` wide.
+    pub fn net(&self, obs_dim: usize) -> PsiNet {
+        PsiNet {
+            obs_dim,
+            hidden: self.hidden.clone(),
+            out_dim: self.out_dim,
+            ensemble: self.ensemble,
+            ln_eps: self.ln_eps,
         }
-        Ok(())
+    }
+}
+
+/// What `config.json` beside ψ's weights holds: the observation width and the settings it was trained with
+/// (the burn Config / Record split: build the net from it, then load the record).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunConfig {
+    /// Observation width (from the transitions table).
+    pub obs_dim: usize,
+    #[serde(flatten)]
+    pub params: TdrParams,
+}
+
+impl RunConfig {
+    pub fn net(&self) -> PsiNet {
+        PsiNet {
+            obs_dim: self.obs_dim,
+            hidden: self.params.hidden.clone(),
+            out_dim: self.params.out_dim,
+            ensemble: self.params.ensemble,
+            ln_eps: self.params.ln_eps,
+        }
     }
 }
 
@@ -215,7 +291,7 @@ pub fn loss(
     device: &Device,
 ) -> (Tensor<1>, Tensor<1>) {
     let b = batch.reward.len();
-    let d = cfg.obs_dim;
+    let d = batch.s.len() / b;
     let s = tensor2(&batch.s, b, d, device);
     let s_next = tensor2(&batch.s_next, b, d, device);
     let g = tensor2(&batch.g, b, d, device);
@@ -307,7 +383,7 @@ pub struct MetricRow {
 
 /// A trained ψ, ready to embed: member 0 and its config.
 pub struct TdrModel {
-    pub config: TdrConfig,
+    pub config: RunConfig,
     pub net: model::Mlp,
     pub device: Device,
     /// sha256 of model.bpk (what downstream artifacts record as their ψ).
@@ -323,25 +399,27 @@ impl TdrModel {
         if obs.len() == dim {
             return Ok(());
         }
-        Err(TdrError::Param(format!(
-            "{what} has {} values but the TDR takes observations of width {dim}; fix: give {dim} numbers",
-            obs.len()
-        )))
+        Err(TdrError::Width {
+            what: what.to_string(),
+            got: obs.len(),
+            want: dim,
+        })
     }
 
     /// Load the exported model of a run directory (`DIR/model.bpk` + `DIR/config.json`), or a checkpoint dir.
     pub fn load(dir: &Path) -> Result<Self, TdrError> {
         let cfg_path = dir.join("config.json");
-        let text = std::fs::read_to_string(&cfg_path).map_err(|e| TdrError::Checkpoint {
+        let text = std::fs::read_to_string(&cfg_path).map_err(|e| TrainError::Checkpoint {
             path: cfg_path.clone(),
             msg: e.to_string(),
             fix: "point --tdr at a directory written by `gas-etl train-tdr`".into(),
         })?;
-        let config: TdrConfig = serde_json::from_str(&text).map_err(|e| TdrError::Checkpoint {
-            path: cfg_path.clone(),
-            msg: format!("not a TDR config ({e})"),
-            fix: "point --tdr at a directory written by `gas-etl train-tdr`".into(),
-        })?;
+        let config: RunConfig =
+            serde_json::from_str(&text).map_err(|e| TrainError::Checkpoint {
+                path: cfg_path.clone(),
+                msg: format!("not a TDR config ({e})"),
+                fix: "point --tdr at a directory written by `gas-etl train-tdr`".into(),
+            })?;
         let state_path = dir.join("state.json");
         let state = std::fs::read_to_string(&state_path)
             .ok()
@@ -349,7 +427,7 @@ impl TdrModel {
         if let Some(st) = &state
             && st.backend != backend_name()
         {
-            return Err(TdrError::Checkpoint {
+            return Err(TrainError::Checkpoint {
                 path: state_path,
                 msg: format!(
                     "written by the `{}` backend, this build runs `{}`",
@@ -357,19 +435,12 @@ impl TdrModel {
                     backend_name()
                 ),
                 fix: "use a build with that backend feature, or retrain".into(),
-            });
+            }
+            .into());
         }
         let device = Device::default();
-        let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
-        let net = Tdr::new(
-            config.obs_dim,
-            &config.hidden,
-            config.out_dim,
-            config.ensemble,
-            config.ln_eps,
-            &mut rng,
-            &device,
-        );
+        let mut rng = ChaCha8Rng::seed_from_u64(config.params.seed);
+        let net = config.net().init(&mut rng, &device);
         let wpath = dir.join("model.bpk");
         let fix = "the checkpoint does not match its config.json (another config?); retrain or restore the directory";
         let record = burn::store::ModuleRecord::load(&wpath).map_err(rec_err(&wpath, fix))?;
@@ -390,7 +461,7 @@ impl TdrModel {
         let d = self.config.obs_dim;
         let n = obs.len() / d;
         let chunk = 4096;
-        let mut out = Vec::with_capacity(n * self.config.out_dim);
+        let mut out = Vec::with_capacity(n * self.config.params.out_dim);
         let mut i = 0;
         while i < n {
             let m = chunk.min(n - i);
@@ -444,29 +515,18 @@ fn metrics_table(
 }
 
 /// ψ's ensemble, its target (a copy without gradients) and Adam, from the config's seed.
-fn init_nets(
+pub fn init_nets(
     cfg: &TdrConfig,
-    matmul: linear::Matmul,
+    obs_dim: usize,
     device: &Device,
 ) -> (Tdr, Tdr, burn::optim::ModuleOptimizer) {
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
-    let online = Tdr::new(
-        cfg.obs_dim,
-        &cfg.hidden,
-        cfg.out_dim,
-        cfg.ensemble,
-        cfg.ln_eps,
-        &mut rng,
-        device,
-    )
-    .with_matmul(matmul);
+    let online = cfg
+        .net(obs_dim)
+        .init(&mut rng, device)
+        .with_matmul(cfg.matmul());
     let target = online.clone().no_grad();
-    let optim = AdamConfig::new()
-        .with_beta_1(0.9)
-        .with_beta_2(0.999)
-        .with_epsilon(1e-8)
-        .init();
-    (online, target, optim)
+    (online, target, cfg.adam.init())
 }
 
 /// The training table and, when given, the validation table, which must have the same observation width.
@@ -513,6 +573,45 @@ fn validation_loss(
     vl.into_scalar_f64()
 }
 
+/// The state of checkpoint `ck` for an exact resume of `run`: only the steps (and the precision setting, whose
+/// products are checked by name) may differ from the checkpoint's.
+fn resume_state(
+    ck: &Path,
+    run: &RunConfig,
+    cfg: &TdrConfig,
+    transitions_sha256: &str,
+) -> Result<TrainState, TdrError> {
+    let relax = |saved: RunConfig| RunConfig {
+        params: TdrParams {
+            steps: cfg.steps,
+            precision: cfg.precision,
+            ..saved.params
+        },
+        ..saved
+    };
+    Ok(crate::training::read_resume(
+        ck,
+        run,
+        relax,
+        cfg.matmul(),
+        transitions_sha256,
+    )?)
+}
+
+impl MetricRow {
+    /// The row of the window that ends at `step`.
+    fn of(step: u64, window: &LossWindow<2>, val_loss: Option<f64>) -> Self {
+        let [loss, mean_distance] = window.means();
+        MetricRow {
+            step,
+            loss,
+            mean_distance,
+            val_loss,
+            steps_per_s: window.steps_per_s(),
+        }
+    }
+}
+
 /// `gas-etl train-tdr`: train ψ on a transitions table, checkpointing into `out`; `resume` continues from the
 /// latest checkpoint exactly (same weights, optimiser state and batch RNG as an uninterrupted run).
 pub fn train(
@@ -525,30 +624,19 @@ pub fn train(
 ) -> Result<TrainOutcome, TdrError> {
     let started = Instant::now();
     let (data, val_data) = read_train_val(transitions, val)?;
-    let mut cfg = cfg.clone();
-    cfg.obs_dim = data.dim;
-    cfg.check()?;
-    let matmul = linear::Matmul::resolve(cfg.precision, backend_name()).map_err(TdrError::Param)?;
+    let run = RunConfig {
+        obs_dim: data.dim,
+        params: cfg.params().clone(),
+    };
     let transitions_sha256 = artifact::file_sha256(transitions)?;
     let device = Device::default().autodiff();
-    let (mut online, mut target, mut optim) = init_nets(&cfg, matmul, &device);
+    let (mut online, mut target, mut optim) = init_nets(cfg, data.dim, &device);
     let mut batch_rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x9e37_79b9_7f4a_7c15);
     let mut step = 0u64;
     let mut metrics: Vec<MetricRow> = Vec::new();
     let mut resumed_from = None;
     if resume && let Some(ck) = latest_checkpoint(out) {
-        // only --steps may grow; the products are checked against the ones the checkpoint used
-        let state: TrainState = crate::training::read_resume(
-            &ck,
-            &cfg,
-            |saved: TdrConfig| TdrConfig {
-                steps: cfg.steps,
-                precision: cfg.precision,
-                ..saved
-            },
-            matmul,
-            &transitions_sha256,
-        )?;
+        let state = resume_state(&ck, &run, cfg, &transitions_sha256)?;
         (online, target, optim) = load_checkpoint(&ck, online, target, optim)?;
         batch_rng.set_word_pos(state.rng_word_pos);
         step = state.step;
@@ -562,26 +650,9 @@ pub fn train(
         .map(|p| p.display().to_string())
         .unwrap_or_else(|| "none".into());
     let mut window = LossWindow::<2>::new();
-    let save = |online: &Tdr,
-                target: &Tdr,
-                optim: &burn::optim::ModuleOptimizer,
-                step: u64,
-                rng: &ChaCha8Rng,
-                metrics: &[MetricRow]| {
-        let state = TrainState {
-            step,
-            rng_word_pos: rng.get_word_pos(),
-            backend: backend_name().into(),
-            matmul: matmul.name().into(),
-            tool_version: artifact::tool_version(),
-            transitions_sha256: transitions_sha256.clone(),
-            metrics: metrics.to_vec(),
-        };
-        save_checkpoint(out, &cfg, online, target, optim, &state, step)
-    };
     while step < cfg.steps {
-        let batch = sample_batch(&data, &cfg, &mut batch_rng);
-        let (l, dist) = loss(&online, &target, &batch, &cfg, &device);
+        let batch = sample_batch(&data, cfg, &mut batch_rng);
+        let (l, dist) = loss(&online, &target, &batch, cfg, &device);
         let lv: f64 = l.clone().into_scalar_f64();
         if !lv.is_finite() {
             return Err(TrainError::NonFiniteLoss {
@@ -596,20 +667,13 @@ pub fn train(
         step += 1;
         window.add([lv, dist.into_scalar_f64()]);
         if step.is_multiple_of(cfg.log_every) || step == cfg.steps {
-            let ([loss, mean_distance], steps_per_s) = (window.means(), window.steps_per_s());
             let val_loss = match (&val_data, cfg.val_every) {
                 (Some(v), e) if e > 0 && (step.is_multiple_of(e) || step == cfg.steps) => {
-                    Some(validation_loss(&online, &target, v, &cfg, step, &device))
+                    Some(validation_loss(&online, &target, v, cfg, step, &device))
                 }
                 _ => None,
             };
-            let row = MetricRow {
-                step,
-                loss,
-                mean_distance,
-                val_loss,
-                steps_per_s,
-            };
+            let row = MetricRow::of(step, &window, val_loss);
             progress.set_message(format!(
                 "loss {:.4} dist {:.2} {:.1} steps/s",
                 row.loss, row.mean_distance, row.steps_per_s
@@ -618,16 +682,24 @@ pub fn train(
             window = LossWindow::new();
         }
         if step.is_multiple_of(cfg.checkpoint_every) || step == cfg.steps {
-            last_ckpt = save(&online, &target, &optim, step, &batch_rng, &metrics)?
-                .display()
-                .to_string();
+            let state = TrainState {
+                step,
+                rng_word_pos: batch_rng.get_word_pos(),
+                backend: backend_name().into(),
+                matmul: cfg.matmul().name().into(),
+                tool_version: artifact::tool_version(),
+                transitions_sha256: transitions_sha256.clone(),
+                metrics: metrics.clone(),
+            };
+            let ck = save_checkpoint(out, &run, &online, &target, &optim, &state, step)?;
+            last_ckpt = ck.display().to_string();
         }
         progress.set_position(step);
     }
     export_latest(out)?;
     let mut inputs = BTreeMap::new();
-    inputs.insert("transitions".into(), transitions_sha256.clone());
-    let prov = Provenance::new(crate::artifact::schema::TDR_METRICS, &cfg, inputs);
+    inputs.insert("transitions".into(), transitions_sha256);
+    let prov = Provenance::new(crate::artifact::schema::TDR_METRICS, &run, inputs);
     metrics_table(&metrics, &out.join("metrics.parquet"), prov)?;
     Ok(TrainOutcome {
         dir: out.to_path_buf(),
@@ -656,7 +728,7 @@ pub fn embed(
     );
     #[derive(Serialize)]
     struct EmbedConfig<'a> {
-        tdr: &'a TdrConfig,
+        tdr: &'a RunConfig,
         member: usize,
     }
     let prov = Provenance::new(
@@ -686,7 +758,7 @@ pub fn embed(
         episode: data.episode,
         t: data.t,
         psi,
-        dim: model.config.out_dim,
+        dim: model.config.params.out_dim,
     };
     Ok(Some(crate::graph::embeddings::write(&emb, out, prov)?))
 }
@@ -701,7 +773,11 @@ pub fn evaluate_quality(
     seed: u64,
 ) -> Result<quality::Report, TdrError> {
     let map = quality::maze_map(maze).ok_or_else(|| {
-        TdrError::Param(format!("unknown maze `{maze}`; use medium, large or giant"))
+        ParamError::new(
+            "maze",
+            format!("`{maze}` is not a maze gas-etl knows"),
+            "use medium, large or giant",
+        )
     })?;
     let model = TdrModel::load(tdr_dir)?;
     let data = read_transitions(transitions)?;
@@ -720,7 +796,7 @@ pub fn evaluate_quality(
     }
     let obs: Vec<f32> = rows.iter().flat_map(|&r| data.row(r).to_vec()).collect();
     let psi = model.embed_rows(&obs, &ProgressBar::hidden());
-    let k = model.config.out_dim;
+    let k = model.config.params.out_dim;
     let prow = |i: usize| &psi[i * k..(i + 1) * k];
     let (mut md, mut ld, mut pd) = (Vec::new(), Vec::new(), Vec::new());
     let mut at = 0;
@@ -742,4 +818,60 @@ pub fn evaluate_quality(
         at += gs.len();
     }
     Ok(quality::figures(&md, &ld, &pd))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A `config.json` as gas-etl 0.3 wrote it beside ψ's weights (no `adam`).
+    const CONFIG_0_3: &str = r#"{"obs_dim": 29, "hidden": [256, 256], "out_dim": 32, "ensemble": 2,
+        "ln_eps": 1e-6, "gamma": 0.99, "expectile": 0.95, "lr": 0.0003, "polyak": 0.005, "batch": 256,
+        "steps": 25000, "p_traj_goal": 0.625, "p_random_goal": 0.375, "seed": 0, "checkpoint_every": 2500,
+        "val_every": 1000, "log_every": 100, "precision": "f32"}"#;
+
+    #[test]
+    fn run_configs_of_earlier_versions_load_with_the_adam_they_trained_with() {
+        let run: RunConfig = serde_json::from_str(CONFIG_0_3).unwrap();
+        assert_eq!(run.obs_dim, 29);
+        assert_eq!(run.params.adam, AdamParams::default());
+        assert_eq!(run.params.adam.epsilon, 1e-8);
+        assert_eq!(run.net().hidden, vec![256, 256]);
+        // an unknown key is refused through the flattened settings
+        let bad = CONFIG_0_3.replace("\"seed\"", "\"sead\"");
+        assert!(serde_json::from_str::<RunConfig>(&bad).is_err());
+    }
+
+    #[test]
+    fn params_are_checked_by_field() {
+        let field = |p: TdrParams| p.check().unwrap_err().field;
+        let d = TdrParams::default;
+        assert_eq!(
+            field(TdrParams {
+                hidden: vec![],
+                ..d()
+            }),
+            "hidden"
+        );
+        assert_eq!(field(TdrParams { gamma: 1.0, ..d() }), "gamma");
+        assert_eq!(field(TdrParams { lr: -1.0, ..d() }), "lr");
+        assert_eq!(field(TdrParams { steps: 0, ..d() }), "steps");
+        assert_eq!(
+            field(TdrParams {
+                p_traj_goal: 0.5,
+                ..d()
+            }),
+            "p_traj_goal"
+        );
+        let mut p = d();
+        p.adam.beta_2 = 1.0;
+        assert_eq!(field(p), "adam.beta_2");
+        let c = d().check().unwrap();
+        assert_eq!(c.net(2).obs_dim, 2);
+        assert_eq!(
+            serde_json::to_value(&c).unwrap(),
+            serde_json::to_value(d()).unwrap(),
+            "the checked form serialises as its params"
+        );
+    }
 }

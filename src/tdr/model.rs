@@ -140,24 +140,41 @@ pub struct Tdr {
     pub members: Vec<Mlp>,
 }
 
-impl Tdr {
-    pub fn new(
-        input: usize,
-        hidden: &[usize],
-        output: usize,
-        ensemble: usize,
-        ln_eps: f64,
-        rng: &mut ChaCha8Rng,
-        device: &Device,
-    ) -> Self {
-        let t = Self {
-            members: (0..ensemble)
-                .map(|_| Mlp::new(input, hidden, output, ln_eps, rng, device))
+/// ψ's network shape (paper App. D): an ensemble of MLPs from observations to ψ, each hidden layer a dense
+/// layer, GELU and LayerNorm. Built with [`PsiNet::init`]; saved in `config.json` beside the weights.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct PsiNet {
+    /// Observation width.
+    pub obs_dim: usize,
+    pub hidden: Vec<usize>,
+    /// ψ width.
+    pub out_dim: usize,
+    pub ensemble: usize,
+    pub ln_eps: f64,
+}
+
+impl PsiNet {
+    /// Fresh weights drawn from `rng` (Glorot uniform, zero biases), parameter ids 1, 2, 3, ….
+    pub fn init(&self, rng: &mut ChaCha8Rng, device: &Device) -> Tdr {
+        let t = Tdr {
+            members: (0..self.ensemble)
+                .map(|_| {
+                    Mlp::new(
+                        self.obs_dim,
+                        &self.hidden,
+                        self.out_dim,
+                        self.ln_eps,
+                        rng,
+                        device,
+                    )
+                })
                 .collect(),
         };
         t.map(&mut SequentialIds(1))
     }
+}
 
+impl Tdr {
     /// The same ensemble with its dense layers multiplying as `matmul` says.
     pub fn with_matmul(self, matmul: Matmul) -> Self {
         Self {

@@ -10,10 +10,11 @@ use burn::module::{Module, ModuleMapper, ModuleVisitor, Param, ParamId};
 use burn::tensor::{Device, Tensor, TensorData};
 use rand_chacha::ChaCha8Rng;
 use rand_core::Rng;
-use serde::Serialize;
 use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
 
 use crate::artifact::{self, ArtifactError};
+use crate::params::{self, ParamError};
 use crate::tdr::linear::Matmul;
 
 /// Errors of checkpointing.
@@ -31,6 +32,52 @@ pub enum TrainError {
     NonFiniteLoss { step: u64, last: String },
     #[error(transparent)]
     Artifact(#[from] ArtifactError),
+}
+
+/// Adam's betas and epsilon (Kingma & Ba 2015). The defaults are optax's, which the authors' code uses.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AdamParams {
+    /// Decay of the first-moment estimate β₁.
+    pub beta_1: f64,
+    /// Decay of the second-moment estimate β₂.
+    pub beta_2: f64,
+    /// ε added to the second moment's square root.
+    pub epsilon: f64,
+}
+
+impl Default for AdamParams {
+    fn default() -> Self {
+        Self {
+            beta_1: 0.9,
+            beta_2: 0.999,
+            epsilon: 1e-8,
+        }
+    }
+}
+
+impl AdamParams {
+    pub fn check(&self) -> Result<(), ParamError> {
+        for (name, b) in [("adam.beta_1", self.beta_1), ("adam.beta_2", self.beta_2)] {
+            if !(0.0..1.0).contains(&b) {
+                return Err(ParamError::new(
+                    name,
+                    format!("must lie in [0, 1) (got {b})"),
+                    "give e.g. 0.9 for beta_1 and 0.999 for beta_2",
+                ));
+            }
+        }
+        params::positive("adam.epsilon", self.epsilon, "1e-8")
+    }
+
+    /// The optimiser (burn's Adam, which takes f32 settings).
+    pub fn init(&self) -> burn::optim::ModuleOptimizer {
+        burn::optim::AdamConfig::new()
+            .with_beta_1(self.beta_1 as f32)
+            .with_beta_2(self.beta_2 as f32)
+            .with_epsilon(self.epsilon as f32)
+            .init()
+    }
 }
 
 /// The backend that runs the network (burn's default device: see the cargo features), recorded in every

@@ -171,3 +171,36 @@ pub fn python_with_ogbench() -> Option<PathBuf> {
     }
     found
 }
+
+/// `gas-etl train-tdr --transitions T --out OUT` with `extra` flags; returns (exit code, stdout, stderr).
+pub fn train_tdr(transitions: &Path, out: &Path, extra: &[&str]) -> (i32, String, String) {
+    let (t, o) = (transitions.to_string_lossy(), out.to_string_lossy());
+    let mut args = vec!["train-tdr", "--transitions", &t, "--out", &o];
+    args.extend_from_slice(extra);
+    run(&args)
+}
+
+/// `gas-etl train-policy --transitions T --tdr TDR --out OUT` with `extra` flags.
+pub fn train_policy(
+    transitions: &Path,
+    tdr: &Path,
+    out: &Path,
+    extra: &[&str],
+) -> (i32, String, String) {
+    let (t, d, o) = (
+        transitions.to_string_lossy(),
+        tdr.to_string_lossy(),
+        out.to_string_lossy(),
+    );
+    let mut args = vec![
+        "train-policy",
+        "--transitions",
+        &t,
+        "--tdr",
+        &d,
+        "--out",
+        &o,
+    ];
+    args.extend_from_slice(extra);
+    run(&args)
+}
