@@ -142,22 +142,11 @@ fn a_tiny_antmaze_run_is_evaluated_in_the_real_ant_environment() {
         return;
     };
     let dir = tempfile::tempdir().unwrap();
-    let file = dir.path().join("ant.toml");
-    std::fs::write(
-        &file,
-        format!(
-            r#"
-dataset = "antmaze-large-navigate-v0"
-file = "antmaze-large-navigate-4ep"
-data_dir = "{data}"
-
-[tdr]
-hidden = [32, 32]
-batch = 64
-steps = 200
-checkpoint_every = 200
-val_every = 100
-
+    let file = tiny_pipeline(
+        dir.path(),
+        "antmaze-large-navigate-v0",
+        "antmaze-large-navigate-4ep",
+        r#"
 [policy]
 hidden = [32, 32]
 batch = 64
@@ -170,10 +159,7 @@ episodes = 1
 max_steps = 60
 save_trajectories = true
 "#,
-            data = repo().join("data").display()
-        ),
-    )
-    .unwrap();
+    );
     let artifacts = dir.path().join("artifacts");
     let (code, out, err) = run(&[
         "run",

@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::OnceLock;
 
-use common::{python_with_ogbench, python_with_pyarrow, repo, run};
+use common::{python_with_ogbench, python_with_pyarrow, repo, run, tiny_pipeline};
 use gas_etl::pipeline::{self, Pipeline, RunOptions, Stage};
 
 /// The artifact directory of the small run (built once per test binary), or None when the environment is
@@ -376,23 +376,7 @@ fn nodes_know_where_they_are_and_tables_show_provenance() {
 /// temporary directory (keep it alive) and the run's artifact directory.
 fn run_until_graph(dataset: &str, file: &str) -> (tempfile::TempDir, PathBuf) {
     let dir = tempfile::tempdir().unwrap();
-    let text = format!(
-        r#"
-dataset = "{dataset}"
-file = "{file}"
-data_dir = "{data}"
-
-[tdr]
-hidden = [32, 32]
-batch = 64
-steps = 200
-checkpoint_every = 200
-val_every = 100
-"#,
-        data = repo().join("data").display()
-    );
-    let path = dir.path().join("until-graph.toml");
-    std::fs::write(&path, text).unwrap();
+    let path = tiny_pipeline(dir.path(), dataset, file, "");
     let p = Pipeline::load(&path, None, None, None).unwrap();
     let opts = RunOptions {
         artifacts: dir.path().join("artifacts"),

@@ -204,3 +204,26 @@ pub fn train_policy(
     args.extend_from_slice(extra);
     run(&args)
 }
+
+/// Writes `dir/tiny.toml`: a pipeline over the bundled sample `data/<file>.npz` with a tiny ψ (32 × 2, 200 steps)
+/// and `rest` appended (more sections); returns its path.
+pub fn tiny_pipeline(dir: &Path, dataset: &str, file: &str, rest: &str) -> PathBuf {
+    let text = format!(
+        r#"
+dataset = "{dataset}"
+file = "{file}"
+data_dir = "{data}"
+
+[tdr]
+hidden = [32, 32]
+batch = 64
+steps = 200
+checkpoint_every = 200
+val_every = 100
+{rest}"#,
+        data = repo().join("data").display()
+    );
+    let path = dir.join("tiny.toml");
+    std::fs::write(&path, text).unwrap();
+    path
+}
