@@ -81,7 +81,7 @@ fn main() -> ExitCode {
         )
         .with_writer(std::io::stderr)
         .init();
-    match Cli::parse().cmd.exec() {
+    match cli::parse::<Cli>().cmd.exec() {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             // thiserror messages already embed their sources; print the outermost one on one line.

@@ -90,3 +90,23 @@ pub fn flag_error(e: ParamError) -> anyhow::Error {
     };
     anyhow::anyhow!("{name} {}; fix: {}", e.problem, e.fix)
 }
+
+/// Parse the command line. A flag value that does not parse (`--way-steps -1`) is one line with its fix and exit
+/// code 2, as every other bad input; help, version and usage errors print as clap does.
+pub fn parse<T: clap::Parser>() -> T {
+    T::try_parse().unwrap_or_else(|e| {
+        use clap::error::ErrorKind;
+        match e.kind() {
+            ErrorKind::InvalidValue | ErrorKind::ValueValidation => {
+                let text = e.to_string();
+                let first = text.lines().next().unwrap_or_default();
+                eprintln!(
+                    "error: {}; fix: give a value the flag accepts (see --help)",
+                    first.trim_start_matches("error: ")
+                );
+                std::process::exit(2)
+            }
+            _ => e.exit(),
+        }
+    })
+}
