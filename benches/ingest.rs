@@ -20,7 +20,7 @@ fn case(path: &Path, layout: &str) {
     let file = std::fs::metadata(path).unwrap().len();
     let out = tempfile::tempdir().unwrap();
     let cfg = ingest::IngestParams {
-        layout: layout.into(),
+        layout: layout.parse().unwrap(),
         allow_nonfinite: false,
     }
     .check()

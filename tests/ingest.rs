@@ -357,7 +357,7 @@ fn unknown_layout_is_refused() {
     assert_refused(
         &sample("scene-play-2ep.npz"),
         &["--layout", "sideways"],
-        &["--layout `sideways` is not a layout", "regular"],
+        &["--layout", "`sideways` is not a layout", "regular"],
     );
 }
 

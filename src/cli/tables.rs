@@ -36,7 +36,7 @@ pub struct Ingest {
     input: PathBuf,
     /// `regular` (drop each episode's last row, as GAS and ogbench.load_dataset do) or `compact`.
     #[arg(long)]
-    layout: Option<String>,
+    layout: Option<ingest::Layout>,
     /// Keep NaN / inf values instead of refusing the file.
     #[arg(long)]
     allow_nonfinite: bool,
@@ -136,7 +136,7 @@ pub struct Cluster {
     all_states: bool,
     /// leader (GAS, the default), fps or kmeans++ (ablations).
     #[arg(long)]
-    selector: Option<String>,
+    selector: Option<cluster::Selector>,
     /// Node count for fps / kmeans++.
     #[arg(long)]
     nodes: Option<usize>,
@@ -162,10 +162,15 @@ impl Cluster {
     pub fn exec(self) -> Result<()> {
         let defaults = cluster::ClusterParams::default();
         let dataset = self.horizon.dataset.dataset.as_deref();
-        let xy = self.xy.clone().or_else(|| {
-            self.transitions.as_ref()?;
-            settings::xy_column(dataset?).map(String::from)
-        });
+        let xy = match &self.xy {
+            Some(name) => cluster::XyColumn::parse(name).map_err(anyhow::Error::msg)?,
+            None => self
+                .transitions
+                .as_ref()
+                .and(dataset)
+                .and_then(settings::xy_column)
+                .and_then(|c| cluster::XyColumn::parse(c).ok().flatten()),
+        };
         let cfg = cluster::ClusterParams {
             way_steps: self.horizon.way_steps()?,
             all_states: self.all_states,

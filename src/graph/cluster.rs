@@ -71,7 +71,7 @@ pub enum ClusterError {
 }
 
 /// Node selection method.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize)]
 pub enum Selector {
     /// TD-aware leader clustering (GAS).
     #[serde(rename = "leader")]
@@ -80,8 +80,22 @@ pub enum Selector {
     #[serde(rename = "fps")]
     Fps,
     /// k-means++ seeding + Lloyd iterations (ablation).
-    #[serde(rename = "kmeans++")]
+    #[serde(rename = "kmeans++", alias = "kmeanspp")]
     KmeansPp,
+}
+
+impl std::str::FromStr for Selector {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "leader" => Ok(Self::Leader),
+            "fps" => Ok(Self::Fps),
+            "kmeans++" | "kmeanspp" => Ok(Self::KmeansPp),
+            _ => Err(format!(
+                "`{s}` is not a node selector: use leader (GAS), fps or kmeans++"
+            )),
+        }
+    }
 }
 
 /// Unchecked parameters.
@@ -94,7 +108,7 @@ pub struct ClusterParams {
     /// Cluster every state (the "no TE filter" ablation).
     pub all_states: bool,
     /// `leader`, `fps` or `kmeans++`.
-    pub selector: String,
+    pub selector: Selector,
     /// Node count for fps / kmeans++.
     pub nodes: Option<usize>,
     /// RNG seed (kmeans++).
@@ -102,9 +116,9 @@ pub struct ClusterParams {
     /// Lloyd iterations after k-means++ seeding.
     pub kmeans_iters: usize,
     /// Where the agent's xy lies in the transitions table: `observation` or `qpos` (its first two values),
-    /// or none (no `x`, `y` node columns). Only used when the transitions are given.
-    #[serde(default)]
-    pub xy: Option<String>,
+    /// or none (`"none"` or left out: no `x`, `y` node columns). Only used when the transitions are given.
+    #[serde(default, deserialize_with = "xy_or_none")]
+    pub xy: Option<XyColumn>,
 }
 
 impl Default for ClusterParams {
@@ -112,7 +126,7 @@ impl Default for ClusterParams {
         Self {
             way_steps: 8,
             all_states: false,
-            selector: "leader".into(),
+            selector: Selector::Leader,
             nodes: None,
             seed: 0,
             kmeans_iters: 10,
@@ -122,11 +136,34 @@ impl Default for ClusterParams {
 }
 
 /// Which transitions column holds the agent's xy (its first two values).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum XyColumn {
     Observation,
     Qpos,
+}
+
+impl XyColumn {
+    /// `observation`, `qpos`, or `none` for no column.
+    pub fn parse(s: &str) -> Result<Option<Self>, String> {
+        match s {
+            "observation" => Ok(Some(Self::Observation)),
+            "qpos" => Ok(Some(Self::Qpos)),
+            "none" => Ok(None),
+            _ => Err(format!(
+                "`{s}` is not an xy column: use observation, qpos or none"
+            )),
+        }
+    }
+}
+
+/// `xy` of a settings file: a column name, `"none"` or null.
+fn xy_or_none<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<XyColumn>, D::Error> {
+    use serde::Deserialize;
+    match Option::<String>::deserialize(d)? {
+        None => Ok(None),
+        Some(s) => XyColumn::parse(&s).map_err(serde::de::Error::custom),
+    }
 }
 
 impl XyColumn {
@@ -152,32 +189,19 @@ pub struct ClusterConfig {
 }
 
 impl ClusterParams {
+    /// The paper's clustering for `dataset` (its H; xy from the maze datasets' observations or qpos).
+    pub fn for_dataset(dataset: &str, d: &crate::settings::DatasetSettings) -> Self {
+        Self {
+            way_steps: d.way_steps,
+            xy: crate::settings::xy_column(dataset)
+                .and_then(|c| XyColumn::parse(c).expect("settings name known columns")),
+            ..Self::default()
+        }
+    }
+
     pub fn check(&self) -> Result<ClusterConfig, ParamError> {
         crate::params::way_steps(self.way_steps)?;
-        let selector = match self.selector.as_str() {
-            "leader" => Selector::Leader,
-            "fps" => Selector::Fps,
-            "kmeans++" | "kmeanspp" => Selector::KmeansPp,
-            other => {
-                return Err(ParamError::new(
-                    "selector",
-                    format!("`{other}` is not a node selector"),
-                    "use leader (GAS), fps or kmeans++",
-                ));
-            }
-        };
-        let xy = match self.xy.as_deref() {
-            None | Some("none") => None,
-            Some("observation") => Some(XyColumn::Observation),
-            Some("qpos") => Some(XyColumn::Qpos),
-            Some(other) => {
-                return Err(ParamError::new(
-                    "xy",
-                    format!("`{other}` is not an xy column"),
-                    "use observation, qpos or none",
-                ));
-            }
-        };
+        let (selector, xy) = (self.selector, self.xy);
         let nodes = match selector {
             Selector::Leader => None,
             _ => match self.nodes {
@@ -185,7 +209,7 @@ impl ClusterParams {
                 _ => {
                     return Err(ParamError::new(
                         "nodes",
-                        format!("must be a count ≥ 1 for the {} selector", self.selector),
+                        format!("must be a count ≥ 1 for the {selector:?} selector"),
                         "give the node count to select (e.g. the leader clustering's)",
                     ));
                 }
@@ -910,22 +934,32 @@ mod tests {
 
     #[test]
     fn params_are_checked() {
-        assert!(
+        assert_eq!(
             ClusterParams {
-                selector: "fps".into(),
+                selector: Selector::Fps,
                 ..Default::default()
             }
             .check()
-            .is_err()
+            .unwrap_err()
+            .field,
+            "nodes"
         );
+        assert!("nope".parse::<Selector>().is_err());
+        assert_eq!("kmeanspp".parse::<Selector>(), Ok(Selector::KmeansPp));
+        let p: ClusterParams = serde_json::from_value(serde_json::json!({
+            "way_steps": 8, "all_states": false, "selector": "kmeans++", "nodes": 4, "seed": 0,
+            "kmeans_iters": 10, "xy": "none"
+        }))
+        .unwrap();
+        assert_eq!((p.selector, p.xy), (Selector::KmeansPp, None));
         assert!(
-            ClusterParams {
-                selector: "nope".into(),
-                ..Default::default()
-            }
-            .check()
+            serde_json::from_value::<ClusterParams>(serde_json::json!({
+                "way_steps": 8, "all_states": false, "selector": "nope", "nodes": 4, "seed": 0,
+                "kmeans_iters": 10
+            }))
             .is_err()
         );
+        assert!(XyColumn::parse("z").is_err());
         assert!(
             ClusterParams {
                 way_steps: 0,

@@ -102,6 +102,13 @@ pub struct GraphConfig {
 }
 
 impl GraphParams {
+    /// The paper's H for a dataset.
+    pub fn for_dataset(d: &crate::settings::DatasetSettings) -> Self {
+        Self {
+            way_steps: d.way_steps,
+        }
+    }
+
     pub fn check(&self) -> Result<GraphConfig, ParamError> {
         crate::params::way_steps(self.way_steps)?;
         Ok(GraphConfig {

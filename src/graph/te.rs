@@ -53,6 +53,14 @@ pub struct TeConfig {
 }
 
 impl TeParams {
+    /// The paper's H and θ_TE for a dataset.
+    pub fn for_dataset(d: &crate::settings::DatasetSettings) -> Self {
+        Self {
+            way_steps: d.way_steps,
+            thresh: d.te_thresh,
+        }
+    }
+
     pub fn check(&self) -> Result<TeConfig, ParamError> {
         crate::params::way_steps(self.way_steps)?;
         if !(self.thresh.is_finite() && (-1.0..=1.0).contains(&self.thresh)) {

@@ -119,11 +119,26 @@ pub enum IngestError {
 }
 
 /// Which layout to write.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Layout {
+    /// Drop each episode's last row (as GAS and `ogbench.load_dataset` do).
     Regular,
+    /// Keep every row and add `valid`.
     Compact,
+}
+
+impl std::str::FromStr for Layout {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "regular" => Ok(Self::Regular),
+            "compact" => Ok(Self::Compact),
+            _ => Err(format!(
+                "`{s}` is not a layout: use regular (the GAS default) or compact"
+            )),
+        }
+    }
 }
 
 /// Unchecked parameters, as typed on the command line or in a pipeline file.
@@ -131,7 +146,7 @@ pub enum Layout {
 #[serde(deny_unknown_fields)]
 pub struct IngestParams {
     /// `regular` (GAS) or `compact` (keep every row, add `valid`).
-    pub layout: String,
+    pub layout: Layout,
     /// Keep NaN / ±inf values instead of refusing the file.
     pub allow_nonfinite: bool,
 }
@@ -139,7 +154,7 @@ pub struct IngestParams {
 impl Default for IngestParams {
     fn default() -> Self {
         Self {
-            layout: "regular".into(),
+            layout: Layout::Regular,
             allow_nonfinite: false,
         }
     }
@@ -154,19 +169,8 @@ pub struct IngestConfig {
 
 impl IngestParams {
     pub fn check(&self) -> Result<IngestConfig, ParamError> {
-        let layout = match self.layout.as_str() {
-            "regular" => Layout::Regular,
-            "compact" => Layout::Compact,
-            other => {
-                return Err(ParamError::new(
-                    "layout",
-                    format!("`{other}` is not a layout"),
-                    "use regular (the GAS default) or compact",
-                ));
-            }
-        };
         Ok(IngestConfig {
-            layout,
+            layout: self.layout,
             allow_nonfinite: self.allow_nonfinite,
         })
     }

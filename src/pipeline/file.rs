@@ -322,30 +322,22 @@ impl Doc<'_> {
             &["obs_dim"],
             self.path,
         )?;
-        let h = d.way_steps;
         let te = overlay(
-            &TeParams {
-                way_steps: h,
-                thresh: d.te_thresh,
-            },
+            &TeParams::for_dataset(d),
             &self.section("te")?,
             "te",
             &[],
             self.path,
         )?;
         let cluster = overlay(
-            &ClusterParams {
-                way_steps: h,
-                xy: settings::xy_column(dataset).map(String::from),
-                ..ClusterParams::default()
-            },
+            &ClusterParams::for_dataset(dataset, d),
             &self.section("cluster")?,
             "cluster",
             &[],
             self.path,
         )?;
         let graph = overlay(
-            &GraphParams { way_steps: h },
+            &GraphParams::for_dataset(d),
             &self.section("graph")?,
             "graph",
             &[],

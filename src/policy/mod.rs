@@ -662,6 +662,16 @@ fn resume_state(
     Ok(st)
 }
 
+impl std::fmt::Display for PolicyMetricRow {
+    fn fmt(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        write!(
+            f,
+            "loss {:.4} (V {:.4} Q {:.4} π {:.4})",
+            self.loss, self.value_loss, self.critic_loss, self.actor_loss
+        )
+    }
+}
+
 impl PolicyMetricRow {
     /// The row of the window that ends at `step`.
     fn of(step: u64, window: &LossWindow<4>) -> Self {
@@ -674,6 +684,21 @@ impl PolicyMetricRow {
             actor_loss,
         }
     }
+}
+
+/// The agent, its target critics (a copy without gradients) and Adam, from the config's seed.
+pub fn init_nets(
+    cfg: &PolicyConfig,
+    net: &AgentNet,
+    device: &Device,
+) -> (Agent, Critics, burn::optim::ModuleOptimizer) {
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+    let agent = net.init(&mut rng, device).with_matmul(cfg.matmul());
+    let target = Critics {
+        members: agent.critics.clone(),
+    }
+    .no_grad();
+    (agent, target, cfg.adam.init())
 }
 
 /// `gas-etl train-policy`.
@@ -697,15 +722,8 @@ pub fn train(
         params: cfg.params().clone(),
     };
     let net = run.net();
-    let matmul = cfg.matmul();
     let device = Device::default().autodiff();
-    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
-    let mut agent = net.init(&mut rng, &device).with_matmul(matmul);
-    let mut target = Critics {
-        members: agent.critics.clone(),
-    }
-    .no_grad();
-    let mut optim = cfg.adam.init();
+    let (mut agent, mut target, mut optim) = init_nets(cfg, &net, &device);
     let mut batch_rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x5851_f42d_4c95_7f2d);
     let mut step = 0;
     let mut metrics = Vec::new();
@@ -743,14 +761,7 @@ pub fn train(
         window.add([lv, v, q, pi]);
         if step % cfg.log_every == 0 || step == cfg.steps {
             let row = PolicyMetricRow::of(step, &window);
-            progress.set_message(format!(
-                "loss {:.4} (V {:.4} Q {:.4} π {:.4}) {:.1} steps/s",
-                row.loss,
-                row.value_loss,
-                row.critic_loss,
-                row.actor_loss,
-                window.steps_per_s()
-            ));
+            progress.set_message(format!("{row} {:.1} steps/s", window.steps_per_s()));
             metrics.push(row);
             window = LossWindow::new();
         }
@@ -759,7 +770,7 @@ pub fn train(
                 step,
                 rng_word_pos: batch_rng.get_word_pos(),
                 backend: backend_name().into(),
-                matmul: matmul.name().into(),
+                matmul: cfg.matmul().name().into(),
                 tool_version: artifact::tool_version(),
                 transitions_sha256: transitions_sha256.clone(),
                 tdr_sha256: model.weights_sha256.clone(),
@@ -772,10 +783,15 @@ pub fn train(
         progress.set_position(step);
     }
     export_latest(out)?;
-    let mut inputs = std::collections::BTreeMap::new();
-    inputs.insert("transitions".into(), transitions_sha256.clone());
-    inputs.insert("tdr".into(), model.weights_sha256.clone());
-    let prov = artifact::Provenance::new(crate::artifact::schema::POLICY_METRICS, &run, inputs);
+    let inputs = [
+        ("transitions".to_string(), transitions_sha256),
+        ("tdr".to_string(), model.weights_sha256),
+    ];
+    let prov = artifact::Provenance::new(
+        crate::artifact::schema::POLICY_METRICS,
+        &run,
+        inputs.into_iter().collect(),
+    );
     metrics_table(&metrics, &out.join(METRICS), prov)?;
     Ok(PolicyOutcome {
         dir: out.to_path_buf(),
