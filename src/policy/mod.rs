@@ -15,7 +15,6 @@ use serde::{Deserialize, Serialize};
 
 use crate::artifact;
 use crate::artifact::table;
-use crate::artifact::table::ColumnError;
 use crate::params::{self, ParamError};
 use crate::tdr::linear::{Matmul, Precision};
 use crate::tdr::model::{Mlp, SequentialIds};
@@ -31,16 +30,6 @@ use crate::training::{
 pub enum PolicyError {
     #[error(transparent)]
     Param(#[from] ParamError),
-    #[error(
-        "{path}: {source}; fix: pass a transitions table written by `gas-etl ingest` (schemas/transitions.v1.json)"
-    )]
-    Column {
-        path: PathBuf,
-        #[source]
-        source: ColumnError,
-    },
-    #[error("{path}: {msg}")]
-    Data { path: PathBuf, msg: String },
     /// The frozen ψ could not be loaded.
     #[error(transparent)]
     Tdr(#[from] TdrError),
@@ -335,19 +324,20 @@ pub fn load_data(
 ) -> Result<PolicyData, PolicyError> {
     let data = read_transitions(transitions)?;
     if data.dim != model.config.obs_dim {
-        return Err(PolicyError::Data {
+        return Err(TransitionsError::Data {
             path: transitions.to_path_buf(),
             msg: format!(
                 "observation width {} but the TDR takes {}; fix: train the policy on the TDR's dataset",
                 data.dim, model.config.obs_dim
             ),
-        });
+        }
+        .into());
     }
     let mut actions = Vec::new();
     let mut a_dim = 0;
     for b in artifact::read_batches_parallel(transitions, 1 << 16)? {
         a_dim = table::extend_f32_list(&b, "action", &mut actions).map_err(|source| {
-            PolicyError::Column {
+            TransitionsError::Column {
                 path: transitions.to_path_buf(),
                 source,
             }
@@ -539,34 +529,8 @@ fn losses(
     (total, [l_v, l_q, l_pi])
 }
 
-/// Training state of a policy checkpoint.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct PolicyState {
-    pub step: u64,
-    pub rng_word_pos: u128,
-    pub backend: String,
-    /// The matrix products that trained it (`f32`, `amx-bf16`, `avx512-bf16`); older checkpoints are f32.
-    #[serde(default = "crate::training::f32_matmul_name")]
-    pub matmul: String,
-    pub tool_version: String,
-    pub transitions_sha256: String,
-    /// sha256 of the frozen TDR's weights.
-    pub tdr_sha256: String,
-    /// The training curve (saved as [step, total, value, critic, actor] arrays).
-    pub metrics: Vec<PolicyMetricRow>,
-}
-
-impl crate::training::ResumeState for PolicyState {
-    fn backend(&self) -> &str {
-        &self.backend
-    }
-    fn matmul(&self) -> &str {
-        &self.matmul
-    }
-    fn transitions_sha256(&self) -> &str {
-        &self.transitions_sha256
-    }
-}
+/// Training state of a policy checkpoint (with the sha256 of the frozen ψ's weights).
+pub type PolicyState = crate::training::CheckpointState<PolicyMetricRow>;
 
 /// One row of the policy's training curve: mean losses over the last `log_every` steps.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -618,7 +582,7 @@ fn same_dataset(
     model: &TdrModel,
 ) -> Result<(), PolicyError> {
     match &model.transitions_sha256 {
-        Some(trained_on) if trained_on != transitions_sha256 => Err(PolicyError::Data {
+        Some(trained_on) if trained_on != transitions_sha256 => Err(TransitionsError::Data {
             path: transitions.to_path_buf(),
             msg: format!(
                 "the TDR in {} was trained on another transitions table (sha256 {}…, this one is {}…); fix: \
@@ -627,7 +591,8 @@ fn same_dataset(
                 &trained_on[..12.min(trained_on.len())],
                 &transitions_sha256[..12]
             ),
-        }),
+        }
+        .into()),
         _ => Ok(()),
     }
 }
@@ -651,7 +616,7 @@ fn resume_state(
     };
     let st: PolicyState =
         crate::training::read_resume(ck, run, relax, cfg.matmul(), transitions_sha256)?;
-    if st.tdr_sha256 != tdr_sha256 {
+    if st.tdr_sha256.as_deref() != Some(tdr_sha256) {
         return Err(TrainError::Checkpoint {
             path: ck.to_path_buf(),
             msg: "the checkpoint was trained on another ψ".into(),
@@ -766,16 +731,14 @@ pub fn train(
             window = LossWindow::new();
         }
         if step % cfg.checkpoint_every == 0 || step == cfg.steps {
-            let st = PolicyState {
+            let st = PolicyState::now(
                 step,
-                rng_word_pos: batch_rng.get_word_pos(),
-                backend: backend_name().into(),
-                matmul: cfg.matmul().name().into(),
-                tool_version: artifact::tool_version(),
-                transitions_sha256: transitions_sha256.clone(),
-                tdr_sha256: model.weights_sha256.clone(),
-                metrics: metrics.clone(),
-            };
+                &batch_rng,
+                cfg.matmul(),
+                &transitions_sha256,
+                Some(&model.weights_sha256),
+                &metrics,
+            );
             last_ckpt = save_checkpoint(out, &run, &agent, &target, &optim, &st, step)?
                 .display()
                 .to_string();
@@ -869,6 +832,11 @@ impl Policy {
             msg: e.to_string(),
             fix: fix.into(),
         })?;
+        let tdr_sha256 = st.tdr_sha256.ok_or_else(|| TrainError::Checkpoint {
+            path: dir.join("state.json"),
+            msg: "no tdr_sha256: not a policy checkpoint".into(),
+            fix: fix.into(),
+        })?;
         let device = Device::default();
         let mut rng = ChaCha8Rng::seed_from_u64(config.params.seed);
         let agent = config.net().init(&mut rng, &device);
@@ -880,7 +848,7 @@ impl Policy {
             config,
             agent,
             device,
-            tdr_sha256: st.tdr_sha256,
+            tdr_sha256,
         })
     }
 

@@ -344,32 +344,7 @@ pub fn loss(
 }
 
 /// Training state saved in `state.json` of each checkpoint.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct TrainState {
-    pub step: u64,
-    /// ChaCha8 word position of the batch RNG.
-    pub rng_word_pos: u128,
-    pub backend: String,
-    /// The matrix products that trained it (`f32`, `amx-bf16`, `avx512-bf16`); older checkpoints are f32.
-    #[serde(default = "crate::training::f32_matmul_name")]
-    pub matmul: String,
-    pub tool_version: String,
-    /// sha256 of the training transitions table.
-    pub transitions_sha256: String,
-    pub metrics: Vec<MetricRow>,
-}
-
-impl crate::training::ResumeState for TrainState {
-    fn backend(&self) -> &str {
-        &self.backend
-    }
-    fn matmul(&self) -> &str {
-        &self.matmul
-    }
-    fn transitions_sha256(&self) -> &str {
-        &self.transitions_sha256
-    }
-}
+pub type TrainState = crate::training::CheckpointState<MetricRow>;
 
 /// One row of the metrics table.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -682,15 +657,14 @@ pub fn train(
             window = LossWindow::new();
         }
         if step.is_multiple_of(cfg.checkpoint_every) || step == cfg.steps {
-            let state = TrainState {
+            let state = TrainState::now(
                 step,
-                rng_word_pos: batch_rng.get_word_pos(),
-                backend: backend_name().into(),
-                matmul: cfg.matmul().name().into(),
-                tool_version: artifact::tool_version(),
-                transitions_sha256: transitions_sha256.clone(),
-                metrics: metrics.clone(),
-            };
+                &batch_rng,
+                cfg.matmul(),
+                &transitions_sha256,
+                None,
+                &metrics,
+            );
             let ck = save_checkpoint(out, &run, &online, &target, &optim, &state, step)?;
             last_ckpt = ck.display().to_string();
         }

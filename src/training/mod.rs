@@ -372,29 +372,64 @@ pub fn f32_matmul_name() -> String {
     Matmul::F32.name().into()
 }
 
-/// The fields of a checkpoint's `state.json` that an exact resume checks, whatever the model.
-pub trait ResumeState: DeserializeOwned {
+/// What `state.json` of a checkpoint holds, for both trainers: where training stands and what it ran on. `M` is
+/// the trainer's metrics row.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct CheckpointState<M> {
+    pub step: u64,
+    /// ChaCha8 word position of the batch RNG.
+    pub rng_word_pos: u128,
     /// The backend that wrote it ([`backend_name`]).
-    fn backend(&self) -> &str;
-    /// The matrix products that trained it (`Matmul::name`).
-    fn matmul(&self) -> &str;
-    /// sha256 of the transitions table it was trained on.
-    fn transitions_sha256(&self) -> &str;
+    pub backend: String,
+    /// The matrix products that trained it (`f32`, `amx-bf16`, `avx512-bf16`); older checkpoints are f32.
+    #[serde(default = "f32_matmul_name")]
+    pub matmul: String,
+    pub tool_version: String,
+    /// sha256 of the training transitions table.
+    pub transitions_sha256: String,
+    /// sha256 of the frozen ψ's weights (the policy's checkpoints).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tdr_sha256: Option<String>,
+    /// The training curve so far.
+    pub metrics: Vec<M>,
+}
+
+impl<M: Clone> CheckpointState<M> {
+    /// The state after `step` steps, with the batch RNG at `rng`, trained by this build with `matmul`.
+    pub fn now(
+        step: u64,
+        rng: &ChaCha8Rng,
+        matmul: Matmul,
+        transitions_sha256: &str,
+        tdr_sha256: Option<&str>,
+        metrics: &[M],
+    ) -> Self {
+        Self {
+            step,
+            rng_word_pos: rng.get_word_pos(),
+            backend: backend_name().into(),
+            matmul: matmul.name().into(),
+            tool_version: artifact::tool_version(),
+            transitions_sha256: transitions_sha256.into(),
+            tdr_sha256: tdr_sha256.map(String::from),
+            metrics: metrics.to_vec(),
+        }
+    }
 }
 
 /// Read checkpoint `ck` for an exact resume and return its state. Refused unless its `config.json` equals `cfg`
 /// once `relax` has copied over what may change between runs (more steps, the precision setting), and unless it
 /// was written by this backend, with the products `matmul` and on the table whose sha256 is `transitions`.
-pub fn read_resume<C, S>(
+pub fn read_resume<C, M>(
     ck: &Path,
     cfg: &C,
     relax: impl Fn(C) -> C,
     matmul: Matmul,
     transitions: &str,
-) -> Result<S, TrainError>
+) -> Result<CheckpointState<M>, TrainError>
 where
     C: DeserializeOwned + PartialEq,
-    S: ResumeState,
+    M: DeserializeOwned,
 {
     let bad = |path: &Path, msg: String, fix: &str| TrainError::Checkpoint {
         path: path.to_path_buf(),
@@ -415,31 +450,27 @@ where
         ));
     }
     let state_path = ck.join("state.json");
-    let state: S =
+    let state: CheckpointState<M> =
         serde_json::from_str(&std::fs::read_to_string(&state_path).map_err(io(&state_path))?)
             .map_err(|e| bad(ck, e.to_string(), "restore the checkpoint or retrain"))?;
-    if state.backend() != backend_name() {
+    if state.backend != backend_name() {
         return Err(bad(
             ck,
             format!(
                 "written by the `{}` backend, this build runs `{}`",
-                state.backend(),
+                state.backend,
                 backend_name()
             ),
             "resume with a build of that backend",
         ));
     }
-    if state.matmul() != matmul.name() {
-        let was = if state.matmul() == "f32" {
-            "f32"
-        } else {
-            "bf16"
-        };
+    if state.matmul != matmul.name() {
+        let was = if state.matmul == "f32" { "f32" } else { "bf16" };
         return Err(bad(
             ck,
             format!(
                 "trained with {} matrix products, this run would use {}",
-                state.matmul(),
+                state.matmul,
                 matmul.name()
             ),
             &format!(
@@ -447,7 +478,7 @@ where
             ),
         ));
     }
-    if state.transitions_sha256() != transitions {
+    if state.transitions_sha256 != transitions {
         return Err(bad(
             ck,
             "the checkpoint was trained on another transitions table".into(),
