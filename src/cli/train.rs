@@ -278,12 +278,14 @@ impl TdrEval {
             r.pairs, r.comparisons
         );
         println!("{:<16} {:>10} {:>16}", "", "Spearman", "wall ordering");
+        // no wall comparison among the pairs: no ordering figure (NaN in the JSON line)
         let line = |name: &str, f: &tdr::quality::Figures| {
-            println!(
-                "{name:<16} {:>10.4} {:>15.1} %",
-                f.spearman,
-                100.0 * f.wall_order
-            )
+            let order = if f.wall_order.is_nan() {
+                format!("{:>17}", "—")
+            } else {
+                format!("{:>15.1} %", 100.0 * f.wall_order)
+            };
+            println!("{name:<16} {:>10.4} {order}", f.spearman)
         };
         line("ψ", &r.psi);
         line("straight line", &r.straight_line);
