@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use anyhow::Result;
 use gas_etl::artifact::validate;
 use gas_etl::graph::{cluster, edges, synth, te};
-use gas_etl::{ingest, pipeline, settings};
+use gas_etl::{ingest, pipeline};
 
 use super::{HorizonArgs, OutArgs, need, resolve_dataset, show};
 
@@ -168,8 +168,7 @@ impl Cluster {
                 .transitions
                 .as_ref()
                 .and(dataset)
-                .and_then(settings::xy_column)
-                .and_then(|c| cluster::XyColumn::parse(c).ok().flatten()),
+                .and_then(cluster::XyColumn::for_dataset),
         };
         let cfg = cluster::ClusterParams {
             way_steps: self.horizon.way_steps()?,

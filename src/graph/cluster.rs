@@ -144,6 +144,12 @@ pub enum XyColumn {
 }
 
 impl XyColumn {
+    /// The column of a maze dataset's xy (`settings::xy_column`); none elsewhere.
+    pub fn for_dataset(dataset: &str) -> Option<Self> {
+        crate::settings::xy_column(dataset)
+            .and_then(|c| Self::parse(c).expect("settings name known columns"))
+    }
+
     /// `observation`, `qpos`, or `none` for no column.
     pub fn parse(s: &str) -> Result<Option<Self>, String> {
         match s {
@@ -193,8 +199,7 @@ impl ClusterParams {
     pub fn for_dataset(dataset: &str, d: &crate::settings::DatasetSettings) -> Self {
         Self {
             way_steps: d.way_steps,
-            xy: crate::settings::xy_column(dataset)
-                .and_then(|c| XyColumn::parse(c).expect("settings name known columns")),
+            xy: XyColumn::for_dataset(dataset),
             ..Self::default()
         }
     }

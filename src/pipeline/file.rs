@@ -302,55 +302,29 @@ impl Sections {
 }
 
 impl Doc<'_> {
+    /// Section `name` of the file over `defaults` (see [`overlay`]).
+    fn overlay<T: Serialize + for<'de> Deserialize<'de>>(
+        &self,
+        defaults: &T,
+        name: &str,
+        fixed: &[&str],
+    ) -> Result<T, PipelineError> {
+        overlay(defaults, &self.section(name)?, name, fixed, self.path)
+    }
+
     /// Each section's keys over `dataset`'s defaults `d`, into the stage's settings type.
     fn sections(
         &self,
         dataset: &str,
         d: &settings::DatasetSettings,
     ) -> Result<Sections, PipelineError> {
-        let ingest = overlay(
-            &IngestParams::default(),
-            &self.section("ingest")?,
-            "ingest",
-            &[],
-            self.path,
-        )?;
-        let tdr = overlay(
-            &TdrParams::for_dataset(d),
-            &self.section("tdr")?,
-            "tdr",
-            &["obs_dim"],
-            self.path,
-        )?;
-        let te = overlay(
-            &TeParams::for_dataset(d),
-            &self.section("te")?,
-            "te",
-            &[],
-            self.path,
-        )?;
-        let cluster = overlay(
-            &ClusterParams::for_dataset(dataset, d),
-            &self.section("cluster")?,
-            "cluster",
-            &[],
-            self.path,
-        )?;
-        let graph = overlay(
-            &GraphParams::for_dataset(d),
-            &self.section("graph")?,
-            "graph",
-            &[],
-            self.path,
-        )?;
+        let ingest = self.overlay(&IngestParams::default(), "ingest", &[])?;
+        let tdr = self.overlay(&TdrParams::for_dataset(d), "tdr", &["obs_dim"])?;
+        let te = self.overlay(&TeParams::for_dataset(d), "te", &[])?;
+        let cluster = self.overlay(&ClusterParams::for_dataset(dataset, d), "cluster", &[])?;
+        let graph = self.overlay(&GraphParams::for_dataset(d), "graph", &[])?;
         let policy = policy_section(self, d)?;
-        let eval = overlay(
-            &EvalParams::for_dataset(d),
-            &self.section("eval")?,
-            "eval",
-            &[],
-            self.path,
-        )?;
+        let eval = self.overlay(&EvalParams::for_dataset(d), "eval", &[])?;
         Ok(Sections {
             ingest,
             tdr,

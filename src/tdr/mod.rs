@@ -130,6 +130,17 @@ impl Default for TdrParams {
 }
 
 impl TdrParams {
+    /// ψ's network for observations `obs_dim` wide.
+    pub fn net(&self, obs_dim: usize) -> PsiNet {
+        PsiNet {
+            obs_dim,
+            hidden: self.hidden.clone(),
+            out_dim: self.out_dim,
+            ensemble: self.ensemble,
+            ln_eps: self.ln_eps,
+        }
+    }
+
     /// The paper's settings for a dataset (γ, τ, batch, steps over the defaults).
     pub fn for_dataset(d: &crate::settings::DatasetSettings) -> Self {
         Self {
@@ -203,17 +214,6 @@ impl TdrConfig {
     pub fn matmul(&self) -> linear::Matmul {
         self.matmul
     }
-
-    /// ψ's network for observations `obs_dim` wide.
-    pub fn net(&self, obs_dim: usize) -> PsiNet {
-        PsiNet {
-            obs_dim,
-            hidden: self.hidden.clone(),
-            out_dim: self.out_dim,
-            ensemble: self.ensemble,
-            ln_eps: self.ln_eps,
-        }
-    }
 }
 
 /// What `config.json` beside ψ's weights holds: the observation width and the settings it was trained with
@@ -228,13 +228,7 @@ pub struct RunConfig {
 
 impl RunConfig {
     pub fn net(&self) -> PsiNet {
-        PsiNet {
-            obs_dim: self.obs_dim,
-            hidden: self.params.hidden.clone(),
-            out_dim: self.params.out_dim,
-            ensemble: self.params.ensemble,
-            ln_eps: self.params.ln_eps,
-        }
+        self.params.net(self.obs_dim)
     }
 }
 
