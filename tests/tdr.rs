@@ -99,6 +99,85 @@ fn learns_the_order_of_a_chain() {
     // the metrics table is written with the run
     let info = gas_etl::artifact::table_info(&out.join("metrics.parquet")).unwrap();
     assert_eq!(info.rows, 80);
+    // within trajectories ψ grows with the gap, for short and for long gaps
+    let r = tdr::evaluate_trajectories(&out, &t, None, 4, 100, 10, 0).unwrap();
+    println!("{r:?}");
+    assert!(r.factors.is_empty());
+    assert!(r.short.pairs > 300 && r.long.pairs > 300, "{r:?}");
+    assert!(r.short.psi_spearman > 0.6, "{r:?}");
+    assert!(r.long.psi_spearman > 0.6, "{r:?}");
+}
+
+#[test]
+fn tdr_eval_without_a_maze_measures_time_and_object_twins() {
+    let dir = tempfile::tempdir().unwrap();
+    let (train_npz, val_npz) = (
+        sample("scene-play-2ep.npz"),
+        sample("scene-play-2ep-val.npz"),
+    );
+    for (npz, sub) in [(&train_npz, "train"), (&val_npz, "val")] {
+        let (code, _, err) = run(&[
+            "ingest",
+            "--input",
+            npz.to_str().unwrap(),
+            "--out",
+            dir.path().join(sub).to_str().unwrap(),
+        ]);
+        assert_eq!(code, 0, "{err}");
+    }
+    let tdr_dir = dir.path().join("tdr");
+    let t = dir.path().join("train/transitions.parquet");
+    let (code, _, err) = train_tdr(
+        &t,
+        &tdr_dir,
+        &["--steps", "100", "--hidden", "32,32", "--batch", "64"],
+    );
+    assert_eq!(code, 0, "{err}");
+    let val = dir.path().join("val/transitions.parquet");
+    let args = |dataset: &str| {
+        vec![
+            "tdr-eval".to_string(),
+            "--tdr".into(),
+            tdr_dir.to_string_lossy().into_owned(),
+            "--transitions".into(),
+            val.to_string_lossy().into_owned(),
+            "--dataset".into(),
+            dataset.into(),
+            "--sources".into(),
+            "30".into(),
+            "--goals".into(),
+            "6".into(),
+        ]
+    };
+    let a = args("scene-play-v0");
+    let (code, out, err) = run(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("within trajectories (H = 48)"), "{out}");
+    let json: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
+    assert!(json["maze"].is_null(), "{json}");
+    let tr = &json["trajectories"];
+    assert_eq!(tr["way_steps"], 48.0);
+    assert!(tr["short"]["pairs"].as_u64().unwrap() > 0, "{tr}");
+    assert!(tr["long"]["pairs"].as_u64().unwrap() > 0, "{tr}");
+    let names: Vec<&str> = tr["factors"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f["factor"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["cube", "button 1", "button 2", "drawer", "window"]);
+    // a button can always be toggled: every source has its twin
+    assert_eq!(tr["factors"][1]["states"], 30, "{tr}");
+    assert!(
+        tr["factors"][1]["median_psi"].as_f64().unwrap() >= 0.0,
+        "{tr}"
+    );
+    // neither a maze nor H: refused with the flags that would do
+    let mut bare = a.clone();
+    bare.truncate(5);
+    let (code, _, err) = run(&bare.iter().map(String::as_str).collect::<Vec<_>>());
+    assert_eq!(code, 2);
+    assert!(err.contains("--way-steps"), "{err}");
 }
 
 #[test]

@@ -7,7 +7,7 @@ use gas_etl::tdr::linear::Precision;
 use gas_etl::{policy, tdr};
 use serde::de::DeserializeOwned;
 
-use super::{DatasetArg, OutArgs, need, show};
+use super::{DatasetArg, HorizonArgs, OutArgs, need, show};
 
 /// `cfg.field = value` for every optional flag that was given.
 macro_rules! set_given {
@@ -233,19 +233,22 @@ impl TrainPolicy {
     }
 }
 
-/// Compare ‖ψ(s) − ψ(g)‖ with the true maze distance (and the straight-line baseline) on random state pairs.
+/// How well ψ measures temporal distance: against the true maze distance (and the straight line) on random
+/// state pairs of a maze dataset, and, given H, against time within the trajectories of any dataset (with the
+/// object twins of a manipulation dataset whose layout is known).
 #[derive(clap::Args)]
 pub struct TdrEval {
     #[arg(long)]
     tdr: PathBuf,
+    /// Transitions to sample: the held-back validation table is best for the trajectory figures.
     #[arg(long)]
     transitions: PathBuf,
-    /// medium, large or giant (default: from --dataset).
+    /// medium, large or giant (default: from --dataset; without a maze only the trajectory figures are printed).
     #[arg(long)]
     maze: Option<String>,
     #[command(flatten)]
-    dataset: DatasetArg,
-    /// Random source states; each is paired with --goals random goal states.
+    horizon: HorizonArgs,
+    /// Random source states; each is paired with --goals goal states.
     #[arg(long, default_value_t = 200)]
     sources: usize,
     #[arg(long, default_value_t = 20)]
@@ -254,21 +257,47 @@ pub struct TdrEval {
     seed: u64,
 }
 
+/// Print one figure line: name, Spearman and (when there is one) an ordering percentage.
+fn figure_line(name: &str, spearman: f64, order: Option<f64>) {
+    let order = match order {
+        Some(o) if !o.is_nan() => format!("{:>15.1} %", 100.0 * o),
+        _ => format!("{:>17}", "—"),
+    };
+    println!("{name:<16} {spearman:>10.4} {order}");
+}
+
 impl TdrEval {
     pub fn exec(self) -> Result<()> {
-        self.dataset.settings()?;
+        let dataset = self.horizon.dataset.dataset.clone();
+        self.horizon.dataset.settings()?;
         let maze = self
             .maze
             .clone()
-            .or_else(|| {
-                let d = self.dataset.dataset.as_deref()?;
-                tdr::quality::maze_of_dataset(d).map(String::from)
-            })
-            .ok_or_else(|| need("--maze"))?;
+            .or_else(|| tdr::quality::maze_of_dataset(dataset.as_deref()?).map(String::from));
+        let h = self.horizon.way_steps().ok();
+        if maze.is_none() && h.is_none() {
+            return Err(need("--maze or --way-steps"));
+        }
+        let maze_report = match &maze {
+            Some(m) => Some(self.maze_figures(m)?),
+            None => None,
+        };
+        let traj_report = match h {
+            Some(h) => Some(self.trajectory_figures(dataset.as_deref(), h)?),
+            None => None,
+        };
+        println!(
+            "{}",
+            serde_json::json!({ "maze": maze_report, "trajectories": traj_report })
+        );
+        Ok(())
+    }
+
+    fn maze_figures(&self, maze: &str) -> Result<tdr::quality::Report> {
         let r = tdr::evaluate_quality(
             &self.tdr,
             &self.transitions,
-            &maze,
+            maze,
             self.sources,
             self.goals,
             self.seed,
@@ -280,12 +309,7 @@ impl TdrEval {
         println!("{:<16} {:>10} {:>16}", "", "Spearman", "wall ordering");
         // no wall comparison among the pairs: no ordering figure (NaN in the JSON line)
         let line = |name: &str, f: &tdr::quality::Figures| {
-            let order = if f.wall_order.is_nan() {
-                format!("{:>17}", "—")
-            } else {
-                format!("{:>15.1} %", 100.0 * f.wall_order)
-            };
-            println!("{name:<16} {:>10.4} {order}", f.spearman)
+            figure_line(name, f.spearman, Some(f.wall_order))
         };
         line("ψ", &r.psi);
         line("straight line", &r.straight_line);
@@ -297,7 +321,52 @@ impl TdrEval {
         );
         line("ψ", &r.local_psi);
         line("straight line", &r.local_straight_line);
-        println!("{}", serde_json::to_string(&r)?);
-        Ok(())
+        Ok(r)
+    }
+
+    fn trajectory_figures(
+        &self,
+        dataset: Option<&str>,
+        h: u32,
+    ) -> Result<tdr::quality::TrajectoryReport> {
+        let r = tdr::evaluate_trajectories(
+            &self.tdr,
+            &self.transitions,
+            dataset,
+            h,
+            self.sources,
+            self.goals,
+            self.seed,
+        )?;
+        println!("within trajectories (H = {h}): ‖ψ(s_i) − ψ(s_j)‖ against |i − j|");
+        println!(
+            "{:<16} {:>8} {:>10} {:>14} {:>12}",
+            "gaps", "pairs", "ψ Spearman", "obs Spearman", "ψ per step"
+        );
+        for (name, f) in [("1 ..= H", &r.short), ("> H", &r.long)] {
+            println!(
+                "{name:<16} {:>8} {:>10.4} {:>14.4} {:>12.3}",
+                f.pairs, f.psi_spearman, f.observation_spearman, f.psi_per_step
+            );
+        }
+        if !r.factors.is_empty() {
+            println!(
+                "twins that differ in one object only (separated: ψ-distance > H/2, another node)"
+            );
+            println!(
+                "{:<16} {:>8} {:>12} {:>12}",
+                "object", "states", "median ψ", "separated"
+            );
+            for f in &r.factors {
+                println!(
+                    "{:<16} {:>8} {:>12.2} {:>10.1} %",
+                    f.factor,
+                    f.states,
+                    f.median_psi,
+                    100.0 * f.separated
+                );
+            }
+        }
+        Ok(r)
     }
 }

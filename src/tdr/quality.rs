@@ -343,6 +343,177 @@ fn figures_within(
     )
 }
 
+/// One object of a manipulation observation: the dims that describe it, and how a twin state that differs
+/// only in this object is made.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Factor {
+    pub name: &'static str,
+    /// The object's dims in the observation.
+    pub dims: std::ops::Range<usize>,
+    pub twin: Twin,
+}
+
+/// How the twin of a state is made for one factor.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Twin {
+    /// A two-state one-hot (a button): swap its two values.
+    Toggle,
+    /// A pose: copy the dims from another dataset state whose first `measured` dims differ from this one's by
+    /// at least `min_change` (Euclidean, in observation units).
+    Replace { measured: usize, min_change: f32 },
+}
+
+/// The objects of a dataset's observation, with its width, for the datasets whose layout gas-etl knows.
+///
+/// scene (ogbench 1.2.2 `manipspace/envs/scene_env.py`, `compute_observation`): 19 proprioceptive values, then
+/// the cube (position ×10 about (0.425, 0, 0), quaternion, cos/sin yaw), two buttons (one-hot state, position,
+/// velocity each), drawer (position ×18, velocity) and window (position ×15, velocity): 40 values. The minimum
+/// changes are the environment's own success tolerance, 0.04 m, in observation units.
+pub fn factors_of_dataset(name: &str) -> Option<(usize, Vec<Factor>)> {
+    if !name.starts_with("scene-") {
+        return None;
+    }
+    let pose = |measured, min_change| Twin::Replace {
+        measured,
+        min_change,
+    };
+    Some((
+        40,
+        vec![
+            Factor {
+                name: "cube",
+                dims: 19..28,
+                twin: pose(3, 0.4),
+            },
+            Factor {
+                name: "button 1",
+                dims: 28..30,
+                twin: Twin::Toggle,
+            },
+            Factor {
+                name: "button 2",
+                dims: 32..34,
+                twin: Twin::Toggle,
+            },
+            Factor {
+                name: "drawer",
+                dims: 36..37,
+                twin: pose(1, 0.04 * 18.0),
+            },
+            Factor {
+                name: "window",
+                dims: 38..39,
+                twin: pose(1, 0.04 * 15.0),
+            },
+        ],
+    ))
+}
+
+/// Make the twin of `obs` for `factor` in place; `other` is the donor state for [`Twin::Replace`]. Returns
+/// false (and leaves `obs` as it was) when the donor's pose is too close to be a different state.
+pub fn make_twin(obs: &mut [f32], factor: &Factor, other: &[f32]) -> bool {
+    let d = factor.dims.clone();
+    match factor.twin {
+        Twin::Toggle => {
+            obs.swap(d.start, d.start + 1);
+            true
+        }
+        Twin::Replace {
+            measured,
+            min_change,
+        } => {
+            let change: f32 = (d.start..d.start + measured)
+                .map(|i| (obs[i] - other[i]).powi(2))
+                .sum::<f32>()
+                .sqrt();
+            if change < min_change {
+                return false;
+            }
+            obs[d.clone()].copy_from_slice(&other[d]);
+            true
+        }
+    }
+}
+
+/// ψ against time within trajectories, for one range of gaps.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct TemporalFigures {
+    pub pairs: usize,
+    /// Spearman correlation of ‖ψ(s_i) − ψ(s_j)‖ with |i − j|.
+    pub psi_spearman: f64,
+    /// The same for the raw observation distance (the baseline).
+    pub observation_spearman: f64,
+    /// Median of ‖ψ(s_i) − ψ(s_j)‖ / |i − j| (1 when ψ counts steps).
+    pub psi_per_step: f64,
+}
+
+/// Whether ψ tells apart two states that differ only in one object.
+#[derive(Debug, Clone, Serialize)]
+pub struct FactorFigures {
+    pub factor: String,
+    /// States whose twin could be made.
+    pub states: usize,
+    /// Median ‖ψ(s) − ψ(twin)‖.
+    pub median_psi: f64,
+    /// Fraction of twins farther than H/2 from their state in ψ: the clustering puts them in different nodes.
+    pub separated: f64,
+}
+
+/// ψ on held-back trajectories: short gaps (1..=H), long gaps (> H), and the object twins.
+#[derive(Debug, Clone, Serialize)]
+pub struct TrajectoryReport {
+    pub way_steps: f64,
+    pub short: TemporalFigures,
+    pub long: TemporalFigures,
+    pub factors: Vec<FactorFigures>,
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+/// Figures of within-trajectory pairs `(gap, ψ distance, observation distance)` with gaps up to `h` (short)
+/// or beyond it (long).
+pub fn temporal_figures(pairs: &[(u32, f64, f64)], h: f64) -> (TemporalFigures, TemporalFigures) {
+    let of = |keep: &dyn Fn(f64) -> bool| {
+        let sel: Vec<&(u32, f64, f64)> = pairs.iter().filter(|p| keep(p.0 as f64)).collect();
+        let gap: Vec<f64> = sel.iter().map(|p| p.0 as f64).collect();
+        let psi: Vec<f64> = sel.iter().map(|p| p.1).collect();
+        let obs: Vec<f64> = sel.iter().map(|p| p.2).collect();
+        TemporalFigures {
+            pairs: sel.len(),
+            psi_spearman: spearman(&psi, &gap),
+            observation_spearman: spearman(&obs, &gap),
+            psi_per_step: median(sel.iter().map(|p| p.1 / p.0 as f64).collect()),
+        }
+    };
+    (of(&|g| g >= 1.0 && g <= h), of(&|g| g > h))
+}
+
+/// Figures of one factor from the ψ distances between states and their twins.
+pub fn factor_figures(factor: &str, psi: &[f64], h: f64) -> FactorFigures {
+    let separated = psi.iter().filter(|&&d| d > h / 2.0).count();
+    FactorFigures {
+        factor: factor.to_string(),
+        states: psi.len(),
+        median_psi: median(psi.to_vec()),
+        separated: if psi.is_empty() {
+            f64::NAN
+        } else {
+            separated as f64 / psi.len() as f64
+        },
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -393,5 +564,51 @@ mod tests {
         assert_eq!(maze_map("giant").unwrap().len(), 12);
         assert_eq!(maze_map("medium").unwrap()[1], vec![1, 0, 0, 1, 1, 0, 0, 1]);
         assert_eq!(maze_of_dataset("pointmaze-giant-stitch-v0"), Some("giant"));
+    }
+
+    #[test]
+    fn temporal_figures_split_gaps_at_h() {
+        // ψ counts steps exactly for short gaps and saturates for long ones; observations are noise
+        let mut pairs = Vec::new();
+        for g in 1..=20u32 {
+            let psi = if g <= 8 {
+                g as f64
+            } else {
+                8.0 + (g as f64).ln()
+            };
+            pairs.push((g, psi, ((g * 7919) % 13) as f64));
+        }
+        let (short, long) = temporal_figures(&pairs, 8.0);
+        assert_eq!((short.pairs, long.pairs), (8, 12));
+        assert!((short.psi_spearman - 1.0).abs() < 1e-12);
+        assert!((short.psi_per_step - 1.0).abs() < 1e-12);
+        assert!((long.psi_spearman - 1.0).abs() < 1e-12);
+        assert!(short.observation_spearman < 0.9);
+    }
+
+    #[test]
+    fn twins_toggle_buttons_and_replace_poses() {
+        let (width, factors) = factors_of_dataset("scene-play-v0").unwrap();
+        assert_eq!(width, 40);
+        assert!(factors_of_dataset("pointmaze-medium-stitch-v0").is_none());
+        let button = factors.iter().find(|f| f.name == "button 1").unwrap();
+        let mut s: Vec<f32> = (0..40).map(|i| i as f32).collect();
+        assert!(make_twin(&mut s, button, &[]));
+        assert_eq!((s[28], s[29]), (29.0, 28.0));
+        let cube = factors.iter().find(|f| f.name == "cube").unwrap();
+        let mut donor = s.clone();
+        donor[19] += 0.1; // 1 cm: the same state for the environment's success check
+        let before = s.clone();
+        assert!(!make_twin(&mut s, cube, &donor));
+        assert_eq!(s, before);
+        donor[19] += 1.0;
+        donor[25] = -5.0;
+        assert!(make_twin(&mut s, cube, &donor));
+        assert_eq!(&s[19..28], &donor[19..28]);
+        assert_eq!(&s[..19], &before[..19]);
+        assert_eq!(&s[28..], &before[28..]);
+        let f = factor_figures("cube", &[1.0, 30.0, 50.0], 48.0);
+        assert_eq!((f.states, f.median_psi), (3, 30.0));
+        assert!((f.separated - 2.0 / 3.0).abs() < 1e-12);
     }
 }
