@@ -456,6 +456,53 @@ fn evaluates_real_ogbench_episodes_and_refuses_mismatches() {
         );
         let info = gas_etl::artifact::table_info(&out.join("eval.parquet")).unwrap();
         assert_eq!(info.rows, 4);
+        // `reach` places each task's start and goal on the graph, through the same bridge
+        let reach = |env: &str| {
+            run(&[
+                "reach",
+                "--graph",
+                &s(&w.graph),
+                "--tdr",
+                &s(&w.tdr),
+                "--env",
+                env,
+                "--tasks",
+                "1,3",
+                "--way-steps",
+                "2",
+                "--python",
+                &s(&py),
+            ])
+        };
+        let (code, o, err) = reach("pointmaze-medium-navigate-v0");
+        assert_eq!(code, 0, "{err}");
+        let json: serde_json::Value = serde_json::from_str(o.lines().last().unwrap()).unwrap();
+        let nodes = gas_etl::artifact::table_info(&w.graph.join("nodes.parquet"))
+            .unwrap()
+            .rows;
+        assert_eq!(
+            json["graph"]["nodes"].as_u64(),
+            Some(nodes as u64),
+            "{json}"
+        );
+        let tasks = json["tasks"].as_array().unwrap();
+        assert_eq!(tasks.len(), 2);
+        assert_eq!(
+            (tasks[0]["task"].as_u64(), tasks[1]["task"].as_u64()),
+            (Some(1), Some(3))
+        );
+        for t in tasks {
+            assert!(t["start_gap"].as_f64().unwrap() >= 0.0, "{t}");
+            assert!(
+                t["path_length"].as_f64().unwrap() >= 0.999 * t["start_to_goal"].as_f64().unwrap()
+                    || t["path_nodes"] == 0,
+                "{t}"
+            );
+        }
+        // an environment of another observation width is refused
+        let (code, _, err) = reach("scene-play-v0");
+        assert_eq!(code, 2, "{err}");
+        assert!(err.contains("width 2") && err.contains("40"), "{err}");
         let r = evaluate(
             &w.tdr,
             "pointmaze-medium-navigate-v0",

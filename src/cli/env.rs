@@ -176,3 +176,101 @@ impl Plan {
         Ok(())
     }
 }
+
+/// Place each evaluation task's start and goal on the graph: nearest nodes, whether near edges alone join
+/// them, and the planner's first path (its length, longest hop and bridges), with the graph's components.
+#[derive(clap::Args)]
+pub struct Reach {
+    /// Directory holding nodes.parquet and edges.parquet.
+    #[arg(long)]
+    graph: PathBuf,
+    /// TDR directory (the ψ the graph was built with).
+    #[arg(long)]
+    tdr: PathBuf,
+    /// OGBench environment, e.g. scene-play-v0 (also the dataset for defaults).
+    #[arg(long)]
+    env: String,
+    /// Task ids, comma separated (default 1,2,3,4,5).
+    #[arg(long, value_delimiter = ',')]
+    tasks: Option<Vec<usize>>,
+    /// Episode seed of the resets (default 0, the first evaluation episode).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// H_TD of the planner, a whole number of steps; default from the dataset.
+    #[arg(long)]
+    way_steps: Option<u32>,
+    /// Python with ogbench==1.2.2 (default: gas-etl's own venv, created on first use).
+    #[arg(long)]
+    python: Option<PathBuf>,
+}
+
+impl Reach {
+    pub fn exec(self) -> Result<()> {
+        let d = resolve_dataset(Some(&self.env))?.expect("a name was given");
+        let base = eval::EvalParams::for_dataset(&d);
+        let params = eval::EvalParams {
+            tasks: self.tasks.unwrap_or(base.tasks),
+            way_steps: self.way_steps,
+            ..base
+        };
+        let cfg = params
+            .check(&self.env, d.way_steps)
+            .map_err(super::flag_error)?;
+        let run = eval::EvalRun {
+            python: env::resolve_python(self.python.as_deref(), &|m| eprintln!("{m}"))?,
+            script: env::bridge_script(),
+            knobs: params.knobs(),
+        };
+        let (shape, tasks) = eval::reach::reach(
+            &self.tdr,
+            &self.graph,
+            &cfg.env,
+            &cfg.tasks,
+            self.seed,
+            PlannerConfig {
+                way_steps: cfg.way_steps,
+                final_goal_nodes: cfg.final_goal_nodes,
+            },
+            &run,
+        )?;
+        println!(
+            "graph: {} nodes, {} edges ({} bridges); near edges alone: {} components, the largest {} nodes",
+            shape.nodes, shape.edges, shape.bridges, shape.near_components, shape.largest_component
+        );
+        println!(
+            "{:>4} {:>10} {:>10} {:>10} {:>6} {:>6} {:>10} {:>9} {:>8}",
+            "task",
+            "start→goal",
+            "start gap",
+            "goal gap",
+            "near",
+            "nodes",
+            "length",
+            "longest",
+            "bridges"
+        );
+        for t in &tasks {
+            println!(
+                "{:>4} {:>10.1} {:>10.1} {:>10.1} {:>6} {:>6} {:>10.1} {:>9.1} {:>8}",
+                t.task,
+                t.start_to_goal,
+                t.start_gap,
+                t.goal_gap,
+                if t.near_reachable { "yes" } else { "no" },
+                t.path_nodes,
+                t.path_length,
+                t.longest_hop,
+                t.path_bridges
+            );
+        }
+        println!(
+            "H = {}: a hop or gap much longer than H is a stretch the data never showed in one piece",
+            cfg.way_steps
+        );
+        println!(
+            "{}",
+            serde_json::json!({ "graph": shape, "tasks": tasks, "way_steps": cfg.way_steps })
+        );
+        Ok(())
+    }
+}

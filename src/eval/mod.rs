@@ -4,6 +4,7 @@
 
 pub mod env;
 pub mod plan;
+pub mod reach;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};

@@ -229,6 +229,21 @@ pub fn repair(psi: &[f32], dim: usize, edges: &[Edge]) -> Vec<Edge> {
     bridges
 }
 
+/// The bridge edges (src, dst) of a graph directory's edges table: the links the connectivity repair added.
+pub fn read_bridges(dir: &Path) -> Result<Vec<(u32, u32)>, GraphError> {
+    let path = dir.join(EDGES);
+    let (mut src, mut dst, mut bridge) = (Vec::new(), Vec::new(), Vec::new());
+    for batch in artifact::read_batches_parallel(&path, 1 << 16)? {
+        table::extend_u32(&batch, "src", &mut src).map_err(column_err(&path))?;
+        table::extend_u32(&batch, "dst", &mut dst).map_err(column_err(&path))?;
+        table::extend_bool(&batch, "bridge", &mut bridge).map_err(column_err(&path))?;
+    }
+    Ok((0..src.len())
+        .filter(|&i| bridge[i])
+        .map(|i| (src[i], dst[i]))
+        .collect())
+}
+
 /// Brute-force twin of [`near_pairs`] + [`repair`]: all pairs, then the repair loop over every (a, b). For tests.
 pub fn edges_brute_force(psi: &[f32], dim: usize, h: f64) -> Vec<Edge> {
     let k = psi.len() / dim;
