@@ -456,6 +456,24 @@ fn evaluates_real_ogbench_episodes_and_refuses_mismatches() {
         );
         let info = gas_etl::artifact::table_info(&out.join("eval.parquet")).unwrap();
         assert_eq!(info.rows, 4);
+        // `plan-stats` reads the decisions back, per task
+        let (code, o, err) = run(&["plan-stats", "--eval", &s(&out), "--way-steps", "2"]);
+        assert_eq!(code, 0, "{err}");
+        let stats: serde_json::Value = serde_json::from_str(o.lines().last().unwrap()).unwrap();
+        let stats = stats.as_array().unwrap();
+        assert_eq!(stats.len(), 2, "{o}");
+        for t in stats {
+            assert_eq!(t["episodes"], 2, "{t}");
+            let lost = t["lost"].as_f64().unwrap();
+            assert!((0.0..=1.0).contains(&lost), "{t}");
+        }
+        // without trajectories there is nothing to diagnose: the fix is named
+        let bare = w.root.join("eval-bare");
+        std::fs::create_dir_all(&bare).unwrap();
+        std::fs::copy(out.join("eval.parquet"), bare.join("eval.parquet")).unwrap();
+        let (code, _, err) = run(&["plan-stats", "--eval", &s(&bare), "--way-steps", "2"]);
+        assert_eq!(code, 2);
+        assert!(err.contains("trajectories.parquet"), "{err}");
         // `reach` places each task's start and goal on the graph, through the same bridge
         let reach = |env: &str| {
             run(&[

@@ -274,3 +274,57 @@ impl Reach {
         Ok(())
     }
 }
+
+/// How the planner fared, per task, from an evaluation directory run with --save-trajectories: the
+/// final-goal switch, lost decisions, stalled subgoals and the progress of the failed episodes.
+#[derive(clap::Args)]
+pub struct PlanStats {
+    /// Evaluation directory holding eval.parquet and trajectories.parquet.
+    #[arg(long)]
+    eval: PathBuf,
+    #[command(flatten)]
+    horizon: HorizonArgs,
+}
+
+impl PlanStats {
+    pub fn exec(self) -> Result<()> {
+        let h = self.horizon.way_steps()?;
+        let stats = eval::diagnose::plan_stats(&self.eval, h as f64)?;
+        println!(
+            "{:>4} {:>8} {:>8} {:>9} {:>14} {:>8} {:>8} {:>16}",
+            "task",
+            "episodes",
+            "success",
+            "switched",
+            "success after",
+            "lost",
+            "stalled",
+            "failed progress"
+        );
+        let pct = |x: f64| {
+            if x.is_nan() {
+                "—".to_string()
+            } else {
+                format!("{:.1} %", 100.0 * x)
+            }
+        };
+        for t in &stats {
+            println!(
+                "{:>4} {:>8} {:>8} {:>9} {:>14} {:>8} {:>8} {:>16}",
+                t.task,
+                t.episodes,
+                pct(t.success),
+                pct(t.switched),
+                pct(t.success_after_switch),
+                pct(t.lost),
+                pct(t.stalled),
+                pct(t.failed_progress)
+            );
+        }
+        println!(
+            "switched: reached the final-goal switch; lost: decisions with no node within H = {h}; stalled: one subgoal for ≥ 2H decisions; failed progress: median share of the planned distance a failed episode covered"
+        );
+        println!("{}", serde_json::to_string(&stats)?);
+        Ok(())
+    }
+}

@@ -2,6 +2,7 @@
 //! environment runs in the bridge process. Tasks × episodes with seeds; an episode ends on success or at the
 //! time limit. The results table is written only when every episode finished.
 
+pub mod diagnose;
 pub mod env;
 pub mod plan;
 pub mod reach;
@@ -20,7 +21,7 @@ use crate::params::{self, ParamError};
 
 use crate::artifact::{self, ArtifactError, Provenance, TableSummary};
 use crate::eval::env::{Bridge, EnvError};
-use crate::eval::plan::{Planner, PlannerConfig, Target};
+use crate::eval::plan::{Decision, Planner, PlannerConfig, Target};
 use crate::graph::edges::{Graph, GraphError};
 use crate::policy::Policy;
 use crate::tdr::{TdrError, TdrModel};
@@ -176,11 +177,21 @@ pub enum Aim {
     End,
 }
 
+/// One decision of an episode (or its final position).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrajectoryRow {
+    /// The first two observation values before the action.
+    pub xy: [f32; 2],
+    pub aim: Aim,
+    /// How the planner decided (default for goal and end rows).
+    pub decision: Decision,
+}
+
 /// The positions and subgoals of one episode (x, y = the first two observation values).
 #[derive(Debug, Clone, Default)]
 pub struct Trajectory {
     pub goal_xy: [f32; 2],
-    pub rows: Vec<([f32; 2], Aim)>,
+    pub rows: Vec<TrajectoryRow>,
 }
 
 /// How to run the episodes (none of this changes the results).
@@ -393,7 +404,11 @@ impl Worker<'_, '_> {
                     Target::Node(v) => Aim::Node(v),
                     Target::Goal => Aim::Goal,
                 };
-                t.rows.push((xy(&obs), aim));
+                t.rows.push(TrajectoryRow {
+                    xy: xy(&obs),
+                    aim,
+                    decision: plan.last_decision(),
+                });
             }
             let action = self.policy.action(&obs, &h, plan.target_psi(&target));
             let s = bridge.step(&action).map_err(env_err)?;
@@ -409,7 +424,11 @@ impl Worker<'_, '_> {
             }
         }
         if let Some(t) = traj.as_mut() {
-            t.rows.push((xy(&obs), Aim::End));
+            t.rows.push(TrajectoryRow {
+                xy: xy(&obs),
+                aim: Aim::End,
+                decision: Decision::default(),
+            });
         }
         Ok(EpisodeResult {
             task,
@@ -513,7 +532,7 @@ pub fn node_seed_xy(graph_dir: &Path, transitions: &Path) -> Result<Vec<[f32; 2]
         .collect()
 }
 
-/// Write `trajectories.parquet` (schema trajectories.v1) from results recorded with trajectories.
+/// Write `trajectories.parquet` (schema trajectories.v2) from results recorded with trajectories.
 pub fn write_trajectories(
     results: &[EpisodeResult],
     node_xy: Option<&[[f32; 2]]>,
@@ -521,7 +540,7 @@ pub fn write_trajectories(
     cfg: &EvalConfig,
     inputs: BTreeMap<String, String>,
 ) -> Result<TableSummary, ArtifactError> {
-    use arrow_array::builder::{Float32Builder, StringBuilder, UInt32Builder};
+    use arrow_array::builder::{BooleanBuilder, Float32Builder, StringBuilder, UInt32Builder};
     let (mut task, mut episode, mut step) = (
         UInt32Builder::new(),
         UInt32Builder::new(),
@@ -539,9 +558,13 @@ pub fn write_trajectories(
         Float32Builder::new(),
         Float32Builder::new(),
     );
+    let (mut lost, mut remaining) = (BooleanBuilder::new(), Float32Builder::new());
     for r in results {
         let Some(t) = &r.trajectory else { continue };
-        for (i, (p, a)) in t.rows.iter().enumerate() {
+        for (i, row) in t.rows.iter().enumerate() {
+            let (p, a) = (&row.xy, &row.aim);
+            lost.append_value(row.decision.lost);
+            remaining.append_option(row.decision.remaining.map(|d| d as f32));
             task.append_value(r.task as u32);
             episode.append_value(r.episode as u32);
             step.append_value(i as u32);
@@ -586,6 +609,8 @@ pub fn write_trajectories(
         Arc::new(sy.finish()),
         Arc::new(gx.finish()),
         Arc::new(gy.finish()),
+        Arc::new(lost.finish()),
+        Arc::new(remaining.finish()),
     ];
     write_one_batch(
         out,

@@ -54,6 +54,7 @@ impl<'g> Planner<'g> {
             goal: goal.to_vec(),
             path: Vec::new(),
             switched: false,
+            last: Decision::default(),
         })
     }
 }
@@ -65,6 +66,17 @@ pub struct EpisodePlan<'p, 'g> {
     goal: Vec<f32>,
     path: Vec<u32>,
     switched: bool,
+    last: Decision,
+}
+
+/// How the last decision was made, for the planner's diagnosis.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Decision {
+    /// No node with a path to the goal lay within H: the previous path was kept (or, at the first step, the
+    /// nearest node taken).
+    pub lost: bool,
+    /// The planned distance to the goal, d(h, v*) + dist(v* → g), when a node within H was chosen.
+    pub remaining: Option<f64>,
 }
 
 impl EpisodePlan<'_, '_> {
@@ -78,9 +90,15 @@ impl EpisodePlan<'_, '_> {
         self.switched
     }
 
+    /// How the last [`EpisodePlan::step`] decided.
+    pub fn last_decision(&self) -> Decision {
+        self.last
+    }
+
     /// One decision for the state embedding `h`.
     pub fn step(&mut self, h: &[f32]) -> Target {
         if self.switched {
+            self.last = Decision::default();
             return Target::Goal;
         }
         let p = self.planner;
@@ -100,6 +118,10 @@ impl EpisodePlan<'_, '_> {
                 }
             }
         });
+        self.last = Decision {
+            lost: best.is_none(),
+            remaining: best.map(|b| b.0),
+        };
         match best {
             Some((_, v)) => self.path = self.paths.path(v).unwrap_or_default(),
             None if self.path.is_empty() => {
@@ -164,6 +186,10 @@ mod tests {
         // at x = 0.1: candidates 0 (d 0.1) and 1 (d 1.9); both lead along the line; subgoal = furthest within H
         let t = ep.step(&[0.1, 0.0]);
         assert_eq!(t, Target::Node(1));
+        // node 1 (1.9 away, 16.5 to go) beats node 0 (0.1 + 18.5)
+        let d = ep.last_decision();
+        assert!(!d.lost);
+        assert!((d.remaining.unwrap() - 18.4).abs() < 1e-5, "{d:?}");
         assert_eq!(ep.path().last(), Some(&9));
         // near the end the path is short: sticky switch to the goal
         assert_eq!(ep.step(&[17.0, 0.0]), Target::Goal);
@@ -184,6 +210,13 @@ mod tests {
         let mut ep = planner.episode(&[18.0, 0.0]).unwrap();
         let t = ep.step(&[4.0, 10.0]); // nothing within H: nearest node is 2
         assert_eq!(ep.path()[0], 2);
+        assert_eq!(
+            ep.last_decision(),
+            Decision {
+                lost: true,
+                remaining: None
+            }
+        );
         assert_eq!(t, Target::Node(2));
         let kept = ep.path().to_vec();
         ep.step(&[4.0, 20.0]); // still nothing within H: keep the previous path
