@@ -12,6 +12,11 @@ object per line (floats are written with repr, so float32 values round-trip exac
              <- {"ok": true, "obs": [...], "goal": [...]}
   step       -> {"op": "step", "action": [...]}
              <- {"ok": true, "obs": [...], "reward": r, "terminated": b, "truncated": b, "success": b}
+  set_state  -> {"op": "set_state", "qpos": [...], "qvel": [...], "button_states": [...] | null}
+                 (after a reset: put the simulator in a dataset state; button_states for scene and puzzle;
+                 a manipspace gripper-contact reading depends on the controller's last command, which a
+                 state does not hold, so that one value may differ from the dataset's)
+             <- {"ok": true, "obs": [...]}                      (the observation of that state)
   close      -> {"op": "close"}                                  (the bridge exits 0)
   any error  <- {"ok": false, "error": "..."}                    (the bridge keeps serving)
 
@@ -96,6 +101,24 @@ def main():
                     "truncated": bool(truncated),
                     "success": bool(info.get("success", False)),
                 })
+            elif op == "set_state":
+                qpos = np.asarray(msg["qpos"], dtype=np.float64)
+                qvel = np.asarray(msg["qvel"], dtype=np.float64)
+                buttons = msg.get("button_states")
+                if buttons is not None:
+                    unwrapped.set_state(qpos, qvel, np.asarray(buttons, dtype=np.int64))
+                else:
+                    unwrapped.set_state(qpos, qvel)
+                if hasattr(unwrapped, "compute_observation"):
+                    # manipspace reads the gripper's contact force from cfrc_ext, which MuJoCo fills only in
+                    # mj_rnePostConstraint (the env's step calls it; set_state does not)
+                    import mujoco
+
+                    mujoco.mj_rnePostConstraint(unwrapped._model, unwrapped._data)
+                    obs = unwrapped.compute_observation()
+                else:
+                    obs = unwrapped.get_ob()
+                send({"ok": True, "obs": vec(obs)})
             elif op == "close":
                 env.close()
                 return 0

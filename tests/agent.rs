@@ -474,6 +474,22 @@ fn evaluates_real_ogbench_episodes_and_refuses_mismatches() {
         let (code, _, err) = run(&["plan-stats", "--eval", &s(&bare), "--way-steps", "2"]);
         assert_eq!(code, 2);
         assert!(err.contains("trajectories.parquet"), "{err}");
+        // the policy alone needs dataset states the environment can restore: the synthetic world has none
+        let (code, _, err) = run(&[
+            "subgoal-eval",
+            "--policy",
+            &s(&p),
+            "--tdr",
+            &s(&w.tdr),
+            "--transitions",
+            &s(&w.transitions),
+            "--env",
+            "pointmaze-medium-navigate-v0",
+            "--python",
+            &s(&py),
+        ]);
+        assert_eq!(code, 2);
+        assert!(err.contains("qpos") && err.contains("fix:"), "{err}");
         // `reach` places each task's start and goal on the graph, through the same bridge
         let reach = |env: &str| {
             run(&[

@@ -218,4 +218,41 @@ save_trajectories = true
     ]);
     assert_eq!(code, 0, "{err}");
     assert!(out.to_lowercase().contains("spearman"), "{out}");
+    // the policy alone, from validation states put back into the real ant environment
+    let policy = std::fs::read_dir(root.join("train-policy"))
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .find(|p| p.join("stage.json").exists())
+        .expect("a train-policy stage directory");
+    let (code, out, err) = run(&[
+        "subgoal-eval",
+        "--policy",
+        policy.to_str().unwrap(),
+        "--tdr",
+        tdr.to_str().unwrap(),
+        "--transitions",
+        ingest.join("val/transitions.parquet").to_str().unwrap(),
+        "--env",
+        "antmaze-large-navigate-v0",
+        "--trials",
+        "3",
+        "--ahead",
+        "5",
+        "--python",
+        py.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let r: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
+    assert_eq!(
+        (r["trials"].as_u64(), r["budget"].as_u64()),
+        (Some(3), Some(10)),
+        "{r}"
+    );
+    assert!(
+        r["restore_error"].as_f64().unwrap() < 1e-4,
+        "the environment shows the dataset's observation of the restored state: {r}"
+    );
+    let success = r["success"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&success), "{r}");
 }

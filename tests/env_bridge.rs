@@ -53,6 +53,71 @@ fn real_pointmaze_episode_through_the_bridge() {
     assert!(b.step(&[0.0, 0.0]).is_ok());
 }
 
+#[test]
+fn a_scene_dataset_state_is_restored_with_its_buttons() {
+    let Some(py) = python_with_ogbench() else {
+        return;
+    };
+    use gas_etl::artifact::{self, table};
+    let dir = tempfile::tempdir().unwrap();
+    let npz = common::sample("scene-play-2ep.npz");
+    let (code, _, err) = common::run(&[
+        "ingest",
+        "--input",
+        npz.to_str().unwrap(),
+        "--out",
+        dir.path().to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let t = dir.path().join("transitions.parquet");
+    let (mut obs, mut qpos, mut qvel, mut buttons) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut d, mut wp, mut wv, mut wb) = (0, 0, 0, 0);
+    for b in artifact::read_batches_parallel(&t, 1 << 16).unwrap() {
+        d = table::extend_f32_list(&b, "observation", &mut obs).unwrap();
+        wp = table::extend_f32_list(&b, "qpos", &mut qpos).unwrap();
+        wv = table::extend_f32_list(&b, "qvel", &mut qvel).unwrap();
+        wb = table::extend_i64_list(&b, "button_states", &mut buttons).unwrap();
+    }
+    assert_eq!((d, wb), (40, 2));
+    let mut b = Bridge::start(
+        &py,
+        &bridge_script(),
+        "scene-play-v0",
+        Duration::from_secs(120),
+    )
+    .unwrap();
+    // rows whose buttons differ from the task's start: the restored observation must show the dataset's buttons
+    let rows: Vec<usize> = (0..obs.len() / d).step_by(97).take(6).collect();
+    for &i in &rows {
+        b.reset(1, 0).unwrap();
+        let got = b
+            .set_state(
+                &qpos[i * wp..(i + 1) * wp],
+                &qvel[i * wv..(i + 1) * wv],
+                Some(&buttons[i * wb..(i + 1) * wb]),
+            )
+            .unwrap();
+        let want = &obs[i * d..(i + 1) * d];
+        // every value but the gripper's contact force (index 18), which depends on the controller's last
+        // command, not on the state
+        let err = got
+            .iter()
+            .zip(want)
+            .enumerate()
+            .filter(|(j, _)| *j != 18)
+            .map(|(_, (a, b))| (a - b).abs())
+            .fold(0f32, f32::max);
+        assert!(err < 1e-4, "row {i}: restored observation off by {err}");
+        assert!((0.0..=1.0).contains(&got[18]));
+    }
+    assert!(
+        rows.iter()
+            .any(|&i| buttons[i * wb..(i + 1) * wb] != [0, 0]),
+        "some sampled row has a pressed button"
+    );
+}
+
 fn fake(dir: &Path, name: &str, body: &str) -> PathBuf {
     let p = dir.join(name);
     std::fs::write(&p, body).unwrap();

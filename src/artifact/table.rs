@@ -159,6 +159,28 @@ pub fn extend_f32_list(
     Ok(d)
 }
 
+/// Append a FixedSizeList<Int64, D> column's values, flattened row-major; returns D.
+pub fn extend_i64_list(
+    batch: &RecordBatch,
+    name: &str,
+    out: &mut Vec<i64>,
+) -> Result<usize, ColumnError> {
+    use arrow_array::types::Int64Type;
+    let c = column(batch, name)?;
+    let d = match c.data_type() {
+        DataType::FixedSizeList(f, n) if f.data_type() == &DataType::Int64 => *n as usize,
+        other => return Err(type_err(name, other, "FixedSizeList<Int64, D>")),
+    };
+    let l = c.as_fixed_size_list();
+    if l.null_count() > 0 || l.values().null_count() > 0 {
+        return Err(ColumnError::Nulls(name.into()));
+    }
+    let vals = l.values().as_primitive::<Int64Type>();
+    let start = l.offset() * d;
+    out.extend_from_slice(&vals.values()[start..start + l.len() * d]);
+    Ok(d)
+}
+
 /// A break in the trajectory order of (episode, t) rows.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct OrderViolation {

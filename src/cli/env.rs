@@ -328,3 +328,91 @@ impl PlanStats {
         Ok(())
     }
 }
+
+/// The low-level policy alone: from dataset states put back into the real environment, reach the state H
+/// steps later in the same trajectory (the environment's tolerances decide), apart from graph and planner.
+#[derive(clap::Args)]
+pub struct SubgoalEval {
+    #[arg(long)]
+    policy: PathBuf,
+    #[arg(long)]
+    tdr: PathBuf,
+    /// Transitions with qpos and qvel to draw start states from (best the held-back -val table).
+    #[arg(long)]
+    transitions: PathBuf,
+    /// OGBench environment, e.g. scene-play-v0 (also the dataset for defaults).
+    #[arg(long)]
+    env: String,
+    /// Trials (default 100).
+    #[arg(long, default_value_t = 100)]
+    trials: usize,
+    /// Steps ahead of the start the subgoal lies (default: the dataset's H).
+    #[arg(long)]
+    ahead: Option<u32>,
+    /// Steps the policy may take (default: twice --ahead).
+    #[arg(long)]
+    budget: Option<u32>,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Python with ogbench==1.2.2 (default: gas-etl's own venv, created on first use).
+    #[arg(long)]
+    python: Option<PathBuf>,
+}
+
+impl SubgoalEval {
+    pub fn exec(self) -> Result<()> {
+        let d = resolve_dataset(Some(&self.env))?.expect("a name was given");
+        let criterion = eval::subgoal::Match::for_dataset(&self.env).ok_or_else(|| {
+            anyhow::anyhow!(
+                "--env {}: gas-etl knows no subgoal tolerance for it; fix: use a maze or scene environment",
+                self.env
+            )
+        })?;
+        let ahead = self.ahead.unwrap_or(d.way_steps);
+        let budget = self.budget.unwrap_or(2 * ahead);
+        if ahead == 0 || budget == 0 || self.trials == 0 {
+            anyhow::bail!(
+                "--ahead, --budget and --trials must be at least 1; fix: e.g. --ahead {} --trials 100",
+                d.way_steps
+            );
+        }
+        let base = eval::EvalParams::for_dataset(&d);
+        let run = eval::EvalRun {
+            python: env::resolve_python(self.python.as_deref(), &|m| eprintln!("{m}"))?,
+            script: env::bridge_script(),
+            knobs: base.knobs(),
+        };
+        let cfg = eval::subgoal::SubgoalConfig {
+            env: self.env.clone(),
+            criterion,
+            trials: self.trials,
+            ahead,
+            budget,
+            seed: self.seed,
+        };
+        let pb = show::episodes_bar();
+        let r = eval::subgoal::subgoal_eval(
+            &self.policy,
+            &self.tdr,
+            &self.transitions,
+            &cfg,
+            &run,
+            &pb,
+        )?;
+        pb.finish_and_clear();
+        println!(
+            "{}: {} trials, subgoal {} steps ahead, {} steps allowed",
+            self.env, r.trials, r.ahead, r.budget
+        );
+        println!(
+            "reached {:.1} % ({:.1} % of the non-trivial ones; {:.1} % matched at the start); median ψ-distance left {:.2} of the start's; state restored within {:.2e}",
+            100.0 * r.success,
+            100.0 * r.success_nontrivial,
+            100.0 * r.trivial,
+            r.median_psi_left,
+            r.restore_error
+        );
+        println!("{}", serde_json::to_string(&r)?);
+        Ok(())
+    }
+}

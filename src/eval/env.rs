@@ -408,6 +408,29 @@ impl Bridge {
         })
     }
 
+    /// After a reset, put the simulator in a dataset state (`button_states` for scene and puzzle); returns the
+    /// observation of that state.
+    pub fn set_state(
+        &mut self,
+        qpos: &[f32],
+        qvel: &[f32],
+        button_states: Option<&[i64]>,
+    ) -> Result<Vec<f32>, EnvError> {
+        #[derive(Deserialize)]
+        struct Reply {
+            obs: Vec<f32>,
+        }
+        let r = self.call(serde_json::json!({
+            "op": "set_state", "qpos": qpos, "qvel": qvel, "button_states": button_states
+        }))?;
+        serde_json::from_value::<Reply>(r.clone())
+            .map(|x| x.obs)
+            .map_err(|_| EnvError::Protocol {
+                env: self.env.clone(),
+                found: r.to_string(),
+            })
+    }
+
     pub fn step(&mut self, action: &[f32]) -> Result<StepReply, EnvError> {
         let r = self.call(serde_json::json!({"op": "step", "action": action}))?;
         serde_json::from_value(r.clone()).map_err(|_| EnvError::Protocol {

@@ -6,6 +6,7 @@ pub mod diagnose;
 pub mod env;
 pub mod plan;
 pub mod reach;
+pub mod subgoal;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
