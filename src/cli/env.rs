@@ -1,6 +1,6 @@
 //! The environment side: `eval` in the real OGBench environment and `plan` (the subgoals for one start/goal).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::Result;
 use gas_etl::eval::plan::{Planner, PlannerConfig, Target};
@@ -10,6 +10,15 @@ use gas_etl::{settings, tdr};
 use indicatif::ProgressBar;
 
 use super::{DatasetArg, HorizonArgs, resolve_dataset, show};
+
+/// How the environment bridge runs: `--python` (else gas-etl's own venv), the bundled script, the knobs.
+fn eval_run(python: Option<&Path>, params: &eval::EvalParams) -> Result<eval::EvalRun> {
+    Ok(eval::EvalRun {
+        python: env::resolve_python(python, &|m| eprintln!("{m}"))?,
+        script: env::bridge_script(),
+        knobs: params.knobs(),
+    })
+}
 
 /// Evaluate GAS in the real OGBench environment (paper §5) and write eval.parquet.
 #[derive(clap::Args)]
@@ -85,11 +94,7 @@ impl Eval {
         let cfg = params
             .check(&self.env, d.way_steps)
             .map_err(super::flag_error)?;
-        let run = eval::EvalRun {
-            python: env::resolve_python(self.python.as_deref(), &|m| eprintln!("{m}"))?,
-            script: env::bridge_script(),
-            knobs: params.knobs(),
-        };
+        let run = eval_run(self.python.as_deref(), &params)?;
         let pb = show::episodes_bar();
         let o = eval::evaluate_to_dir(
             &self.policy,
@@ -216,11 +221,7 @@ impl Reach {
         let cfg = params
             .check(&self.env, d.way_steps)
             .map_err(super::flag_error)?;
-        let run = eval::EvalRun {
-            python: env::resolve_python(self.python.as_deref(), &|m| eprintln!("{m}"))?,
-            script: env::bridge_script(),
-            knobs: params.knobs(),
-        };
+        let run = eval_run(self.python.as_deref(), &params)?;
         let (shape, tasks) = eval::reach::reach(
             &self.tdr,
             &self.graph,
@@ -377,11 +378,7 @@ impl SubgoalEval {
             );
         }
         let base = eval::EvalParams::for_dataset(&d);
-        let run = eval::EvalRun {
-            python: env::resolve_python(self.python.as_deref(), &|m| eprintln!("{m}"))?,
-            script: env::bridge_script(),
-            knobs: base.knobs(),
-        };
+        let run = eval_run(self.python.as_deref(), &base)?;
         let cfg = eval::subgoal::SubgoalConfig {
             env: self.env.clone(),
             criterion,

@@ -11,6 +11,7 @@ use serde::Serialize;
 
 use crate::artifact::{self, table};
 use crate::eval::{EVAL, EvalError, TRAJECTORIES};
+use crate::tdr::quality::median;
 
 /// One decision row of `trajectories.parquet`, as the diagnosis reads it.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -92,19 +93,6 @@ pub struct TaskPlanStats {
     pub stalled: f64,
     /// Median progress of the failed episodes (NaN when none failed).
     pub failed_progress: f64,
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    }
 }
 
 /// Per-task figures from per-episode diagnoses.

@@ -212,11 +212,8 @@ fn xy(obs: &[f32]) -> [f32; 2] {
 }
 
 /// Check that policy, ψ and graph belong together; returns the loaded pieces.
-fn load_checked(
-    policy_dir: &Path,
-    tdr_dir: &Path,
-    graph_dir: &Path,
-) -> Result<(TdrModel, Policy, Graph), EvalError> {
+/// ψ and the policy, refused unless the policy was trained on this ψ.
+pub fn load_policy(policy_dir: &Path, tdr_dir: &Path) -> Result<(TdrModel, Policy), EvalError> {
     let model = TdrModel::load(tdr_dir)?;
     let policy = Policy::load(policy_dir)?;
     if policy.tdr_sha256 != model.weights_sha256 {
@@ -226,6 +223,15 @@ fn load_checked(
             tdr_dir.display()
         )));
     }
+    Ok((model, policy))
+}
+
+fn load_checked(
+    policy_dir: &Path,
+    tdr_dir: &Path,
+    graph_dir: &Path,
+) -> Result<(TdrModel, Policy, Graph), EvalError> {
+    let (model, policy) = load_policy(policy_dir, tdr_dir)?;
     crate::graph::edges::check_built_with(graph_dir, &model.weights_sha256, tdr_dir)?;
     let graph = Graph::load(graph_dir)?;
     Ok((model, policy, graph))

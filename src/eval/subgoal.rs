@@ -18,8 +18,6 @@ use crate::artifact::{self, table};
 use crate::eval::env::Bridge;
 use crate::eval::{EvalError, EvalRun};
 use crate::graph::embeddings::dist;
-use crate::policy::Policy;
-use crate::tdr::TdrModel;
 use crate::training::transitions::read_transitions;
 use crate::training::uniform;
 
@@ -156,15 +154,7 @@ pub fn subgoal_eval(
     run: &EvalRun,
     progress: &ProgressBar,
 ) -> Result<SubgoalReport, EvalError> {
-    let model = TdrModel::load(tdr_dir)?;
-    let policy = Policy::load(policy_dir)?;
-    if policy.tdr_sha256 != model.weights_sha256 {
-        return Err(EvalError::Refused(format!(
-            "{}: the policy was trained with another ψ than {}; fix: pass the --tdr it was trained with",
-            policy_dir.display(),
-            tdr_dir.display()
-        )));
-    }
+    let (model, policy) = crate::eval::load_policy(policy_dir, tdr_dir)?;
     let data = read_transitions(transitions)?;
     model.check_observation(
         &format!("{} (observation)", transitions.display()),

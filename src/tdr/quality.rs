@@ -468,7 +468,8 @@ pub struct TrajectoryReport {
     pub factors: Vec<FactorFigures>,
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
+/// Median (NaN for no values).
+pub fn median(mut v: Vec<f64>) -> f64 {
     if v.is_empty() {
         return f64::NAN;
     }
