@@ -15,6 +15,16 @@ fn query(root: &Path, sql: &str) -> String {
 }
 
 /// The one value of a one-row, one-column answer (the printed table's last data line).
+/// The one stage directory of `stage` under a pipeline's root that holds `file`.
+fn stage_dir(root: &Path, stage: &str, file: &str) -> std::path::PathBuf {
+    std::fs::read_dir(root.join(stage))
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .find(|p| p.join(file).exists())
+        .unwrap_or_else(|| panic!("a {stage} stage directory with {file}"))
+}
+
 fn scalar(root: &Path, sql: &str) -> f64 {
     let out = query(root, sql);
     let line = out
@@ -191,18 +201,8 @@ save_trajectories = true
     );
     assert_eq!(inside, rows, "the ant stays in the maze");
     // ψ quality with the ant's xy through the maze
-    let tdr = std::fs::read_dir(root.join("train-tdr"))
-        .unwrap()
-        .flatten()
-        .map(|e| e.path())
-        .find(|p| p.join("stage.json").exists())
-        .expect("a train-tdr stage directory");
-    let ingest = std::fs::read_dir(root.join("ingest"))
-        .unwrap()
-        .flatten()
-        .map(|e| e.path())
-        .find(|p| p.join("transitions.parquet").exists())
-        .expect("an ingest stage directory");
+    let tdr = stage_dir(&root, "train-tdr", "stage.json");
+    let ingest = stage_dir(&root, "ingest", "transitions.parquet");
     let (code, out, err) = run(&[
         "tdr-eval",
         "--tdr",
@@ -219,12 +219,7 @@ save_trajectories = true
     assert_eq!(code, 0, "{err}");
     assert!(out.to_lowercase().contains("spearman"), "{out}");
     // the policy alone, from validation states put back into the real ant environment
-    let policy = std::fs::read_dir(root.join("train-policy"))
-        .unwrap()
-        .flatten()
-        .map(|e| e.path())
-        .find(|p| p.join("stage.json").exists())
-        .expect("a train-policy stage directory");
+    let policy = stage_dir(&root, "train-policy", "stage.json");
     let (code, out, err) = run(&[
         "subgoal-eval",
         "--policy",
