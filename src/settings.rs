@@ -205,6 +205,9 @@ pub struct EnvShapes {
     pub observation: &'static [usize],
     /// Action width.
     pub action: usize,
+    /// The file carries `button_states` (the state-based scene and puzzle files: the buttons' states are part of
+    /// the simulator state the environment restores).
+    pub button_states: bool,
 }
 
 /// Dataset family prefix, observation shape, action width (state-based datasets).
@@ -239,6 +242,8 @@ pub fn env_shapes(dataset: &str) -> Option<EnvShapes> {
     Some(EnvShapes {
         observation,
         action,
+        button_states: !dataset.starts_with("visual-")
+            && (base.starts_with("scene-") || base.starts_with("puzzle-")),
     })
 }
 

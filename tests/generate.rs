@@ -154,6 +154,27 @@ fn shards_that_do_not_merge_are_refused_and_nothing_is_written() {
     assert_ne!(code, 0);
     assert!(err.contains("not a terminal"), "{err}");
     assert!(!out.exists() && !dir.path().join("merged-val.npz").exists());
+    // a shard with a key the other lacks (a scene shard with its button states beside one without)
+    let mut keyed = shards(dir.path(), 3, false);
+    let odd = dir.path().join("shard-buttons.npz");
+    let term: Vec<u8> = vec![0, 0, 1, 0, 0, 1];
+    write_npz(
+        &odd,
+        &[
+            ("observations", npy(&[6, 3], &vec![0f32; 18])),
+            ("terminals", npy(&[6], &term)),
+            ("button_states", npy(&[6, 2], &vec![0i64; 12])),
+        ],
+    );
+    std::fs::copy(&odd, dir.path().join("shard-buttons-val.npz")).unwrap();
+    keyed[1] = odd.to_str().unwrap().to_string();
+    let (code, err) = merge(&py, &out, &keyed);
+    assert_ne!(code, 0);
+    assert!(
+        err.contains("shard-buttons.npz") && err.contains("button_states"),
+        "{err}"
+    );
+    assert!(!out.exists() && !dir.path().join("merged-val.npz").exists());
 }
 
 /// PointMaze needs no expert, so this runs wherever the ogbench venv is: a generator stopped half-way (SIGTERM

@@ -94,6 +94,36 @@ fn scene_sample_keeps_button_states_and_compact_adds_valid() {
     let (code, out, err) = run(&["validate", table.to_str().unwrap()]);
     assert_eq!(code, 0, "{err}");
     assert!(out.contains("2 trajectories"));
+    // the same file without its button states is no scene-play file: refused, nothing written
+    let members: Vec<(String, Vec<u8>)> = {
+        let f = std::fs::File::open(sample("scene-play-2ep.npz")).unwrap();
+        let mut z = zip::ZipArchive::new(f).unwrap();
+        (0..z.len())
+            .filter_map(|i| {
+                let mut m = z.by_index(i).unwrap();
+                let name = m.name().unwrap().to_string();
+                let mut bytes = Vec::new();
+                std::io::Read::read_to_end(&mut m, &mut bytes).unwrap();
+                (name != "button_states.npy")
+                    .then(|| (name.trim_end_matches(".npy").to_string(), bytes))
+            })
+            .collect()
+    };
+    assert_eq!(members.len(), 5);
+    let bare = dir.path().join("bare.npz");
+    let refs: Vec<(&str, Vec<u8>)> = members
+        .iter()
+        .map(|(n, b)| (n.as_str(), b.clone()))
+        .collect();
+    write_npz(&bare, &refs);
+    let out_dir = dir.path().join("bare-out");
+    let (code, _, err) = ingest(&bare, &out_dir, &["--dataset", "scene-play-v0"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("bare.npz") && err.contains("button_states") && err.contains("fix:"),
+        "{err}"
+    );
+    assert!(!out_dir.join("transitions.parquet").exists());
 }
 
 #[test]

@@ -689,6 +689,16 @@ pub fn check_env_shapes(input: &Path, dataset: &str) -> Result<(), IngestError> 
         file: input.to_path_buf(),
         source: e,
     })?;
+    if want.button_states && !headers.iter().any(|h| h.key == "button_states") {
+        return Err(IngestError::NotThisDataset {
+            file: input.to_path_buf(),
+            dataset: dataset.to_string(),
+            detail: format!(
+                "it has no `button_states`, which every {dataset} file carries beside its observations (the \
+                 buttons' states are part of the state; regenerate it with scripts/ogbench-generate.sh {dataset})"
+            ),
+        });
+    }
     for (key, expected) in [
         ("observations", want.observation.to_vec()),
         ("actions", vec![want.action]),
