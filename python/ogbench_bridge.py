@@ -65,6 +65,14 @@ def main():
         return [float(v) for v in np.asarray(x, dtype=np.float32).ravel()]
 
     unwrapped = env.unwrapped
+    # manipspace's `action_space` is a property that builds a fresh, unseeded Box at every call, and its reset
+    # samples two random settling steps from one when it builds the goal observation: the goal's arm pose would
+    # change from run to run under one seed. One fixed Box (seeded at every reset below) makes it reproducible.
+    import inspect
+
+    if isinstance(inspect.getattr_static(type(unwrapped), "action_space", None), property):
+        fixed_space = unwrapped.action_space
+        type(unwrapped).action_space = property(lambda self: fixed_space)
     send({
         "protocol": PROTOCOL,
         "env": name,
@@ -88,6 +96,7 @@ def main():
                 seed = int(msg["seed"])
                 np.random.seed(seed)
                 env.action_space.seed(seed)
+                unwrapped.action_space.seed(seed)
                 obs, info = env.reset(seed=seed, options={"task_id": int(msg["task_id"])})
                 send({"ok": True, "obs": vec(obs), "goal": vec(info["goal"])})
             elif op == "step":

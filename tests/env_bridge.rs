@@ -87,6 +87,22 @@ fn a_scene_dataset_state_is_restored_with_its_buttons() {
         Duration::from_secs(120),
     )
     .unwrap();
+    // one seed, one episode: the goal too (OGBench builds it with two random settling steps of the arm)
+    let first = b.reset(1, 3).unwrap();
+    let again = b.reset(1, 3).unwrap();
+    assert_eq!((&first.obs, &first.goal), (&again.obs, &again.goal));
+    let mut other = Bridge::start(
+        &py,
+        &bridge_script(),
+        "scene-play-v0",
+        Duration::from_secs(120),
+    )
+    .unwrap();
+    assert_eq!(
+        other.reset(1, 3).unwrap().goal,
+        first.goal,
+        "another bridge process, the same goal"
+    );
     // rows whose buttons differ from the task's start: the restored observation must show the dataset's buttons
     let rows: Vec<usize> = (0..obs.len() / d).step_by(97).take(6).collect();
     for &i in &rows {

@@ -239,7 +239,7 @@ impl Reach {
             shape.nodes, shape.edges, shape.bridges, shape.near_components, shape.largest_component
         );
         println!(
-            "{:>4} {:>10} {:>10} {:>10} {:>6} {:>6} {:>10} {:>9} {:>8}",
+            "{:>4} {:>10} {:>10} {:>10} {:>6} {:>6} {:>10} {:>9} {:>8} {:>9}",
             "task",
             "start→goal",
             "start gap",
@@ -248,11 +248,12 @@ impl Reach {
             "nodes",
             "length",
             "longest",
-            "bridges"
+            "bridges",
+            "at goal"
         );
         for t in &tasks {
             println!(
-                "{:>4} {:>10.1} {:>10.1} {:>10.1} {:>6} {:>6} {:>10.1} {:>9.1} {:>8}",
+                "{:>4} {:>10.1} {:>10.1} {:>10.1} {:>6} {:>6} {:>10.1} {:>9.1} {:>8} {:>9}",
                 t.task,
                 t.start_to_goal,
                 t.start_gap,
@@ -261,12 +262,13 @@ impl Reach {
                 t.path_nodes,
                 t.path_length,
                 t.longest_hop,
-                t.path_bridges
+                t.path_bridges,
+                if t.switched_at_start { "yes" } else { "no" }
             );
         }
         println!(
-            "H = {}: a hop or gap much longer than H is a stretch the data never showed in one piece",
-            cfg.way_steps
+            "H = {}: a hop or gap much longer than H is a stretch the data never showed in one piece; at goal: the path has at most {} nodes, so the planner aims at the goal itself from the first step",
+            cfg.way_steps, cfg.final_goal_nodes
         );
         println!(
             "{}",

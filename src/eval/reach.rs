@@ -2,7 +2,8 @@
 //! environment's own start and goal observations (one reset, one seed) are embedded and placed on the graph:
 //! how far each lies from its nearest node, whether the two nodes share a component of the near edges alone
 //! (without the bridges the connectivity repair added), and the path the planner would take at the start,
-//! with its length, its longest hop and the bridges it crosses. A hop much longer than H, or a bridge, is a
+//! with its length, its longest hop, the bridges it crosses, and whether it is already so short that the
+//! planner aims at the goal itself from the first step. A hop much longer than H, or a bridge, is a
 //! stretch the low-level policy never saw in one piece in the data.
 
 use std::collections::HashSet;
@@ -47,8 +48,11 @@ pub struct TaskReach {
     pub goal_gap: f64,
     /// The two nodes are joined by near edges alone (no bridge needed).
     pub near_reachable: bool,
-    /// Nodes on the planner's first path (0: the goal is within reach at once).
+    /// Nodes on the planner's first path.
     pub path_nodes: usize,
+    /// That path is already short enough (`final_goal_nodes`) for the planner to aim at the goal itself from
+    /// the first step: no graph subgoal is used.
+    pub switched_at_start: bool,
     /// Its length in ψ: from the start to the path's first node, then along the path to the goal.
     pub path_length: f64,
     /// The longest hop along the path (ψ-distance between consecutive nodes, and last node to the goal).
@@ -104,11 +108,8 @@ pub fn place(
     let (start_gap, start_node) = nearest(h);
     let (goal_gap, goal_node) = nearest(goal);
     let mut ep = planner.episode(goal)?;
-    let target = ep.step(h);
-    let path: Vec<u32> = match target {
-        Target::Goal => Vec::new(),
-        Target::Node(_) => ep.path().to_vec(),
-    };
+    let switched = ep.step(h) == Target::Goal;
+    let path: Vec<u32> = ep.path().to_vec();
     let (mut length, mut longest, mut crossed) = (dist(h, goal), 0.0f64, 0usize);
     if let Some(&first) = path.first() {
         length = dist(h, nodes.row(first as usize)) + ep.paths.dist[first as usize];
@@ -128,6 +129,7 @@ pub fn place(
         goal_gap,
         near_reachable: labels.get(start_node as usize) == labels.get(goal_node as usize),
         path_nodes: path.len(),
+        switched_at_start: switched,
         path_length: length,
         longest_hop: longest,
         path_bridges: crossed,
@@ -235,6 +237,7 @@ mod tests {
         assert!(!r.near_reachable);
         assert_eq!(r.path_bridges, 1);
         assert_eq!(r.path_nodes, 8, "{r:?}");
+        assert!(!r.switched_at_start);
         assert!((r.longest_hop - 20.0).abs() < 1e-6, "{r:?}");
         let expect = 1.9 + 6.0 + 20.0 + 6.0 + 4.25f64.sqrt();
         assert!((r.path_length - expect).abs() < 1e-5, "{r:?}");
@@ -243,5 +246,9 @@ mod tests {
         assert!(r.near_reachable);
         assert_eq!(r.path_bridges, 0);
         assert!(r.longest_hop <= 2.5 + 1e-9, "{r:?}");
+        // a goal one node away: the path is short enough to aim at the goal from the first step
+        let r = place(&planner, &labels, &set, 3, &[0.1, 0.0], &[2.0, 0.5]).unwrap();
+        assert!(r.switched_at_start, "{r:?}");
+        assert!(r.path_nodes <= 1, "{r:?}");
     }
 }
