@@ -456,6 +456,43 @@ fn evaluates_real_ogbench_episodes_and_refuses_mismatches() {
         );
         let info = gas_etl::artifact::table_info(&out.join("eval.parquet")).unwrap();
         assert_eq!(info.rows, 4);
+        // a final-goal switch at any path length: the actor aims at the goal from the first step
+        let direct = w.root.join("eval-direct");
+        let (code, _, err) = run(&[
+            "eval",
+            "--policy",
+            &s(&p),
+            "--tdr",
+            &s(&w.tdr),
+            "--graph",
+            &s(&w.graph),
+            "--env",
+            "pointmaze-medium-navigate-v0",
+            "--tasks",
+            "1",
+            "--episodes",
+            "1",
+            "--max-steps",
+            "5",
+            "--way-steps",
+            "2",
+            "--final-goal-nodes",
+            "1000",
+            "--python",
+            &s(&py),
+            "--save-trajectories",
+            "--transitions",
+            &s(&w.transitions),
+            "--out",
+            &s(&direct),
+        ]);
+        assert_eq!(code, 0, "{err}");
+        let (rows, ends, nodes_with_xy) = read_trajectories(&direct.join("trajectories.parquet"));
+        assert_eq!(
+            (ends, nodes_with_xy),
+            (1, 0),
+            "{rows} rows, none aimed at a node"
+        );
         // `plan-stats` reads the decisions back, per task
         let (code, o, err) = run(&["plan-stats", "--eval", &s(&out), "--way-steps", "2"]);
         assert_eq!(code, 0, "{err}");

@@ -50,6 +50,10 @@ pub struct Eval {
     /// Step limit per episode (default: the environment's).
     #[arg(long)]
     max_steps: Option<usize>,
+    /// Aim at the true goal once the chosen path has at most this many nodes (default from the dataset: 2,
+    /// kitchen 1).
+    #[arg(long)]
+    final_goal_nodes: Option<usize>,
     /// Python with ogbench==1.2.2 (default: gas-etl's own venv, created on first use).
     #[arg(long)]
     python: Option<PathBuf>,
@@ -86,6 +90,7 @@ impl Eval {
             seed_offset: self.seed_offset.unwrap_or(base.seed_offset),
             way_steps: self.way_steps,
             max_steps: self.max_steps.unwrap_or(base.max_steps),
+            final_goal_nodes: self.final_goal_nodes.unwrap_or(base.final_goal_nodes),
             save_trajectories: self.save_trajectories,
             workers: self.workers.unwrap_or(base.workers),
             timeout_s: self.timeout_s.unwrap_or(base.timeout_s),
