@@ -161,9 +161,9 @@ fn shards_that_do_not_merge_are_refused_and_nothing_is_written() {
     write_npz(
         &odd,
         &[
-            ("observations", npy(&[6, 3], &vec![0f32; 18])),
+            ("observations", npy(&[6, 3], &[0f32; 18])),
             ("terminals", npy(&[6], &term)),
-            ("button_states", npy(&[6, 2], &vec![0i64; 12])),
+            ("button_states", npy(&[6, 2], &[0i64; 12])),
         ],
     );
     std::fs::copy(&odd, dir.path().join("shard-buttons-val.npz")).unwrap();

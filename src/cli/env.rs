@@ -94,7 +94,6 @@ impl Eval {
             save_trajectories: self.save_trajectories,
             workers: self.workers.unwrap_or(base.workers),
             timeout_s: self.timeout_s.unwrap_or(base.timeout_s),
-            ..base
         };
         let cfg = params
             .check(&self.env, d.way_steps)
