@@ -415,6 +415,13 @@ impl SubgoalEval {
             r.median_psi_left,
             r.restore_error
         );
+        if r.object_trials > 0 {
+            println!(
+                "{} trials need an object changed (a button, the cube, drawer or window): {:.1} % got the objects right",
+                r.object_trials,
+                100.0 * r.object_success
+            );
+        }
         println!("{}", serde_json::to_string(&r)?);
         Ok(())
     }

@@ -60,20 +60,34 @@ impl Match {
                 ((obs[0] - goal[0]).powi(2) + (obs[1] - goal[1]).powi(2)).sqrt() <= radius
             }
             Match::Scene => {
-                // effector and cube positions are scaled ×10, drawer ×18, window ×15 (scene_env.py)
-                let within = |r: std::ops::Range<usize>, scale: f32| {
-                    r.map(|i| (obs[i] - goal[i]).powi(2)).sum::<f32>().sqrt() / scale <= 0.04
-                };
-                let button = |i: usize| (obs[i] > obs[i + 1]) == (goal[i] > goal[i + 1]);
-                within(12..15, 10.0)
-                    && within(19..22, 10.0)
-                    && button(28)
-                    && button(32)
-                    && within(36..37, 18.0)
-                    && within(38..39, 15.0)
+                within(obs, goal, 12..15, 10.0) && self.objects_match(obs, goal) == Some(true)
             }
         }
     }
+
+    /// Do the objects of `obs` match those of `goal` by the environment's success check (None where the
+    /// observation has no objects)?
+    pub fn objects_match(&self, obs: &[f32], goal: &[f32]) -> Option<bool> {
+        match *self {
+            Match::Xy { .. } => None,
+            Match::Scene => {
+                // cube positions are scaled ×10, drawer ×18, window ×15 (scene_env.py)
+                let button = |i: usize| (obs[i] > obs[i + 1]) == (goal[i] > goal[i + 1]);
+                Some(
+                    within(obs, goal, 19..22, 10.0)
+                        && button(28)
+                        && button(32)
+                        && within(obs, goal, 36..37, 18.0)
+                        && within(obs, goal, 38..39, 15.0),
+                )
+            }
+        }
+    }
+}
+
+/// Are the dims `r` of `obs` and `goal` within 0.04 m, with the observation's `scale` (units per metre)?
+fn within(obs: &[f32], goal: &[f32], r: std::ops::Range<usize>, scale: f32) -> bool {
+    r.map(|i| (obs[i] - goal[i]).powi(2)).sum::<f32>().sqrt() / scale <= 0.04
 }
 
 /// The figures of `subgoal-eval`.
@@ -90,6 +104,11 @@ pub struct SubgoalReport {
     pub trivial: f64,
     /// Success over the trials that were not trivial (NaN when none).
     pub success_nontrivial: f64,
+    /// Trials whose subgoal has another object state than the start (scene: a button pressed, the cube,
+    /// drawer or window moved; 0 without objects).
+    pub object_trials: usize,
+    /// Of those, the ones whose objects came to match the subgoal's within the budget (NaN when none).
+    pub object_success: f64,
     /// Median of (least ψ-distance to the subgoal reached) / (ψ-distance at the start).
     pub median_psi_left: f64,
     /// Largest difference between a dataset observation and the environment's observation of its state (a
@@ -192,6 +211,7 @@ pub fn subgoal_eval(
     let embed = |obs: &[f32]| model.embed_rows(obs, &ProgressBar::hidden());
     let (mut won, mut trivial, mut won_nontrivial) = (0usize, 0usize, 0usize);
     let (mut left, mut restore) = (Vec::new(), 0f64);
+    let mut objects = (0usize, 0usize);
     for (k, &i) in picks.iter().enumerate() {
         let env_err = |source| EvalError::Env {
             task: 1,
@@ -216,6 +236,8 @@ pub fn subgoal_eval(
         let goal = embed(goal_obs);
         let start = dist(&embed(&obs), &goal);
         let at_start = cfg.criterion.matches(&obs, goal_obs);
+        let object_trial = cfg.criterion.objects_match(&obs, goal_obs) == Some(false);
+        let mut objects_done = false;
         let (mut ok, mut least) = (at_start, start);
         for _ in 0..cfg.budget {
             if ok {
@@ -228,10 +250,13 @@ pub fn subgoal_eval(
             obs = s.obs;
             least = least.min(dist(&embed(&obs), &goal));
             ok = cfg.criterion.matches(&obs, goal_obs);
+            objects_done |= cfg.criterion.objects_match(&obs, goal_obs) == Some(true);
             if s.terminated || s.truncated {
                 break;
             }
         }
+        objects.0 += object_trial as usize;
+        objects.1 += (object_trial && objects_done) as usize;
         won += ok as usize;
         trivial += at_start as usize;
         won_nontrivial += (ok && !at_start) as usize;
@@ -252,6 +277,12 @@ pub fn subgoal_eval(
             f64::NAN
         } else {
             won_nontrivial as f64 / (picks.len() - trivial) as f64
+        },
+        object_trials: objects.0,
+        object_success: if objects.0 == 0 {
+            f64::NAN
+        } else {
+            objects.1 as f64 / objects.0 as f64
         },
         median_psi_left: left.get(left.len() / 2).copied().unwrap_or(f64::NAN),
         restore_error: restore,
@@ -275,6 +306,10 @@ mod tests {
         let mut obs = goal.clone();
         obs.swap(28, 29); // button 1 in the other state
         assert!(!m.matches(&obs, &goal));
+        assert_eq!(m.objects_match(&obs, &goal), Some(false));
+        let mut obs = goal.clone();
+        obs[12] += 0.5; // the arm elsewhere, every object in place
+        assert_eq!(m.objects_match(&obs, &goal), Some(true));
         let mut obs = goal.clone();
         obs[12] += 0.5; // effector 5 cm off
         assert!(!m.matches(&obs, &goal));
@@ -285,6 +320,7 @@ mod tests {
         assert!(!m.matches(&obs, &goal));
         let ant = Match::for_dataset("antmaze-large-navigate-v0").unwrap();
         assert!(ant.matches(&[0.3, 0.3], &[0.0, 0.0]));
+        assert_eq!(ant.objects_match(&[0.3, 0.3], &[0.0, 0.0]), None);
         assert!(!ant.matches(&[0.4, 0.4], &[0.0, 0.0]));
         assert_eq!(
             Match::for_dataset("pointmaze-medium-stitch-v0"),
