@@ -411,35 +411,53 @@ fn evaluates_real_ogbench_episodes_and_refuses_mismatches() {
         eval::evaluate(&p, tdr, &w.graph, &cfg(env), &run, &pb)
     };
     if let Some(py) = python_with_ogbench() {
+        // `gas-etl eval` on pointmaze-medium-navigate with H 2, trajectories and subgoal positions, then `extra`
+        let cli_eval = |out: &Path, extra: &[&str]| {
+            let (pp, tdr, graph, pys, t, o) = (
+                s(&p),
+                s(&w.tdr),
+                s(&w.graph),
+                s(&py),
+                s(&w.transitions),
+                s(out),
+            );
+            let mut args = vec![
+                "eval",
+                "--policy",
+                &pp,
+                "--tdr",
+                &tdr,
+                "--graph",
+                &graph,
+                "--env",
+                "pointmaze-medium-navigate-v0",
+                "--way-steps",
+                "2",
+                "--python",
+                &pys,
+                "--save-trajectories",
+                "--transitions",
+                &t,
+                "--out",
+                &o,
+            ];
+            args.extend_from_slice(extra);
+            run(&args)
+        };
         let out = w.root.join("eval");
-        let (code, o, err) = run(&[
-            "eval",
-            "--policy",
-            &s(&p),
-            "--tdr",
-            &s(&w.tdr),
-            "--graph",
-            &s(&w.graph),
-            "--env",
-            "pointmaze-medium-navigate-v0",
-            "--tasks",
-            "1,3",
-            "--episodes",
-            "2",
-            "--max-steps",
-            "15",
-            "--way-steps",
-            "2",
-            "--python",
-            &s(&py),
-            "--workers",
-            "2",
-            "--save-trajectories",
-            "--transitions",
-            &s(&w.transitions),
-            "--out",
-            &s(&out),
-        ]);
+        let (code, o, err) = cli_eval(
+            &out,
+            &[
+                "--tasks",
+                "1,3",
+                "--episodes",
+                "2",
+                "--max-steps",
+                "15",
+                "--workers",
+                "2",
+            ],
+        );
         assert_eq!(code, 0, "{err}");
         let steps: u64 = read_steps(&out.join("eval.parquet"));
         let traj = out.join("trajectories.parquet");
@@ -458,34 +476,19 @@ fn evaluates_real_ogbench_episodes_and_refuses_mismatches() {
         assert_eq!(info.rows, 4);
         // a final-goal switch at any path length: the actor aims at the goal from the first step
         let direct = w.root.join("eval-direct");
-        let (code, _, err) = run(&[
-            "eval",
-            "--policy",
-            &s(&p),
-            "--tdr",
-            &s(&w.tdr),
-            "--graph",
-            &s(&w.graph),
-            "--env",
-            "pointmaze-medium-navigate-v0",
-            "--tasks",
-            "1",
-            "--episodes",
-            "1",
-            "--max-steps",
-            "5",
-            "--way-steps",
-            "2",
-            "--final-goal-nodes",
-            "1000",
-            "--python",
-            &s(&py),
-            "--save-trajectories",
-            "--transitions",
-            &s(&w.transitions),
-            "--out",
-            &s(&direct),
-        ]);
+        let (code, _, err) = cli_eval(
+            &direct,
+            &[
+                "--tasks",
+                "1",
+                "--episodes",
+                "1",
+                "--max-steps",
+                "5",
+                "--final-goal-nodes",
+                "1000",
+            ],
+        );
         assert_eq!(code, 0, "{err}");
         let (rows, ends, nodes_with_xy) = read_trajectories(&direct.join("trajectories.parquet"));
         assert_eq!(
