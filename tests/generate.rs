@@ -241,7 +241,12 @@ fn a_generator_stopped_half_way_leaves_no_complete_looking_file() {
         }
         // a SIGKILLed script cannot stop its generator: end it so the test leaves nothing running
         let _ = Command::new("pkill")
-            .args(["-KILL", "-f", &format!("--save_path={}", out.display())])
+            .args([
+                "-KILL",
+                "-f",
+                "--",
+                &format!("--save_path={}", out.display()),
+            ])
             .status();
     }
 }
