@@ -234,7 +234,8 @@ pub fn subgoal_eval(
         }
         let goal_obs = data.row(i + cfg.ahead as usize);
         let goal = embed(goal_obs);
-        let start = dist(&embed(&obs), &goal);
+        let mut h = embed(&obs);
+        let start = dist(&h, &goal);
         let at_start = cfg.criterion.matches(&obs, goal_obs);
         let object_trial = cfg.criterion.objects_match(&obs, goal_obs) == Some(false);
         let mut objects_done = false;
@@ -243,12 +244,12 @@ pub fn subgoal_eval(
             if ok {
                 break;
             }
-            let h = embed(&obs);
             let s = bridge
                 .step(&policy.action(&obs, &h, &goal))
                 .map_err(env_err)?;
             obs = s.obs;
-            least = least.min(dist(&embed(&obs), &goal));
+            h = embed(&obs); // ψ of the new state: the distance now, and the next action's input
+            least = least.min(dist(&h, &goal));
             ok = cfg.criterion.matches(&obs, goal_obs);
             objects_done |= cfg.criterion.objects_match(&obs, goal_obs) == Some(true);
             if s.terminated || s.truncated {

@@ -819,15 +819,6 @@ pub fn evaluate_trajectories(
         None => Vec::new(),
     };
     let n = data.len();
-    // first row of each row's trajectory (rows of a trajectory are contiguous)
-    let mut first = vec![0usize; n];
-    for i in 1..n {
-        first[i] = if data.episode[i] == data.episode[i - 1] {
-            first[i - 1]
-        } else {
-            i
-        };
-    }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut pick = |lo: usize, hi: usize| {
         lo + (uniform(&mut rng) * (hi - lo + 1) as f64) as usize % (hi - lo + 1)
@@ -837,7 +828,8 @@ pub fn evaluate_trajectories(
     let mut twins: Vec<(usize, usize, usize)> = Vec::new();
     for _ in 0..sources {
         let s = pick(0, n - 1);
-        let (lo, hi) = (first[s], data.traj_end[s] as usize);
+        // a trajectory's rows are contiguous and count t = 0, 1, 2, … (ingest checks it)
+        let (lo, hi) = (s - data.t[s] as usize, data.traj_end[s] as usize);
         for k in 0..goals {
             if k < goals / 2 {
                 let g = pick(1, h as usize);
