@@ -401,7 +401,8 @@ fn exp_approx(x: f32) -> f32 {
             + r * (0.5
                 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
     let k = (t.to_bits() as i32).wrapping_sub(0x4B40_0000);
-    p * f32::from_bits(((k + 127) << 23) as u32)
+    // wrapping: an overflow-checked add (test builds) would keep the row loops from vectorising
+    p * f32::from_bits((k.wrapping_add(127) as u32) << 23)
 }
 
 /// (gelu(x), sigmoid(2z)) where gelu(x) = x · sigmoid(2z).
