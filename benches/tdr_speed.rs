@@ -9,7 +9,7 @@ use std::time::Instant;
 
 use burn::tensor::{Device, Tensor, TensorData};
 use gas_etl::kernels::bf16::{self, MatRef};
-use gas_etl::policy::{self, PolicyParams};
+use gas_etl::policy::{self, PolicyConfig, PolicyParams};
 use gas_etl::tdr::linear::{Matmul, Precision};
 use gas_etl::tdr::{self, TdrParams, model};
 use gas_etl::training::transitions::TransitionData;
@@ -54,7 +54,7 @@ fn time_steps(cfg: &TdrParams, steps: usize) -> f64 {
     c.log_every = 1;
     // Train through the public entry point on a table written to disk.
     let path = dir.path().join("t.parquet");
-    write_transitions(&data, &path);
+    write_transitions(&data, 2, &path);
     let pb = indicatif::ProgressBar::hidden();
     let r = tdr::train(&path, None, dir.path(), &c.check().unwrap(), false, &pb).unwrap();
     let _ = r;
@@ -70,7 +70,7 @@ fn embed_throughput(hidden: Vec<usize>) -> f64 {
     let data = synthetic_data(100_000, 2);
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("t.parquet");
-    write_transitions(&data, &path);
+    write_transitions(&data, 2, &path);
     let cfg = TdrParams {
         hidden,
         batch: 64,
@@ -88,7 +88,7 @@ fn embed_throughput(hidden: Vec<usize>) -> f64 {
     data.len() as f64 / t.elapsed().as_secs_f64()
 }
 
-fn write_transitions(d: &TransitionData, path: &std::path::Path) {
+fn write_transitions(d: &TransitionData, action_dim: usize, path: &std::path::Path) {
     use arrow_array::{
         ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, RecordBatch, UInt32Array,
     };
@@ -102,7 +102,7 @@ fn write_transitions(d: &TransitionData, path: &std::path::Path) {
     let schema = gas_etl::artifact::schema::transitions(
         gas_etl::artifact::schema::Elem::F32,
         d.dim,
-        2,
+        action_dim,
         &[],
         false,
     );
@@ -123,8 +123,12 @@ fn write_transitions(d: &TransitionData, path: &std::path::Path) {
         )),
         Arc::new(FixedSizeListArray::new(
             item,
-            2,
-            Arc::new(Float32Array::from(vec![0.0f32; n * 2])),
+            action_dim as i32,
+            Arc::new(Float32Array::from(
+                (0..n * action_dim)
+                    .map(|i| ((i * 104_729) % 2000) as f32 / 1000.0 - 1.0)
+                    .collect::<Vec<_>>(),
+            )),
             None,
         )),
         Arc::new(BooleanArray::from(
@@ -274,11 +278,21 @@ fn bf16_rate(isa: bf16::Isa, m: usize, k: usize, n: usize, at: bool, bt: bool) -
 }
 
 /// Policy-update steps/s: the time of `steps` more updates than a 3-step run, through the public entry point.
-fn policy_steps(hidden: &[usize], batch: usize, precision: Precision, steps: u64) -> f64 {
-    let data = synthetic_data(20_000, 2);
+/// A transitions table of `obs_dim`-wide observations and `action_dim`-wide actions with a small ψ trained on
+/// it, in a temporary directory: what the policy benches train on.
+struct PolicyFixture {
+    _dir: tempfile::TempDir,
+    transitions: std::path::PathBuf,
+    tdr: std::path::PathBuf,
+    root: std::path::PathBuf,
+}
+
+fn policy_fixture(obs_dim: usize, action_dim: usize) -> PolicyFixture {
+    let data = synthetic_data(20_000, obs_dim);
     let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("t.parquet");
-    write_transitions(&data, &path);
+    let root = dir.path().to_path_buf();
+    let transitions = root.join("t.parquet");
+    write_transitions(&data, action_dim, &transitions);
     let tdr_cfg = TdrParams {
         hidden: vec![64],
         batch: 64,
@@ -288,25 +302,114 @@ fn policy_steps(hidden: &[usize], batch: usize, precision: Precision, steps: u64
         ..TdrParams::default()
     };
     let pb = indicatif::ProgressBar::hidden();
-    let tdr_dir = dir.path().join("tdr");
-    tdr::train(&path, None, &tdr_dir, &tdr_cfg.check().unwrap(), false, &pb).unwrap();
+    let tdr = root.join("tdr");
+    tdr::train(
+        &transitions,
+        None,
+        &tdr,
+        &tdr_cfg.check().unwrap(),
+        false,
+        &pb,
+    )
+    .unwrap();
+    PolicyFixture {
+        _dir: dir,
+        transitions,
+        tdr,
+        root,
+    }
+}
+
+fn policy_cfg(hidden: &[usize], batch: usize, precision: Precision, steps: u64) -> PolicyConfig {
+    PolicyParams {
+        hidden: hidden.to_vec(),
+        batch,
+        steps,
+        checkpoint_every: 1_000_000,
+        precision,
+        ..PolicyParams::default()
+    }
+    .check()
+    .unwrap()
+}
+
+/// Steps/s of `policy::train` (the pipeline's entry point): the difference of a short and a long run, so that
+/// loading and embedding the table cancel out.
+fn policy_steps(
+    fx: &PolicyFixture,
+    hidden: &[usize],
+    batch: usize,
+    precision: Precision,
+    steps: u64,
+) -> f64 {
+    let pb = indicatif::ProgressBar::hidden();
     let run = |n: u64, out: &str| {
-        let cfg = PolicyParams {
-            hidden: hidden.to_vec(),
-            batch,
-            steps: n,
-            checkpoint_every: 1_000_000,
-            precision,
-            ..PolicyParams::default()
-        };
         let t = Instant::now();
-        let cfg = cfg.check().unwrap();
-        policy::train(&path, &tdr_dir, &dir.path().join(out), &cfg, false, &pb).unwrap();
+        let cfg = policy_cfg(hidden, batch, precision, n);
+        policy::train(
+            &fx.transitions,
+            &fx.tdr,
+            &fx.root.join(out),
+            &cfg,
+            false,
+            &pb,
+        )
+        .unwrap();
         t.elapsed().as_secs_f64()
     };
     let base = run(3, "p0");
     let full = run(3 + steps, "p1");
     steps as f64 / (full - base).max(1e-9)
+}
+
+/// Milliseconds per policy update in each part: batch sampling, forward + the three losses, backward, Adam,
+/// Polyak.
+fn policy_breakdown(
+    fx: &PolicyFixture,
+    hidden: &[usize],
+    batch: usize,
+    precision: Precision,
+    steps: usize,
+) -> [f64; 5] {
+    use burn::optim::GradientsParams;
+    let cfg = policy_cfg(hidden, batch, precision, steps as u64);
+    let pb = indicatif::ProgressBar::hidden();
+    let model = tdr::TdrModel::load(&fx.tdr).unwrap();
+    let data = policy::load_data(&fx.transitions, &model, cfg.way_steps as f64, &pb).unwrap();
+    let net = policy::RunConfig {
+        obs_dim: data.obs_dim,
+        action_dim: data.action_dim,
+        psi_dim: data.psi_dim,
+        params: cfg.params().clone(),
+    }
+    .net();
+    let device = Device::default().autodiff();
+    let (mut agent, mut target, mut optim) = policy::init_nets(&cfg, &net, &device);
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let mut total = [0f64; 5];
+    for step in 0..steps + 3 {
+        let t0 = Instant::now();
+        let b = policy::sample_batch(&data, &cfg, &mut rng);
+        let t1 = Instant::now();
+        let (l, _) = policy::losses(&agent, &target, &b, &cfg, &net, &device);
+        let _ = l.clone().into_data();
+        let t2 = Instant::now();
+        let grads = GradientsParams::from_grads(l.backward(), &agent);
+        let t3 = Instant::now();
+        agent = optim.step(cfg.lr, agent, grads);
+        let t4 = Instant::now();
+        target = gas_etl::training::polyak(&agent, target, cfg.polyak);
+        let t5 = Instant::now();
+        if step >= 3 {
+            for (k, (a, b)) in [(t0, t1), (t1, t2), (t2, t3), (t3, t4), (t4, t5)]
+                .into_iter()
+                .enumerate()
+            {
+                total[k] += (b - a).as_secs_f64() * 1e3 / steps as f64;
+            }
+        }
+    }
+    total
 }
 
 fn main() {
@@ -388,18 +491,25 @@ fn main() {
             );
         }
     }
+    // maze-xy shapes (2-d observations and actions) and the ant's (29-d observations, 8-d actions)
+    let fixtures = [(2, 2, policy_fixture(2, 2)), (29, 8, policy_fixture(29, 8))];
     for (name, hidden, batch) in &profiles {
-        for &precision in &precisions {
-            let mm = Matmul::resolve(precision, gas_etl::training::backend_name())
-                .unwrap()
-                .name();
-            let sps = policy_steps(
-                hidden,
-                *batch,
-                precision,
-                if *batch >= 1024 { 10 } else { 40 },
-            );
-            println!("  policy {name:<27} {mm:<12} {sps:>7.2} steps/s");
+        for (obs, act, fx) in &fixtures {
+            for &precision in &precisions {
+                let mm = Matmul::resolve(precision, gas_etl::training::backend_name())
+                    .unwrap()
+                    .name();
+                let big = *batch >= 1024;
+                let sps = policy_steps(fx, hidden, *batch, precision, if big { 10 } else { 40 });
+                println!(
+                    "  policy {name:<27} obs {obs:>2}, action {act} {mm:<12} {sps:>7.2} steps/s"
+                );
+                let b = policy_breakdown(fx, hidden, *batch, precision, if big { 5 } else { 20 });
+                println!(
+                    "      per update: sample {:.1} ms, forward+losses {:.1} ms, backward {:.1} ms, Adam {:.1} ms, Polyak {:.1} ms",
+                    b[0], b[1], b[2], b[3], b[4]
+                );
+            }
         }
     }
     for hidden in [vec![512, 512, 512], vec![256, 256]] {

@@ -405,7 +405,9 @@ pub fn subgoal_index(
     }
 }
 
-struct PolicyBatch {
+/// One training batch, rows flattened: states, next states, actions, the critics' random directions, the actor's
+/// subgoal directions and the rewards ⟨ψ(s′) − ψ(s), z⟩.
+pub struct PolicyBatch {
     s: Vec<f32>,
     s_next: Vec<f32>,
     a: Vec<f32>,
@@ -414,7 +416,9 @@ struct PolicyBatch {
     r: Vec<f32>,
 }
 
-fn sample(d: &PolicyData, cfg: &PolicyConfig, rng: &mut ChaCha8Rng) -> PolicyBatch {
+/// Sample a batch (docs/method.md, Low-level policy): transitions uniform, a random unit direction per row for
+/// the value and critics, and the actor's subgoal direction under `cfg.subgoal`.
+pub fn sample_batch(d: &PolicyData, cfg: &PolicyConfig, rng: &mut ChaCha8Rng) -> PolicyBatch {
     let n = d.traj_end.len();
     let (o, ad, k) = (d.obs_dim, d.action_dim, d.psi_dim);
     let mut b = PolicyBatch {
@@ -465,7 +469,7 @@ fn min_pair(qs: Vec<Tensor<2>>) -> Tensor<2> {
 }
 
 /// The three losses of docs/method.md, Low-level policy (their sum, and each part for the metrics).
-fn losses(
+pub fn losses(
     agent: &Agent,
     target: &Critics,
     b: &PolicyBatch,
@@ -708,7 +712,7 @@ pub fn train(
         .unwrap_or_else(|| "none".into());
     let mut window = LossWindow::<4>::new();
     while step < cfg.steps {
-        let b = sample(&data, cfg, &mut batch_rng);
+        let b = sample_batch(&data, cfg, &mut batch_rng);
         let (total, parts) = losses(&agent, &target, &b, cfg, &net, &device);
         let lv = total.clone().into_scalar_f64();
         if !lv.is_finite() {
