@@ -412,8 +412,45 @@ fn policy_breakdown(
     total
 }
 
+/// Steps/s of the TDR and the policy update (f32, ant shapes for the policy) on one thread and on all of
+/// rayon's, in alternating rounds: small ops may not pay for a second thread. (Results are bit-identical at any
+/// thread count, so this is only a matter of speed.)
+fn threads(profiles: &[(&str, Vec<usize>, usize)], ant: &PolicyFixture) {
+    let all = rayon::current_num_threads();
+    let one = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap();
+    for (name, hidden, batch) in profiles {
+        let cfg = TdrParams {
+            hidden: hidden.clone(),
+            batch: *batch,
+            ..TdrParams::default()
+        };
+        let (t, p) = if *batch >= 1024 { (10, 6) } else { (200, 200) };
+        for round in 1..=2 {
+            let tdr_all = time_steps(&cfg, t);
+            let tdr_one = one.install(|| time_steps(&cfg, t));
+            let pol_all = policy_steps(ant, hidden, *batch, Precision::F32, p);
+            let pol_one = one.install(|| policy_steps(ant, hidden, *batch, Precision::F32, p));
+            println!(
+                "  threads, {name}, f32, round {round}: TDR {tdr_one:.2} steps/s on 1 thread, {tdr_all:.2} on {all}; policy (ant shapes) {pol_one:.2} on 1, {pol_all:.2} on {all}"
+            );
+        }
+    }
+}
+
 fn main() {
     let quick = std::env::args().any(|a| a == "quick");
+    if std::env::args().any(|a| a == "threads") {
+        // the thread-count comparison alone, at both sizes
+        let profiles = vec![
+            ("paper 512×3, batch 1024", vec![512, 512, 512], 1024),
+            ("cpu profile 256×2, batch 256", vec![256, 256], 256),
+        ];
+        threads(&profiles, &policy_fixture(29, 8));
+        return;
+    }
     if std::env::args().any(|a| a == "profile") {
         // one configuration only, for `perf record`: the paper-size TDR update with the best products
         let cfg = TdrParams {
@@ -512,6 +549,7 @@ fn main() {
             }
         }
     }
+    threads(&profiles, &fixtures[1].2);
     for hidden in [vec![512, 512, 512], vec![256, 256]] {
         let label = format!("embed 100k states, ψ {hidden:?}");
         let eps = embed_throughput(hidden);

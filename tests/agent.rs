@@ -658,3 +658,29 @@ fn evaluates_real_ogbench_episodes_and_refuses_mismatches() {
         .to_string();
     assert!(e.contains("task 1, episode 0") && e.contains("died"), "{e}");
 }
+
+/// The policy's training loop gives the same weights on one thread and on three (`--train-threads`), at a size
+/// where its products and fused kernels split their work.
+#[test]
+fn the_thread_count_does_not_change_the_policy() {
+    let w = world();
+    let pb = indicatif::ProgressBar::hidden();
+    let cfg = PolicyParams {
+        hidden: vec![256, 256],
+        batch: 256,
+        ..small(3)
+    };
+    let weights = |threads: usize| {
+        let out = w.root.join(format!("threads{threads}"));
+        let checked = cfg.check().unwrap().with_threads(threads);
+        policy::train(&w.transitions, &w.tdr, &out, &checked, false, &pb).unwrap();
+        [
+            std::fs::read(out.join("model.bpk")).unwrap(),
+            std::fs::read(out.join("checkpoints/step-0000000003/target.bpk")).unwrap(),
+        ]
+    };
+    assert!(
+        weights(1) == weights(3),
+        "weights differ between 1 and 3 threads"
+    );
+}

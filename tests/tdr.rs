@@ -569,3 +569,28 @@ fn bf16_training_learns_resumes_and_refuses_another_precision() {
         .to_string();
     assert!(e.contains(isa.name()) && e.contains("precision"), "{e}");
 }
+
+/// The training loop's thread count (`--train-threads`) is a matter of speed only: one thread and three give
+/// the same weights, at a size where the products and the fused kernels split their work.
+#[test]
+fn the_thread_count_does_not_change_the_weights() {
+    let dir = tempfile::tempdir().unwrap();
+    let t = chain(dir.path(), 5, 60);
+    let pb = indicatif::ProgressBar::hidden();
+    let cfg = TdrParams {
+        hidden: vec![256, 256],
+        batch: 256,
+        ..small(4)
+    };
+    let weights = |threads: usize| {
+        let out = dir.path().join(format!("t{threads}"));
+        let checked = cfg.check().unwrap().with_threads(threads);
+        assert_eq!(checked.threads(), threads);
+        tdr::train(&t, None, &out, &checked, false, &pb).unwrap();
+        std::fs::read(out.join("model.bpk")).unwrap()
+    };
+    assert!(
+        weights(1) == weights(3),
+        "weights differ between 1 and 3 threads"
+    );
+}

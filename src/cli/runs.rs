@@ -37,6 +37,10 @@ pub struct Run {
     /// Python with ogbench==1.2.2 for the evaluation (default: gas-etl's venv, created on first use).
     #[arg(long)]
     python: Option<PathBuf>,
+    /// Threads of the two training loops, 0 = every core (the weights are the same at any count; other
+    /// stages use every core).
+    #[arg(long, default_value_t = gas_etl::training::DEFAULT_TRAIN_THREADS)]
+    train_threads: usize,
 }
 
 impl Run {
@@ -48,6 +52,7 @@ impl Run {
             until: self.until.as_deref().map(stage).transpose()?,
             force: self.force.iter().map(|s| stage(s)).collect::<Result<_>>()?,
             python: self.python,
+            train_threads: self.train_threads,
         };
         let p = pipeline::Pipeline::load(
             &self.file,

@@ -161,7 +161,7 @@ use stages::run_stage;
 pub use file::Pipeline;
 
 /// How to run a pipeline (none of this changes the results).
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone)]
 pub struct RunOptions {
     /// Root of the artifact tree (default `artifacts`).
     pub artifacts: PathBuf,
@@ -173,6 +173,22 @@ pub struct RunOptions {
     pub force: Vec<Stage>,
     /// Python with ogbench==1.2.2 for the evaluation (default: gas-etl's venv, created on first use).
     pub python: Option<PathBuf>,
+    /// Threads of the training loops (0: every core); not part of any hash, since the weights do not depend
+    /// on it.
+    pub train_threads: usize,
+}
+
+impl Default for RunOptions {
+    fn default() -> Self {
+        Self {
+            artifacts: PathBuf::new(),
+            from: None,
+            until: None,
+            force: Vec::new(),
+            python: None,
+            train_threads: crate::training::DEFAULT_TRAIN_THREADS,
+        }
+    }
 }
 
 /// What a stage did in this run.

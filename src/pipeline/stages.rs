@@ -106,7 +106,8 @@ fn train_tdr(c: &Ctx) -> Result<Built, PipelineError> {
     let val = val_transitions
         .exists()
         .then_some(val_transitions.as_path());
-    let r = tdr::train(&c.transitions(), val, c.out, &c.p.tdr, true, &c.bar).map_err(c.err())?;
+    let cfg = c.p.tdr.clone().with_threads(c.opts.train_threads);
+    let r = tdr::train(&c.transitions(), val, c.out, &cfg, true, &c.bar).map_err(c.err())?;
     b.resumed = r.resumed_from.is_some();
     b.put("steps", json!(r.steps));
     b.put("backend", json!(crate::training::backend_name()));
@@ -198,8 +199,8 @@ fn graph_stage(c: &Ctx) -> Result<Built, PipelineError> {
 fn train_policy(c: &Ctx) -> Result<Built, PipelineError> {
     let mut b = Built::default();
     let tdr_dir = &c.dirs[&Stage::TrainTdr];
-    let r = policy::train(&c.transitions(), tdr_dir, c.out, &c.p.policy, true, &c.bar)
-        .map_err(c.err())?;
+    let cfg = c.p.policy.clone().with_threads(c.opts.train_threads);
+    let r = policy::train(&c.transitions(), tdr_dir, c.out, &cfg, true, &c.bar).map_err(c.err())?;
     b.resumed = r.resumed_from.is_some();
     b.put("steps", json!(r.steps));
     if let Some(s) = r.resumed_from {

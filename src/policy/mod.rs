@@ -181,6 +181,7 @@ impl PolicyParams {
         Ok(PolicyConfig {
             params: self.clone(),
             matmul,
+            threads: crate::training::DEFAULT_TRAIN_THREADS,
         })
     }
 }
@@ -192,6 +193,9 @@ pub struct PolicyConfig {
     params: PolicyParams,
     #[serde(skip)]
     matmul: Matmul,
+    /// Threads of the training loop (a run-time choice: results do not depend on it).
+    #[serde(skip)]
+    threads: usize,
 }
 
 impl std::ops::Deref for PolicyConfig {
@@ -209,6 +213,18 @@ impl PolicyConfig {
     /// The products the dense layers use in training.
     pub fn matmul(&self) -> Matmul {
         self.matmul
+    }
+
+    /// The same settings with the training loop on `threads` threads (0: every core); see
+    /// [`crate::training::DEFAULT_TRAIN_THREADS`].
+    pub fn with_threads(mut self, threads: usize) -> Self {
+        self.threads = threads;
+        self
+    }
+
+    /// Threads of the training loop.
+    pub fn threads(&self) -> usize {
+        self.threads
     }
 }
 
@@ -711,44 +727,48 @@ pub fn train(
         .map(|p| p.display().to_string())
         .unwrap_or_else(|| "none".into());
     let mut window = LossWindow::<4>::new();
-    while step < cfg.steps {
-        let b = sample_batch(&data, cfg, &mut batch_rng);
-        let (total, parts) = losses(&agent, &target, &b, cfg, &net, &device);
-        let lv = total.clone().into_scalar_f64();
-        if !lv.is_finite() {
-            return Err(TrainError::NonFiniteLoss {
-                step: step + 1,
-                last: last_ckpt,
+    // the loop's ops are small: see training::DEFAULT_TRAIN_THREADS
+    crate::training::on_threads(cfg.threads(), || -> Result<(), PolicyError> {
+        while step < cfg.steps {
+            let b = sample_batch(&data, cfg, &mut batch_rng);
+            let (total, parts) = losses(&agent, &target, &b, cfg, &net, &device);
+            let lv = total.clone().into_scalar_f64();
+            if !lv.is_finite() {
+                return Err(TrainError::NonFiniteLoss {
+                    step: step + 1,
+                    last: last_ckpt,
+                }
+                .into());
             }
-            .into());
+            let grads = GradientsParams::from_grads(total.backward(), &agent);
+            agent = optim.step(cfg.lr, agent, grads);
+            target = polyak(&agent, target, cfg.polyak);
+            step += 1;
+            let [v, q, pi] = parts.map(|p| p.into_scalar_f64());
+            window.add([lv, v, q, pi]);
+            if step % cfg.log_every == 0 || step == cfg.steps {
+                let row = PolicyMetricRow::of(step, &window);
+                progress.set_message(format!("{row} {:.1} steps/s", window.steps_per_s()));
+                metrics.push(row);
+                window = LossWindow::new();
+            }
+            if step % cfg.checkpoint_every == 0 || step == cfg.steps {
+                let st = PolicyState::now(
+                    step,
+                    &batch_rng,
+                    cfg.matmul(),
+                    &transitions_sha256,
+                    Some(&model.weights_sha256),
+                    &metrics,
+                );
+                last_ckpt = save_checkpoint(out, &run, &agent, &target, &optim, &st, step)?
+                    .display()
+                    .to_string();
+            }
+            progress.set_position(step);
         }
-        let grads = GradientsParams::from_grads(total.backward(), &agent);
-        agent = optim.step(cfg.lr, agent, grads);
-        target = polyak(&agent, target, cfg.polyak);
-        step += 1;
-        let [v, q, pi] = parts.map(|p| p.into_scalar_f64());
-        window.add([lv, v, q, pi]);
-        if step % cfg.log_every == 0 || step == cfg.steps {
-            let row = PolicyMetricRow::of(step, &window);
-            progress.set_message(format!("{row} {:.1} steps/s", window.steps_per_s()));
-            metrics.push(row);
-            window = LossWindow::new();
-        }
-        if step % cfg.checkpoint_every == 0 || step == cfg.steps {
-            let st = PolicyState::now(
-                step,
-                &batch_rng,
-                cfg.matmul(),
-                &transitions_sha256,
-                Some(&model.weights_sha256),
-                &metrics,
-            );
-            last_ckpt = save_checkpoint(out, &run, &agent, &target, &optim, &st, step)?
-                .display()
-                .to_string();
-        }
-        progress.set_position(step);
-    }
+        Ok(())
+    })??;
     export_latest(out)?;
     let inputs = [
         ("transitions".to_string(), transitions_sha256),

@@ -184,6 +184,7 @@ impl TdrParams {
         Ok(TdrConfig {
             params: self.clone(),
             matmul,
+            threads: crate::training::DEFAULT_TRAIN_THREADS,
         })
     }
 }
@@ -196,6 +197,9 @@ pub struct TdrConfig {
     /// The dense layers' products `precision` resolved to on this CPU.
     #[serde(skip)]
     matmul: linear::Matmul,
+    /// Threads of the training loop (a run-time choice: results do not depend on it).
+    #[serde(skip)]
+    threads: usize,
 }
 
 impl std::ops::Deref for TdrConfig {
@@ -213,6 +217,18 @@ impl TdrConfig {
     /// The products the dense layers use in training.
     pub fn matmul(&self) -> linear::Matmul {
         self.matmul
+    }
+
+    /// The same settings with the training loop on `threads` threads (0: every core); see
+    /// [`crate::training::DEFAULT_TRAIN_THREADS`].
+    pub fn with_threads(mut self, threads: usize) -> Self {
+        self.threads = threads;
+        self
+    }
+
+    /// Threads of the training loop.
+    pub fn threads(&self) -> usize {
+        self.threads
     }
 }
 
@@ -619,51 +635,55 @@ pub fn train(
         .map(|p| p.display().to_string())
         .unwrap_or_else(|| "none".into());
     let mut window = LossWindow::<2>::new();
-    while step < cfg.steps {
-        let batch = sample_batch(&data, cfg, &mut batch_rng);
-        let (l, dist) = loss(&online, &target, &batch, cfg, &device);
-        let lv: f64 = l.clone().into_scalar_f64();
-        if !lv.is_finite() {
-            return Err(TrainError::NonFiniteLoss {
-                step: step + 1,
-                last: last_ckpt,
-            }
-            .into());
-        }
-        let grads = GradientsParams::from_grads(l.backward(), &online);
-        online = optim.step(cfg.lr, online, grads);
-        target = polyak(&online, target, cfg.polyak);
-        step += 1;
-        window.add([lv, dist.into_scalar_f64()]);
-        if step.is_multiple_of(cfg.log_every) || step == cfg.steps {
-            let val_loss = match (&val_data, cfg.val_every) {
-                (Some(v), e) if e > 0 && (step.is_multiple_of(e) || step == cfg.steps) => {
-                    Some(validation_loss(&online, &target, v, cfg, step, &device))
+    // the loop's ops are small: see training::DEFAULT_TRAIN_THREADS
+    crate::training::on_threads(cfg.threads(), || -> Result<(), TdrError> {
+        while step < cfg.steps {
+            let batch = sample_batch(&data, cfg, &mut batch_rng);
+            let (l, dist) = loss(&online, &target, &batch, cfg, &device);
+            let lv: f64 = l.clone().into_scalar_f64();
+            if !lv.is_finite() {
+                return Err(TrainError::NonFiniteLoss {
+                    step: step + 1,
+                    last: last_ckpt,
                 }
-                _ => None,
-            };
-            let row = MetricRow::of(step, &window, val_loss);
-            progress.set_message(format!(
-                "loss {:.4} dist {:.2} {:.1} steps/s",
-                row.loss, row.mean_distance, row.steps_per_s
-            ));
-            metrics.push(row);
-            window = LossWindow::new();
+                .into());
+            }
+            let grads = GradientsParams::from_grads(l.backward(), &online);
+            online = optim.step(cfg.lr, online, grads);
+            target = polyak(&online, target, cfg.polyak);
+            step += 1;
+            window.add([lv, dist.into_scalar_f64()]);
+            if step.is_multiple_of(cfg.log_every) || step == cfg.steps {
+                let val_loss = match (&val_data, cfg.val_every) {
+                    (Some(v), e) if e > 0 && (step.is_multiple_of(e) || step == cfg.steps) => {
+                        Some(validation_loss(&online, &target, v, cfg, step, &device))
+                    }
+                    _ => None,
+                };
+                let row = MetricRow::of(step, &window, val_loss);
+                progress.set_message(format!(
+                    "loss {:.4} dist {:.2} {:.1} steps/s",
+                    row.loss, row.mean_distance, row.steps_per_s
+                ));
+                metrics.push(row);
+                window = LossWindow::new();
+            }
+            if step.is_multiple_of(cfg.checkpoint_every) || step == cfg.steps {
+                let state = TrainState::now(
+                    step,
+                    &batch_rng,
+                    cfg.matmul(),
+                    &transitions_sha256,
+                    None,
+                    &metrics,
+                );
+                let ck = save_checkpoint(out, &run, &online, &target, &optim, &state, step)?;
+                last_ckpt = ck.display().to_string();
+            }
+            progress.set_position(step);
         }
-        if step.is_multiple_of(cfg.checkpoint_every) || step == cfg.steps {
-            let state = TrainState::now(
-                step,
-                &batch_rng,
-                cfg.matmul(),
-                &transitions_sha256,
-                None,
-                &metrics,
-            );
-            let ck = save_checkpoint(out, &run, &online, &target, &optim, &state, step)?;
-            last_ckpt = ck.display().to_string();
-        }
-        progress.set_position(step);
-    }
+        Ok(())
+    })??;
     export_latest(out)?;
     let mut inputs = BTreeMap::new();
     inputs.insert("transitions".into(), transitions_sha256);

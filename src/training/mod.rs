@@ -30,8 +30,31 @@ pub enum TrainError {
         "the loss became non-finite at step {step}; the last good checkpoint ({last}) is kept; fix: lower the learning rate or check the data"
     )]
     NonFiniteLoss { step: u64, last: String },
+    #[error(
+        "could not start the training's {threads} thread(s): {msg}; fix: pass fewer --train-threads"
+    )]
+    Threads { threads: usize, msg: String },
     #[error(transparent)]
     Artifact(#[from] ArtifactError),
+}
+
+/// Threads a training loop runs its ops on unless told otherwise (`--train-threads`; 0 = every core). One:
+/// the update's ops are too small to share. On this project's 2-core machine, one thread trained ψ 1.2× and
+/// the policy 1.3–1.5× faster than two at the CPU profile (256×2, batch 256), and about as fast at the paper's
+/// size (docs/results.md, session 9). The other core is then free for a second job. Results are bit-identical
+/// at any thread count, so this is a matter of speed only and not part of a stage's hash.
+pub const DEFAULT_TRAIN_THREADS: usize = 1;
+
+/// Run `f` (a training loop) on a pool of `threads` threads (0: as many as rayon's global pool has).
+pub fn on_threads<R: Send>(threads: usize, f: impl FnOnce() -> R + Send) -> Result<R, TrainError> {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| TrainError::Threads {
+            threads,
+            msg: e.to_string(),
+        })?;
+    Ok(pool.install(f))
 }
 
 /// Adam's betas and epsilon (Kingma & Ba 2015). The defaults are optax's, which the authors' code uses.
