@@ -2,7 +2,7 @@
 //! network, expectile loss, Adam, Polyak) and of the policy update (value, 2 critics, actor) at the paper's
 //! size (512×3, batch 1024) and at the CPU profile, for f32 and bf16 matrix products; the cost of the pieces of
 //! one MLP layer; and the bf16 kernels' GFLOP/s at the update's shapes. `cargo bench --bench tdr_speed
-//! [-- quick]`. Compare with `benches/jax_tdr.py` (JAX, f32) and `benches/torch_tdr.py` (PyTorch, f32 and bf16
+//! [-- quick | threads | profile]`. Compare with `benches/jax_tdr.py` (JAX, f32) and `benches/torch_tdr.py` (PyTorch, f32 and bf16
 //! autocast), the same network and loss.
 
 use std::time::Instant;
@@ -13,6 +13,7 @@ use gas_etl::policy::{self, PolicyConfig, PolicyParams};
 use gas_etl::tdr::linear::{Matmul, Precision};
 use gas_etl::tdr::{self, TdrParams, model};
 use gas_etl::training::transitions::TransitionData;
+use gas_etl::training::{DEFAULT_TRAIN_THREADS, on_threads};
 use rand_chacha::ChaCha8Rng;
 use rand_core::SeedableRng;
 
@@ -41,7 +42,8 @@ fn synthetic_data(n: usize, dim: usize) -> TransitionData {
     }
 }
 
-fn time_steps(cfg: &TdrParams, steps: usize) -> f64 {
+/// Steps/s of `tdr::train` with its loop on `threads` threads.
+fn time_steps(cfg: &TdrParams, steps: usize, threads: usize) -> f64 {
     let data = synthetic_data(100_000, OBS_DIM);
     let device = Device::default().autodiff();
     let mut rng = ChaCha8Rng::seed_from_u64(0);
@@ -56,7 +58,8 @@ fn time_steps(cfg: &TdrParams, steps: usize) -> f64 {
     let path = dir.path().join("t.parquet");
     write_transitions(&data, 2, &path);
     let pb = indicatif::ProgressBar::hidden();
-    let r = tdr::train(&path, None, dir.path(), &c.check().unwrap(), false, &pb).unwrap();
+    let c = c.check().unwrap().with_threads(threads);
+    let r = tdr::train(&path, None, dir.path(), &c, false, &pb).unwrap();
     let _ = r;
     // steps/s from the metrics table (skip the 3 warm-up steps)
     let rows = metrics(&dir.path().join("metrics.parquet"));
@@ -320,7 +323,13 @@ fn policy_fixture(obs_dim: usize, action_dim: usize) -> PolicyFixture {
     }
 }
 
-fn policy_cfg(hidden: &[usize], batch: usize, precision: Precision, steps: u64) -> PolicyConfig {
+fn policy_cfg(
+    hidden: &[usize],
+    batch: usize,
+    precision: Precision,
+    steps: u64,
+    threads: usize,
+) -> PolicyConfig {
     PolicyParams {
         hidden: hidden.to_vec(),
         batch,
@@ -331,21 +340,23 @@ fn policy_cfg(hidden: &[usize], batch: usize, precision: Precision, steps: u64) 
     }
     .check()
     .unwrap()
+    .with_threads(threads)
 }
 
-/// Steps/s of `policy::train` (the pipeline's entry point): the difference of a short and a long run, so that
-/// loading and embedding the table cancel out.
+/// Steps/s of `policy::train` (the pipeline's entry point) with its loop on `threads` threads: the difference
+/// of a short and a long run, so that loading and embedding the table cancel out.
 fn policy_steps(
     fx: &PolicyFixture,
     hidden: &[usize],
     batch: usize,
     precision: Precision,
     steps: u64,
+    threads: usize,
 ) -> f64 {
     let pb = indicatif::ProgressBar::hidden();
     let run = |n: u64, out: &str| {
         let t = Instant::now();
-        let cfg = policy_cfg(hidden, batch, precision, n);
+        let cfg = policy_cfg(hidden, batch, precision, n, threads);
         policy::train(
             &fx.transitions,
             &fx.tdr,
@@ -372,7 +383,13 @@ fn policy_breakdown(
     steps: usize,
 ) -> [f64; 5] {
     use burn::optim::GradientsParams;
-    let cfg = policy_cfg(hidden, batch, precision, steps as u64);
+    let cfg = policy_cfg(
+        hidden,
+        batch,
+        precision,
+        steps as u64,
+        DEFAULT_TRAIN_THREADS,
+    );
     let pb = indicatif::ProgressBar::hidden();
     let model = tdr::TdrModel::load(&fx.tdr).unwrap();
     let data = policy::load_data(&fx.transitions, &model, cfg.way_steps as f64, &pb).unwrap();
@@ -412,30 +429,32 @@ fn policy_breakdown(
     total
 }
 
-/// Steps/s of the TDR and the policy update (f32, ant shapes for the policy) on one thread and on all of
-/// rayon's, in alternating rounds: small ops may not pay for a second thread. (Results are bit-identical at any
-/// thread count, so this is only a matter of speed.)
-fn threads(profiles: &[(&str, Vec<usize>, usize)], ant: &PolicyFixture) {
+/// Steps/s of the TDR and the policy update (ant shapes for the policy) on one thread and on all of rayon's,
+/// in alternating rounds, for each of `precisions`: small ops may not pay for a second thread. (Results are
+/// bit-identical at any thread count, so this is only a matter of speed.)
+fn threads(profiles: &[(&str, Vec<usize>, usize)], precisions: &[Precision], ant: &PolicyFixture) {
     let all = rayon::current_num_threads();
-    let one = rayon::ThreadPoolBuilder::new()
-        .num_threads(1)
-        .build()
-        .unwrap();
     for (name, hidden, batch) in profiles {
-        let cfg = TdrParams {
-            hidden: hidden.clone(),
-            batch: *batch,
-            ..TdrParams::default()
-        };
-        let (t, p) = if *batch >= 1024 { (10, 6) } else { (200, 200) };
-        for round in 1..=2 {
-            let tdr_all = time_steps(&cfg, t);
-            let tdr_one = one.install(|| time_steps(&cfg, t));
-            let pol_all = policy_steps(ant, hidden, *batch, Precision::F32, p);
-            let pol_one = one.install(|| policy_steps(ant, hidden, *batch, Precision::F32, p));
-            println!(
-                "  threads, {name}, f32, round {round}: TDR {tdr_one:.2} steps/s on 1 thread, {tdr_all:.2} on {all}; policy (ant shapes) {pol_one:.2} on 1, {pol_all:.2} on {all}"
-            );
+        for &precision in precisions {
+            let mm = Matmul::resolve(precision, gas_etl::training::backend_name())
+                .unwrap()
+                .name();
+            let cfg = TdrParams {
+                hidden: hidden.clone(),
+                batch: *batch,
+                precision,
+                ..TdrParams::default()
+            };
+            let (t, p) = if *batch >= 1024 { (10, 6) } else { (200, 200) };
+            for round in 1..=2 {
+                let tdr_all = time_steps(&cfg, t, all);
+                let tdr_one = time_steps(&cfg, t, 1);
+                let pol_all = policy_steps(ant, hidden, *batch, precision, p, all);
+                let pol_one = policy_steps(ant, hidden, *batch, precision, p, 1);
+                println!(
+                    "  threads, {name}, {mm}, round {round}: TDR {tdr_one:.2} steps/s on 1 thread, {tdr_all:.2} on {all}; policy (ant shapes) {pol_one:.2} on 1, {pol_all:.2} on {all}"
+                );
+            }
         }
     }
 }
@@ -448,7 +467,11 @@ fn main() {
             ("paper 512×3, batch 1024", vec![512, 512, 512], 1024),
             ("cpu profile 256×2, batch 256", vec![256, 256], 256),
         ];
-        threads(&profiles, &policy_fixture(29, 8));
+        let mut precisions = vec![Precision::F32];
+        if bf16::best().is_some() {
+            precisions.push(Precision::Bf16);
+        }
+        threads(&profiles, &precisions, &policy_fixture(29, 8));
         return;
     }
     if std::env::args().any(|a| a == "profile") {
@@ -457,13 +480,14 @@ fn main() {
             precision: Precision::Auto,
             ..TdrParams::default()
         };
-        let b = breakdown(&cfg, 20);
+        let b = on_threads(DEFAULT_TRAIN_THREADS, || breakdown(&cfg, 20)).unwrap();
         println!("per update (ms): sample, forward+loss, backward, Adam, Polyak = {b:.1?}");
         return;
     }
     println!(
-        "TDR and policy update speed, burn backend `{}`, {} rayon threads, bf16 kernels: {}",
+        "TDR and policy update speed, burn backend `{}`, training loops on {} thread(s) ({} cores), bf16 kernels: {}",
         gas_etl::training::backend_name(),
+        DEFAULT_TRAIN_THREADS,
         rayon::current_num_threads(),
         bf16::best()
             .map(|i| i.name())
@@ -506,7 +530,11 @@ fn main() {
                 precision,
                 ..TdrParams::default()
             };
-            let sps = time_steps(&cfg, if *batch >= 1024 { 10 } else { 40 });
+            let sps = time_steps(
+                &cfg,
+                if *batch >= 1024 { 10 } else { 40 },
+                DEFAULT_TRAIN_THREADS,
+            );
             let flops = update_flops(&cfg);
             let tail = if precision == Precision::F32 {
                 let rate = if *batch >= 1024 { rate_paper } else { rate_cpu };
@@ -521,7 +549,10 @@ fn main() {
                 "  TDR {name:<30} {mm:<12} {sps:>7.2} steps/s   ({tail}{:.1} GFLOP per update)",
                 flops / 1e9
             );
-            let b = breakdown(&cfg, if *batch >= 1024 { 5 } else { 20 });
+            let b = on_threads(DEFAULT_TRAIN_THREADS, || {
+                breakdown(&cfg, if *batch >= 1024 { 5 } else { 20 })
+            })
+            .unwrap();
             println!(
                 "      per update: sample {:.1} ms, forward+loss {:.1} ms, backward {:.1} ms, Adam {:.1} ms, Polyak {:.1} ms",
                 b[0], b[1], b[2], b[3], b[4]
@@ -537,11 +568,21 @@ fn main() {
                     .unwrap()
                     .name();
                 let big = *batch >= 1024;
-                let sps = policy_steps(fx, hidden, *batch, precision, if big { 10 } else { 40 });
+                let sps = policy_steps(
+                    fx,
+                    hidden,
+                    *batch,
+                    precision,
+                    if big { 10 } else { 40 },
+                    DEFAULT_TRAIN_THREADS,
+                );
                 println!(
                     "  policy {name:<27} obs {obs:>2}, action {act} {mm:<12} {sps:>7.2} steps/s"
                 );
-                let b = policy_breakdown(fx, hidden, *batch, precision, if big { 5 } else { 20 });
+                let b = on_threads(DEFAULT_TRAIN_THREADS, || {
+                    policy_breakdown(fx, hidden, *batch, precision, if big { 5 } else { 20 })
+                })
+                .unwrap();
                 println!(
                     "      per update: sample {:.1} ms, forward+losses {:.1} ms, backward {:.1} ms, Adam {:.1} ms, Polyak {:.1} ms",
                     b[0], b[1], b[2], b[3], b[4]
@@ -549,7 +590,7 @@ fn main() {
             }
         }
     }
-    threads(&profiles, &fixtures[1].2);
+    threads(&profiles, &[Precision::F32], &fixtures[1].2);
     for hidden in [vec![512, 512, 512], vec![256, 256]] {
         let label = format!("embed 100k states, ψ {hidden:?}");
         let eps = embed_throughput(hidden);
