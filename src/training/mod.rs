@@ -39,10 +39,10 @@ pub enum TrainError {
 }
 
 /// Threads a training loop runs its ops on unless told otherwise (`--train-threads`; 0 = every core). One:
-/// the update's ops are too small to share. On this project's 2-core machine, one thread trained ψ 1.2× and
-/// the policy 1.3–1.5× faster than two at the CPU profile (256×2, batch 256), and about as fast at the paper's
-/// size (docs/results.md, session 9). The other core is then free for a second job. Results are bit-identical
-/// at any thread count, so this is a matter of speed only and not part of a stage's hash.
+/// the update's ops are too small to share, and on the project's 2-core machine one thread trained faster than
+/// two at the CPU profile and as fast at the paper's size (docs/results.md, session 9). The other core is then
+/// free for a second job. Results are bit-identical at any thread count, so this is a matter of speed only and
+/// not part of a stage's hash.
 pub const DEFAULT_TRAIN_THREADS: usize = 1;
 
 /// Run `f` (a training loop) on a pool of `threads` threads (0: as many as rayon's global pool has).
