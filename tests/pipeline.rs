@@ -408,7 +408,14 @@ fn every_pipeline_file_loads_with_each_profile() {
                 assert_eq!(p.policy, base.policy, "{}: paper = base", path.display());
             }
             if name == "cpu" {
-                assert!(p.tdr.steps <= 50_000 && p.policy.steps <= 50_000);
+                // a 2-core budget: at most a tenth of the paper's 1M steps
+                assert!(
+                    p.tdr.steps <= 100_000 && p.policy.steps <= 100_000,
+                    "{}: --profile cpu trains {} / {} steps",
+                    path.display(),
+                    p.tdr.steps,
+                    p.policy.steps
+                );
                 assert!(p.tdr.hidden.iter().all(|&w| w <= 256));
             }
         }
