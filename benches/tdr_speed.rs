@@ -13,7 +13,7 @@ use gas_etl::policy::{self, PolicyConfig, PolicyParams};
 use gas_etl::tdr::linear::{Matmul, Precision};
 use gas_etl::tdr::{self, TdrParams, model};
 use gas_etl::training::transitions::TransitionData;
-use gas_etl::training::{DEFAULT_TRAIN_THREADS, on_threads};
+use gas_etl::training::{default_train_threads, on_threads};
 use rand_chacha::ChaCha8Rng;
 use rand_core::SeedableRng;
 
@@ -388,7 +388,7 @@ fn policy_breakdown(
         batch,
         precision,
         steps as u64,
-        DEFAULT_TRAIN_THREADS,
+        default_train_threads(batch, hidden),
     );
     let pb = indicatif::ProgressBar::hidden();
     let model = tdr::TdrModel::load(&fx.tdr).unwrap();
@@ -480,14 +480,14 @@ fn main() {
             precision: Precision::Auto,
             ..TdrParams::default()
         };
-        let b = on_threads(DEFAULT_TRAIN_THREADS, || breakdown(&cfg, 20)).unwrap();
+        let threads = default_train_threads(cfg.batch, &cfg.hidden);
+        let b = on_threads(threads, || breakdown(&cfg, 20)).unwrap();
         println!("per update (ms): sample, forward+loss, backward, Adam, Polyak = {b:.1?}");
         return;
     }
     println!(
-        "TDR and policy update speed, burn backend `{}`, training loops on {} thread(s) ({} cores), bf16 kernels: {}",
+        "TDR and policy update speed, burn backend `{}`, {} cores (training loops on their default threads: one at the CPU profile, all at the paper's size), bf16 kernels: {}",
         gas_etl::training::backend_name(),
-        DEFAULT_TRAIN_THREADS,
         rayon::current_num_threads(),
         bf16::best()
             .map(|i| i.name())
@@ -533,7 +533,7 @@ fn main() {
             let sps = time_steps(
                 &cfg,
                 if *batch >= 1024 { 10 } else { 40 },
-                DEFAULT_TRAIN_THREADS,
+                default_train_threads(*batch, hidden),
             );
             let flops = update_flops(&cfg);
             let tail = if precision == Precision::F32 {
@@ -549,7 +549,7 @@ fn main() {
                 "  TDR {name:<30} {mm:<12} {sps:>7.2} steps/s   ({tail}{:.1} GFLOP per update)",
                 flops / 1e9
             );
-            let b = on_threads(DEFAULT_TRAIN_THREADS, || {
+            let b = on_threads(default_train_threads(*batch, hidden), || {
                 breakdown(&cfg, if *batch >= 1024 { 5 } else { 20 })
             })
             .unwrap();
@@ -574,12 +574,12 @@ fn main() {
                     *batch,
                     precision,
                     if big { 10 } else { 40 },
-                    DEFAULT_TRAIN_THREADS,
+                    default_train_threads(*batch, hidden),
                 );
                 println!(
                     "  policy {name:<27} obs {obs:>2}, action {act} {mm:<12} {sps:>7.2} steps/s"
                 );
-                let b = on_threads(DEFAULT_TRAIN_THREADS, || {
+                let b = on_threads(default_train_threads(*batch, hidden), || {
                     policy_breakdown(fx, hidden, *batch, precision, if big { 5 } else { 20 })
                 })
                 .unwrap();

@@ -37,10 +37,10 @@ pub struct Run {
     /// Python with ogbench==1.2.2 for the evaluation (default: gas-etl's venv, created on first use).
     #[arg(long)]
     python: Option<PathBuf>,
-    /// Threads of the two training loops, 0 = every core (the weights are the same at any count; other
-    /// stages use every core).
-    #[arg(long, default_value_t = gas_etl::training::DEFAULT_TRAIN_THREADS)]
-    train_threads: usize,
+    /// Threads of the two training loops, 0 = every core (default: one for updates up to batch 256 × width
+    /// 256, every core above; the weights are the same at any count; other stages use every core).
+    #[arg(long)]
+    train_threads: Option<usize>,
 }
 
 impl Run {

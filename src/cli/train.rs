@@ -45,9 +45,10 @@ struct TrainingFlags {
     /// Continue from the latest checkpoint in --out.
     #[arg(long)]
     resume: bool,
-    /// Threads of the training loop, 0 = every core (the weights are the same at any count).
-    #[arg(long, default_value_t = gas_etl::training::DEFAULT_TRAIN_THREADS)]
-    train_threads: usize,
+    /// Threads of the training loop, 0 = every core (default: one for updates up to batch 256 × width 256,
+    /// every core above; the weights are the same at any count).
+    #[arg(long)]
+    train_threads: Option<usize>,
 }
 
 /// `base` overlaid with `--config FILE` (any fields of the trainer's settings, e.g. a run's config.json,
@@ -114,10 +115,10 @@ impl TrainTdr {
         let mut cfg = read_config(base, a.common.config.as_deref())?;
         set_given!(cfg, a.common; steps, batch, hidden, seed, lr, checkpoint_every, precision);
         set_given!(cfg, a; gamma, expectile);
-        let cfg = cfg
-            .check()
-            .map_err(super::flag_error)?
-            .with_threads(a.common.train_threads);
+        let mut cfg = cfg.check().map_err(super::flag_error)?;
+        if let Some(n) = a.common.train_threads {
+            cfg = cfg.with_threads(n);
+        }
         let pb = show::steps_bar(cfg.steps, "train-tdr");
         let r = tdr::train(
             &a.transitions,
@@ -215,10 +216,10 @@ impl TrainPolicy {
         }
         set_given!(cfg, a.common; steps, batch, hidden, seed, lr, checkpoint_every, precision);
         set_given!(cfg, a; alpha, way_steps);
-        let cfg = cfg
-            .check()
-            .map_err(super::flag_error)?
-            .with_threads(a.common.train_threads);
+        let mut cfg = cfg.check().map_err(super::flag_error)?;
+        if let Some(n) = a.common.train_threads {
+            cfg = cfg.with_threads(n);
+        }
         let pb = show::steps_bar(cfg.steps, "train-policy");
         let r = policy::train(&a.transitions, &a.tdr, &a.out, &cfg, a.common.resume, &pb)?;
         pb.finish_and_clear();

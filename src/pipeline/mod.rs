@@ -173,9 +173,9 @@ pub struct RunOptions {
     pub force: Vec<Stage>,
     /// Python with ogbench==1.2.2 for the evaluation (default: gas-etl's venv, created on first use).
     pub python: Option<PathBuf>,
-    /// Threads of the training loops (0: every core); not part of any hash, since the weights do not depend
-    /// on it.
-    pub train_threads: usize,
+    /// Threads of the training loops (0: every core; None: [`crate::training::default_train_threads`]); not
+    /// part of any hash, since the weights do not depend on it.
+    pub train_threads: Option<usize>,
 }
 
 impl Default for RunOptions {
@@ -186,7 +186,7 @@ impl Default for RunOptions {
             until: None,
             force: Vec::new(),
             python: None,
-            train_threads: crate::training::DEFAULT_TRAIN_THREADS,
+            train_threads: None,
         }
     }
 }

@@ -181,7 +181,7 @@ impl PolicyParams {
         Ok(PolicyConfig {
             params: self.clone(),
             matmul,
-            threads: crate::training::DEFAULT_TRAIN_THREADS,
+            threads: crate::training::default_train_threads(self.batch, &self.hidden),
         })
     }
 }
@@ -216,7 +216,7 @@ impl PolicyConfig {
     }
 
     /// The same settings with the training loop on `threads` threads (0: every core); see
-    /// [`crate::training::DEFAULT_TRAIN_THREADS`].
+    /// [`crate::training::default_train_threads`].
     pub fn with_threads(mut self, threads: usize) -> Self {
         self.threads = threads;
         self
@@ -727,7 +727,7 @@ pub fn train(
         .map(|p| p.display().to_string())
         .unwrap_or_else(|| "none".into());
     let mut window = LossWindow::<4>::new();
-    // the loop's ops are small: see training::DEFAULT_TRAIN_THREADS
+    // small updates train faster on one thread: see training::default_train_threads
     crate::training::on_threads(cfg.threads(), || -> Result<(), PolicyError> {
         while step < cfg.steps {
             let b = sample_batch(&data, cfg, &mut batch_rng);

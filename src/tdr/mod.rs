@@ -184,7 +184,7 @@ impl TdrParams {
         Ok(TdrConfig {
             params: self.clone(),
             matmul,
-            threads: crate::training::DEFAULT_TRAIN_THREADS,
+            threads: crate::training::default_train_threads(self.batch, &self.hidden),
         })
     }
 }
@@ -220,7 +220,7 @@ impl TdrConfig {
     }
 
     /// The same settings with the training loop on `threads` threads (0: every core); see
-    /// [`crate::training::DEFAULT_TRAIN_THREADS`].
+    /// [`crate::training::default_train_threads`].
     pub fn with_threads(mut self, threads: usize) -> Self {
         self.threads = threads;
         self
@@ -635,7 +635,7 @@ pub fn train(
         .map(|p| p.display().to_string())
         .unwrap_or_else(|| "none".into());
     let mut window = LossWindow::<2>::new();
-    // the loop's ops are small: see training::DEFAULT_TRAIN_THREADS
+    // small updates train faster on one thread: see training::default_train_threads
     crate::training::on_threads(cfg.threads(), || -> Result<(), TdrError> {
         while step < cfg.steps {
             let batch = sample_batch(&data, cfg, &mut batch_rng);

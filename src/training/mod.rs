@@ -38,12 +38,23 @@ pub enum TrainError {
     Artifact(#[from] ArtifactError),
 }
 
-/// Threads a training loop runs its ops on unless told otherwise (`--train-threads`; 0 = every core). One:
-/// the update's ops are too small to share, and on the project's 2-core machine one thread trained faster than
-/// two at the CPU profile and as fast at the paper's size (docs/results.md, session 9). The other core is then
-/// free for a second job. Results are bit-identical at any thread count, so this is a matter of speed only and
-/// not part of a stage's hash.
-pub const DEFAULT_TRAIN_THREADS: usize = 1;
+/// Largest update (batch × widest layer) whose training loop runs on one thread by default.
+pub const ONE_THREAD_UPDATE: usize = 256 * 256;
+
+/// Threads a training loop runs its ops on unless told otherwise (`--train-threads`; 0 = every core): one for
+/// small updates (batch × widest layer ≤ [`ONE_THREAD_UPDATE`], the CPU profile), whose ops are too small to
+/// share, every core for larger ones. On the project's 2-core machine one thread trained the CPU-profile
+/// policy faster than two and ψ as fast, leaving a core for a second job, while two threads trained the
+/// paper's size faster (docs/results.md, session 9). Results are bit-identical at any thread count, so this
+/// is a matter of speed only and not part of a stage's hash.
+pub fn default_train_threads(batch: usize, hidden: &[usize]) -> usize {
+    let widest = hidden.iter().copied().max().unwrap_or(0);
+    if batch.saturating_mul(widest) <= ONE_THREAD_UPDATE {
+        1
+    } else {
+        0
+    }
+}
 
 /// Run `f` (a training loop) on a pool of `threads` threads (0: as many as rayon's global pool has).
 pub fn on_threads<R: Send>(threads: usize, f: impl FnOnce() -> R + Send) -> Result<R, TrainError> {
@@ -514,6 +525,14 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn small_updates_train_on_one_thread_and_large_ones_on_every_core() {
+        assert_eq!(default_train_threads(256, &[256, 256]), 1);
+        assert_eq!(default_train_threads(64, &[32, 32]), 1);
+        assert_eq!(default_train_threads(1024, &[512, 512, 512]), 0);
+        assert_eq!(default_train_threads(512, &[256, 256]), 0);
+    }
 
     #[test]
     fn backend_names() {
