@@ -218,6 +218,13 @@ fn update_flops(cfg: &TdrParams) -> f64 {
     k * b * (3.0 * per_row + 2.0 * per_row + 2.0 * (2.0 * per_row - first))
 }
 
+/// Adds one update's five parts (the gaps between six instants), in ms averaged over `steps`, to `total`.
+fn add_parts(total: &mut [f64; 5], t: [Instant; 6], steps: usize) {
+    for (k, w) in t.windows(2).enumerate() {
+        total[k] += (w[1] - w[0]).as_secs_f64() * 1e3 / steps as f64;
+    }
+}
+
 /// Milliseconds per TDR update in each part: batch sampling, forward + loss, backward, Adam, Polyak.
 fn breakdown(cfg: &TdrParams, steps: usize) -> [f64; 5] {
     use burn::optim::GradientsParams;
@@ -241,12 +248,7 @@ fn breakdown(cfg: &TdrParams, steps: usize) -> [f64; 5] {
         target = gas_etl::training::polyak(&online, target, cfg.polyak);
         let t5 = Instant::now();
         if step >= 3 {
-            for (k, (a, b)) in [(t0, t1), (t1, t2), (t2, t3), (t3, t4), (t4, t5)]
-                .into_iter()
-                .enumerate()
-            {
-                total[k] += (b - a).as_secs_f64() * 1e3 / steps as f64;
-            }
+            add_parts(&mut total, [t0, t1, t2, t3, t4, t5], steps);
         }
     }
     total
@@ -418,12 +420,7 @@ fn policy_breakdown(
         target = gas_etl::training::polyak(&agent, target, cfg.polyak);
         let t5 = Instant::now();
         if step >= 3 {
-            for (k, (a, b)) in [(t0, t1), (t1, t2), (t2, t3), (t3, t4), (t4, t5)]
-                .into_iter()
-                .enumerate()
-            {
-                total[k] += (b - a).as_secs_f64() * 1e3 / steps as f64;
-            }
+            add_parts(&mut total, [t0, t1, t2, t3, t4, t5], steps);
         }
     }
     total
