@@ -58,7 +58,7 @@ fn time_steps(cfg: &TdrParams, steps: usize, threads: usize) -> f64 {
     let path = dir.path().join("t.parquet");
     write_transitions(&data, 2, &path);
     let pb = indicatif::ProgressBar::hidden();
-    let c = c.check().unwrap().with_threads(threads);
+    let c = c.check().unwrap().with_threads(Some(threads));
     let r = tdr::train(&path, None, dir.path(), &c, false, &pb).unwrap();
     let _ = r;
     // steps/s from the metrics table (skip the 3 warm-up steps)
@@ -342,7 +342,7 @@ fn policy_cfg(
     }
     .check()
     .unwrap()
-    .with_threads(threads)
+    .with_threads(Some(threads))
 }
 
 /// Steps/s of `policy::train` (the pipeline's entry point) with its loop on `threads` threads: the difference

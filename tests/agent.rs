@@ -672,7 +672,7 @@ fn the_thread_count_does_not_change_the_policy() {
     };
     let weights = |threads: usize| {
         let out = w.root.join(format!("threads{threads}"));
-        let checked = cfg.check().unwrap().with_threads(threads);
+        let checked = cfg.check().unwrap().with_threads(Some(threads));
         policy::train(&w.transitions, &w.tdr, &out, &checked, false, &pb).unwrap();
         [
             std::fs::read(out.join("model.bpk")).unwrap(),

@@ -584,7 +584,7 @@ fn the_thread_count_does_not_change_the_weights() {
     };
     let weights = |threads: usize| {
         let out = dir.path().join(format!("t{threads}"));
-        let checked = cfg.check().unwrap().with_threads(threads);
+        let checked = cfg.check().unwrap().with_threads(Some(threads));
         assert_eq!(checked.threads(), threads);
         tdr::train(&t, None, &out, &checked, false, &pb).unwrap();
         std::fs::read(out.join("model.bpk")).unwrap()

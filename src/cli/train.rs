@@ -115,10 +115,10 @@ impl TrainTdr {
         let mut cfg = read_config(base, a.common.config.as_deref())?;
         set_given!(cfg, a.common; steps, batch, hidden, seed, lr, checkpoint_every, precision);
         set_given!(cfg, a; gamma, expectile);
-        let mut cfg = cfg.check().map_err(super::flag_error)?;
-        if let Some(n) = a.common.train_threads {
-            cfg = cfg.with_threads(n);
-        }
+        let cfg = cfg
+            .check()
+            .map_err(super::flag_error)?
+            .with_threads(a.common.train_threads);
         let pb = show::steps_bar(cfg.steps, "train-tdr");
         let r = tdr::train(
             &a.transitions,
@@ -216,10 +216,10 @@ impl TrainPolicy {
         }
         set_given!(cfg, a.common; steps, batch, hidden, seed, lr, checkpoint_every, precision);
         set_given!(cfg, a; alpha, way_steps);
-        let mut cfg = cfg.check().map_err(super::flag_error)?;
-        if let Some(n) = a.common.train_threads {
-            cfg = cfg.with_threads(n);
-        }
+        let cfg = cfg
+            .check()
+            .map_err(super::flag_error)?
+            .with_threads(a.common.train_threads);
         let pb = show::steps_bar(cfg.steps, "train-policy");
         let r = policy::train(&a.transitions, &a.tdr, &a.out, &cfg, a.common.resume, &pb)?;
         pb.finish_and_clear();

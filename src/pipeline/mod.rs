@@ -161,7 +161,7 @@ use stages::run_stage;
 pub use file::Pipeline;
 
 /// How to run a pipeline (none of this changes the results).
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Default)]
 pub struct RunOptions {
     /// Root of the artifact tree (default `artifacts`).
     pub artifacts: PathBuf,
@@ -176,19 +176,6 @@ pub struct RunOptions {
     /// Threads of the training loops (0: every core; None: [`crate::training::default_train_threads`]); not
     /// part of any hash, since the weights do not depend on it.
     pub train_threads: Option<usize>,
-}
-
-impl Default for RunOptions {
-    fn default() -> Self {
-        Self {
-            artifacts: PathBuf::new(),
-            from: None,
-            until: None,
-            force: Vec::new(),
-            python: None,
-            train_threads: None,
-        }
-    }
 }
 
 /// What a stage did in this run.

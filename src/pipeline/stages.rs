@@ -106,10 +106,7 @@ fn train_tdr(c: &Ctx) -> Result<Built, PipelineError> {
     let val = val_transitions
         .exists()
         .then_some(val_transitions.as_path());
-    let cfg = match c.opts.train_threads {
-        Some(n) => c.p.tdr.clone().with_threads(n),
-        None => c.p.tdr.clone(),
-    };
+    let cfg = c.p.tdr.clone().with_threads(c.opts.train_threads);
     let r = tdr::train(&c.transitions(), val, c.out, &cfg, true, &c.bar).map_err(c.err())?;
     b.resumed = r.resumed_from.is_some();
     b.put("steps", json!(r.steps));
@@ -202,10 +199,7 @@ fn graph_stage(c: &Ctx) -> Result<Built, PipelineError> {
 fn train_policy(c: &Ctx) -> Result<Built, PipelineError> {
     let mut b = Built::default();
     let tdr_dir = &c.dirs[&Stage::TrainTdr];
-    let cfg = match c.opts.train_threads {
-        Some(n) => c.p.policy.clone().with_threads(n),
-        None => c.p.policy.clone(),
-    };
+    let cfg = c.p.policy.clone().with_threads(c.opts.train_threads);
     let r = policy::train(&c.transitions(), tdr_dir, c.out, &cfg, true, &c.bar).map_err(c.err())?;
     b.resumed = r.resumed_from.is_some();
     b.put("steps", json!(r.steps));

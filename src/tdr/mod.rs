@@ -219,10 +219,12 @@ impl TdrConfig {
         self.matmul
     }
 
-    /// The same settings with the training loop on `threads` threads (0: every core); see
-    /// [`crate::training::default_train_threads`].
-    pub fn with_threads(mut self, threads: usize) -> Self {
-        self.threads = threads;
+    /// The same settings with the training loop on `threads` threads (0: every core; None keeps the default
+    /// for the size, [`crate::training::default_train_threads`]).
+    pub fn with_threads(mut self, threads: Option<usize>) -> Self {
+        if let Some(n) = threads {
+            self.threads = n;
+        }
         self
     }
 

@@ -56,8 +56,11 @@ pub fn default_train_threads(batch: usize, hidden: &[usize]) -> usize {
     }
 }
 
-/// Run `f` (a training loop) on a pool of `threads` threads (0: as many as rayon's global pool has).
+/// Run `f` (a training loop) on a pool of `threads` threads (0: in the current pool, every core by default).
 pub fn on_threads<R: Send>(threads: usize, f: impl FnOnce() -> R + Send) -> Result<R, TrainError> {
+    if threads == 0 {
+        return Ok(f());
+    }
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
