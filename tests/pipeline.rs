@@ -467,3 +467,65 @@ fn damaged_tables_are_rebuilt_and_fail_validation() {
     let (code, _, err) = run(&["validate", &s(&table)]);
     assert_eq!(code, 0, "{err}");
 }
+
+#[test]
+fn raising_the_steps_continues_the_shorter_run_with_the_same_bytes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let opts = |root: &str| RunOptions {
+        artifacts: tmp.path().join(root),
+        until: Some(Stage::TrainTdr),
+        ..Default::default()
+    };
+    let tdr = |sum: &pipeline::Summary| {
+        sum.stages
+            .iter()
+            .find(|r| r.stage == Stage::TrainTdr)
+            .unwrap()
+            .clone()
+    };
+    let short = Pipeline::load(&tiny_pipeline(tmp.path(), 0.99, 100), None, None, None).unwrap();
+    let long_file = tiny_pipeline(tmp.path(), 0.99, 200);
+    let long = Pipeline::load(&long_file, None, None, None).unwrap();
+    let first = pipeline::run(&short, &opts("a"), &pipeline::Quiet).unwrap();
+    let a = pipeline::run(&long, &opts("a"), &pipeline::Quiet).unwrap();
+    let r = tdr(&a);
+    assert_eq!(r.status, Status::Resumed);
+    assert_eq!(r.figures["resumed_from"], 100);
+    assert_eq!(r.figures["continued_from"], tdr(&first).hash.as_str());
+    assert_eq!(r.figures["steps"], 200);
+    // the same bytes as a 200-step run from scratch, whose metrics rows it also has
+    let b = pipeline::run(&long, &opts("b"), &pipeline::Quiet).unwrap();
+    assert_eq!(tdr(&b).status, Status::Ran);
+    assert_eq!(tdr(&b).hash, r.hash);
+    let read = |dir: &Path, f: &str| std::fs::read(dir.join(f)).unwrap();
+    let (continued, fresh) = (r.dir.clone(), tdr(&b).dir);
+    // (optim.bpk is not compared: burn writes the optimiser's per-parameter map in hash order, which varies
+    // from run to run even from scratch)
+    for f in ["model.bpk", "checkpoints/step-0000000200/target.bpk"] {
+        assert!(read(&continued, f) == read(&fresh, f), "{f} differs");
+    }
+    let rows = |dir: &Path| {
+        let st: serde_json::Value = serde_json::from_slice(&read(dir, "state.json")).unwrap();
+        st["metrics"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|m| (m["step"].clone(), m["val_loss"].clone()))
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(rows(&continued), rows(&fresh));
+    // other settings (another seed) or --force start from scratch
+    let other = Pipeline::load(&long_file, Some("other"), None, None).unwrap();
+    let c = pipeline::run(&other, &opts("a"), &pipeline::Quiet).unwrap();
+    assert_eq!(tdr(&c).status, Status::Ran);
+    assert!(!tdr(&c).figures.contains_key("continued_from"));
+    let forced = RunOptions {
+        force: vec![Stage::TrainTdr],
+        ..opts("b")
+    };
+    let short_forced = pipeline::run(&short, &opts("b"), &pipeline::Quiet).unwrap();
+    assert_eq!(tdr(&short_forced).status, Status::Ran);
+    let d = pipeline::run(&long, &forced, &pipeline::Quiet).unwrap();
+    assert_eq!(tdr(&d).status, Status::Ran);
+    assert!(read(&tdr(&d).dir, "model.bpk") == read(&continued, "model.bpk"));
+}

@@ -137,3 +137,96 @@ pub(super) fn link_or_copy(src: &Path, dst: &Path) -> Result<(), PipelineError> 
     }
     Ok(())
 }
+
+/// A finished training run to continue from: its stage hash and the step of the checkpoint taken.
+#[derive(Debug, Clone, PartialEq)]
+pub(super) struct Continued {
+    pub hash: String,
+    pub step: u64,
+}
+
+/// Start a training stage that has no checkpoint yet from a finished run of the same stage that trained fewer
+/// steps on the same inputs with otherwise the same settings (a budget sweep's shorter run). Resuming with more
+/// steps is exact, so the stage still ends with the bytes of an uninterrupted run; only checkpoints at a step where
+/// an uninterrupted run also logs (and validates) are taken, so its metrics rows match too. Links that run's
+/// newest such checkpoint into `partial` and says which it was; `None` when there is no such run.
+pub(super) fn continue_shorter_run(
+    stage_dir: &Path,
+    rec: &StageRecord,
+    partial: &Path,
+) -> Result<Option<Continued>, PipelineError> {
+    use serde_json::Value;
+    if crate::training::latest_checkpoint(partial).is_some() {
+        return Ok(None);
+    }
+    let steps = |c: &Value| c.get("steps").and_then(Value::as_u64);
+    let Some(target) = steps(&rec.config) else {
+        return Ok(None);
+    };
+    let without_steps = |c: &Value| {
+        let mut c = c.clone();
+        if let Some(o) = c.as_object_mut() {
+            o.remove("steps");
+        }
+        c
+    };
+    let want = without_steps(&rec.config);
+    let aligned = |step: u64| {
+        ["log_every", "val_every"].iter().all(|k| {
+            let every = rec.config.get(*k).and_then(Value::as_u64).unwrap_or(0);
+            every == 0 || step.is_multiple_of(every)
+        })
+    };
+    let mut best: Option<(u64, String, PathBuf)> = None;
+    let Ok(runs) = std::fs::read_dir(stage_dir) else {
+        return Ok(None);
+    };
+    for run in runs.flatten() {
+        let name = run.file_name().to_string_lossy().into_owned();
+        // finished runs only: `<hash>`, not `<hash>.partial`, `<hash>.old` or `latest`
+        if name.contains('.') || name == "latest" || name == rec.hash {
+            continue;
+        }
+        let Some(other) = read_record(&run.path()) else {
+            continue;
+        };
+        if other.stage != rec.stage
+            || other.inputs != rec.inputs
+            || without_steps(&other.config) != want
+            || !steps(&other.config).is_some_and(|s| s < target)
+        {
+            continue;
+        }
+        let Ok(cks) = std::fs::read_dir(crate::training::ckpt_root(&run.path())) else {
+            continue;
+        };
+        for ck in cks.flatten() {
+            let state: Option<Value> = std::fs::read(ck.path().join("state.json"))
+                .ok()
+                .and_then(|b| serde_json::from_slice(&b).ok());
+            let Some(step) = state.as_ref().and_then(|s| s["step"].as_u64()) else {
+                continue;
+            };
+            if step > 0
+                && step < target
+                && aligned(step)
+                && best.as_ref().is_none_or(|(s, ..)| step > *s)
+            {
+                best = Some((step, name.clone(), ck.path()));
+            }
+        }
+    }
+    let Some((step, hash, ck)) = best else {
+        return Ok(None);
+    };
+    let root = crate::training::ckpt_root(partial);
+    let _ = std::fs::remove_dir_all(&root);
+    let ck_name = ck.file_name().expect("a checkpoint directory").to_owned();
+    let dst = root.join(&ck_name);
+    std::fs::create_dir_all(&dst).map_err(io_err(&dst))?;
+    for f in std::fs::read_dir(&ck).map_err(io_err(&ck))?.flatten() {
+        link_or_copy(&f.path(), &dst.join(f.file_name()))?;
+    }
+    artifact::write_atomic(&root.join("latest"), ck_name.to_string_lossy().as_bytes())?;
+    Ok(Some(Continued { hash, step }))
+}

@@ -8,7 +8,9 @@
 //! in `ARTIFACTS/<file>/<stage>/<hash>/`, where the hash covers the stage's config and its inputs' hashes
 //! (for ingest: the dataset files' sha256), so a stage whose hash exists is up to date and is skipped, and
 //! changing θ_TE reruns only TE, cluster, graph and eval. A stage is built in `<hash>.partial/` and renamed
-//! when it is complete; an interrupted training stage resumes from its last checkpoint there. `<stage>/latest`
+//! when it is complete; an interrupted training stage resumes from its last checkpoint there, and a training
+//! stage that only raises `steps` over a finished run continues that run's checkpoint (the bytes are those of a
+//! run trained from scratch: `--force` the stage to retrain it anyway). `<stage>/latest`
 //! links the most recent hash, and `ARTIFACTS/<file>/summary.json` records every stage of the last run.
 
 use std::collections::BTreeMap;
@@ -523,8 +525,25 @@ fn build(
         std::fs::remove_dir_all(&partial).map_err(io_err(&partial))?;
     }
     std::fs::create_dir_all(&partial).map_err(io_err(&partial))?;
+    let continued = if training && !forced {
+        cache::continue_shorter_run(stage_dir, &record, &partial)?
+    } else {
+        None
+    };
+    if let Some(c) = &continued {
+        rep.say(&format!(
+            "{stage}: continuing from {} at step {} (a finished run with the same settings and fewer steps)",
+            c.hash, c.step
+        ));
+    }
     let t0 = Instant::now();
-    let stages::Built { figures, resumed } = run_stage(p, opts, stage, dirs, &partial, rep)?;
+    let stages::Built {
+        mut figures,
+        resumed,
+    } = run_stage(p, opts, stage, dirs, &partial, rep)?;
+    if let Some(c) = continued {
+        figures.insert("continued_from".into(), json!(c.hash));
+    }
     let wall_s = t0.elapsed().as_secs_f64();
     record.wall_s = wall_s;
     record.figures = figures.clone();
