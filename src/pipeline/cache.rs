@@ -193,7 +193,7 @@ pub(super) fn continue_shorter_run(
         if other.stage != rec.stage
             || other.inputs != rec.inputs
             || without_steps(&other.config) != want
-            || !steps(&other.config).is_some_and(|s| s < target)
+            || steps(&other.config).is_none_or(|s| s >= target)
         {
             continue;
         }
