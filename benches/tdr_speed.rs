@@ -2,7 +2,7 @@
 //! network, expectile loss, Adam, Polyak) and of the policy update (value, 2 critics, actor) at the paper's
 //! size (512×3, batch 1024) and at the CPU profile, for f32 and bf16 matrix products; the cost of the pieces of
 //! one MLP layer; and the bf16 kernels' GFLOP/s at the update's shapes. `cargo bench --bench tdr_speed
-//! [-- quick | threads | profile]`. Compare with `benches/jax_tdr.py` (JAX, f32) and `benches/torch_tdr.py` (PyTorch, f32 and bf16
+//! [-- quick | threads | profile | profile-policy]` (the last two time one configuration, for `perf record`). Compare with `benches/jax_tdr.py` (JAX, f32) and `benches/torch_tdr.py` (PyTorch, f32 and bf16
 //! autocast), the same network and loss.
 
 use std::time::Instant;
@@ -469,6 +469,17 @@ fn main() {
             precisions.push(Precision::Bf16);
         }
         threads(&profiles, &precisions, &policy_fixture(29, 8));
+        return;
+    }
+    if std::env::args().any(|a| a == "profile-policy") {
+        // one configuration only, for `perf record`: the CPU-profile policy update at the ant's shapes, f32
+        let fx = policy_fixture(29, 8);
+        let (hidden, batch) = (vec![256, 256], 256);
+        let b = on_threads(default_train_threads(batch, &hidden), || {
+            policy_breakdown(&fx, &hidden, batch, Precision::F32, 2000)
+        })
+        .unwrap();
+        println!("per update (ms): sample, forward+losses, backward, Adam, Polyak = {b:.2?}");
         return;
     }
     if std::env::args().any(|a| a == "profile") {
