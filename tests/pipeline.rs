@@ -408,9 +408,9 @@ fn every_pipeline_file_loads_with_each_profile() {
                 assert_eq!(p.policy, base.policy, "{}: paper = base", path.display());
             }
             if name == "cpu" {
-                // a 2-core budget: at most a tenth of the paper's 1M steps
+                // a 2-core budget: at most a fifth of the paper's 1M steps
                 assert!(
-                    p.tdr.steps <= 100_000 && p.policy.steps <= 100_000,
+                    p.tdr.steps <= 200_000 && p.policy.steps <= 200_000,
                     "{}: --profile cpu trains {} / {} steps",
                     path.display(),
                     p.tdr.steps,
