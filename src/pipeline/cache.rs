@@ -139,7 +139,7 @@ pub(super) fn link_or_copy(src: &Path, dst: &Path) -> Result<(), PipelineError> 
 }
 
 /// A finished training run to continue from: its stage hash and the step of the checkpoint taken.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug)]
 pub(super) struct Continued {
     pub hash: String,
     pub step: u64,
@@ -171,6 +171,18 @@ pub(super) fn continue_shorter_run(
         c
     };
     let want = without_steps(&rec.config);
+    // a checkpoint the trainer would refuse to resume (another backend, other matrix products) is no start
+    let Some(matmul) =
+        serde_json::from_value::<crate::tdr::linear::Precision>(rec.config["precision"].clone())
+            .ok()
+            .and_then(|p| {
+                crate::tdr::linear::Matmul::resolve(p, crate::training::backend_name()).ok()
+            })
+    else {
+        return Ok(None);
+    };
+    let resumable =
+        |s: &Value| s["backend"] == crate::training::backend_name() && s["matmul"] == matmul.name();
     let aligned = |step: u64| {
         ["log_every", "val_every"].iter().all(|k| {
             let every = rec.config.get(*k).and_then(Value::as_u64).unwrap_or(0);
@@ -204,7 +216,11 @@ pub(super) fn continue_shorter_run(
             let state: Option<Value> = std::fs::read(ck.path().join("state.json"))
                 .ok()
                 .and_then(|b| serde_json::from_slice(&b).ok());
-            let Some(step) = state.as_ref().and_then(|s| s["step"].as_u64()) else {
+            let Some(step) = state
+                .as_ref()
+                .filter(|s| resumable(s))
+                .and_then(|s| s["step"].as_u64())
+            else {
                 continue;
             };
             if step > 0
