@@ -37,6 +37,7 @@ fn main() {
             PlannerConfig {
                 way_steps: h,
                 final_goal_nodes: 2,
+                stall_decisions: 0,
             },
         );
         // 20 episodes: goal = last state of trajectory k, queries = the 200 states of trajectory k + 2500

@@ -396,6 +396,7 @@ fn cfg(env: &str) -> EvalConfig {
         seed_offset: 0,
         way_steps: 2.0,
         final_goal_nodes: 2,
+        stall_decisions: 0,
         max_steps: 15,
     }
 }

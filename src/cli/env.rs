@@ -54,6 +54,10 @@ pub struct Eval {
     /// kitchen 1).
     #[arg(long)]
     final_goal_nodes: Option<usize>,
+    /// Take a node out of the graph for the episode once it has been the subgoal for more than this many
+    /// decisions in a row (default 0: off, the paper's planner).
+    #[arg(long)]
+    stall_decisions: Option<usize>,
     /// Python with ogbench==1.2.2 (default: gas-etl's own venv, created on first use).
     #[arg(long)]
     python: Option<PathBuf>,
@@ -91,6 +95,7 @@ impl Eval {
             way_steps: self.way_steps,
             max_steps: self.max_steps.unwrap_or(base.max_steps),
             final_goal_nodes: self.final_goal_nodes.unwrap_or(base.final_goal_nodes),
+            stall_decisions: self.stall_decisions.unwrap_or(base.stall_decisions),
             save_trajectories: self.save_trajectories,
             workers: self.workers.unwrap_or(base.workers),
             timeout_s: self.timeout_s.unwrap_or(base.timeout_s),
@@ -114,6 +119,14 @@ impl Eval {
         let (rows, mean) = eval::success_table(&o.results);
         let tasks: Vec<(usize, f64)> = rows.iter().map(|r| (r.0, r.1)).collect();
         show::success(&cfg.env, cfg.episodes as u64, &tasks, mean);
+        if cfg.stall_decisions > 0 {
+            let (nodes, episodes) = eval::blocked_totals(&o.results);
+            println!(
+                "stall handling ({} decisions): {nodes} nodes taken out, in {episodes} of {} episodes",
+                cfg.stall_decisions,
+                o.results.len()
+            );
+        }
         println!("wrote {}", o.table.path.display());
         if let Some(t) = o.trajectories {
             println!("wrote {} ({} rows)", t.path.display(), t.rows);
@@ -147,6 +160,7 @@ impl Plan {
         let cfg = PlannerConfig {
             way_steps: self.horizon.way_steps()? as f64,
             final_goal_nodes: d.map_or(settings::FINAL_GOAL_NODES, |d| d.final_goal_nodes),
+            stall_decisions: 0,
         };
         let model = tdr::TdrModel::load(&self.tdr)?;
         edges::check_built_with(&self.graph, &model.weights_sha256, &self.tdr)?;
@@ -235,6 +249,7 @@ impl Reach {
             PlannerConfig {
                 way_steps: cfg.way_steps,
                 final_goal_nodes: cfg.final_goal_nodes,
+                stall_decisions: cfg.stall_decisions,
             },
             &run,
         )?;

@@ -66,6 +66,10 @@ pub struct EvalParams {
     pub way_steps: Option<u32>,
     /// Final-goal switch: path length (nodes) at or below which the true goal is used.
     pub final_goal_nodes: usize,
+    /// Stall handling: take a node out of the graph for the episode once it has been the subgoal for more than
+    /// this many decisions in a row (0: off, the paper's planner).
+    #[serde(default)]
+    pub stall_decisions: usize,
     /// Step limit per episode (0: the environment's own).
     pub max_steps: usize,
     /// Also write trajectories.parquet (per-step positions and subgoals).
@@ -85,6 +89,7 @@ impl EvalParams {
             seed_offset: 0,
             way_steps: None,
             final_goal_nodes: d.final_goal_nodes,
+            stall_decisions: 0,
             max_steps: 0,
             save_trajectories: false,
             workers: 0,
@@ -112,6 +117,7 @@ impl EvalParams {
             seed_offset: self.seed_offset,
             way_steps: h as f64,
             final_goal_nodes: self.final_goal_nodes,
+            stall_decisions: self.stall_decisions,
             max_steps: self.max_steps,
         })
     }
@@ -151,8 +157,16 @@ pub struct EvalConfig {
     pub way_steps: f64,
     /// Final-goal switch (path length in nodes).
     pub final_goal_nodes: usize,
+    /// Stall handling (0: off); left out of the written config when off, so runs from before it keep their
+    /// content hashes.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub stall_decisions: usize,
     /// Step limit (0: the environment's own).
     pub max_steps: usize,
+}
+
+fn is_zero(n: &usize) -> bool {
+    *n == 0
 }
 
 /// One finished episode.
@@ -164,6 +178,8 @@ pub struct EpisodeResult {
     pub success: bool,
     pub steps: u64,
     pub ret: f64,
+    /// Nodes the stall handling took out of the graph in this episode (0 when it is off).
+    pub blocked: usize,
     /// Per-step rows, when trajectories are recorded.
     #[serde(skip)]
     pub trajectory: Option<Trajectory>,
@@ -253,6 +269,7 @@ pub fn evaluate(
         PlannerConfig {
             way_steps: cfg.way_steps,
             final_goal_nodes: cfg.final_goal_nodes,
+            stall_decisions: cfg.stall_decisions,
         },
     );
     let first = Bridge::start(&run.python, &run.script, &cfg.env, run.knobs.timeout)
@@ -444,6 +461,7 @@ impl Worker<'_, '_> {
             success,
             steps,
             ret,
+            blocked: plan.blocked().len(),
             trajectory: traj,
         })
     }
@@ -643,6 +661,13 @@ pub fn success_table(results: &[EpisodeResult]) -> (Vec<(usize, f64, usize)>, f6
         .collect();
     let mean = rows.iter().map(|r| r.1).sum::<f64>() / rows.len().max(1) as f64;
     (rows, mean)
+}
+
+/// Stall handling over a set of results: nodes taken out in all, and the episodes that took any out.
+pub fn blocked_totals(results: &[EpisodeResult]) -> (usize, usize) {
+    let nodes = results.iter().map(|r| r.blocked).sum();
+    let episodes = results.iter().filter(|r| r.blocked > 0).count();
+    (nodes, episodes)
 }
 
 /// What `evaluate_to_dir` wrote.

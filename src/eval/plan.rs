@@ -5,6 +5,11 @@
 //! first step of an episode takes the nearest node). The subgoal is the furthest node on the path within H of
 //! h (else the path's first node). When the chosen path has at most `final_goal_nodes` nodes the planner
 //! switches, for the rest of the episode, to the true goal ψ(g).
+//!
+//! Stall handling (off by default, not in the paper): when one node has been the subgoal for more than
+//! `stall_decisions` decisions in a row, the policy cannot reach it from here (typically an edge that ψ drew
+//! through a wall), so the node is taken out of the graph for the rest of the episode and the paths are
+//! recomputed around it. If that would cut the goal off, the node stays and its count starts again.
 
 use crate::graph::edges::{GoalPaths, Graph, GraphError};
 use crate::graph::embeddings::dist;
@@ -26,6 +31,9 @@ pub struct PlannerConfig {
     pub way_steps: f64,
     /// Switch to the true goal when the chosen path has at most this many nodes (2; kitchen 1).
     pub final_goal_nodes: usize,
+    /// Take a node out of the graph, for the rest of the episode, once it has been the subgoal for more than
+    /// this many decisions in a row (0: never, as in the paper).
+    pub stall_decisions: usize,
 }
 
 /// A graph prepared for planning: the graph plus a radius-H index over its nodes.
@@ -55,6 +63,8 @@ impl<'g> Planner<'g> {
             path: Vec::new(),
             switched: false,
             last: Decision::default(),
+            held: None,
+            blocked: Vec::new(),
         })
     }
 }
@@ -67,6 +77,10 @@ pub struct EpisodePlan<'p, 'g> {
     path: Vec<u32>,
     switched: bool,
     last: Decision,
+    /// The current subgoal node and for how many decisions in a row it has been the subgoal.
+    held: Option<(u32, usize)>,
+    /// Nodes taken out of the graph for this episode (stall handling).
+    blocked: Vec<u32>,
 }
 
 /// How the last decision was made, for the planner's diagnosis.
@@ -77,6 +91,8 @@ pub struct Decision {
     pub lost: bool,
     /// The planned distance to the goal, d(h, v*) + dist(v* → g), when a node within H was chosen.
     pub remaining: Option<f64>,
+    /// A stalled subgoal was taken out of the graph at this decision (and the paths recomputed).
+    pub blocked: bool,
 }
 
 impl EpisodePlan<'_, '_> {
@@ -95,8 +111,51 @@ impl EpisodePlan<'_, '_> {
         self.last
     }
 
+    /// The nodes taken out of the graph so far in this episode (stall handling), in the order they stalled.
+    pub fn blocked(&self) -> &[u32] {
+        &self.blocked
+    }
+
     /// One decision for the state embedding `h`.
     pub fn step(&mut self, h: &[f32]) -> Target {
+        let t = self.choose(h);
+        let limit = self.planner.cfg.stall_decisions;
+        let Target::Node(v) = t else {
+            self.held = None;
+            return t;
+        };
+        let count = match self.held {
+            Some((u, n)) if u == v => n + 1,
+            _ => 1,
+        };
+        self.held = Some((v, count));
+        if limit == 0 || count <= limit {
+            return t;
+        }
+        self.blocked.push(v);
+        match self.planner.graph.goal_paths_avoiding(
+            &self.goal,
+            self.planner.cfg.way_steps,
+            &self.blocked,
+        ) {
+            Ok(paths) => {
+                self.paths = paths;
+                self.path.clear();
+                self.held = None;
+                let t = self.step(h);
+                self.last.blocked = true;
+                t
+            }
+            Err(_) => {
+                // the goal needs v: keep it and count again
+                self.blocked.pop();
+                self.held = Some((v, 1));
+                t
+            }
+        }
+    }
+
+    fn choose(&mut self, h: &[f32]) -> Target {
         if self.switched {
             self.last = Decision::default();
             return Target::Goal;
@@ -121,6 +180,7 @@ impl EpisodePlan<'_, '_> {
         self.last = Decision {
             lost: best.is_none(),
             remaining: best.map(|b| b.0),
+            blocked: false,
         };
         match best {
             Some((_, v)) => self.path = self.paths.path(v).unwrap_or_default(),
@@ -180,6 +240,7 @@ mod tests {
             PlannerConfig {
                 way_steps: 2.5,
                 final_goal_nodes: 2,
+                stall_decisions: 0,
             },
         );
         let mut ep = planner.episode(&[18.5, 0.0]).unwrap();
@@ -205,6 +266,7 @@ mod tests {
             PlannerConfig {
                 way_steps: 2.5,
                 final_goal_nodes: 2,
+                stall_decisions: 0,
             },
         );
         let mut ep = planner.episode(&[18.0, 0.0]).unwrap();
@@ -214,12 +276,102 @@ mod tests {
             ep.last_decision(),
             Decision {
                 lost: true,
-                remaining: None
+                remaining: None,
+                blocked: false,
             }
         );
         assert_eq!(t, Target::Node(2));
         let kept = ep.path().to_vec();
         ep.step(&[4.0, 20.0]); // still nothing within H: keep the previous path
         assert_eq!(ep.path(), &kept[..]);
+    }
+
+    fn detour_graph() -> Graph {
+        // two routes from node 0 to node 2: the short one through 1, a longer one through 3 and 4
+        let psi = vec![0.0, 0.0, 2.0, 0.0, 4.0, 0.0, 1.0, 2.0, 3.0, 2.0];
+        let e = |src, dst, weight| crate::graph::edges::Edge {
+            src,
+            dst,
+            weight,
+            bridge: false,
+        };
+        Graph::from_edges(
+            Nodes { psi, dim: 2 },
+            &[
+                e(0, 1, 2.0),
+                e(1, 2, 2.0),
+                e(0, 3, 2.3),
+                e(3, 4, 2.0),
+                e(4, 2, 2.3),
+            ],
+        )
+    }
+
+    #[test]
+    fn a_stalled_subgoal_is_taken_out_and_the_path_goes_around() {
+        let g = detour_graph();
+        let cfg = PlannerConfig {
+            way_steps: 2.5,
+            final_goal_nodes: 1,
+            stall_decisions: 3,
+        };
+        let planner = Planner::new(&g, cfg);
+        let mut ep = planner.episode(&[5.0, 0.0]).unwrap();
+        let h = [0.1, 0.0]; // the agent never moves
+        for _ in 0..3 {
+            assert_eq!(ep.step(&h), Target::Node(1));
+            assert!(!ep.last_decision().blocked);
+        }
+        // the fourth decision on node 1 takes it out: the detour through 3 and 4
+        assert_eq!(ep.step(&h), Target::Node(3));
+        assert!(ep.last_decision().blocked);
+        assert_eq!(ep.blocked(), &[1]);
+        assert_eq!(ep.path(), &[3, 4, 2]);
+        // a subgoal that keeps changing never stalls
+        let planner = Planner::new(&g, cfg);
+        let mut ep = planner.episode(&[5.0, 0.0]).unwrap();
+        for i in 0..20 {
+            let h = if i % 2 == 0 { [0.1, 0.0] } else { [0.1, 2.0] };
+            ep.step(&h);
+        }
+        assert!(ep.blocked().is_empty());
+        // off (0): the planner of the paper holds node 1 for ever
+        let planner = Planner::new(
+            &g,
+            PlannerConfig {
+                stall_decisions: 0,
+                ..cfg
+            },
+        );
+        let mut ep = planner.episode(&[5.0, 0.0]).unwrap();
+        for _ in 0..50 {
+            assert_eq!(ep.step(&h), Target::Node(1));
+        }
+        assert!(ep.blocked().is_empty());
+    }
+
+    #[test]
+    fn a_node_the_goal_needs_is_kept() {
+        let g = Graph::from_edges(
+            Nodes {
+                psi: vec![0.0, 0.0],
+                dim: 2,
+            },
+            &[],
+        );
+        let planner = Planner::new(
+            &g,
+            PlannerConfig {
+                way_steps: 1.0,
+                final_goal_nodes: 0,
+                stall_decisions: 2,
+            },
+        );
+        let mut ep = planner.episode(&[0.5, 0.0]).unwrap();
+        for _ in 0..7 {
+            assert_eq!(ep.step(&[3.0, 0.0]), Target::Node(0));
+            assert!(!ep.last_decision().blocked);
+        }
+        assert!(ep.blocked().is_empty());
     }
 }

@@ -646,6 +646,17 @@ impl Graph {
     /// Insert goal ψ as a fresh node linked to every v with d(g, v) < max(H, 1.2 · min_v d(g, v)), run
     /// Dijkstra from it, and derive each node's next hop. The graph itself is left unchanged.
     pub fn goal_paths(&self, goal: &[f32], h: f64) -> Result<GoalPaths, GraphError> {
+        self.goal_paths_avoiding(goal, h, &[])
+    }
+
+    /// [`Graph::goal_paths`] with the nodes in `avoid` taken out of the graph: no edge touches them and the goal
+    /// links to none of them, so every path goes around them (the planner's stall handling).
+    pub fn goal_paths_avoiding(
+        &self,
+        goal: &[f32],
+        h: f64,
+        avoid: &[u32],
+    ) -> Result<GoalPaths, GraphError> {
         let k = self.nodes.len();
         if goal.len() != self.nodes.dim {
             return Err(GraphError::GoalWidth {
@@ -656,14 +667,29 @@ impl Graph {
         if goal.iter().any(|x| !x.is_finite()) {
             return Err(GraphError::GoalNonFinite);
         }
-        let d: Vec<f64> = (0..k).map(|v| dist(goal, self.nodes.row(v))).collect();
+        let avoided = |v: usize| avoid.contains(&(v as u32));
+        let d: Vec<f64> = (0..k)
+            .map(|v| {
+                if avoided(v) {
+                    f64::INFINITY
+                } else {
+                    dist(goal, self.nodes.row(v))
+                }
+            })
+            .collect();
         let dmin = d.iter().copied().fold(f64::INFINITY, f64::min);
         let thr = h.max(1.2 * dmin);
         let goal_edges: Vec<(u32, f64)> = (0..k)
-            .filter(|&v| d[v] < thr || d[v] == dmin)
+            .filter(|&v| d[v].is_finite() && (d[v] < thr || d[v] == dmin))
             .map(|v| (v as u32, d[v]))
             .collect();
         let mut g = self.graph.clone();
+        if !avoid.is_empty() {
+            g.retain_edges(|g, e| {
+                let (a, b) = g.edge_endpoints(e).expect("a live edge");
+                !avoided(a.index()) && !avoided(b.index())
+            });
+        }
         let gi = g.add_node(());
         for &(v, w) in &goal_edges {
             g.add_edge(gi, NodeIndex::new(v as usize), w);
@@ -791,6 +817,48 @@ mod tests {
         assert_eq!(gp.path(0).unwrap(), vec![0, 1, 2, 3, 4, 5]);
         assert!((gp.dist[0] - 5.2).abs() < 1e-6);
         assert_eq!(gp.next_hop[5], Some(6));
+    }
+
+    #[test]
+    fn avoided_nodes_are_routed_around() {
+        // a square 0-1-2 / 0-3-2 plus a far tail 2-4; the goal sits at node 4
+        let psi = vec![0.0, 0.0, 1.0, 0.0, 1.0, 1.0, 0.0, 1.0, 2.0, 1.0];
+        let nodes = Nodes { psi, dim: 2 };
+        let e = |src, dst, weight| Edge {
+            src,
+            dst,
+            weight,
+            bridge: false,
+        };
+        let g = Graph::from_edges(
+            nodes,
+            &[
+                e(0, 1, 1.0),
+                e(1, 2, 1.0),
+                e(0, 3, 1.5),
+                e(3, 2, 1.5),
+                e(2, 4, 1.0),
+            ],
+        );
+        let goal = [2.0, 1.1];
+        let plain = g.goal_paths(&goal, 0.5).unwrap();
+        assert_eq!(plain.path(0).unwrap(), vec![0, 1, 2, 4]);
+        let around = g.goal_paths_avoiding(&goal, 0.5, &[1]).unwrap();
+        assert_eq!(around.path(0).unwrap(), vec![0, 3, 2, 4]);
+        assert!(!around.dist[1].is_finite());
+        assert!(
+            (around.dist[0] - (3.0 + 1.0 + 0.1)).abs() < 1e-5,
+            "{}",
+            around.dist[0]
+        );
+        // the goal's own node avoided: the goal links to the next nearest (node 2), within 1.2 · its distance
+        let no_goal_node = g.goal_paths_avoiding(&goal, 0.5, &[4]).unwrap();
+        assert_eq!(no_goal_node.path(0).unwrap(), vec![0, 1, 2]);
+        // cut off entirely
+        assert!(matches!(
+            g.goal_paths_avoiding(&goal, 0.5, &[0, 1, 2, 3, 4]),
+            Err(GraphError::Unreachable)
+        ));
     }
 
     #[test]

@@ -686,6 +686,11 @@ const KEY_DOCS: &[(&str, &str, &str)] = &[
     ),
     (
         "eval",
+        "stall_decisions",
+        "take a node out of the graph for the episode once it has been the subgoal for more than this many decisions in a row (0: off, the paper's planner)",
+    ),
+    (
+        "eval",
         "max_steps",
         "step limit per episode (0: the environment's own)",
     ),

@@ -244,5 +244,10 @@ fn eval_stage(c: &Ctx) -> Result<Built, PipelineError> {
     b.put("episodes_per_task", json!(cfg.episodes));
     b.put("success_per_task", json!(per_task));
     b.put("success", finite(mean));
+    if cfg.stall_decisions > 0 {
+        let (nodes, episodes) = eval::blocked_totals(&o.results);
+        b.put("stall_nodes_taken_out", json!(nodes));
+        b.put("stall_episodes", json!(episodes));
+    }
     Ok(b)
 }
