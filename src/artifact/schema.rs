@@ -13,7 +13,7 @@ pub const MEMBERS: &str = "members.v1";
 pub const EDGES: &str = "edges.v1";
 pub const PATHS: &str = "paths.v1";
 pub const EVAL: &str = "eval.v1";
-pub const TRAJECTORIES: &str = "trajectories.v2";
+pub const TRAJECTORIES: &str = "trajectories.v3";
 pub const TDR_METRICS: &str = "tdr_metrics.v1";
 pub const POLICY_METRICS: &str = "policy_metrics.v1";
 
@@ -173,8 +173,8 @@ pub fn eval() -> SchemaRef {
     ]))
 }
 
-/// trajectories.v2: one row per decision of every evaluation episode, plus its final position, with how the
-/// planner decided (v2 adds `lost` and `remaining`).
+/// trajectories.v3: one row per decision of every evaluation episode, plus its final position, with how the
+/// planner decided (v2 added `lost` and `remaining`, v3 `blocked`).
 pub fn trajectories() -> SchemaRef {
     Arc::new(Schema::new(vec![
         Field::new("task", DataType::UInt32, false),
@@ -190,6 +190,7 @@ pub fn trajectories() -> SchemaRef {
         Field::new("goal_y", DataType::Float32, false),
         Field::new("lost", DataType::Boolean, false),
         Field::new("remaining", DataType::Float32, true),
+        Field::new("blocked", DataType::Boolean, false),
     ]))
 }
 

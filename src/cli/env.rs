@@ -298,7 +298,8 @@ impl Reach {
 }
 
 /// How the planner fared, per task, from an evaluation directory run with --save-trajectories: the
-/// final-goal switch, lost decisions, stalled subgoals and the progress of the failed episodes.
+/// final-goal switch, lost decisions, stalled subgoals, the progress of the failed episodes and the nodes the
+/// stall handling took out.
 #[derive(clap::Args)]
 pub struct PlanStats {
     /// Evaluation directory holding eval.parquet and trajectories.parquet.
@@ -313,7 +314,7 @@ impl PlanStats {
         let h = self.horizon.way_steps()?;
         let stats = eval::diagnose::plan_stats(&self.eval, h as f64)?;
         println!(
-            "{:>4} {:>8} {:>8} {:>9} {:>14} {:>8} {:>8} {:>16}",
+            "{:>4} {:>8} {:>8} {:>9} {:>14} {:>8} {:>8} {:>16} {:>10}",
             "task",
             "episodes",
             "success",
@@ -321,7 +322,8 @@ impl PlanStats {
             "success after",
             "lost",
             "stalled",
-            "failed progress"
+            "failed progress",
+            "taken out"
         );
         let pct = |x: f64| {
             if x.is_nan() {
@@ -332,7 +334,7 @@ impl PlanStats {
         };
         for t in &stats {
             println!(
-                "{:>4} {:>8} {:>8} {:>9} {:>14} {:>8} {:>8} {:>16}",
+                "{:>4} {:>8} {:>8} {:>9} {:>14} {:>8} {:>8} {:>16} {:>10.2}",
                 t.task,
                 t.episodes,
                 pct(t.success),
@@ -340,11 +342,12 @@ impl PlanStats {
                 pct(t.success_after_switch),
                 pct(t.lost),
                 pct(t.stalled),
-                pct(t.failed_progress)
+                pct(t.failed_progress),
+                t.taken_out
             );
         }
         println!(
-            "switched: reached the final-goal switch; lost: decisions with no node within H = {h}; stalled: one subgoal for ≥ 2H decisions; failed progress: median share of the planned distance a failed episode covered"
+            "switched: reached the final-goal switch; lost: decisions with no node within H = {h}; stalled: one subgoal for ≥ 2H decisions; failed progress: median share of the planned distance a failed episode covered; taken out: nodes per episode that the stall handling took out of the graph"
         );
         println!("{}", serde_json::to_string(&stats)?);
         Ok(())

@@ -2,7 +2,7 @@
 //! `eval.parquet`: whether it reached the final-goal switch (and succeeded from there: then the planner did
 //! its part and the policy the rest), how often it was lost (no node within H), whether a subgoal stalled (the
 //! same node for 2H decisions or more: the policy could not reach it) and how much of the planned distance a
-//! failed episode covered.
+//! failed episode covered, and how many subgoal nodes the stall handling took out.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -22,6 +22,8 @@ pub struct DecisionRow {
     pub lost: bool,
     /// Planned distance to the goal (NaN when none).
     pub remaining: f64,
+    /// The stall handling took a node out at this decision (false in trajectories.v2, which predate it).
+    pub blocked: bool,
 }
 
 /// What happened in one episode.
@@ -36,6 +38,8 @@ pub struct EpisodeDiagnosis {
     pub stalled: bool,
     /// 1 − (least planned distance) / (first planned distance); 1 after the switch.
     pub progress: f64,
+    /// Nodes the stall handling took out of the graph.
+    pub taken_out: usize,
 }
 
 /// Diagnose one episode's decisions (its end row excluded) at horizon `h`.
@@ -74,6 +78,7 @@ pub fn diagnose_episode(rows: &[DecisionRow], success: bool, h: f64) -> EpisodeD
         },
         stalled: longest as f64 >= 2.0 * h,
         progress,
+        taken_out: rows.iter().filter(|r| r.blocked).count(),
     }
 }
 
@@ -93,6 +98,8 @@ pub struct TaskPlanStats {
     pub stalled: f64,
     /// Median progress of the failed episodes (NaN when none failed).
     pub failed_progress: f64,
+    /// Mean number of nodes the stall handling took out per episode.
+    pub taken_out: f64,
 }
 
 /// Per-task figures from per-episode diagnoses.
@@ -119,10 +126,11 @@ pub fn task_stats(task: u32, eps: &[EpisodeDiagnosis]) -> TaskPlanStats {
                 .map(|e| e.progress)
                 .collect(),
         ),
+        taken_out: eps.iter().map(|e| e.taken_out as f64).sum::<f64>() / n,
     }
 }
 
-/// Read an evaluation directory (`eval.parquet` and `trajectories.parquet` v2) and diagnose every task.
+/// Read an evaluation directory (`eval.parquet` and `trajectories.parquet` v2 or v3) and diagnose every task.
 pub fn plan_stats(eval_dir: &Path, h: f64) -> Result<Vec<TaskPlanStats>, EvalError> {
     let results = eval_dir.join(EVAL);
     let traj = eval_dir.join(TRAJECTORIES);
@@ -132,7 +140,7 @@ pub fn plan_stats(eval_dir: &Path, h: f64) -> Result<Vec<TaskPlanStats>, EvalErr
         let p = path.to_path_buf();
         move |e: table::ColumnError| {
             EvalError::Refused(format!(
-                "{}: {e}; fix: rerun `gas-etl eval --save-trajectories` (trajectories.v2 records the planner's decisions)",
+                "{}: {e}; fix: rerun `gas-etl eval --save-trajectories` (trajectories.v2 and later record the planner's decisions)",
                 p.display()
             ))
         }
@@ -146,7 +154,8 @@ pub fn plan_stats(eval_dir: &Path, h: f64) -> Result<Vec<TaskPlanStats>, EvalErr
     let won: BTreeMap<(u32, u32), bool> = (0..task.len())
         .map(|i| ((task[i], episode[i]), success[i]))
         .collect();
-    let (mut tt, mut te, mut aim, mut node, mut lost, mut remaining) = (
+    let (mut tt, mut te, mut aim, mut node, mut lost, mut remaining, mut blocked) = (
+        Vec::new(),
         Vec::new(),
         Vec::new(),
         Vec::new(),
@@ -161,6 +170,12 @@ pub fn plan_stats(eval_dir: &Path, h: f64) -> Result<Vec<TaskPlanStats>, EvalErr
         table::extend_number(&b, "subgoal_node", &mut node).map_err(col(&traj))?;
         table::extend_bool(&b, "lost", &mut lost).map_err(col(&traj))?;
         table::extend_number(&b, "remaining", &mut remaining).map_err(col(&traj))?;
+        if b.schema().column_with_name("blocked").is_some() {
+            table::extend_bool(&b, "blocked", &mut blocked).map_err(col(&traj))?;
+        } else {
+            // trajectories.v2: written before the stall handling existed
+            blocked.resize(tt.len(), false);
+        }
     }
     let mut episodes: BTreeMap<(u32, u32), Vec<DecisionRow>> = BTreeMap::new();
     for i in 0..tt.len() {
@@ -175,6 +190,7 @@ pub fn plan_stats(eval_dir: &Path, h: f64) -> Result<Vec<TaskPlanStats>, EvalErr
                 goal: aim[i] == "goal",
                 lost: lost[i],
                 remaining: remaining[i],
+                blocked: blocked[i],
             });
     }
     let mut per_task: BTreeMap<u32, Vec<EpisodeDiagnosis>> = BTreeMap::new();
@@ -211,6 +227,7 @@ mod tests {
             goal: false,
             lost: false,
             remaining,
+            blocked: false,
         }
     }
 
@@ -224,11 +241,16 @@ mod tests {
             goal: false,
             lost: true,
             remaining: f64::NAN,
+            blocked: false,
         });
         let d = diagnose_episode(&rows, false, 8.0);
         assert!(d.stalled && !d.switched && !d.success);
         assert!((d.progress - 0.25).abs() < 1e-12, "{d:?}");
         assert!((d.lost_fraction - 1.0 / 20.0).abs() < 1e-12, "{d:?}");
+        assert_eq!(d.taken_out, 0);
+        // the stall handling took node 3 out at the fourth decision
+        rows[3].blocked = true;
+        assert_eq!(diagnose_episode(&rows, false, 8.0).taken_out, 1);
         // 15 decisions on one node is no stall
         let short: Vec<DecisionRow> = (0..15).map(|_| node(4, 30.0)).collect();
         assert!(!diagnose_episode(&short, false, 8.0).stalled);
@@ -241,15 +263,19 @@ mod tests {
             goal: true,
             lost: false,
             remaining: f64::NAN,
+            blocked: false,
         };
         let a = diagnose_episode(&[node(1, 10.0), goal], true, 8.0);
         let b = diagnose_episode(&[node(1, 10.0), goal, goal], false, 8.0);
-        let c = diagnose_episode(&[node(1, 10.0), node(2, 5.0)], false, 8.0);
+        let mut taken = node(2, 5.0);
+        taken.blocked = true;
+        let c = diagnose_episode(&[node(1, 10.0), taken], false, 8.0);
         assert_eq!((a.progress, b.progress, c.progress), (1.0, 1.0, 0.5));
         let t = task_stats(3, &[a, b, c]);
         assert_eq!(t.episodes, 3);
         assert!((t.switched - 2.0 / 3.0).abs() < 1e-12);
         assert!((t.success_after_switch - 0.5).abs() < 1e-12);
         assert!((t.failed_progress - 0.75).abs() < 1e-12, "{t:?}");
+        assert!((t.taken_out - 1.0 / 3.0).abs() < 1e-12, "{t:?}");
     }
 }

@@ -557,7 +557,7 @@ pub fn node_seed_xy(graph_dir: &Path, transitions: &Path) -> Result<Vec<[f32; 2]
         .collect()
 }
 
-/// Write `trajectories.parquet` (schema trajectories.v2) from results recorded with trajectories.
+/// Write `trajectories.parquet` (schema trajectories.v3) from results recorded with trajectories.
 pub fn write_trajectories(
     results: &[EpisodeResult],
     node_xy: Option<&[[f32; 2]]>,
@@ -583,13 +583,18 @@ pub fn write_trajectories(
         Float32Builder::new(),
         Float32Builder::new(),
     );
-    let (mut lost, mut remaining) = (BooleanBuilder::new(), Float32Builder::new());
+    let (mut lost, mut remaining, mut blocked) = (
+        BooleanBuilder::new(),
+        Float32Builder::new(),
+        BooleanBuilder::new(),
+    );
     for r in results {
         let Some(t) = &r.trajectory else { continue };
         for (i, row) in t.rows.iter().enumerate() {
             let (p, a) = (&row.xy, &row.aim);
             lost.append_value(row.decision.lost);
             remaining.append_option(row.decision.remaining.map(|d| d as f32));
+            blocked.append_value(row.decision.blocked);
             task.append_value(r.task as u32);
             episode.append_value(r.episode as u32);
             step.append_value(i as u32);
@@ -636,6 +641,7 @@ pub fn write_trajectories(
         Arc::new(gy.finish()),
         Arc::new(lost.finish()),
         Arc::new(remaining.finish()),
+        Arc::new(blocked.finish()),
     ];
     write_one_batch(
         out,

@@ -667,7 +667,13 @@ impl Graph {
         if goal.iter().any(|x| !x.is_finite()) {
             return Err(GraphError::GoalNonFinite);
         }
-        let avoided = |v: usize| avoid.contains(&(v as u32));
+        let mut mask = vec![false; k];
+        for &v in avoid {
+            if let Some(m) = mask.get_mut(v as usize) {
+                *m = true;
+            }
+        }
+        let avoided = |v: usize| mask.get(v).copied().unwrap_or(false);
         let d: Vec<f64> = (0..k)
             .map(|v| {
                 if avoided(v) {
