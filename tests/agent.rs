@@ -376,6 +376,14 @@ fn read_trajectories(path: &Path) -> (usize, usize, usize) {
     (rows, ends, with_xy)
 }
 
+fn read_bool_column(path: &Path, name: &str) -> Vec<bool> {
+    let mut out = Vec::new();
+    for b in gas_etl::artifact::read_batches_parallel(path, 1 << 16).unwrap() {
+        gas_etl::artifact::table::extend_bool(&b, name, &mut out).unwrap();
+    }
+    out
+}
+
 fn er(python: &Path, script: &Path, timeout: Duration, workers: usize) -> eval::EvalRun {
     eval::EvalRun {
         python: python.to_path_buf(),
@@ -497,6 +505,38 @@ fn evaluates_real_ogbench_episodes_and_refuses_mismatches() {
             (1, 0),
             "{rows} rows, none aimed at a node"
         );
+        // stall handling with a patience of one decision (and no final-goal switch, so that every decision aims
+        // at a node): subgoals held longer are taken out, the trajectories mark those decisions and plan-stats
+        // counts them
+        let stall = w.root.join("eval-stall");
+        let (code, o, err) = cli_eval(
+            &stall,
+            &[
+                "--tasks",
+                "1",
+                "--episodes",
+                "1",
+                "--max-steps",
+                "15",
+                "--stall-decisions",
+                "1",
+                "--final-goal-nodes",
+                "0",
+            ],
+        );
+        assert_eq!(code, 0, "{err}");
+        assert!(o.contains("stall handling (1 decisions): "), "{o}");
+        let blocked = read_bool_column(&stall.join("trajectories.parquet"), "blocked");
+        let n_blocked = blocked.iter().filter(|&&b| b).count();
+        assert!(n_blocked > 0, "{o}");
+        assert!(
+            o.contains(&format!("{n_blocked} nodes taken out, in 1 of 1 episodes")),
+            "{o}"
+        );
+        let (code, so, err) = run(&["plan-stats", "--eval", &s(&stall), "--way-steps", "2"]);
+        assert_eq!(code, 0, "{err}");
+        let st: serde_json::Value = serde_json::from_str(so.lines().last().unwrap()).unwrap();
+        assert_eq!(st[0]["taken_out"].as_f64(), Some(n_blocked as f64), "{so}");
         // `plan-stats` reads the decisions back, per task
         let (code, o, err) = run(&["plan-stats", "--eval", &s(&out), "--way-steps", "2"]);
         assert_eq!(code, 0, "{err}");
