@@ -472,11 +472,24 @@ fn main() {
         return;
     }
     if std::env::args().any(|a| a == "profile-policy") {
-        // one configuration only, for `perf record`: the CPU-profile policy update at the ant's shapes, f32
-        let fx = policy_fixture(29, 8);
-        let (hidden, batch) = (vec![256, 256], 256);
+        // one configuration only, for `perf record`: by default the CPU-profile policy update at the ant's
+        // shapes, f32; `GAS_BENCH_POLICY="obs,action,hidden-hidden-…,batch,precision"` picks another (for
+        // example `40,5,512-512-512,256,bf16`, scene's wide policy)
+        let spec = std::env::var("GAS_BENCH_POLICY").unwrap_or("29,8,256-256,256,f32".into());
+        let f: Vec<&str> = spec.split(',').collect();
+        assert_eq!(
+            f.len(),
+            5,
+            "GAS_BENCH_POLICY: obs,action,hidden,batch,precision"
+        );
+        let fx = policy_fixture(f[0].parse().unwrap(), f[1].parse().unwrap());
+        let hidden: Vec<usize> = f[2].split('-').map(|h| h.parse().unwrap()).collect();
+        let batch: usize = f[3].parse().unwrap();
+        let precision: Precision = f[4].parse().unwrap();
+        let steps = std::env::var("GAS_BENCH_STEPS").map_or(2000, |s| s.parse().unwrap());
+        println!("policy update: {spec}, {steps} updates");
         let b = on_threads(default_train_threads(batch, &hidden), || {
-            policy_breakdown(&fx, &hidden, batch, Precision::F32, 2000)
+            policy_breakdown(&fx, &hidden, batch, precision, steps)
         })
         .unwrap();
         println!("per update (ms): sample, forward+losses, backward, Adam, Polyak = {b:.2?}");

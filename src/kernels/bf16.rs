@@ -573,6 +573,9 @@ mod arch {
             if b.col_stride == 1 && n0 + 16 <= b.cols {
                 // SAFETY: the features were detected just above.
                 unsafe { interleave_b(b, n0, strip) }
+            } else if b.row_stride == 1 && b.col_stride != 1 && n0 + 16 <= b.cols {
+                // SAFETY: the features were detected just above.
+                unsafe { transpose_b(b, n0, strip) }
             } else {
                 // SAFETY: the features were detected just above.
                 unsafe { v4(b, n0, strip) }
@@ -613,6 +616,51 @@ mod arch {
                 let dst = &mut tile[p * 32..p * 32 + 32];
                 // SAFETY: 64 bytes written into a slice of 32 u16.
                 unsafe { _mm512_storeu_si512(dst.as_mut_ptr().cast(), pair) };
+            }
+        }
+    }
+
+    /// [`super::pack_b_strip`] for a full 16-column strip of a transposed B (columns contiguous, as Wᵀ in
+    /// dx = dy·Wᵀ): the 32 k-values of one column are consecutive, so rounding them to bf16 in order gives
+    /// that column's 16 k-pairs as 16 32-bit lanes; a 16 × 16 transpose of those lanes gives the tile's rows.
+    /// A last block of fewer than 32 k goes the scalar way.
+    ///
+    /// # Safety
+    /// The CPU must support AVX-512F and AVX-512BW.
+    #[target_feature(enable = "avx512f,avx512bw,avx512vl")]
+    unsafe fn transpose_b(b: MatRef, n0: usize, strip: &mut [u16]) {
+        let k = b.rows;
+        for (kb, tile) in strip.chunks_exact_mut(TILE).enumerate() {
+            let k0 = kb * 32;
+            if k0 + 32 > k {
+                tile.fill(0);
+                for c in 0..16 {
+                    let base = (n0 + c) * b.col_stride + k0;
+                    for (kr, &v) in b.data[base..base + (k - k0.min(k))].iter().enumerate() {
+                        tile[(kr / 2) * 32 + c * 2 + kr % 2] = super::to_bf16(v);
+                    }
+                }
+                continue;
+            }
+            let mut v = [_mm512_setzero_ps(); 16];
+            for (c, vc) in v.iter_mut().enumerate() {
+                let base = (n0 + c) * b.col_stride + k0;
+                let src = &b.data[base..base + 32];
+                // SAFETY: 2 × 16 f32 read from a slice of 32.
+                let (lo, hi) = unsafe {
+                    (
+                        _mm512_loadu_ps(src.as_ptr()),
+                        _mm512_loadu_ps(src.as_ptr().add(16)),
+                    )
+                };
+                let pairs =
+                    _mm512_inserti64x4::<1>(_mm512_castsi256_si512(round_bf16(lo)), round_bf16(hi));
+                *vc = _mm512_castsi512_ps(pairs);
+            }
+            for (p, row) in transpose16(v).into_iter().enumerate() {
+                let dst = &mut tile[p * 32..p * 32 + 32];
+                // SAFETY: 64 bytes written into a slice of 32 u16.
+                unsafe { _mm512_storeu_si512(dst.as_mut_ptr().cast(), _mm512_castps_si512(row)) };
             }
         }
     }
@@ -1076,11 +1124,21 @@ pub(crate) mod tests {
             ("B", MatRef::row_major(&v, k, m)),
             ("Bᵀ", MatRef::row_major(&v, m, k).t()),
         ] {
-            let (mut fast, mut plain) = (vec![0u16; kt * TILE], vec![0u16; kt * TILE]);
-            arch::simd_b(b, 16, &mut fast);
-            pack_b_strip(b, 16, &mut plain);
-            assert_eq!(fast, plain, "{what}");
+            // strips 0 (the NaN and the ties), 16 and 48 are full, 64 is ragged; the last k block is partial
+            for n0 in [0, 16, 48, 64] {
+                let (mut fast, mut plain) = (vec![7u16; kt * TILE], vec![9u16; kt * TILE]);
+                arch::simd_b(b, n0, &mut fast);
+                pack_b_strip(b, n0, &mut plain);
+                assert_eq!(fast, plain, "{what}, strip at column {n0}");
+            }
         }
+        // whole k blocks only (k a multiple of 32)
+        let w = values(64 * 40, 4);
+        let bt = MatRef::row_major(&w, 40, 64).t();
+        let (mut fast, mut plain) = (vec![7u16; 2 * TILE], vec![9u16; 2 * TILE]);
+        arch::simd_b(bt, 16, &mut fast);
+        pack_b_strip(bt, 16, &mut plain);
+        assert_eq!(fast, plain, "Bᵀ with k = 64");
     }
 
     #[test]

@@ -2,6 +2,7 @@
 //! run directory), exact resume's helpers, Polyak averaging, the uniform draws of batch sampling, tensors from
 //! slices, and the name of the backend a run trains on. It knows nothing of either model.
 
+pub mod adam;
 pub mod transitions;
 
 use std::path::{Path, PathBuf};
@@ -57,7 +58,10 @@ pub fn default_train_threads(batch: usize, hidden: &[usize]) -> usize {
 }
 
 /// Run `f` (a training loop) on a pool of `threads` threads (0: in the current pool, every core by default).
+///
+/// Training loops reuse freed buffers from then on ([`crate::kernels::alloc::keep_freed_memory`]).
 pub fn on_threads<R: Send>(threads: usize, f: impl FnOnce() -> R + Send) -> Result<R, TrainError> {
+    crate::kernels::alloc::keep_freed_memory();
     if threads == 0 {
         return Ok(f());
     }
@@ -107,13 +111,14 @@ impl AdamParams {
         params::positive("adam.epsilon", self.epsilon, "1e-8")
     }
 
-    /// The optimiser (burn's Adam, which takes f32 settings).
+    /// The optimiser: Adam in one pass per parameter ([`adam::FusedAdam`], bit-identical to burn's Adam, whose
+    /// f32 settings and checkpoint state it shares).
     pub fn init(&self) -> burn::optim::ModuleOptimizer {
-        burn::optim::AdamConfig::new()
-            .with_beta_1(self.beta_1 as f32)
-            .with_beta_2(self.beta_2 as f32)
-            .with_epsilon(self.epsilon as f32)
-            .init()
+        burn::optim::ModuleOptimizer::from(adam::FusedAdam {
+            beta_1: self.beta_1 as f32,
+            beta_2: self.beta_2 as f32,
+            epsilon: self.epsilon as f32,
+        })
     }
 }
 
@@ -190,9 +195,10 @@ impl ModuleMapper for Polyak {
         let Some(on) = self.online.get(&id).cloned() else {
             return param;
         };
+        let tau = self.tau;
         param.map(|t| {
-            let shape = t.shape();
-            (t.detach() * (1.0 - self.tau) + on.reshape(shape) * self.tau).detach()
+            let on = on.reshape(t.shape());
+            adam::polyak_one(t, on, tau)
         })
     }
 }
