@@ -2,7 +2,8 @@
 //! network, expectile loss, Adam, Polyak) and of the policy update (value, 2 critics, actor) at the paper's
 //! size (512×3, batch 1024) and at the CPU profile, for f32 and bf16 matrix products; the cost of the pieces of
 //! one MLP layer; and the bf16 kernels' GFLOP/s at the update's shapes. `cargo bench --bench tdr_speed
-//! [-- quick | threads | profile | profile-policy]` (the last two time one configuration, for `perf record`). Compare with `benches/jax_tdr.py` (JAX, f32) and `benches/torch_tdr.py` (PyTorch, f32 and bf16
+//! [-- quick | no-threads | threads | profile | profile-policy]` (`no-threads` skips the thread-count comparison
+//! and `embed`; the last two time one configuration, for `perf record`). Compare with `benches/jax_tdr.py` (JAX, f32) and `benches/torch_tdr.py` (PyTorch, f32 and bf16
 //! autocast), the same network and loss.
 
 use std::time::Instant;
@@ -610,6 +611,30 @@ fn main() {
                 );
             }
         }
+    }
+    // scene's wide policy (512×3, batch 256; 40-d observations, 5-d actions), the shape `benches/jax_policy.py`
+    // ends with
+    let scene = policy_fixture(40, 5);
+    for &precision in &precisions {
+        let mm = Matmul::resolve(precision, gas_etl::training::backend_name())
+            .unwrap()
+            .name();
+        let hidden = [512, 512, 512];
+        let sps = policy_steps(
+            &scene,
+            &hidden,
+            256,
+            precision,
+            20,
+            default_train_threads(256, &hidden),
+        );
+        println!(
+            "  policy {:<27} obs 40, action 5 {mm:<12} {sps:>7.2} steps/s",
+            "wide 512×3, batch 256"
+        );
+    }
+    if std::env::args().any(|a| a == "no-threads") {
+        return;
     }
     threads(&profiles, &[Precision::F32], &fixtures[1].2);
     for hidden in [vec![512, 512, 512], vec![256, 256]] {
