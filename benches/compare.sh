@@ -23,7 +23,7 @@ jax=${JAX_PYTHON:-.venv-ogbench/bin/python}
 torch=${TORCH_PYTHON:-.venv-ogbench/bin/python}
 cargo bench --bench tdr_speed --no-run
 bench=$(cargo bench --bench tdr_speed --no-run --message-format=json 2>/dev/null \
-  | sed -n 's/.*"executable":"\([^"]*\)".*/\1/p' | tail -1)
+  | grep "\"name\":\"tdr_speed\"" | sed -n 's/.*"executable":"\([^"]*\)".*/\1/p' | tail -1)
 echo "commit $(git rev-parse --short HEAD), $(nproc) cores, pinned: ${pin[*]:-no}"
 for round in $(seq 1 "$rounds"); do
   echo "=== round $round gas-etl $(date -u +%H:%M:%S)"; "${pin[@]}" "$bench" no-threads
