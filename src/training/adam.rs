@@ -6,7 +6,7 @@
 //! the same f32 expressions in the same order, element by element, in one pass that writes the moments and the
 //! parameter in place where their buffers are not shared. Its weights and moments are therefore bit-identical to
 //! burn's Adam (a test checks this over several steps), and its state is burn's [`AdamState`], so a checkpoint
-//! written by either loads in the other. [`polyak_into`] does the same for θ̄ ← (1 − τ) θ̄ + τ θ.
+//! written by either loads in the other. [`polyak_one`] does the same for θ̄ ← (1 − τ) θ̄ + τ θ.
 //!
 //! The one-pass kernels run on burn's `flex` CPU backend; on other backends the same expressions run as tensor
 //! operations.
@@ -350,17 +350,57 @@ mod tests {
     }
 
     #[test]
-    fn a_broken_step_is_caught() {
-        // the bit-identity check above would notice a changed expression: a different ε moves the weights
-        let broken = ModuleOptimizer::from(FusedAdam {
+    fn the_composed_step_of_other_backends_equals_the_fused_one() {
+        // the tensor-op path (run here on flex tensors) against the one-pass kernel, first and later steps
+        let adam = FusedAdam {
             beta_1: 0.9,
             beta_2: 0.999,
-            epsilon: 1e-7,
+            epsilon: 1e-8,
+        };
+        let device = Device::default();
+        let t = |s: usize| -> Tensor<1> {
+            Tensor::from_data(
+                TensorData::new(
+                    (0..1000)
+                        .map(|i| ((i * s) % 101) as f32 / 50.0 - 1.0)
+                        .collect::<Vec<f32>>(),
+                    [1000],
+                ),
+                &device,
+            )
+        };
+        let (mut pf, mut pc) = (t(3), t(3));
+        let (mut sf, mut sc): (Option<AdamState<1>>, Option<AdaptiveMomentumState<1>>) =
+            (None, None);
+        for step in 1..=4 {
+            let g = t(step * 7 + 1);
+            let (p, s) = adam.step(1e-2, pf, g.clone(), sf);
+            (pf, sf) = (p, s);
+            let (p, s) = adam.composed(adam.coef(step, 1e-2), pc, g, sc, step);
+            (pc, sc) = (p, Some(s));
+            assert_eq!(bits(pf.clone()), bits(pc.clone()), "step {step}");
+        }
+        let (f, c) = (sf.unwrap().momentum, sc.unwrap());
+        assert_eq!(f.time, c.time);
+        assert_eq!(bits(f.moment_2), bits(c.moment_2));
+    }
+
+    #[test]
+    fn a_broken_step_is_caught() {
+        // the bit-identity check above notices a changed step: a β₁ of 0.89 instead of 0.9 moves every weight
+        let broken = ModuleOptimizer::from(FusedAdam {
+            beta_1: 0.89,
+            beta_2: 0.999,
+            epsilon: 1e-8,
         });
         let base = layer(5);
         let a = train(broken, 3, &base);
         let b = train(burns(), 3, &base);
-        assert_ne!(weights(&a), weights(&b));
+        let (wa, wb) = (weights(&a), weights(&b));
+        assert!(
+            wa.iter().zip(&wb).all(|(p, q)| p != q),
+            "a weight did not move"
+        );
     }
 
     #[test]
