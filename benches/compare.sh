@@ -21,8 +21,8 @@ while [ $# -gt 0 ]; do
 done
 jax=${JAX_PYTHON:-.venv-ogbench/bin/python}
 torch=${TORCH_PYTHON:-.venv-ogbench/bin/python}
-cargo bench --bench tdr_speed --no-run
-bench=$(cargo bench --bench tdr_speed --no-run --message-format=json 2>/dev/null \
+# one build: diagnostics rendered to stderr, the artifacts' JSON on stdout
+bench=$(cargo bench --bench tdr_speed --no-run --message-format=json-render-diagnostics \
   | grep "\"name\":\"tdr_speed\"" | sed -n 's/.*"executable":"\([^"]*\)".*/\1/p' | tail -1)
 echo "commit $(git rev-parse --short HEAD), $(nproc) cores, pinned: ${pin[*]:-no}"
 for round in $(seq 1 "$rounds"); do

@@ -386,19 +386,32 @@ pub(crate) fn pack_b_strip(b: MatRef, n0: usize, strip: &mut [u16]) {
                 }
             }
         } else if b.row_stride == 1 {
-            // columns contiguous (a transposed operand): consecutive k of one column form the pairs
-            for c in 0..cols {
-                let base = (n0 + c) * b.col_stride + k0;
-                for (kr, &v) in b.data[base..base + kk].iter().enumerate() {
-                    tile[(kr / 2) * 32 + c * 2 + kr % 2] = to_bf16(v);
-                }
-            }
+            pack_b_tile_transposed(b, n0, k0, kk, cols, tile);
         } else {
             for kr in 0..kk {
                 for c in 0..cols {
                     tile[(kr / 2) * 32 + c * 2 + kr % 2] = to_bf16(b.at(k0 + kr, n0 + c));
                 }
             }
+        }
+    }
+}
+
+/// One k-block tile of a strip of a transposed B (columns contiguous): the `kk` consecutive k of each of the
+/// first `cols` columns form that column's pairs. Writes only those values.
+#[inline(always)]
+pub(crate) fn pack_b_tile_transposed(
+    b: MatRef,
+    n0: usize,
+    k0: usize,
+    kk: usize,
+    cols: usize,
+    tile: &mut [u16],
+) {
+    for c in 0..cols {
+        let base = (n0 + c) * b.col_stride + k0;
+        for (kr, &v) in b.data[base..base + kk].iter().enumerate() {
+            tile[(kr / 2) * 32 + c * 2 + kr % 2] = to_bf16(v);
         }
     }
 }
@@ -634,12 +647,7 @@ mod arch {
             let k0 = kb * 32;
             if k0 + 32 > k {
                 tile.fill(0);
-                for c in 0..16 {
-                    let base = (n0 + c) * b.col_stride + k0;
-                    for (kr, &v) in b.data[base..base + (k - k0.min(k))].iter().enumerate() {
-                        tile[(kr / 2) * 32 + c * 2 + kr % 2] = super::to_bf16(v);
-                    }
-                }
+                super::pack_b_tile_transposed(b, n0, k0, k - k0.min(k), 16, tile);
                 continue;
             }
             let mut v = [_mm512_setzero_ps(); 16];
