@@ -253,7 +253,25 @@ fn trains_resumes_exactly_and_checks_its_config() {
 fn policy_trains_in_bf16_and_refuses_another_precision() {
     use gas_etl::tdr::linear::Precision;
     let Some(isa) = gas_etl::kernels::bf16::best() else {
-        eprintln!("SKIP bf16 policy: this CPU has neither amx_bf16 nor avx512_bf16");
+        // no bf16 here: the flag is refused with a usage error that names the missing CPU features, and
+        // nothing is written
+        let w = world();
+        let out = w.root.join("bf16-refused");
+        let (code, _, err) = train_policy(
+            &w.transitions,
+            &w.tdr,
+            &out,
+            &["--steps", "10", "--precision", "bf16"],
+        );
+        assert_eq!(code, 2, "{err}");
+        assert!(
+            err.contains("precision") && err.contains("amx_bf16") && err.contains("avx512_bf16"),
+            "{err}"
+        );
+        assert!(!out.exists(), "a refused run wrote {}", out.display());
+        skip(
+            "bf16 policy: this CPU has neither amx_bf16 nor avx512_bf16 (checked that bf16 is refused)",
+        );
         return;
     };
     let w = world();

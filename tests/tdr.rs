@@ -506,7 +506,28 @@ fn bf16_training_learns_resumes_and_refuses_another_precision() {
     use gas_etl::kernels::bf16;
     use gas_etl::tdr::linear::Precision;
     let Some(isa) = bf16::best() else {
-        eprintln!("SKIP bf16 training: this CPU has neither amx_bf16 nor avx512_bf16");
+        // no bf16 here: asking for it is refused before any work, naming the missing CPU features, and
+        // `auto` falls back to f32
+        let err = TdrParams {
+            precision: Precision::Bf16,
+            ..small(800)
+        }
+        .check()
+        .unwrap_err()
+        .to_string();
+        assert!(
+            err.starts_with("precision ")
+                && err.contains("amx_bf16")
+                && err.contains("avx512_bf16"),
+            "{err}"
+        );
+        assert_eq!(
+            gas_etl::tdr::linear::Matmul::resolve(Precision::Auto, "flex").unwrap(),
+            gas_etl::tdr::linear::Matmul::F32
+        );
+        skip(
+            "bf16 training: this CPU has neither amx_bf16 nor avx512_bf16 (checked that bf16 is refused)",
+        );
         return;
     };
     let dir = tempfile::tempdir().unwrap();

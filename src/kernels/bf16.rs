@@ -988,6 +988,7 @@ mod arch {
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
+    use std::io::Write;
 
     /// `n` reproducible values in [−1, 1).
     pub(crate) fn values(n: usize, seed: u64) -> Vec<f32> {
@@ -1008,7 +1009,14 @@ pub(crate) mod tests {
             if supports(isa) {
                 f(isa);
             } else {
-                eprintln!("SKIP {}: this CPU lacks {}", isa.name(), isa.cpu_feature());
+                // straight to stderr: the harness captures `eprintln!` of a passing test, so the skip
+                // would not show
+                let _ = writeln!(
+                    std::io::stderr(),
+                    "SKIP {}: this CPU lacks {}",
+                    isa.name(),
+                    isa.cpu_feature()
+                );
             }
         }
     }

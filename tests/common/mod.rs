@@ -7,6 +7,12 @@ use std::process::{Command, Output};
 
 use npyz::WriterBuilder;
 
+/// Says on the test log that a test did not run its main part, and why. Written straight to stderr, which the
+/// test harness does not capture, so the skip shows in `cargo test`'s output even when the test passes.
+pub fn skip(why: &str) {
+    let _ = writeln!(std::io::stderr(), "SKIP {why}");
+}
+
 pub fn bin() -> Command {
     Command::new(env!("CARGO_BIN_EXE_gas-etl"))
 }
