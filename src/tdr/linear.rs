@@ -66,7 +66,15 @@ impl Matmul {
     /// The concrete kernel for `precision` on this CPU and the backend named `backend`; `Err` names the
     /// missing CPU feature (or the backend) when bf16 was asked for and cannot run.
     pub fn resolve(precision: Precision, backend: &str) -> Result<Self, ParamError> {
-        let isa = bf16::best();
+        Self::resolve_on(precision, backend, bf16::best())
+    }
+
+    /// [`Matmul::resolve`] on a CPU whose best bf16 instruction set is `isa` (`None`: it has none).
+    fn resolve_on(
+        precision: Precision,
+        backend: &str,
+        isa: Option<Isa>,
+    ) -> Result<Self, ParamError> {
         match precision {
             Precision::F32 => Ok(Self::F32),
             Precision::Auto => Ok(match isa {
@@ -355,27 +363,27 @@ mod tests {
                 .to_string()
                 .contains("flex")
         );
-        match bf16::best() {
-            Some(isa) => {
-                assert_eq!(
-                    Matmul::resolve(Precision::Auto, "flex"),
-                    Ok(Matmul::Bf16(isa))
-                );
-                assert_eq!(
-                    Matmul::resolve(Precision::Bf16, "flex"),
-                    Ok(Matmul::Bf16(isa))
-                );
-            }
-            None => {
-                assert_eq!(Matmul::resolve(Precision::Auto, "flex"), Ok(Matmul::F32));
-                assert!(
-                    Matmul::resolve(Precision::Bf16, "flex")
-                        .unwrap_err()
-                        .to_string()
-                        .contains("avx512_bf16")
-                );
-            }
+        // both kinds of CPU, whichever this one is
+        for isa in [Isa::Amx, Isa::Avx512Bf16] {
+            assert_eq!(
+                Matmul::resolve_on(Precision::Auto, "flex", Some(isa)),
+                Ok(Matmul::Bf16(isa))
+            );
+            assert_eq!(
+                Matmul::resolve_on(Precision::Bf16, "flex", Some(isa)),
+                Ok(Matmul::Bf16(isa))
+            );
         }
+        assert_eq!(
+            Matmul::resolve_on(Precision::Auto, "flex", None),
+            Ok(Matmul::F32)
+        );
+        assert!(
+            Matmul::resolve_on(Precision::Bf16, "flex", None)
+                .unwrap_err()
+                .to_string()
+                .contains("avx512_bf16")
+        );
         assert_eq!("bf16".parse::<Precision>(), Ok(Precision::Bf16));
         assert!("half".parse::<Precision>().is_err());
     }
