@@ -204,7 +204,50 @@ fn pieces(batch: usize, width: usize) -> f64 {
     println!(
         "  pieces at [{batch}×{width}]: matmul {mm:.2} ms, gelu (composed) {ge:.2} ms, gelu→layernorm composed {composed:.2} ms / fused {fused:.2} ms, add {add:.3} ms"
     );
+    let [burn, ours] = layer_times(batch, width);
+    println!(
+        "  dense layer [{batch}×{width}]·[{width}×{width}] + b, forward and backward (dx, dW, db), f32: burn's Linear {burn:.2} ms, gas-etl's {ours:.2} ms"
+    );
     2.0 * (batch * width * width) as f64 / (mm * 1e-3) / 1e9
+}
+
+/// Milliseconds for one dense layer's forward and backward under autodiff, through burn's `Linear` and through
+/// gas-etl's f32 layer (`tdr::linear`), in alternating rounds.
+fn layer_times(batch: usize, width: usize) -> [f64; 2] {
+    let device = Device::default().autodiff();
+    let lin = burn::nn::LinearConfig::new(width, width).init(&device);
+    let x: Tensor<2> = Tensor::from_data(
+        TensorData::new(
+            (0..batch * width)
+                .map(|i| ((i * 7919) % 1000) as f32 / 500.0 - 1.0)
+                .collect(),
+            [batch, width],
+        ),
+        &device,
+    )
+    .require_grad();
+    let step = |ours: bool| {
+        let y = if ours {
+            tdr::linear::forward(&lin, x.clone(), Matmul::F32)
+        } else {
+            lin.forward(x.clone())
+        };
+        let grads = y.sum().backward();
+        let _ = lin.weight.grad(&grads).unwrap().into_data();
+    };
+    let mut ms = [0f64; 2];
+    for round in 0..6 {
+        for (k, ours) in [false, true].into_iter().enumerate() {
+            let t = Instant::now();
+            for _ in 0..10 {
+                step(ours);
+            }
+            if round > 0 {
+                ms[k] += t.elapsed().as_secs_f64() * 1e3 / 50.0;
+            }
+        }
+    }
+    ms
 }
 
 /// Matmul FLOPs of one TDR update: the target net over [s'; s; g] and the online net over [s; g], forward, and

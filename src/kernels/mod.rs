@@ -4,3 +4,7 @@
 
 pub mod alloc;
 pub mod bf16;
+pub mod f32;
+mod mat;
+
+pub use mat::MatRef;

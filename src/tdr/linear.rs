@@ -1,13 +1,14 @@
-//! Dense layers with bf16 matrix products, as a burn backend extension with its own backward pass.
+//! Dense layers as a burn backend extension with its own backward pass, for both kinds of products.
 //!
-//! `y = x·W + b` where the product rounds x and W to bf16 and accumulates in f32
-//! ([`crate::kernels::bf16`]); backward, `dx = dy·Wᵀ` and `dW = xᵀ·dy` round their operands the same way, and
-//! `db` is a plain f32 column sum in a fixed order. Weights, biases, gradients and the optimiser stay f32 (the
-//! "bf16 products, f32 master weights" recipe that GPUs train such nets with). The transposed operands are
-//! read in place, so no transpose is materialised.
+//! `y = x·W + b`; backward, `dx = dy·Wᵀ` and `dW = xᵀ·dy` read the transposed operands in place (no transpose is
+//! materialised), and `db` is a plain f32 column sum in a fixed order. The products are
+//! - f32 ([`crate::kernels::f32`]: gemm, the kernels of burn's own matmul, writing into buffers this module
+//!   allocates, which saves flex's zero-and-copy of every matmul output), or
+//! - bf16 ([`crate::kernels::bf16`]): x and W rounded to bf16, f32 accumulation. Weights, biases, gradients and
+//!   the optimiser stay f32 (the "bf16 products, f32 master weights" recipe that GPUs train such nets with).
 //!
-//! The extension runs on burn's `flex` CPU backend, with and without autodiff; settings refuse bf16 on other
-//! backends (see [`Matmul::resolve`]).
+//! The extension runs on burn's `flex` CPU backend, with and without autodiff. On other backends the f32 path
+//! is burn's `Linear`, and settings refuse bf16 (see [`Matmul::resolve`]).
 
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
@@ -21,7 +22,8 @@ use burn_flex::FlexTensor;
 use serde::{Deserialize, Serialize};
 
 use super::fused::{contiguous_f32, new_tensor};
-use crate::kernels::bf16::{self, Isa, MatRef};
+use crate::kernels::bf16::{self, Isa};
+use crate::kernels::{MatRef, f32 as f32k};
 use crate::params::ParamError;
 
 /// The precision setting of the dense layers' matrix products (`precision` in the TDR and policy settings).
@@ -32,7 +34,7 @@ pub enum Precision {
     Auto,
     /// bf16 products with f32 accumulation; an error where the CPU lacks them.
     Bf16,
-    /// f32 products (burn's matmul).
+    /// f32 products (gemm, as burn's matmul).
     #[default]
     F32,
 }
@@ -55,7 +57,7 @@ impl std::str::FromStr for Precision {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Matmul {
-    /// burn's f32 matmul.
+    /// f32 products: gemm (on other backends than `flex`, burn's matmul).
     #[default]
     F32,
     /// bf16 products on the given instruction set.
@@ -109,42 +111,52 @@ impl Matmul {
     }
 }
 
-/// `lin(x)` with the given products (the bias is required on the bf16 path: every layer of this crate has one).
+/// `lin(x)` with the given products (through the extension on `flex` for layers with a bias, as every layer
+/// of this crate has; burn's `Linear` otherwise, which settings allow for f32 only).
 pub fn forward(lin: &Linear, x: Tensor<2>, matmul: Matmul) -> Tensor<2> {
-    let Matmul::Bf16(isa) = matmul else {
-        return lin.forward(x);
-    };
-    let bias = lin
-        .bias
-        .as_ref()
-        .expect("bf16 linear: the layer has no bias");
     let x = x.into_dispatch();
-    assert!(
-        super::fused::is_flex(&x.kind),
-        "bf16 linear: the tensor is not on the flex backend"
-    );
-    Tensor::from_dispatch(<Dispatch as Bf16Linear>::linear_bf16(
+    let (Some(bias), true) = (lin.bias.as_ref(), super::fused::is_flex(&x.kind)) else {
+        assert_eq!(
+            matmul,
+            Matmul::F32,
+            "bf16 linear: the layer has no bias, or the tensor is not on the flex backend"
+        );
+        return lin.forward(Tensor::from_dispatch(x));
+    };
+    Tensor::from_dispatch(<Dispatch as DenseLinear>::linear(
         x,
         lin.weight.val().into_dispatch(),
         bias.val().into_dispatch(),
-        isa,
+        matmul,
     ))
 }
 
 /// The extension: routed by burn's dispatch to the flex kernels, with or without autodiff.
 #[backend_extension(Flex, Autodiff)]
-pub trait Bf16Linear: Backend {
-    fn linear_bf16(
+pub trait DenseLinear: Backend {
+    fn linear(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
         bias: FloatTensor<Self>,
-        isa: Isa,
+        matmul: Matmul,
     ) -> FloatTensor<Self>;
 }
 
-impl Bf16Linear for Flex {
-    fn linear_bf16(x: FlexTensor, weight: FlexTensor, bias: FlexTensor, isa: Isa) -> FlexTensor {
-        linear_forward(x, weight, bias, isa)
+impl DenseLinear for Flex {
+    fn linear(x: FlexTensor, weight: FlexTensor, bias: FlexTensor, matmul: Matmul) -> FlexTensor {
+        linear_forward(x, weight, bias, matmul)
+    }
+}
+
+/// `a · b (+ bias)` with the given products, row-major.
+fn product(matmul: Matmul, a: MatRef, b: MatRef, bias: &[f32]) -> Vec<f32> {
+    match matmul {
+        Matmul::F32 => f32k::matmul_bias(a, b, bias),
+        Matmul::Bf16(isa) => {
+            let mut out = vec![0f32; a.rows() * b.cols()];
+            bf16::matmul_bias(isa, a, b, bias, &mut out);
+            out
+        }
     }
 }
 
@@ -152,29 +164,27 @@ impl Bf16Linear for Flex {
 struct LinearBackward;
 
 impl Backward<Flex, 3> for LinearBackward {
-    /// (x, W, isa).
-    type State = (FlexTensor, FlexTensor, Isa);
+    /// (x, W, the products).
+    type State = (FlexTensor, FlexTensor, Matmul);
 
     fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _: &mut Checkpointer) {
         let [node_x, node_w, node_b] = ops.parents;
         let grad = contiguous_f32(grads.consume::<Flex>(&ops.node), "the gradient");
-        let (x, w, isa) = ops.state;
+        let (x, w, matmul) = ops.state;
         let x = contiguous_f32(x, "x");
         let w = contiguous_f32(w, "W");
         let (n, din, dout) = dims(&x, &w);
         let g = grad.as_slice::<f32>().unwrap();
         if let Some(node) = node_x {
             // dx = dy · Wᵀ
-            let mut dx = vec![0f32; n * din];
             let wt = MatRef::row_major(w.as_slice::<f32>().unwrap(), din, dout).t();
-            bf16::matmul(isa, MatRef::row_major(g, n, dout), wt, &mut dx);
+            let dx = product(matmul, MatRef::row_major(g, n, dout), wt, &[]);
             grads.register::<Flex>(node.id, new_tensor(dx, x.shape()));
         }
         if let Some(node) = node_w {
             // dW = xᵀ · dy
-            let mut dw = vec![0f32; din * dout];
             let xt = MatRef::row_major(x.as_slice::<f32>().unwrap(), n, din).t();
-            bf16::matmul(isa, xt, MatRef::row_major(g, n, dout), &mut dw);
+            let dw = product(matmul, xt, MatRef::row_major(g, n, dout), &[]);
             grads.register::<Flex>(node.id, new_tensor(dw, w.shape()));
         }
         if let Some(node) = node_b {
@@ -186,12 +196,12 @@ impl Backward<Flex, 3> for LinearBackward {
     }
 }
 
-impl<C: CheckpointStrategy> Bf16Linear for Autodiff<Flex, C> {
-    fn linear_bf16(
+impl<C: CheckpointStrategy> DenseLinear for Autodiff<Flex, C> {
+    fn linear(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
         bias: FloatTensor<Self>,
-        isa: Isa,
+        matmul: Matmul,
     ) -> FloatTensor<Self> {
         let prep = LinearBackward
             .prepare::<C>([x.node(), weight.node(), bias.node()])
@@ -201,11 +211,11 @@ impl<C: CheckpointStrategy> Bf16Linear for Autodiff<Flex, C> {
             x.primitive().clone(),
             weight.primitive().clone(),
             bias.primitive().clone(),
-            isa,
+            matmul,
         );
         match prep {
             OpsKind::Tracked(prep) => {
-                prep.finish((x.into_primitive(), weight.into_primitive(), isa), out)
+                prep.finish((x.into_primitive(), weight.into_primitive(), matmul), out)
             }
             OpsKind::UnTracked(prep) => prep.finish(out),
         }
@@ -215,21 +225,13 @@ impl<C: CheckpointStrategy> Bf16Linear for Autodiff<Flex, C> {
 /// (rows of x, input width, output width).
 fn dims(x: &FlexTensor, w: &FlexTensor) -> (usize, usize, usize) {
     let (xs, ws) = (x.shape(), w.shape());
-    assert_eq!(
-        xs.num_dims(),
-        2,
-        "bf16 linear: x must be [N, in], got {xs:?}"
-    );
-    assert_eq!(
-        ws.num_dims(),
-        2,
-        "bf16 linear: W must be [in, out], got {ws:?}"
-    );
-    assert_eq!(xs[1], ws[0], "bf16 linear: x is {xs:?} and W {ws:?}");
+    assert_eq!(xs.num_dims(), 2, "linear: x must be [N, in], got {xs:?}");
+    assert_eq!(ws.num_dims(), 2, "linear: W must be [in, out], got {ws:?}");
+    assert_eq!(xs[1], ws[0], "linear: x is {xs:?} and W {ws:?}");
     (xs[0], ws[0], ws[1])
 }
 
-fn linear_forward(x: FlexTensor, w: FlexTensor, b: FlexTensor, isa: Isa) -> FlexTensor {
+fn linear_forward(x: FlexTensor, w: FlexTensor, b: FlexTensor, matmul: Matmul) -> FlexTensor {
     let x = contiguous_f32(x, "x");
     let w = contiguous_f32(w, "W");
     let b = contiguous_f32(b, "b");
@@ -238,16 +240,14 @@ fn linear_forward(x: FlexTensor, w: FlexTensor, b: FlexTensor, isa: Isa) -> Flex
     assert_eq!(
         bias.len(),
         dout,
-        "bf16 linear: the bias has {} values for {dout} outputs",
+        "linear: the bias has {} values for {dout} outputs",
         bias.len()
     );
-    let mut y = vec![0f32; n * dout];
-    bf16::matmul_bias(
-        isa,
+    let y = product(
+        matmul,
         MatRef::row_major(x.as_slice::<f32>().unwrap(), n, din),
         MatRef::row_major(w.as_slice::<f32>().unwrap(), din, dout),
         bias,
-        &mut y,
     );
     new_tensor(y, Shape::new([n, dout]))
 }
@@ -272,6 +272,11 @@ mod tests {
 
     /// (y, dx, dW, db) of `sum(lin(x) ⊙ r)` for a fixed random r, with the given products.
     fn run(matmul: Matmul, n: usize, din: usize, dout: usize) -> [Vec<f32>; 4] {
+        run_with(Some(matmul), n, din, dout)
+    }
+
+    /// [`run`] through this module (`Some`) or burn's own `Linear` (`None`).
+    fn run_with(matmul: Option<Matmul>, n: usize, din: usize, dout: usize) -> [Vec<f32>; 4] {
         let device = Device::default().autodiff();
         let mut lin = LinearConfig::new(din, dout).init(&device);
         lin.weight = burn::module::Param::from_tensor(Tensor::from_data(
@@ -287,7 +292,10 @@ mod tests {
                 .require_grad();
         let r: Tensor<2> =
             Tensor::from_data(TensorData::new(values(n * dout, 2), [n, dout]), &device);
-        let y = forward(&lin, x.clone(), matmul);
+        let y = match matmul {
+            Some(matmul) => forward(&lin, x.clone(), matmul),
+            None => lin.forward(x.clone()),
+        };
         let loss = (y.clone() * r).sum();
         let grads = loss.backward();
         let v = |t: Tensor<2>| t.into_data().try_to_vec::<f32>().unwrap();
@@ -342,6 +350,18 @@ mod tests {
                 );
             }
         });
+    }
+
+    #[test]
+    fn f32_layer_gives_the_bits_of_burns_linear() {
+        // below and above the size at which the products run on several threads
+        for (n, din, dout) in [(70, 45, 37), (300, 256, 128)] {
+            let ours = run_with(Some(Matmul::F32), n, din, dout);
+            let burn = run_with(None, n, din, dout);
+            for (what, (p, q)) in ["y", "dx", "dW", "db"].iter().zip(ours.iter().zip(&burn)) {
+                assert_eq!(p, q, "{n}×{din}×{dout}: {what} differs from burn's");
+            }
+        }
     }
 
     #[test]
