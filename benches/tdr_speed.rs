@@ -170,15 +170,7 @@ fn metrics(path: &std::path::Path) -> Vec<f64> {
 /// The pieces of one hidden layer at [batch × width]; returns the matmul's rate in GFLOP/s.
 fn pieces(batch: usize, width: usize) -> f64 {
     let device = Device::default();
-    let x: Tensor<2> = Tensor::from_data(
-        TensorData::new(
-            (0..batch * width)
-                .map(|i| ((i * 7919) % 1000) as f32 / 250.0 - 2.0)
-                .collect(),
-            [batch, width],
-        ),
-        &device,
-    );
+    let x = pattern_input(batch, width, &device);
     let w: Tensor<2> = Tensor::from_data(
         TensorData::new(vec![0.01f32; width * width], [width, width]),
         &device,
@@ -211,21 +203,25 @@ fn pieces(batch: usize, width: usize) -> f64 {
     2.0 * (batch * width * width) as f64 / (mm * 1e-3) / 1e9
 }
 
+/// A fixed `batch × width` input with values spread over [−2, 2).
+fn pattern_input(batch: usize, width: usize, device: &Device) -> Tensor<2> {
+    Tensor::from_data(
+        TensorData::new(
+            (0..batch * width)
+                .map(|i| ((i * 7919) % 1000) as f32 / 250.0 - 2.0)
+                .collect(),
+            [batch, width],
+        ),
+        device,
+    )
+}
+
 /// Milliseconds for one dense layer's forward and backward under autodiff, through burn's `Linear` and through
 /// gas-etl's f32 layer (`tdr::linear`), in alternating rounds.
 fn layer_times(batch: usize, width: usize) -> [f64; 2] {
     let device = Device::default().autodiff();
     let lin = burn::nn::LinearConfig::new(width, width).init(&device);
-    let x: Tensor<2> = Tensor::from_data(
-        TensorData::new(
-            (0..batch * width)
-                .map(|i| ((i * 7919) % 1000) as f32 / 500.0 - 1.0)
-                .collect(),
-            [batch, width],
-        ),
-        &device,
-    )
-    .require_grad();
+    let x = pattern_input(batch, width, &device).require_grad();
     let step = |ours: bool| {
         let y = if ours {
             tdr::linear::forward(&lin, x.clone(), Matmul::F32)
@@ -306,16 +302,7 @@ fn bf16_rate(isa: bf16::Isa, m: usize, k: usize, n: usize, at: bool, bt: bool) -
     let b: Vec<f32> = (0..k * n)
         .map(|i| ((i * 104_729) % 1000) as f32 / 500.0 - 1.0)
         .collect();
-    let am = if at {
-        MatRef::row_major(&a, k, m).t()
-    } else {
-        MatRef::row_major(&a, m, k)
-    };
-    let bm = if bt {
-        MatRef::row_major(&b, n, k).t()
-    } else {
-        MatRef::row_major(&b, k, n)
-    };
+    let (am, bm) = (MatRef::stored(&a, m, k, at), MatRef::stored(&b, k, n, bt));
     let mut out = vec![0f32; m * n];
     bf16::matmul(isa, am, bm, &mut out);
     let reps = 20;

@@ -136,16 +136,7 @@ mod tests {
         let (a, b) = (values(m * k, 1), values(k * n, 2));
         let mut out = Vec::new();
         for (ta, tb) in [(false, false), (true, false), (false, true), (true, true)] {
-            let av = if ta {
-                MatRef::row_major(&a, k, m).t()
-            } else {
-                MatRef::row_major(&a, m, k)
-            };
-            let bv = if tb {
-                MatRef::row_major(&b, n, k).t()
-            } else {
-                MatRef::row_major(&b, k, n)
-            };
+            let (av, bv) = (MatRef::stored(&a, m, k, ta), MatRef::stored(&b, k, n, tb));
             let mut c = vec![f32::NAN; m * n];
             matmul(av, bv, &mut c);
             out.push((format!("{m}×{k}×{n} ta={ta} tb={tb}"), c, reference(av, bv)));

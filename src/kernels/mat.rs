@@ -47,6 +47,16 @@ impl<'a> MatRef<'a> {
         Self::new(data, rows, cols, cols, 1)
     }
 
+    /// The `rows × cols` matrix held row-major in `data`, or, when `transposed`, held as its transpose (a
+    /// row-major `cols × rows` array read in place).
+    pub fn stored(data: &'a [f32], rows: usize, cols: usize, transposed: bool) -> Self {
+        if transposed {
+            Self::row_major(data, cols, rows).t()
+        } else {
+            Self::row_major(data, rows, cols)
+        }
+    }
+
     /// The transpose (no copy).
     pub fn t(self) -> Self {
         Self {
@@ -69,5 +79,26 @@ impl<'a> MatRef<'a> {
     #[inline(always)]
     pub(crate) fn at(&self, i: usize, j: usize) -> f32 {
         self.data[i * self.row_stride + j * self.col_stride]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::MatRef;
+
+    #[test]
+    fn stored_reads_the_array_or_its_transpose() {
+        let data: Vec<f32> = (0..6).map(|v| v as f32).collect();
+        let plain = MatRef::stored(&data, 2, 3, false);
+        let transposed = MatRef::stored(&data, 2, 3, true);
+        assert_eq!((plain.rows(), plain.cols()), (2, 3));
+        assert_eq!((transposed.rows(), transposed.cols()), (2, 3));
+        for i in 0..2 {
+            for j in 0..3 {
+                assert_eq!(plain.at(i, j), data[i * 3 + j]);
+                // held as the 3 × 2 array whose (j, i) element is (i, j)
+                assert_eq!(transposed.at(i, j), data[j * 2 + i]);
+            }
+        }
     }
 }
