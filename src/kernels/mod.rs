@@ -1,5 +1,6 @@
-//! Hand-written numeric kernels with runtime CPU-feature detection and safe APIs; each has a plain reference
-//! that its tests compare against. The crate's other unsafe call, the allocator setting of training loops
+//! Hand-written numeric kernels with runtime CPU-feature detection and safe APIs, and the f32 products through
+//! the `gemm` crate (whose raw-pointer API is wrapped here); each has a plain reference that its tests compare
+//! against. The crate's other unsafe call, the allocator setting of training loops
 //! ([`alloc`]), lives here too.
 
 pub mod alloc;
