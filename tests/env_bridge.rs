@@ -153,7 +153,8 @@ fn a_hung_bridge_times_out_and_a_dead_one_is_reported() {
         "hang.py",
         &format!("{HELLO}\nsys.stdin.readline()\ntime.sleep(60)\n"),
     );
-    let mut b = Bridge::start(&py, &hang, "fake-v0", Duration::from_millis(500)).unwrap();
+    // long enough for python to start on a loaded machine (the same limit covers the handshake)
+    let mut b = Bridge::start(&py, &hang, "fake-v0", Duration::from_secs(3)).unwrap();
     let e = b.reset(1, 0).unwrap_err();
     assert!(matches!(e, EnvError::Timeout { .. }), "{e}");
     assert!(e.to_string().contains("did not answer"), "{e}");
