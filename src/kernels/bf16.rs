@@ -354,18 +354,7 @@ fn convert(dst: &mut [u16], src: &[f32]) {
 
 /// The same product in f64 on the bf16-rounded inputs (the reference the kernels are tested against).
 pub fn reference(a: MatRef, b: MatRef) -> Vec<f64> {
-    assert_eq!(a.cols, b.rows);
-    let mut out = vec![0f64; a.rows * b.cols];
-    for i in 0..a.rows {
-        for j in 0..b.cols {
-            let mut s = 0f64;
-            for k in 0..a.cols {
-                s += from_bf16(to_bf16(a.at(i, k))) as f64 * from_bf16(to_bf16(b.at(k, j))) as f64;
-            }
-            out[i * b.cols + j] = s;
-        }
-    }
-    out
+    super::mat::reference(a, b, |x| from_bf16(to_bf16(x)))
 }
 
 #[cfg(target_arch = "x86_64")]

@@ -112,20 +112,6 @@ unsafe fn product_into(a: MatRef, b: MatRef, out: *mut f32) {
     }
 }
 
-/// The plain product in f64, for tests.
-pub fn reference(a: MatRef, b: MatRef) -> Vec<f64> {
-    assert_eq!(a.cols, b.rows);
-    let mut out = vec![0f64; a.rows * b.cols];
-    for i in 0..a.rows {
-        for j in 0..b.cols {
-            out[i * b.cols + j] = (0..a.cols)
-                .map(|k| a.at(i, k) as f64 * b.at(k, j) as f64)
-                .sum();
-        }
-    }
-    out
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -139,7 +125,8 @@ mod tests {
             let (av, bv) = (MatRef::stored(&a, m, k, ta), MatRef::stored(&b, k, n, tb));
             let mut c = vec![f32::NAN; m * n];
             matmul(av, bv, &mut c);
-            out.push((format!("{m}×{k}×{n} ta={ta} tb={tb}"), c, reference(av, bv)));
+            let r = crate::kernels::mat::reference(av, bv, |x| x);
+            out.push((format!("{m}×{k}×{n} ta={ta} tb={tb}"), c, r));
         }
         out
     }

@@ -82,6 +82,20 @@ impl<'a> MatRef<'a> {
     }
 }
 
+/// The product `a · b` in f64 of the operands as `round` maps them (the kernels' plain reference in tests).
+pub(crate) fn reference(a: MatRef, b: MatRef, round: impl Fn(f32) -> f32) -> Vec<f64> {
+    assert_eq!(a.cols, b.rows);
+    let mut out = vec![0f64; a.rows * b.cols];
+    for i in 0..a.rows {
+        for j in 0..b.cols {
+            out[i * b.cols + j] = (0..a.cols)
+                .map(|k| round(a.at(i, k)) as f64 * round(b.at(k, j)) as f64)
+                .sum();
+        }
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::MatRef;
