@@ -215,6 +215,38 @@ fn trains_resumes_exactly_and_checks_its_config() {
         );
         assert_eq!(code, 0, "{rule}: {err}");
     }
+    // an actor wider than the critics trains, is recorded, and loads to act with its own widths
+    let wide = w.root.join("wide-actor");
+    let (code, _, err) = train_policy(
+        &w.transitions,
+        &w.tdr,
+        &wide,
+        &[
+            "--steps",
+            "5",
+            "--batch",
+            "32",
+            "--hidden",
+            "16",
+            "--actor-hidden",
+            "24,8",
+            "--way-steps",
+            "2",
+        ],
+    );
+    assert_eq!(code, 0, "{err}");
+    let loaded = policy::Policy::load(&wide).unwrap();
+    assert_eq!(loaded.config.params.actor_hidden, Some(vec![24, 8]));
+    let widths = |m: &gas_etl::tdr::model::Mlp| -> Vec<usize> {
+        m.hidden.iter().map(|l| l.weight.dims()[1]).collect()
+    };
+    assert_eq!(widths(&loaded.agent.actor), [24, 8]);
+    assert_eq!(widths(&loaded.agent.value), [16]);
+    assert!(loaded.agent.critics.iter().all(|c| widths(c) == [16]));
+    let (obs, k) = (loaded.config.obs_dim, loaded.config.psi_dim);
+    let act = loaded.action(&vec![0.1; obs], &vec![0.0; k], &vec![1.0; k]);
+    assert_eq!(act.len(), loaded.config.action_dim);
+    assert!(act.iter().all(|x| x.is_finite() && x.abs() <= 1.0));
     let (code, _, err) = train_policy(
         &w.transitions,
         &w.tdr,

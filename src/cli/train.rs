@@ -201,6 +201,9 @@ pub struct TrainPolicy {
     /// H_TD, a whole number of steps; default from --dataset.
     #[arg(long)]
     way_steps: Option<u32>,
+    /// Hidden widths of the actor alone, e.g. 512,512,512 (default: --hidden).
+    #[arg(long, value_delimiter = ',')]
+    actor_hidden: Option<Vec<usize>>,
 }
 
 impl TrainPolicy {
@@ -216,6 +219,9 @@ impl TrainPolicy {
         }
         set_given!(cfg, a.common; steps, batch, hidden, seed, lr, checkpoint_every, precision);
         set_given!(cfg, a; alpha, way_steps);
+        if let Some(w) = a.actor_hidden.take() {
+            cfg.actor_hidden = Some(w);
+        }
         let cfg = cfg
             .check()
             .map_err(super::flag_error)?

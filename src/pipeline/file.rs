@@ -651,7 +651,12 @@ const KEY_DOCS: &[(&str, &str, &str)] = &[
     (
         "policy",
         "hidden",
-        "hidden widths of value, critics and actor",
+        "hidden widths of value, critics and (unless actor_hidden is set) actor",
+    ),
+    (
+        "policy",
+        "actor_hidden",
+        "hidden widths of the actor alone (unset: hidden)",
     ),
     ("policy", "value_expectile", "expectile of the value loss"),
     ("policy", "batch", "batch size"),

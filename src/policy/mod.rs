@@ -77,8 +77,12 @@ impl std::str::FromStr for Subgoal {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PolicyParams {
-    /// Hidden widths of value, critic and actor (paper: 512, 512, 512).
+    /// Hidden widths of value, critics and (unless `actor_hidden` is set) actor (paper: 512, 512, 512).
     pub hidden: Vec<usize>,
+    /// Hidden widths of the actor alone; unset, the actor has `hidden`. The critics' products are most of an
+    /// update, so a wide actor beside narrower value and critics trains at a fraction of a wide agent's cost.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub actor_hidden: Option<Vec<usize>>,
     /// Discount γ.
     pub gamma: f64,
     /// Expectile of the value loss.
@@ -125,6 +129,7 @@ impl Default for PolicyParams {
     fn default() -> Self {
         Self {
             hidden: vec![512, 512, 512],
+            actor_hidden: None,
             gamma: 0.99,
             value_expectile: 0.7,
             alpha: 1.0,
@@ -159,6 +164,9 @@ impl PolicyParams {
     /// Validate once, before any work: the checked form is the only one the trainer takes.
     pub fn check(&self) -> Result<PolicyConfig, ParamError> {
         params::widths("hidden", &self.hidden)?;
+        if let Some(w) = &self.actor_hidden {
+            params::widths("actor_hidden", w)?;
+        }
         params::open_unit("gamma", self.gamma, "0.99")?;
         params::open_unit("value_expectile", self.value_expectile, "0.7")?;
         params::non_negative("alpha", self.alpha, "1")?;
@@ -181,8 +189,16 @@ impl PolicyParams {
         Ok(PolicyConfig {
             params: self.clone(),
             matmul,
-            threads: crate::training::default_train_threads(self.batch, &self.hidden),
+            threads: crate::training::default_train_threads(
+                self.batch,
+                &[self.hidden.as_slice(), self.actor_widths()].concat(),
+            ),
         })
+    }
+
+    /// The actor's hidden widths: `actor_hidden`, else `hidden`.
+    pub fn actor_widths(&self) -> &[usize] {
+        self.actor_hidden.as_deref().unwrap_or(&self.hidden)
     }
 }
 
@@ -240,7 +256,10 @@ pub struct AgentNet {
     pub action_dim: usize,
     /// ψ width (from the TDR).
     pub psi_dim: usize,
+    /// Widths of the value and the critics.
     pub hidden: Vec<usize>,
+    /// Widths of the actor.
+    pub actor_hidden: Vec<usize>,
 }
 
 impl AgentNet {
@@ -251,7 +270,7 @@ impl AgentNet {
         let critics = (0..2)
             .map(|_| Mlp::new(o + a + z, &self.hidden, 1, 1e-6, rng, device))
             .collect();
-        let actor = Mlp::build(o + z, &self.hidden, a, None, 1e-2, rng, device);
+        let actor = Mlp::build(o + z, &self.actor_hidden, a, None, 1e-2, rng, device);
         Agent {
             value,
             critics,
@@ -279,6 +298,7 @@ impl RunConfig {
             action_dim: self.action_dim,
             psi_dim: self.psi_dim,
             hidden: self.params.hidden.clone(),
+            actor_hidden: self.params.actor_widths().to_vec(),
         }
     }
 }
@@ -915,6 +935,39 @@ mod tests {
     }
 
     #[test]
+    fn the_actor_has_its_own_widths_only_when_asked() {
+        let p = PolicyParams {
+            hidden: vec![16],
+            ..PolicyParams::default()
+        };
+        // unset: the actor has `hidden`, and the settings serialise (and so hash) as before the field existed
+        assert_eq!(p.actor_widths(), [16]);
+        assert!(!serde_json::to_string(&p).unwrap().contains("actor_hidden"));
+        let run: RunConfig = serde_json::from_str(CONFIG_0_3).unwrap();
+        assert_eq!(
+            (run.net().hidden, run.net().actor_hidden),
+            (vec![256, 256], vec![256, 256])
+        );
+        let wide = PolicyParams {
+            actor_hidden: Some(vec![24, 8]),
+            ..p
+        };
+        assert_eq!(wide.actor_widths(), [24, 8]);
+        // the size's thread default looks at the widest layer of all the nets
+        let narrow = PolicyParams {
+            hidden: vec![256, 256],
+            batch: 256,
+            ..PolicyParams::default()
+        };
+        assert_eq!(narrow.check().unwrap().threads(), 1);
+        let mixed = PolicyParams {
+            actor_hidden: Some(vec![512, 512, 512]),
+            ..narrow
+        };
+        assert_eq!(mixed.check().unwrap().threads(), 0);
+    }
+
+    #[test]
     fn params_are_checked_by_field() {
         let field = |p: PolicyParams| p.check().unwrap_err().field;
         let d = PolicyParams::default;
@@ -934,6 +987,13 @@ mod tests {
             "subgoal"
         );
         assert_eq!(field(PolicyParams { polyak: 0.0, ..d() }), "polyak");
+        assert_eq!(
+            field(PolicyParams {
+                actor_hidden: Some(vec![64, 0]),
+                ..d()
+            }),
+            "actor_hidden"
+        );
         assert!(d().check().is_ok());
     }
 }
