@@ -80,7 +80,8 @@ pub struct PolicyParams {
     /// Hidden widths of value, critics and (unless `actor_hidden` is set) actor (paper: 512, 512, 512).
     pub hidden: Vec<usize>,
     /// Hidden widths of the actor alone; unset, the actor has `hidden`. The critics' products are most of an
-    /// update, so a wide actor beside narrower value and critics trains at a fraction of a wide agent's cost.
+    /// update, so a wide actor beside narrower value and critics trains at a fraction of a wide agent's cost
+    /// (and, on scene, learns less per step: docs/results.md, session 15).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub actor_hidden: Option<Vec<usize>>,
     /// Discount γ.
