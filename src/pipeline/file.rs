@@ -802,11 +802,18 @@ mod tests {
                     .filter(|(s, k, _)| s == section && !k.is_empty())
                     .map(|d| d.1)
                     .collect();
+                // keys that settings leave out when unset, so that the stages' hashes stay as they were
+                // before the key existed
+                let omitted_when_unset = [("policy", "actor_hidden")];
+                documented.retain(|k| {
+                    have.contains(k) || !omitted_when_unset.contains(&(section.as_ref(), *k))
+                });
                 have.sort();
                 documented.sort();
                 assert_eq!(have, documented, "[{section}] keys and their docs");
             }
             let text = p.reference();
+            assert!(text.contains("# actor_hidden = (none)"), "{text}");
             let doc: toml::Table = toml::from_str(&text).unwrap();
             let again =
                 Pipeline::from_doc(doc, Path::new("(reference)"), None, None, None).unwrap();
