@@ -805,9 +805,8 @@ mod tests {
                 // keys that settings leave out when unset, so that the stages' hashes stay as they were
                 // before the key existed
                 let omitted_when_unset = [("policy", "actor_hidden")];
-                documented.retain(|k| {
-                    have.contains(k) || !omitted_when_unset.contains(&(section.as_ref(), *k))
-                });
+                documented
+                    .retain(|k| have.contains(k) || !omitted_when_unset.contains(&(*section, *k)));
                 have.sort();
                 documented.sort();
                 assert_eq!(have, documented, "[{section}] keys and their docs");
