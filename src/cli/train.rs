@@ -219,9 +219,7 @@ impl TrainPolicy {
         }
         set_given!(cfg, a.common; steps, batch, hidden, seed, lr, checkpoint_every, precision);
         set_given!(cfg, a; alpha, way_steps);
-        if let Some(w) = a.actor_hidden.take() {
-            cfg.actor_hidden = Some(w);
-        }
+        cfg.actor_hidden = a.actor_hidden.take().or(cfg.actor_hidden);
         let cfg = cfg
             .check()
             .map_err(super::flag_error)?
