@@ -499,9 +499,11 @@ fn raising_the_steps_continues_the_shorter_run_with_the_same_bytes() {
     assert_eq!(tdr(&b).hash, r.hash);
     let read = |dir: &Path, f: &str| std::fs::read(dir.join(f)).unwrap();
     let (continued, fresh) = (r.dir.clone(), tdr(&b).dir);
-    // (optim.bpk is not compared: burn writes the optimiser's per-parameter map in hash order, which varies
-    // from run to run even from scratch)
-    for f in ["model.bpk", "checkpoints/step-0000000200/target.bpk"] {
+    for f in [
+        "model.bpk",
+        "checkpoints/step-0000000200/target.bpk",
+        "checkpoints/step-0000000200/optim.bpk",
+    ] {
         assert!(read(&continued, f) == read(&fresh, f), "{f} differs");
     }
     let rows = |dir: &Path| {

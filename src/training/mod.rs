@@ -309,9 +309,9 @@ fn write_checkpoint_files<M: Module, T: Module, C: Serialize, S: Serialize>(
         .into_record()
         .save(tmp.join("target.bpk"))
         .map_err(rec_err(tmp, fix))?;
-    optim
-        .save(tmp.join("optim.bpk"))
-        .map_err(rec_err(tmp, fix))?;
+    let optim_bytes = canonical_optimizer_bytes(optim).map_err(rec_err(tmp, fix))?;
+    let optim_path = tmp.join("optim.bpk");
+    std::fs::write(&optim_path, &optim_bytes[..]).map_err(io(&optim_path))?;
     let cfg_json = serde_json::to_string_pretty(cfg).expect("config serialises");
     std::fs::write(tmp.join("config.json"), cfg_json).map_err(io(tmp))?;
     std::fs::write(
@@ -331,6 +331,28 @@ fn write_checkpoint_files<M: Module, T: Module, C: Serialize, S: Serialize>(
             .map_err(io(tmp))?;
     }
     Ok(())
+}
+
+/// The optimiser's state as a burnpack file whose tensors are in name order. burn lists them in the order of
+/// its per-parameter hash map, which differs from run to run, so the same state would give other bytes each
+/// time. The names (`<parameter id>.<moment>`), scalars and metadata are burn's own; the reader matches by
+/// name, so a file written either way loads the same.
+fn canonical_optimizer_bytes(
+    optim: &burn::optim::ModuleOptimizer,
+) -> Result<burn_pack::Bytes, burn::store::RecordError> {
+    let reader = burn_pack::Reader::from_bytes(optim.into_bytes()?)?;
+    let scalars = reader.scalars().clone();
+    let metadata = reader.metadata().clone();
+    let mut tensors = reader.into_tensors()?;
+    tensors.sort_by(|a, b| a.name.cmp(&b.name));
+    let mut writer = burn_pack::Writer::new(tensors);
+    for (key, value) in &scalars {
+        writer = writer.with_scalar(key, *value);
+    }
+    for (key, value) in &metadata {
+        writer = writer.with_metadata(key, value);
+    }
+    Ok(writer.into_bytes()?)
 }
 
 /// Copy the latest checkpoint's model, config and state to the run directory (what `TdrModel::load` and
