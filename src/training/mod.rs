@@ -335,7 +335,7 @@ fn write_checkpoint_files<M: Module, T: Module, C: Serialize, S: Serialize>(
 
 /// The optimiser's state as a burnpack file whose tensors are in name order. burn lists them in the order of
 /// its per-parameter hash map, which differs from run to run, so the same state would give other bytes each
-/// time. The names (`<parameter id>.<moment>`), scalars and metadata are burn's own; the reader matches by
+/// time. The tensor names (keyed by parameter id), scalars and metadata are burn's own; the reader matches by
 /// name, so a file written either way loads the same.
 fn canonical_optimizer_bytes(
     optim: &burn::optim::ModuleOptimizer,
