@@ -82,8 +82,8 @@ fn every_table_matches_its_json_schema() {
     same("members.v1", &schema::members(), &w);
     same("edges.v1", &schema::edges(), &w);
     same("paths.v1", &schema::paths(), &w);
-    same("eval.v1", &schema::eval(), &w);
-    same("trajectories.v3", &schema::trajectories(), &w);
+    same("eval.v2", &schema::eval(), &w);
+    same("trajectories.v4", &schema::trajectories(), &w);
     same("tdr_metrics.v1", &schema::tdr_metrics(), &w);
     same("policy_metrics.v1", &schema::policy_metrics(), &w);
 }

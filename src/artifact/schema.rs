@@ -12,8 +12,8 @@ pub const NODES: &str = "nodes.v2";
 pub const MEMBERS: &str = "members.v1";
 pub const EDGES: &str = "edges.v1";
 pub const PATHS: &str = "paths.v1";
-pub const EVAL: &str = "eval.v1";
-pub const TRAJECTORIES: &str = "trajectories.v3";
+pub const EVAL: &str = "eval.v2";
+pub const TRAJECTORIES: &str = "trajectories.v4";
 pub const TDR_METRICS: &str = "tdr_metrics.v1";
 pub const POLICY_METRICS: &str = "policy_metrics.v1";
 
@@ -161,7 +161,7 @@ pub fn paths() -> SchemaRef {
     ]))
 }
 
-/// eval.v1: one row per evaluation episode.
+/// eval.v2: one row per evaluation episode (v2 added `missed`).
 pub fn eval() -> SchemaRef {
     Arc::new(Schema::new(vec![
         Field::new("task", DataType::UInt32, false),
@@ -170,11 +170,12 @@ pub fn eval() -> SchemaRef {
         Field::new("success", DataType::Boolean, false),
         Field::new("steps", DataType::UInt64, false),
         Field::new("return", DataType::Float64, false),
+        Field::new("missed", DataType::Utf8, true),
     ]))
 }
 
-/// trajectories.v3: one row per decision of every evaluation episode, plus its final position, with how the
-/// planner decided (v2 added `lost` and `remaining`, v3 `blocked`).
+/// trajectories.v4: one row per decision of every evaluation episode, plus its final position, with how the
+/// planner decided (v2 added `lost` and `remaining`, v3 `blocked`, v4 `goal_distance`).
 pub fn trajectories() -> SchemaRef {
     Arc::new(Schema::new(vec![
         Field::new("task", DataType::UInt32, false),
@@ -191,6 +192,7 @@ pub fn trajectories() -> SchemaRef {
         Field::new("lost", DataType::Boolean, false),
         Field::new("remaining", DataType::Float32, true),
         Field::new("blocked", DataType::Boolean, false),
+        Field::new("goal_distance", DataType::Float32, false),
     ]))
 }
 

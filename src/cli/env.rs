@@ -119,6 +119,7 @@ impl Eval {
         let (rows, mean) = eval::success_table(&o.results);
         let tasks: Vec<(usize, f64)> = rows.iter().map(|r| (r.0, r.1)).collect();
         show::success(&cfg.env, cfg.episodes as u64, &tasks, mean);
+        show::missed(&eval::missed_table(&o.results));
         if cfg.stall_decisions > 0 {
             let (nodes, episodes) = eval::blocked_totals(&o.results);
             println!(
@@ -298,8 +299,8 @@ impl Reach {
 }
 
 /// How the planner fared, per task, from an evaluation directory run with --save-trajectories: the
-/// final-goal switch, lost decisions, stalled subgoals, the progress of the failed episodes and the nodes the
-/// stall handling took out.
+/// final-goal switch, lost decisions, stalled subgoals, the progress of the failed episodes, the nodes the
+/// stall handling took out and the ψ-distance to the goal the failed episodes had left.
 #[derive(clap::Args)]
 pub struct PlanStats {
     /// Evaluation directory holding eval.parquet and trajectories.parquet.
@@ -314,7 +315,7 @@ impl PlanStats {
         let h = self.horizon.way_steps()?;
         let stats = eval::diagnose::plan_stats(&self.eval, h as f64)?;
         println!(
-            "{:>4} {:>8} {:>8} {:>9} {:>14} {:>8} {:>8} {:>16} {:>10}",
+            "{:>4} {:>8} {:>8} {:>9} {:>14} {:>8} {:>8} {:>16} {:>10} {:>10} {:>9}",
             "task",
             "episodes",
             "success",
@@ -323,7 +324,9 @@ impl PlanStats {
             "lost",
             "stalled",
             "failed progress",
-            "taken out"
+            "taken out",
+            "goal left",
+            "end dist"
         );
         let pct = |x: f64| {
             if x.is_nan() {
@@ -334,7 +337,7 @@ impl PlanStats {
         };
         for t in &stats {
             println!(
-                "{:>4} {:>8} {:>8} {:>9} {:>14} {:>8} {:>8} {:>16} {:>10.2}",
+                "{:>4} {:>8} {:>8} {:>9} {:>14} {:>8} {:>8} {:>16} {:>10.2} {:>10} {:>9.1}",
                 t.task,
                 t.episodes,
                 pct(t.success),
@@ -343,11 +346,13 @@ impl PlanStats {
                 pct(t.lost),
                 pct(t.stalled),
                 pct(t.failed_progress),
-                t.taken_out
+                t.taken_out,
+                pct(t.failed_goal_left),
+                t.failed_end_distance
             );
         }
         println!(
-            "switched: reached the final-goal switch; lost: decisions with no node within H = {h}; stalled: one subgoal for ≥ 2H decisions; failed progress: median share of the planned distance a failed episode covered; taken out: nodes per episode that the stall handling took out of the graph"
+            "switched: reached the final-goal switch; lost: decisions with no node within H = {h}; stalled: one subgoal for ≥ 2H decisions; failed progress: median share of the planned distance a failed episode covered (100 % once it switched to the goal); taken out: nodes per episode that the stall handling took out of the graph; goal left, end dist: median share of the start's ψ-distance to the goal, and that distance, left at the end of a failed episode (trajectories.v4)"
         );
         println!("{}", serde_json::to_string(&stats)?);
         Ok(())

@@ -54,6 +54,25 @@ pub fn success(env: &str, episodes: u64, tasks: &[(usize, f64)], mean: f64) {
     println!("  overall: {mean:6.1} %");
 }
 
+/// Which of the goal's objects the failed episodes' final states missed, per task.
+pub fn missed(
+    by_task: &std::collections::BTreeMap<usize, std::collections::BTreeMap<&str, usize>>,
+) {
+    if by_task.is_empty() {
+        return;
+    }
+    println!("failed episodes, objects not matching the goal at the end:");
+    for (t, m) in by_task {
+        let parts: Vec<String> = m.iter().map(|(name, n)| format!("{name} {n}")).collect();
+        let parts = if parts.is_empty() {
+            "none".to_string()
+        } else {
+            parts.join(", ")
+        };
+        println!("  task {t}: {parts}");
+    }
+}
+
 /// Build the report of a run directory and say where it is.
 pub fn write_report(dir: &Path) -> Result<()> {
     let pb = rows_bar("report");

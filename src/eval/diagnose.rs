@@ -2,7 +2,8 @@
 //! `eval.parquet`: whether it reached the final-goal switch (and succeeded from there: then the planner did
 //! its part and the policy the rest), how often it was lost (no node within H), whether a subgoal stalled (the
 //! same node for 2H decisions or more: the policy could not reach it) and how much of the planned distance a
-//! failed episode covered, and how many subgoal nodes the stall handling took out.
+//! failed episode covered (1 once it switched), how much of the ψ-distance to the goal a failed episode
+//! still had left at its end (trajectories.v4), and how many subgoal nodes the stall handling took out.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -24,6 +25,8 @@ pub struct DecisionRow {
     pub remaining: f64,
     /// The stall handling took a node out at this decision (false in trajectories.v2, which predate it).
     pub blocked: bool,
+    /// d(ψ(s), ψ(goal)) (NaN in trajectories before v4).
+    pub goal_distance: f64,
 }
 
 /// What happened in one episode.
@@ -40,10 +43,20 @@ pub struct EpisodeDiagnosis {
     pub progress: f64,
     /// Nodes the stall handling took out of the graph.
     pub taken_out: usize,
+    /// The ψ-distance to the goal at the end, over the one at the start (NaN before trajectories.v4).
+    pub goal_left: f64,
+    /// The ψ-distance to the goal at the end (NaN before trajectories.v4).
+    pub end_distance: f64,
 }
 
-/// Diagnose one episode's decisions (its end row excluded) at horizon `h`.
-pub fn diagnose_episode(rows: &[DecisionRow], success: bool, h: f64) -> EpisodeDiagnosis {
+/// Diagnose one episode's decisions (its end row excluded) at horizon `h`; `end_distance` is the end row's
+/// ψ-distance to the goal (NaN when not recorded).
+pub fn diagnose_episode(
+    rows: &[DecisionRow],
+    end_distance: f64,
+    success: bool,
+    h: f64,
+) -> EpisodeDiagnosis {
     let switched = rows.iter().any(|r| r.goal);
     let planned = rows.iter().filter(|r| !r.goal).count();
     let lost = rows.iter().filter(|r| r.lost).count();
@@ -79,6 +92,11 @@ pub fn diagnose_episode(rows: &[DecisionRow], success: bool, h: f64) -> EpisodeD
         stalled: longest as f64 >= 2.0 * h,
         progress,
         taken_out: rows.iter().filter(|r| r.blocked).count(),
+        goal_left: match rows.first().map(|r| r.goal_distance) {
+            Some(d0) if d0 > 0.0 => end_distance / d0,
+            _ => f64::NAN,
+        },
+        end_distance,
     }
 }
 
@@ -100,6 +118,11 @@ pub struct TaskPlanStats {
     pub failed_progress: f64,
     /// Mean number of nodes the stall handling took out per episode.
     pub taken_out: f64,
+    /// Median share of the start's ψ-distance to the goal that the failed episodes had left at their end
+    /// (NaN when none failed or before trajectories.v4).
+    pub failed_goal_left: f64,
+    /// Median ψ-distance to the goal at the end of the failed episodes (NaN likewise).
+    pub failed_end_distance: f64,
 }
 
 /// Per-task figures from per-episode diagnoses.
@@ -127,10 +150,23 @@ pub fn task_stats(task: u32, eps: &[EpisodeDiagnosis]) -> TaskPlanStats {
                 .collect(),
         ),
         taken_out: eps.iter().map(|e| e.taken_out as f64).sum::<f64>() / n,
+        failed_goal_left: failed_median(eps, |e| e.goal_left),
+        failed_end_distance: failed_median(eps, |e| e.end_distance),
     }
 }
 
-/// Read an evaluation directory (`eval.parquet` and `trajectories.parquet` v2 or v3) and diagnose every task.
+/// The median of `f` over the failed episodes where it is known (NaN when there is none).
+fn failed_median(eps: &[EpisodeDiagnosis], f: impl Fn(&EpisodeDiagnosis) -> f64) -> f64 {
+    median(
+        eps.iter()
+            .filter(|e| !e.success)
+            .map(f)
+            .filter(|x| !x.is_nan())
+            .collect(),
+    )
+}
+
+/// Read an evaluation directory (`eval.parquet` and `trajectories.parquet` v2 to v4) and diagnose every task.
 pub fn plan_stats(eval_dir: &Path, h: f64) -> Result<Vec<TaskPlanStats>, EvalError> {
     let results = eval_dir.join(EVAL);
     let traj = eval_dir.join(TRAJECTORIES);
@@ -163,6 +199,7 @@ pub fn plan_stats(eval_dir: &Path, h: f64) -> Result<Vec<TaskPlanStats>, EvalErr
         Vec::new(),
         Vec::new(),
     );
+    let mut goal_distance = Vec::new();
     for b in artifact::read_batches_parallel(&traj, 1 << 16)? {
         table::extend_u32(&b, "task", &mut tt).map_err(col(&traj))?;
         table::extend_u32(&b, "episode", &mut te).map_err(col(&traj))?;
@@ -176,10 +213,18 @@ pub fn plan_stats(eval_dir: &Path, h: f64) -> Result<Vec<TaskPlanStats>, EvalErr
             // trajectories.v2: written before the stall handling existed
             blocked.resize(tt.len(), false);
         }
+        if b.schema().column_with_name("goal_distance").is_some() {
+            table::extend_number(&b, "goal_distance", &mut goal_distance).map_err(col(&traj))?;
+        } else {
+            // before trajectories.v4
+            goal_distance.resize(tt.len(), f64::NAN);
+        }
     }
+    let mut end_distance: BTreeMap<(u32, u32), f64> = BTreeMap::new();
     let mut episodes: BTreeMap<(u32, u32), Vec<DecisionRow>> = BTreeMap::new();
     for i in 0..tt.len() {
         if aim[i] == "end" {
+            end_distance.insert((tt[i], te[i]), goal_distance[i]);
             continue;
         }
         episodes
@@ -191,6 +236,7 @@ pub fn plan_stats(eval_dir: &Path, h: f64) -> Result<Vec<TaskPlanStats>, EvalErr
                 lost: lost[i],
                 remaining: remaining[i],
                 blocked: blocked[i],
+                goal_distance: goal_distance[i],
             });
     }
     let mut per_task: BTreeMap<u32, Vec<EpisodeDiagnosis>> = BTreeMap::new();
@@ -206,10 +252,12 @@ pub fn plan_stats(eval_dir: &Path, h: f64) -> Result<Vec<TaskPlanStats>, EvalErr
                 ),
             )
         })?;
-        per_task
-            .entry(key.0)
-            .or_default()
-            .push(diagnose_episode(rows, s, h));
+        per_task.entry(key.0).or_default().push(diagnose_episode(
+            rows,
+            end_distance.get(key).copied().unwrap_or(f64::NAN),
+            s,
+            h,
+        ));
     }
     Ok(per_task
         .iter()
@@ -228,6 +276,7 @@ mod tests {
             lost: false,
             remaining,
             blocked: false,
+            goal_distance: 2.0 * remaining,
         }
     }
 
@@ -242,18 +291,30 @@ mod tests {
             lost: true,
             remaining: f64::NAN,
             blocked: false,
+            goal_distance: 60.0,
         });
-        let d = diagnose_episode(&rows, false, 8.0);
+        let d = diagnose_episode(&rows, 60.0, false, 8.0);
         assert!(d.stalled && !d.switched && !d.success);
         assert!((d.progress - 0.25).abs() < 1e-12, "{d:?}");
         assert!((d.lost_fraction - 1.0 / 20.0).abs() < 1e-12, "{d:?}");
         assert_eq!(d.taken_out, 0);
+        // ψ-distance to the goal 80 at the start, 60 at the end
+        assert!((d.goal_left - 0.75).abs() < 1e-12, "{d:?}");
+        assert_eq!(d.end_distance, 60.0);
         // the stall handling took node 3 out at the fourth decision
         rows[3].blocked = true;
-        assert_eq!(diagnose_episode(&rows, false, 8.0).taken_out, 1);
+        assert_eq!(diagnose_episode(&rows, 60.0, false, 8.0).taken_out, 1);
         // 15 decisions on one node is no stall
         let short: Vec<DecisionRow> = (0..15).map(|_| node(4, 30.0)).collect();
-        assert!(!diagnose_episode(&short, false, 8.0).stalled);
+        assert!(!diagnose_episode(&short, 60.0, false, 8.0).stalled);
+        // without recorded distances (trajectories before v4) the figures are unknown, not 0
+        let mut old = short.clone();
+        old.iter_mut().for_each(|r| r.goal_distance = f64::NAN);
+        assert!(
+            diagnose_episode(&old, f64::NAN, false, 8.0)
+                .goal_left
+                .is_nan()
+        );
     }
 
     #[test]
@@ -264,12 +325,13 @@ mod tests {
             lost: false,
             remaining: f64::NAN,
             blocked: false,
+            goal_distance: 5.0,
         };
-        let a = diagnose_episode(&[node(1, 10.0), goal], true, 8.0);
-        let b = diagnose_episode(&[node(1, 10.0), goal, goal], false, 8.0);
+        let a = diagnose_episode(&[node(1, 10.0), goal], 0.0, true, 8.0);
+        let b = diagnose_episode(&[node(1, 10.0), goal, goal], 15.0, false, 8.0);
         let mut taken = node(2, 5.0);
         taken.blocked = true;
-        let c = diagnose_episode(&[node(1, 10.0), taken], false, 8.0);
+        let c = diagnose_episode(&[node(1, 10.0), taken], 5.0, false, 8.0);
         assert_eq!((a.progress, b.progress, c.progress), (1.0, 1.0, 0.5));
         let t = task_stats(3, &[a, b, c]);
         assert_eq!(t.episodes, 3);
@@ -277,5 +339,8 @@ mod tests {
         assert!((t.success_after_switch - 0.5).abs() < 1e-12);
         assert!((t.failed_progress - 0.75).abs() < 1e-12, "{t:?}");
         assert!((t.taken_out - 1.0 / 3.0).abs() < 1e-12, "{t:?}");
+        // failed b and c: 15 / 20 and 5 / 20 of the start's distance left; the success a is left out
+        assert!((t.failed_goal_left - 0.5).abs() < 1e-12, "{t:?}");
+        assert!((t.failed_end_distance - 10.0).abs() < 1e-12, "{t:?}");
     }
 }

@@ -14,7 +14,9 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::time::Duration;
 
-use arrow_array::{ArrayRef, BooleanArray, Float64Array, RecordBatch, UInt32Array, UInt64Array};
+use arrow_array::{
+    ArrayRef, BooleanArray, Float64Array, RecordBatch, StringArray, UInt32Array, UInt64Array,
+};
 use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
 
@@ -24,6 +26,7 @@ use crate::artifact::{self, ArtifactError, Provenance, TableSummary};
 use crate::eval::env::{Bridge, EnvError};
 use crate::eval::plan::{Decision, Planner, PlannerConfig, Target};
 use crate::graph::edges::{Graph, GraphError};
+use crate::graph::embeddings::dist;
 use crate::policy::Policy;
 use crate::tdr::{TdrError, TdrModel};
 
@@ -180,6 +183,9 @@ pub struct EpisodeResult {
     pub ret: f64,
     /// Nodes the stall handling took out of the graph in this episode (0 when it is off).
     pub blocked: usize,
+    /// The goal's objects the final state did not match by the environment's success check (None where
+    /// gas-etl knows no object layout for the environment).
+    pub missed: Option<Vec<&'static str>>,
     /// Per-step rows, when trajectories are recorded.
     #[serde(skip)]
     pub trajectory: Option<Trajectory>,
@@ -202,6 +208,8 @@ pub struct TrajectoryRow {
     pub aim: Aim,
     /// How the planner decided (default for goal and end rows).
     pub decision: Decision,
+    /// d(ψ(obs), ψ(goal)) before the action.
+    pub goal_distance: f64,
 }
 
 /// The positions and subgoals of one episode (x, y = the first two observation values).
@@ -311,6 +319,7 @@ pub fn evaluate(
         planner: &planner,
         cfg,
         limit,
+        objects: crate::eval::subgoal::Match::for_dataset(&cfg.env),
         record: run.knobs.save_trajectories,
         jobs: &jobs,
         next: &next,
@@ -366,6 +375,8 @@ struct Worker<'a, 'g> {
     planner: &'a Planner<'g>,
     cfg: &'a EvalConfig,
     limit: usize,
+    /// How the final state is compared with the goal, object by object.
+    objects: Option<crate::eval::subgoal::Match>,
     record: bool,
     jobs: &'a [(usize, usize)],
     next: &'a AtomicUsize,
@@ -413,9 +424,10 @@ impl Worker<'_, '_> {
         let embed = |obs: &[f32]| self.model.embed_rows(obs, &ProgressBar::hidden());
         let r = bridge.reset(task, seed).map_err(env_err)?;
         let goal = embed(&r.goal);
+        let goal_obs = r.goal;
         let mut plan = self.planner.episode(&goal)?;
         let mut traj = self.record.then(|| Trajectory {
-            goal_xy: xy(&r.goal),
+            goal_xy: xy(&goal_obs),
             rows: Vec::new(),
         });
         let mut obs = r.obs;
@@ -432,6 +444,7 @@ impl Worker<'_, '_> {
                     xy: xy(&obs),
                     aim,
                     decision: plan.last_decision(),
+                    goal_distance: dist(&h, &goal),
                 });
             }
             let action = self.policy.action(&obs, &h, plan.target_psi(&target));
@@ -452,6 +465,7 @@ impl Worker<'_, '_> {
                 xy: xy(&obs),
                 aim: Aim::End,
                 decision: Decision::default(),
+                goal_distance: dist(&embed(&obs), &goal),
             });
         }
         Ok(EpisodeResult {
@@ -462,6 +476,7 @@ impl Worker<'_, '_> {
             steps,
             ret,
             blocked: plan.blocked().len(),
+            missed: self.objects.and_then(|m| m.missed(&obs, &goal_obs)),
             trajectory: traj,
         })
     }
@@ -516,6 +531,12 @@ pub fn write_results(
         Arc::new(Float64Array::from(
             results.iter().map(|r| r.ret).collect::<Vec<_>>(),
         )),
+        Arc::new(StringArray::from(
+            results
+                .iter()
+                .map(|r| r.missed.as_ref().map(|m| m.join(",")))
+                .collect::<Vec<_>>(),
+        )),
     ];
     write_one_batch(
         out,
@@ -557,7 +578,7 @@ pub fn node_seed_xy(graph_dir: &Path, transitions: &Path) -> Result<Vec<[f32; 2]
         .collect()
 }
 
-/// Write `trajectories.parquet` (schema trajectories.v3) from results recorded with trajectories.
+/// Write `trajectories.parquet` (schema trajectories.v4) from results recorded with trajectories.
 pub fn write_trajectories(
     results: &[EpisodeResult],
     node_xy: Option<&[[f32; 2]]>,
@@ -583,10 +604,11 @@ pub fn write_trajectories(
         Float32Builder::new(),
         Float32Builder::new(),
     );
-    let (mut lost, mut remaining, mut blocked) = (
+    let (mut lost, mut remaining, mut blocked, mut goal_distance) = (
         BooleanBuilder::new(),
         Float32Builder::new(),
         BooleanBuilder::new(),
+        Float32Builder::new(),
     );
     for r in results {
         let Some(t) = &r.trajectory else { continue };
@@ -595,6 +617,7 @@ pub fn write_trajectories(
             lost.append_value(row.decision.lost);
             remaining.append_option(row.decision.remaining.map(|d| d as f32));
             blocked.append_value(row.decision.blocked);
+            goal_distance.append_value(row.goal_distance as f32);
             task.append_value(r.task as u32);
             episode.append_value(r.episode as u32);
             step.append_value(i as u32);
@@ -642,6 +665,7 @@ pub fn write_trajectories(
         Arc::new(lost.finish()),
         Arc::new(remaining.finish()),
         Arc::new(blocked.finish()),
+        Arc::new(goal_distance.finish()),
     ];
     write_one_batch(
         out,
@@ -667,6 +691,20 @@ pub fn success_table(results: &[EpisodeResult]) -> (Vec<(usize, f64, usize)>, f6
         .collect();
     let mean = rows.iter().map(|r| r.1).sum::<f64>() / rows.len().max(1) as f64;
     (rows, mean)
+}
+
+/// Per task, how many failed episodes ended with each of the goal's objects unmatched (tasks without failed
+/// episodes, or environments without an object layout, are left out).
+pub fn missed_table(results: &[EpisodeResult]) -> BTreeMap<usize, BTreeMap<&'static str, usize>> {
+    let mut by: BTreeMap<usize, BTreeMap<&'static str, usize>> = BTreeMap::new();
+    for r in results.iter().filter(|r| !r.success) {
+        let Some(m) = &r.missed else { continue };
+        let e = by.entry(r.task).or_default();
+        for name in m {
+            *e.entry(name).or_default() += 1;
+        }
+    }
+    by
 }
 
 /// Stall handling over a set of results: nodes taken out in all, and the episodes that took any out.

@@ -68,17 +68,32 @@ impl Match {
     /// Do the objects of `obs` match those of `goal` by the environment's success check (None where the
     /// observation has no objects)?
     pub fn objects_match(&self, obs: &[f32], goal: &[f32]) -> Option<bool> {
+        self.missed(obs, goal).map(|m| m.is_empty())
+    }
+
+    /// The objects of `goal` that `obs` does not match by the environment's success check, in the
+    /// observation's order (None where the observation has no objects; empty when every one matches).
+    pub fn missed(&self, obs: &[f32], goal: &[f32]) -> Option<Vec<&'static str>> {
         match *self {
             Match::Xy { .. } => None,
+            Match::Scene if obs.len() < 40 || goal.len() < 40 => None,
             Match::Scene => {
-                // cube positions are scaled ×10, drawer ×18, window ×15 (scene_env.py)
+                // cube positions are scaled ×10, drawer ×18, window ×15 (scene_env.py); a button's state is
+                // its one-hot pair
                 let button = |i: usize| (obs[i] > obs[i + 1]) == (goal[i] > goal[i + 1]);
+                let parts = [
+                    ("cube", within(obs, goal, 19..22, 10.0)),
+                    ("button_0", button(28)),
+                    ("button_1", button(32)),
+                    ("drawer", within(obs, goal, 36..37, 18.0)),
+                    ("window", within(obs, goal, 38..39, 15.0)),
+                ];
                 Some(
-                    within(obs, goal, 19..22, 10.0)
-                        && button(28)
-                        && button(32)
-                        && within(obs, goal, 36..37, 18.0)
-                        && within(obs, goal, 38..39, 15.0),
+                    parts
+                        .iter()
+                        .filter(|(_, ok)| !ok)
+                        .map(|(name, _)| *name)
+                        .collect(),
                 )
             }
         }
@@ -305,9 +320,17 @@ mod tests {
         obs[19] += 0.2; // 5 cm
         assert!(!m.matches(&obs, &goal));
         let mut obs = goal.clone();
-        obs.swap(28, 29); // button 1 in the other state
+        obs.swap(28, 29); // the first button in the other state
         assert!(!m.matches(&obs, &goal));
         assert_eq!(m.objects_match(&obs, &goal), Some(false));
+        assert_eq!(m.missed(&obs, &goal), Some(vec!["button_0"]));
+        obs[19] += 0.5; // and the cube 5 cm off, the window 4.7 cm (×15)
+        obs[38] += 0.7;
+        assert_eq!(
+            m.missed(&obs, &goal),
+            Some(vec!["cube", "button_0", "window"])
+        );
+        assert_eq!(m.missed(&goal, &goal), Some(vec![]));
         let mut obs = goal.clone();
         obs[12] += 0.5; // the arm elsewhere, every object in place
         assert_eq!(m.objects_match(&obs, &goal), Some(true));
@@ -322,6 +345,7 @@ mod tests {
         let ant = Match::for_dataset("antmaze-large-navigate-v0").unwrap();
         assert!(ant.matches(&[0.3, 0.3], &[0.0, 0.0]));
         assert_eq!(ant.objects_match(&[0.3, 0.3], &[0.0, 0.0]), None);
+        assert_eq!(ant.missed(&[0.3, 0.3], &[0.0, 0.0]), None);
         assert!(!ant.matches(&[0.4, 0.4], &[0.0, 0.0]));
         assert_eq!(
             Match::for_dataset("pointmaze-medium-stitch-v0"),

@@ -244,6 +244,14 @@ fn eval_stage(c: &Ctx) -> Result<Built, PipelineError> {
     b.put("episodes_per_task", json!(cfg.episodes));
     b.put("success_per_task", json!(per_task));
     b.put("success", finite(mean));
+    let missed = eval::missed_table(&o.results);
+    if !missed.is_empty() {
+        let m: BTreeMap<String, Value> = missed
+            .iter()
+            .map(|(t, m)| (t.to_string(), json!(m)))
+            .collect();
+        b.put("failed_missed_per_task", json!(m));
+    }
     if cfg.stall_decisions > 0 {
         let (nodes, episodes) = eval::blocked_totals(&o.results);
         b.put("stall_nodes_taken_out", json!(nodes));
