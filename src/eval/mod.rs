@@ -776,3 +776,43 @@ pub fn evaluate_to_dir(
 /// File names of the evaluation tables.
 pub const EVAL: &str = "eval.parquet";
 pub const TRAJECTORIES: &str = "trajectories.parquet";
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn result(task: usize, success: bool, missed: Option<Vec<&'static str>>) -> EpisodeResult {
+        EpisodeResult {
+            task,
+            episode: 0,
+            seed: 0,
+            success,
+            steps: 1,
+            ret: 0.0,
+            blocked: 0,
+            missed,
+            trajectory: None,
+        }
+    }
+
+    #[test]
+    fn missed_objects_are_counted_over_the_failed_episodes_only() {
+        let results = [
+            result(4, false, Some(vec!["cube", "drawer"])),
+            result(4, false, Some(vec!["cube"])),
+            result(4, true, Some(vec![])),
+            // a success is not counted even where an object reads as missed
+            result(4, true, Some(vec!["window"])),
+            result(5, false, Some(vec![])),
+            // no object layout (a maze)
+            result(1, false, None),
+        ];
+        let t = missed_table(&results);
+        assert_eq!(t.keys().copied().collect::<Vec<_>>(), vec![4, 5]);
+        assert_eq!(
+            t[&4].iter().map(|(k, v)| (*k, *v)).collect::<Vec<_>>(),
+            vec![("cube", 2), ("drawer", 1)]
+        );
+        assert!(t[&5].is_empty());
+    }
+}
