@@ -337,7 +337,7 @@ impl PlanStats {
         };
         for t in &stats {
             println!(
-                "{:>4} {:>8} {:>8} {:>9} {:>14} {:>8} {:>8} {:>16} {:>10.2} {:>10} {:>9.1}",
+                "{:>4} {:>8} {:>8} {:>9} {:>14} {:>8} {:>8} {:>16} {:>10.2} {:>10} {:>9}",
                 t.task,
                 t.episodes,
                 pct(t.success),
@@ -348,7 +348,11 @@ impl PlanStats {
                 pct(t.failed_progress),
                 t.taken_out,
                 pct(t.failed_goal_left),
-                t.failed_end_distance
+                if t.failed_end_distance.is_nan() {
+                    "—".to_string()
+                } else {
+                    format!("{:.1}", t.failed_end_distance)
+                }
             );
         }
         println!(
