@@ -328,13 +328,11 @@ impl PlanStats {
             "goal left",
             "end dist"
         );
-        let pct = |x: f64| {
-            if x.is_nan() {
-                "—".to_string()
-            } else {
-                format!("{:.1} %", 100.0 * x)
-            }
+        // unknown figures (NaN) print as —
+        let shown = |x: f64, f: &dyn Fn(f64) -> String| {
+            if x.is_nan() { "—".to_string() } else { f(x) }
         };
+        let pct = |x: f64| shown(x, &|x| format!("{:.1} %", 100.0 * x));
         for t in &stats {
             println!(
                 "{:>4} {:>8} {:>8} {:>9} {:>14} {:>8} {:>8} {:>16} {:>10.2} {:>10} {:>9}",
@@ -348,11 +346,7 @@ impl PlanStats {
                 pct(t.failed_progress),
                 t.taken_out,
                 pct(t.failed_goal_left),
-                if t.failed_end_distance.is_nan() {
-                    "—".to_string()
-                } else {
-                    format!("{:.1}", t.failed_end_distance)
-                }
+                shown(t.failed_end_distance, &|x| format!("{x:.1}"))
             );
         }
         println!(

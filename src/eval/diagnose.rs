@@ -143,12 +143,7 @@ pub fn task_stats(task: u32, eps: &[EpisodeDiagnosis]) -> TaskPlanStats {
         },
         lost: eps.iter().map(|e| e.lost_fraction).sum::<f64>() / n,
         stalled: frac(&|e| e.stalled),
-        failed_progress: median(
-            eps.iter()
-                .filter(|e| !e.success)
-                .map(|e| e.progress)
-                .collect(),
-        ),
+        failed_progress: failed_median(eps, |e| e.progress),
         taken_out: eps.iter().map(|e| e.taken_out as f64).sum::<f64>() / n,
         failed_goal_left: failed_median(eps, |e| e.goal_left),
         failed_end_distance: failed_median(eps, |e| e.end_distance),

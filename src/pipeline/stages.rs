@@ -246,11 +246,8 @@ fn eval_stage(c: &Ctx) -> Result<Built, PipelineError> {
     b.put("success", finite(mean));
     let missed = eval::missed_table(&o.results);
     if !missed.is_empty() {
-        let m: BTreeMap<String, Value> = missed
-            .iter()
-            .map(|(t, m)| (t.to_string(), json!(m)))
-            .collect();
-        b.put("failed_missed_per_task", json!(m));
+        // serde_json writes the task ids as string keys
+        b.put("failed_missed_per_task", json!(missed));
     }
     if cfg.stall_decisions > 0 {
         let (nodes, episodes) = eval::blocked_totals(&o.results);
