@@ -125,15 +125,29 @@ fn cached_reproducible_and_dag_aware() {
         assert!(graph_dir.join(f).exists(), "{f}");
     }
 
-    // From scratch again, elsewhere: byte-identical nodes and edges (and ψ).
+    // From scratch again, elsewhere: every table of every stage byte-identical (and ψ).
     let b = pipeline::run(&p, &opts("b"), &pipeline::Quiet).unwrap();
-    for f in ["nodes.parquet", "edges.parquet"] {
-        assert_eq!(
-            std::fs::read(a.stages[5].dir.join(f)).unwrap(),
-            std::fs::read(b.stages[5].dir.join(f)).unwrap(),
-            "{f} differs between two runs from scratch"
-        );
+    let mut tables = 0;
+    for (ra, rb) in a.stages.iter().zip(&b.stages) {
+        if ra.status != Status::Ran {
+            continue;
+        }
+        for e in std::fs::read_dir(&ra.dir).unwrap().flatten() {
+            let name = e.file_name();
+            if !name.to_string_lossy().ends_with(".parquet") {
+                continue;
+            }
+            assert_eq!(
+                std::fs::read(e.path()).unwrap(),
+                std::fs::read(rb.dir.join(&name)).unwrap(),
+                "{}: {name:?} differs between two runs from scratch",
+                ra.stage
+            );
+            tables += 1;
+        }
     }
+    // transitions, embeddings, te, nodes, members, edges and the TDR's metrics at least
+    assert!(tables >= 7, "{tables} tables compared");
     assert_eq!(a.stages[1].hash, b.stages[1].hash);
     assert_eq!(
         std::fs::read(a.stages[1].dir.join("model.bpk")).unwrap(),

@@ -84,6 +84,6 @@ fn every_table_matches_its_json_schema() {
     same("paths.v1", &schema::paths(), &w);
     same("eval.v2", &schema::eval(), &w);
     same("trajectories.v4", &schema::trajectories(), &w);
-    same("tdr_metrics.v1", &schema::tdr_metrics(), &w);
+    same("tdr_metrics.v2", &schema::tdr_metrics(), &w);
     same("policy_metrics.v1", &schema::policy_metrics(), &w);
 }

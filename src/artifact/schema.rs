@@ -14,7 +14,7 @@ pub const EDGES: &str = "edges.v1";
 pub const PATHS: &str = "paths.v1";
 pub const EVAL: &str = "eval.v2";
 pub const TRAJECTORIES: &str = "trajectories.v4";
-pub const TDR_METRICS: &str = "tdr_metrics.v1";
+pub const TDR_METRICS: &str = "tdr_metrics.v2";
 pub const POLICY_METRICS: &str = "policy_metrics.v1";
 
 /// FixedSizeList<child, n> with a non-nullable `item` child.
@@ -196,14 +196,14 @@ pub fn trajectories() -> SchemaRef {
     ]))
 }
 
-/// tdr_metrics.v1: the TDR's training curve, one row per logging window.
+/// tdr_metrics.v2: the TDR's training curve, one row per logging window. No wall-clock column (v1 had
+/// `steps_per_s`), so the same inputs and seed give a byte-identical table; the speed stays in `state.json`.
 pub fn tdr_metrics() -> SchemaRef {
     Arc::new(Schema::new(vec![
         Field::new("step", DataType::UInt64, false),
         Field::new("loss", DataType::Float64, false),
         Field::new("mean_distance", DataType::Float64, false),
         Field::new("val_loss", DataType::Float64, true),
-        Field::new("steps_per_s", DataType::Float64, false),
     ]))
 }
 

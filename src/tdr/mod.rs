@@ -358,7 +358,8 @@ pub fn loss(
 /// Training state saved in `state.json` of each checkpoint.
 pub type TrainState = crate::training::CheckpointState<MetricRow>;
 
-/// One row of the metrics table.
+/// One row of the training curve: the metrics table's columns, and the window's speed, which `state.json` and the
+/// progress line show but the table leaves out (a wall-clock figure would make it differ between equal runs).
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct MetricRow {
     pub step: u64,
@@ -489,9 +490,6 @@ fn metrics_table(
             rows.iter().map(|r| r.mean_distance).collect::<Vec<_>>(),
         )),
         Arc::new(rows.iter().map(|r| r.val_loss).collect::<Float64Array>()),
-        Arc::new(Float64Array::from(
-            rows.iter().map(|r| r.steps_per_s).collect::<Vec<_>>(),
-        )),
     ];
     let batch =
         RecordBatch::try_new(schema.clone(), cols).map_err(|source| ArtifactError::Arrow {
