@@ -38,6 +38,7 @@ fn main() {
                 way_steps: h,
                 final_goal_nodes: 2,
                 stall_decisions: 0,
+                goal_attempt_decisions: 0,
             },
         );
         // 20 episodes: goal = last state of trajectory k, queries = the 200 states of trajectory k + 2500

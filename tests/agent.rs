@@ -455,6 +455,7 @@ fn cfg(env: &str) -> EvalConfig {
         way_steps: 2.0,
         final_goal_nodes: 2,
         stall_decisions: 0,
+        goal_attempt_decisions: 0,
         max_steps: 15,
     }
 }

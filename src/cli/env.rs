@@ -58,6 +58,10 @@ pub struct Eval {
     /// decisions in a row (default 0: off, the paper's planner).
     #[arg(long)]
     stall_decisions: Option<usize>,
+    /// When the stalled node is the path's last, aim at the true goal for this many decisions before it is
+    /// taken out (default 0: off; needs --stall-decisions).
+    #[arg(long)]
+    goal_attempt_decisions: Option<usize>,
     /// Python with ogbench==1.2.2 (default: gas-etl's own venv, created on first use).
     #[arg(long)]
     python: Option<PathBuf>,
@@ -96,6 +100,9 @@ impl Eval {
             max_steps: self.max_steps.unwrap_or(base.max_steps),
             final_goal_nodes: self.final_goal_nodes.unwrap_or(base.final_goal_nodes),
             stall_decisions: self.stall_decisions.unwrap_or(base.stall_decisions),
+            goal_attempt_decisions: self
+                .goal_attempt_decisions
+                .unwrap_or(base.goal_attempt_decisions),
             save_trajectories: self.save_trajectories,
             workers: self.workers.unwrap_or(base.workers),
             timeout_s: self.timeout_s.unwrap_or(base.timeout_s),
@@ -126,6 +133,13 @@ impl Eval {
                 "stall handling ({} decisions): {nodes} nodes taken out, in {episodes} of {} episodes",
                 cfg.stall_decisions,
                 o.results.len()
+            );
+        }
+        if cfg.goal_attempt_decisions > 0 {
+            let (attempts, won) = eval::attempt_totals(&o.results);
+            println!(
+                "goal attempts ({} decisions): {attempts} started; {won} successful episodes had one",
+                cfg.goal_attempt_decisions
             );
         }
         println!("wrote {}", o.table.path.display());
@@ -162,6 +176,7 @@ impl Plan {
             way_steps: self.horizon.way_steps()? as f64,
             final_goal_nodes: d.map_or(settings::FINAL_GOAL_NODES, |d| d.final_goal_nodes),
             stall_decisions: 0,
+            goal_attempt_decisions: 0,
         };
         let model = tdr::TdrModel::load(&self.tdr)?;
         edges::check_built_with(&self.graph, &model.weights_sha256, &self.tdr)?;
@@ -251,6 +266,7 @@ impl Reach {
                 way_steps: cfg.way_steps,
                 final_goal_nodes: cfg.final_goal_nodes,
                 stall_decisions: cfg.stall_decisions,
+                goal_attempt_decisions: cfg.goal_attempt_decisions,
             },
             &run,
         )?;

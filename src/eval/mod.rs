@@ -73,6 +73,10 @@ pub struct EvalParams {
     /// this many decisions in a row (0: off, the paper's planner).
     #[serde(default)]
     pub stall_decisions: usize,
+    /// Goal attempts: when the node that stalls is the path's last, aim at the true goal for this many
+    /// decisions before it is taken out (0: off; needs `stall_decisions`).
+    #[serde(default)]
+    pub goal_attempt_decisions: usize,
     /// Step limit per episode (0: the environment's own).
     pub max_steps: usize,
     /// Also write trajectories.parquet (per-step positions and subgoals).
@@ -93,6 +97,7 @@ impl EvalParams {
             way_steps: None,
             final_goal_nodes: d.final_goal_nodes,
             stall_decisions: 0,
+            goal_attempt_decisions: 0,
             max_steps: 0,
             save_trajectories: false,
             workers: 0,
@@ -113,6 +118,16 @@ impl EvalParams {
         params::at_least_one("timeout_s", self.timeout_s, "120")?;
         let h = self.way_steps.unwrap_or(graph_way_steps);
         params::way_steps(h)?;
+        if self.goal_attempt_decisions > 0 && self.stall_decisions == 0 {
+            return Err(ParamError::new(
+                "goal_attempt_decisions",
+                format!(
+                    "goal attempts start when a node stalls, and the stall handling is off (goal_attempt_decisions {}, stall_decisions 0)",
+                    self.goal_attempt_decisions
+                ),
+                "set stall_decisions (e.g. 8) as well, or goal_attempt_decisions = 0",
+            ));
+        }
         Ok(EvalConfig {
             env: env.to_string(),
             tasks: self.tasks.clone(),
@@ -121,6 +136,7 @@ impl EvalParams {
             way_steps: h as f64,
             final_goal_nodes: self.final_goal_nodes,
             stall_decisions: self.stall_decisions,
+            goal_attempt_decisions: self.goal_attempt_decisions,
             max_steps: self.max_steps,
         })
     }
@@ -164,6 +180,9 @@ pub struct EvalConfig {
     /// content hashes.
     #[serde(skip_serializing_if = "is_zero")]
     pub stall_decisions: usize,
+    /// Goal attempts (0: off); left out of the written config when off, as `stall_decisions`.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub goal_attempt_decisions: usize,
     /// Step limit (0: the environment's own).
     pub max_steps: usize,
 }
@@ -183,6 +202,8 @@ pub struct EpisodeResult {
     pub ret: f64,
     /// Nodes the stall handling took out of the graph in this episode (0 when it is off).
     pub blocked: usize,
+    /// Goal attempts the planner started in this episode (0 when they are off).
+    pub goal_attempts: usize,
     /// The goal's objects the final state did not match by the environment's success check (None where
     /// gas-etl knows no object layout for the environment).
     pub missed: Option<Vec<&'static str>>,
@@ -278,6 +299,7 @@ pub fn evaluate(
             way_steps: cfg.way_steps,
             final_goal_nodes: cfg.final_goal_nodes,
             stall_decisions: cfg.stall_decisions,
+            goal_attempt_decisions: cfg.goal_attempt_decisions,
         },
     );
     let first = Bridge::start(&run.python, &run.script, &cfg.env, run.knobs.timeout)
@@ -476,6 +498,7 @@ impl Worker<'_, '_> {
             steps,
             ret,
             blocked: plan.blocked().len(),
+            goal_attempts: plan.attempts(),
             missed: self.objects.and_then(|m| m.missed(&obs, &goal_obs)),
             trajectory: traj,
         })
@@ -708,6 +731,16 @@ pub fn missed_table(results: &[EpisodeResult]) -> BTreeMap<usize, BTreeMap<&'sta
 }
 
 /// Stall handling over a set of results: nodes taken out in all, and the episodes that took any out.
+/// Goal attempts over all episodes, and the successful episodes that had at least one.
+pub fn attempt_totals(results: &[EpisodeResult]) -> (usize, usize) {
+    let attempts = results.iter().map(|r| r.goal_attempts).sum();
+    let won = results
+        .iter()
+        .filter(|r| r.goal_attempts > 0 && r.success)
+        .count();
+    (attempts, won)
+}
+
 pub fn blocked_totals(results: &[EpisodeResult]) -> (usize, usize) {
     let nodes = results.iter().map(|r| r.blocked).sum();
     let episodes = results.iter().filter(|r| r.blocked > 0).count();
@@ -790,9 +823,27 @@ mod tests {
             steps: 1,
             ret: 0.0,
             blocked: 0,
+            goal_attempts: 0,
             missed,
             trajectory: None,
         }
+    }
+
+    #[test]
+    fn goal_attempts_need_the_stall_handling() {
+        let d = crate::settings::for_dataset("scene-play-v0").unwrap();
+        let mut p = EvalParams::for_dataset(&d);
+        p.goal_attempt_decisions = 24;
+        let err = p.check("scene-play-v0", 48).unwrap_err();
+        assert!(err.to_string().contains("goal_attempt_decisions"), "{err}");
+        assert!(err.to_string().contains("stall_decisions"), "{err}");
+        p.stall_decisions = 8;
+        let cfg = p.check("scene-play-v0", 48).unwrap();
+        assert_eq!(cfg.goal_attempt_decisions, 24);
+        // off, the written config is the one from before goal attempts (the same content hash)
+        p.goal_attempt_decisions = 0;
+        let json = serde_json::to_string(&p.check("scene-play-v0", 48).unwrap()).unwrap();
+        assert!(!json.contains("goal_attempt"), "{json}");
     }
 
     #[test]

@@ -10,6 +10,12 @@
 //! `stall_decisions` decisions in a row, the policy cannot reach it from here (typically an edge that ψ drew
 //! through a wall), so the node is taken out of the graph for the rest of the episode and the paths are
 //! recomputed around it. If that would cut the goal off, the node stays and its count starts again.
+//!
+//! Goal attempts (off by default, not in the paper; they need the stall handling): when the node that stalls is
+//! the last one of the path, the one the goal hangs on, the planner first aims at the true goal ψ(g) for
+//! `goal_attempt_decisions` decisions, then takes the node out as above. Unlike the final-goal switch the attempt
+//! ends, so a policy that stalls at the goal is moved on, while a goal that no graph node matches closely (an
+//! object's exact place) is still aimed at.
 
 use crate::graph::edges::{GoalPaths, Graph, GraphError};
 use crate::graph::embeddings::dist;
@@ -34,6 +40,9 @@ pub struct PlannerConfig {
     /// Take a node out of the graph, for the rest of the episode, once it has been the subgoal for more than
     /// this many decisions in a row (0: never, as in the paper).
     pub stall_decisions: usize,
+    /// Aim at the true goal for this many decisions before a stalled last node of the path is taken out
+    /// (0: never; needs `stall_decisions`).
+    pub goal_attempt_decisions: usize,
 }
 
 /// A graph prepared for planning: the graph plus a radius-H index over its nodes.
@@ -65,6 +74,8 @@ impl<'g> Planner<'g> {
             last: Decision::default(),
             held: None,
             blocked: Vec::new(),
+            attempt: None,
+            attempts: 0,
         })
     }
 }
@@ -81,6 +92,10 @@ pub struct EpisodePlan<'p, 'g> {
     held: Option<(u32, usize)>,
     /// Nodes taken out of the graph for this episode (stall handling).
     blocked: Vec<u32>,
+    /// A goal attempt under way: the stalled last node and the attempt's decisions still to come.
+    attempt: Option<(u32, usize)>,
+    /// Goal attempts started in this episode.
+    attempts: usize,
 }
 
 /// How the last decision was made, for the planner's diagnosis.
@@ -93,6 +108,8 @@ pub struct Decision {
     pub remaining: Option<f64>,
     /// A stalled subgoal was taken out of the graph at this decision (and the paths recomputed).
     pub blocked: bool,
+    /// This decision aims at the goal as part of a goal attempt.
+    pub attempt: bool,
 }
 
 impl EpisodePlan<'_, '_> {
@@ -116,8 +133,26 @@ impl EpisodePlan<'_, '_> {
         &self.blocked
     }
 
+    /// Goal attempts started so far in this episode.
+    pub fn attempts(&self) -> usize {
+        self.attempts
+    }
+
     /// One decision for the state embedding `h`.
     pub fn step(&mut self, h: &[f32]) -> Target {
+        if let Some((v, left)) = self.attempt {
+            if left > 0 {
+                self.attempt = Some((v, left - 1));
+                self.last = Decision {
+                    attempt: true,
+                    ..Decision::default()
+                };
+                return Target::Goal;
+            }
+            // the attempt is over: the node goes, as a stalled node does
+            self.attempt = None;
+            return self.take_out(v, h);
+        }
         let t = self.choose(h);
         let limit = self.planner.cfg.stall_decisions;
         let Target::Node(v) = t else {
@@ -132,6 +167,22 @@ impl EpisodePlan<'_, '_> {
         if limit == 0 || count <= limit {
             return t;
         }
+        let tries = self.planner.cfg.goal_attempt_decisions;
+        if tries > 0 && self.path.last() == Some(&v) {
+            self.attempt = Some((v, tries - 1));
+            self.attempts += 1;
+            self.held = None;
+            self.last = Decision {
+                attempt: true,
+                ..Decision::default()
+            };
+            return Target::Goal;
+        }
+        self.take_out(v, h)
+    }
+
+    /// Take the stalled node `v` out and plan again from `h`; if the goal needs `v`, keep it and count again.
+    fn take_out(&mut self, v: u32, h: &[f32]) -> Target {
         self.blocked.push(v);
         match self.planner.graph.goal_paths_avoiding(
             &self.goal,
@@ -150,7 +201,8 @@ impl EpisodePlan<'_, '_> {
                 // the goal needs v: keep it and count again
                 self.blocked.pop();
                 self.held = Some((v, 1));
-                t
+                self.last.attempt = false;
+                Target::Node(v)
             }
         }
     }
@@ -181,6 +233,7 @@ impl EpisodePlan<'_, '_> {
             lost: best.is_none(),
             remaining: best.map(|b| b.0),
             blocked: false,
+            attempt: false,
         };
         match best {
             Some((_, v)) => self.path = self.paths.path(v).unwrap_or_default(),
@@ -241,6 +294,7 @@ mod tests {
                 way_steps: 2.5,
                 final_goal_nodes: 2,
                 stall_decisions: 0,
+                goal_attempt_decisions: 0,
             },
         );
         let mut ep = planner.episode(&[18.5, 0.0]).unwrap();
@@ -267,6 +321,7 @@ mod tests {
                 way_steps: 2.5,
                 final_goal_nodes: 2,
                 stall_decisions: 0,
+                goal_attempt_decisions: 0,
             },
         );
         let mut ep = planner.episode(&[18.0, 0.0]).unwrap();
@@ -278,6 +333,7 @@ mod tests {
                 lost: true,
                 remaining: None,
                 blocked: false,
+                attempt: false,
             }
         );
         assert_eq!(t, Target::Node(2));
@@ -314,6 +370,7 @@ mod tests {
             way_steps: 2.5,
             final_goal_nodes: 1,
             stall_decisions: 3,
+            goal_attempt_decisions: 0,
         };
         let planner = Planner::new(&g, cfg);
         let mut ep = planner.episode(&[5.0, 0.0]).unwrap();
@@ -340,12 +397,83 @@ mod tests {
             &g,
             PlannerConfig {
                 stall_decisions: 0,
+                goal_attempt_decisions: 0,
                 ..cfg
             },
         );
         let mut ep = planner.episode(&[5.0, 0.0]).unwrap();
         for _ in 0..50 {
             assert_eq!(ep.step(&h), Target::Node(1));
+        }
+        assert!(ep.blocked().is_empty());
+    }
+
+    #[test]
+    fn a_stalled_last_node_gets_a_goal_attempt_before_it_goes() {
+        let g = line_graph(10); // nodes at x = 0, 2, …, 18; the goal at 18.4 hangs on nodes 8 and 9
+        let cfg = PlannerConfig {
+            way_steps: 2.5,
+            final_goal_nodes: 0,
+            stall_decisions: 2,
+            goal_attempt_decisions: 3,
+        };
+        let planner = Planner::new(&g, cfg);
+        let mut ep = planner.episode(&[18.4, 0.0]).unwrap();
+        let h = [17.0, 0.0]; // the agent never moves
+        for _ in 0..2 {
+            assert_eq!(ep.step(&h), Target::Node(9));
+        }
+        // the third decision on node 9 stalls it; it is the path's last node, so the goal is tried first
+        for _ in 0..3 {
+            assert_eq!(ep.step(&h), Target::Goal);
+            assert!(ep.last_decision().attempt);
+        }
+        assert_eq!(ep.attempts(), 1);
+        assert!(ep.blocked().is_empty());
+        // then node 9 goes and the path ends on node 8 instead
+        assert_eq!(ep.step(&h), Target::Node(8));
+        assert!(ep.last_decision().blocked);
+        assert!(!ep.last_decision().attempt);
+        assert_eq!(ep.blocked(), &[9]);
+        // that was node 8's first decision; at its third it stalls and gets its own attempt, then goes too (the
+        // goal is linked again, to node 7: within 1.2 times its nearest node's distance)
+        assert_eq!(ep.step(&h), Target::Node(8));
+        for _ in 0..3 {
+            assert_eq!(ep.step(&h), Target::Goal);
+        }
+        assert_eq!(ep.attempts(), 2);
+        assert_eq!(ep.step(&h), Target::Node(7));
+        assert!(!ep.last_decision().attempt);
+        assert_eq!(ep.blocked(), &[9, 8]);
+        // a stalled node that is not the path's last is taken out at once, as without attempts
+        let planner = Planner::new(&g, cfg);
+        let mut ep = planner.episode(&[18.4, 0.0]).unwrap();
+        let far = [1.0, 0.0]; // subgoal node 1, far from the goal
+        for _ in 0..2 {
+            assert_eq!(ep.step(&far), Target::Node(1));
+        }
+        assert_ne!(ep.step(&far), Target::Goal);
+        assert_eq!(ep.blocked(), &[1]);
+        assert_eq!(ep.attempts(), 0);
+        // a node the goal needs stays after its attempt and counts again
+        let one = Graph::from_edges(
+            Nodes {
+                psi: vec![0.0, 0.0],
+                dim: 2,
+            },
+            &[],
+        );
+        let planner = Planner::new(&one, cfg);
+        let mut ep = planner.episode(&[0.5, 0.0]).unwrap();
+        let h = [3.0, 0.0];
+        for round in 1..=2 {
+            for _ in 0..2 {
+                assert_eq!(ep.step(&h), Target::Node(0));
+            }
+            for _ in 0..3 {
+                assert_eq!(ep.step(&h), Target::Goal);
+            }
+            assert_eq!(ep.attempts(), round);
         }
         assert!(ep.blocked().is_empty());
     }
@@ -365,6 +493,7 @@ mod tests {
                 way_steps: 1.0,
                 final_goal_nodes: 0,
                 stall_decisions: 2,
+                goal_attempt_decisions: 0,
             },
         );
         let mut ep = planner.episode(&[0.5, 0.0]).unwrap();

@@ -229,6 +229,7 @@ mod tests {
                 way_steps: 2.5,
                 final_goal_nodes: 1,
                 stall_decisions: 0,
+                goal_attempt_decisions: 0,
             },
         );
         // start near node 0, goal near node 5 (x 0, y 20): the best path starts at node 1 (1.9 away), runs to

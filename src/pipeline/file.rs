@@ -696,6 +696,11 @@ const KEY_DOCS: &[(&str, &str, &str)] = &[
     ),
     (
         "eval",
+        "goal_attempt_decisions",
+        "when the stalled node is the path's last, aim at the true goal for this many decisions before it is taken out (0: off; needs stall_decisions)",
+    ),
+    (
+        "eval",
         "max_steps",
         "step limit per episode (0: the environment's own)",
     ),

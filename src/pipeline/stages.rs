@@ -254,5 +254,10 @@ fn eval_stage(c: &Ctx) -> Result<Built, PipelineError> {
         b.put("stall_nodes_taken_out", json!(nodes));
         b.put("stall_episodes", json!(episodes));
     }
+    if cfg.goal_attempt_decisions > 0 {
+        let (attempts, won) = eval::attempt_totals(&o.results);
+        b.put("goal_attempts", json!(attempts));
+        b.put("goal_attempt_successes", json!(won));
+    }
     Ok(b)
 }
