@@ -366,7 +366,7 @@ impl PlanStats {
             );
         }
         println!(
-            "switched: reached the final-goal switch; lost: decisions with no node within H = {h}; stalled: one subgoal for ≥ 2H decisions; failed progress: median share of the planned distance a failed episode covered (100 % once it switched to the goal); taken out: nodes per episode that the stall handling took out of the graph; goal left, end dist: median share of the start's ψ-distance to the goal, and that distance, left at the end of a failed episode (trajectories.v4)"
+            "switched: reached the final-goal switch (or a goal attempt); lost: decisions with no node within H = {h}; stalled: one subgoal for ≥ 2H decisions; failed progress: median share of the planned distance a failed episode covered (100 % once it switched to the goal); taken out: nodes per episode that the stall handling took out of the graph; goal left, end dist: median share of the start's ψ-distance to the goal, and that distance, left at the end of a failed episode (trajectories.v4)"
         );
         println!("{}", serde_json::to_string(&stats)?);
         Ok(())
