@@ -262,12 +262,7 @@ impl Reach {
             &cfg.env,
             &cfg.tasks,
             self.seed,
-            PlannerConfig {
-                way_steps: cfg.way_steps,
-                final_goal_nodes: cfg.final_goal_nodes,
-                stall_decisions: cfg.stall_decisions,
-                goal_attempt_decisions: cfg.goal_attempt_decisions,
-            },
+            cfg.planner(),
             &run,
         )?;
         println!(

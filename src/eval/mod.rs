@@ -187,6 +187,18 @@ pub struct EvalConfig {
     pub max_steps: usize,
 }
 
+impl EvalConfig {
+    /// The planner these episodes run with.
+    pub fn planner(&self) -> PlannerConfig {
+        PlannerConfig {
+            way_steps: self.way_steps,
+            final_goal_nodes: self.final_goal_nodes,
+            stall_decisions: self.stall_decisions,
+            goal_attempt_decisions: self.goal_attempt_decisions,
+        }
+    }
+}
+
 fn is_zero(n: &usize) -> bool {
     *n == 0
 }
@@ -293,15 +305,7 @@ pub fn evaluate(
     progress: &ProgressBar,
 ) -> Result<Vec<EpisodeResult>, EvalError> {
     let (model, policy, graph) = load_checked(policy_dir, tdr_dir, graph_dir)?;
-    let planner = Planner::new(
-        &graph,
-        PlannerConfig {
-            way_steps: cfg.way_steps,
-            final_goal_nodes: cfg.final_goal_nodes,
-            stall_decisions: cfg.stall_decisions,
-            goal_attempt_decisions: cfg.goal_attempt_decisions,
-        },
-    );
+    let planner = Planner::new(&graph, cfg.planner());
     let first = Bridge::start(&run.python, &run.script, &cfg.env, run.knobs.timeout)
         .map_err(EvalError::StartEnv)?;
     if first.info.obs_dim != policy.config.obs_dim
@@ -730,7 +734,6 @@ pub fn missed_table(results: &[EpisodeResult]) -> BTreeMap<usize, BTreeMap<&'sta
     by
 }
 
-/// Stall handling over a set of results: nodes taken out in all, and the episodes that took any out.
 /// Goal attempts over all episodes, and the successful episodes that had at least one.
 pub fn attempt_totals(results: &[EpisodeResult]) -> (usize, usize) {
     let attempts = results.iter().map(|r| r.goal_attempts).sum();
@@ -741,6 +744,7 @@ pub fn attempt_totals(results: &[EpisodeResult]) -> (usize, usize) {
     (attempts, won)
 }
 
+/// Stall handling over a set of results: nodes taken out in all, and the episodes that took any out.
 pub fn blocked_totals(results: &[EpisodeResult]) -> (usize, usize) {
     let nodes = results.iter().map(|r| r.blocked).sum();
     let episodes = results.iter().filter(|r| r.blocked > 0).count();

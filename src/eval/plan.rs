@@ -151,6 +151,7 @@ impl EpisodePlan<'_, '_> {
             }
             // the attempt is over: the node goes, as a stalled node does
             self.attempt = None;
+            self.last = Decision::default();
             return self.take_out(v, h);
         }
         let t = self.choose(h);
@@ -201,7 +202,6 @@ impl EpisodePlan<'_, '_> {
                 // the goal needs v: keep it and count again
                 self.blocked.pop();
                 self.held = Some((v, 1));
-                self.last.attempt = false;
                 Target::Node(v)
             }
         }
