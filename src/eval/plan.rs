@@ -143,11 +143,7 @@ impl EpisodePlan<'_, '_> {
         if let Some((v, left)) = self.attempt {
             if left > 0 {
                 self.attempt = Some((v, left - 1));
-                self.last = Decision {
-                    attempt: true,
-                    ..Decision::default()
-                };
-                return Target::Goal;
+                return self.attempt_decision();
             }
             // the attempt is over: the node goes, as a stalled node does
             self.attempt = None;
@@ -173,13 +169,18 @@ impl EpisodePlan<'_, '_> {
             self.attempt = Some((v, tries - 1));
             self.attempts += 1;
             self.held = None;
-            self.last = Decision {
-                attempt: true,
-                ..Decision::default()
-            };
-            return Target::Goal;
+            return self.attempt_decision();
         }
         self.take_out(v, h)
+    }
+
+    /// One decision of a goal attempt: aim at the goal itself.
+    fn attempt_decision(&mut self) -> Target {
+        self.last = Decision {
+            attempt: true,
+            ..Decision::default()
+        };
+        Target::Goal
     }
 
     /// Take the stalled node `v` out and plan again from `h`; if the goal needs `v`, keep it and count again.
