@@ -45,7 +45,7 @@ struct TrainingFlags {
     /// Continue from the latest checkpoint in --out.
     #[arg(long)]
     resume: bool,
-    /// Threads of the training loop, 0 = every core (default: one for updates up to batch 256 × width 256,
+    /// Threads of the training loop, 0 = every core (default: one for updates up to batch × width² = 256³,
     /// every core above; the weights are the same at any count).
     #[arg(long)]
     train_threads: Option<usize>,

@@ -39,18 +39,20 @@ pub enum TrainError {
     Artifact(#[from] ArtifactError),
 }
 
-/// Largest update (batch × widest layer) whose training loop runs on one thread by default.
-pub const ONE_THREAD_UPDATE: usize = 256 * 256;
+/// Largest update whose training loop runs on one thread by default, as batch × widest layer², the
+/// multiply-adds of its widest product (batch 256 at width 256).
+pub const ONE_THREAD_UPDATE: usize = 256 * 256 * 256;
 
 /// Threads a training loop runs its ops on unless told otherwise (`--train-threads`; 0 = every core): one for
-/// small updates (batch × widest layer ≤ [`ONE_THREAD_UPDATE`], the CPU profile), whose ops are too small to
+/// small updates (batch × widest layer² ≤ [`ONE_THREAD_UPDATE`], the CPU profile), whose ops are too small to
 /// share, every core for larger ones. On the project's 2-core machine one thread trained the CPU-profile
 /// policy faster than two and ψ as fast, leaving a core for a second job, while two threads trained the
-/// paper's size faster (docs/results.md, session 9). Results are bit-identical at any thread count, so this
+/// paper's size faster (docs/results.md, session 9), and scene's batch-128 policy at width 512 about twice as
+/// fast as one (session 22). Results are bit-identical at any thread count, so this
 /// is a matter of speed only and not part of a stage's hash.
 pub fn default_train_threads(batch: usize, hidden: &[usize]) -> usize {
     let widest = hidden.iter().copied().max().unwrap_or(0);
-    if batch.saturating_mul(widest) <= ONE_THREAD_UPDATE {
+    if batch.saturating_mul(widest).saturating_mul(widest) <= ONE_THREAD_UPDATE {
         1
     } else {
         0
@@ -563,6 +565,10 @@ mod tests {
         assert_eq!(default_train_threads(64, &[32, 32]), 1);
         assert_eq!(default_train_threads(1024, &[512, 512, 512]), 0);
         assert_eq!(default_train_threads(512, &[256, 256]), 0);
+        // the widest product's multiply-adds count, not its rows × columns: batch 128 at width 512 has those
+        // of batch 256 at width 256 but twice the work, batch 1024 at width 128 the same work
+        assert_eq!(default_train_threads(128, &[512, 512, 512]), 0);
+        assert_eq!(default_train_threads(1024, &[128, 128]), 1);
     }
 
     #[test]
