@@ -422,13 +422,18 @@ fn every_pipeline_file_loads_with_each_profile() {
                 assert_eq!(p.policy, base.policy, "{}: paper = base", path.display());
             }
             if name == "cpu" {
-                // a 2-core budget: at most a fifth of the paper's 1M steps
+                // a 2-core budget: at most 200k steps' worth of samples at batch 256 (a fifth of the paper's
+                // 1M steps at a quarter of its batch), so a smaller batch may take more steps
+                let samples = |steps: u64, batch: usize| steps * batch as u64;
                 assert!(
-                    p.tdr.steps <= 200_000 && p.policy.steps <= 200_000,
-                    "{}: --profile cpu trains {} / {} steps",
+                    samples(p.tdr.steps, p.tdr.batch) <= 200_000 * 256
+                        && samples(p.policy.steps, p.policy.batch) <= 200_000 * 256,
+                    "{}: --profile cpu trains {} / {} steps at batch {} / {}",
                     path.display(),
                     p.tdr.steps,
-                    p.policy.steps
+                    p.policy.steps,
+                    p.tdr.batch,
+                    p.policy.batch
                 );
                 assert!(p.tdr.hidden.iter().all(|&w| w <= 256));
             }
