@@ -47,9 +47,9 @@ pub const ONE_THREAD_UPDATE: usize = 256 * 256 * 256;
 /// small updates (batch × widest layer² ≤ [`ONE_THREAD_UPDATE`], the CPU profile), whose ops are too small to
 /// share, every core for larger ones. On the project's 2-core machine one thread trained the CPU-profile
 /// policy faster than two and ψ as fast, leaving a core for a second job, while two threads trained the
-/// paper's size faster (docs/results.md, session 9), and scene's batch-128 policy at width 512 about twice as
-/// fast as one (session 22). Results are bit-identical at any thread count, so this
-/// is a matter of speed only and not part of a stage's hash.
+/// paper's size faster (docs/results.md, session 9), as they did scene's batch-128 policy at width 512 (session
+/// 22). Results are bit-identical at any thread count, so this is a matter of speed only and not part of a
+/// stage's hash.
 pub fn default_train_threads(batch: usize, hidden: &[usize]) -> usize {
     let widest = hidden.iter().copied().max().unwrap_or(0);
     if batch.saturating_mul(widest).saturating_mul(widest) <= ONE_THREAD_UPDATE {
