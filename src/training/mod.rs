@@ -572,6 +572,32 @@ mod tests {
     }
 
     #[test]
+    fn checkpoint_state_metrics_read_back_to_the_same_bits() {
+        // a resumed run carries its earlier metric rows through state.json; they must come back exact, or a
+        // resumed run's metrics.parquet differs from an uninterrupted run's in the last bit
+        let values = [
+            0.014609136022627353_f64,
+            3.999_899_404_048_919_7,
+            0.24012028753757478,
+        ];
+        let state = CheckpointState {
+            step: 300,
+            rng_word_pos: 7,
+            backend: "flex".into(),
+            matmul: "f32".into(),
+            tool_version: "test".into(),
+            transitions_sha256: "00".into(),
+            tdr_sha256: None,
+            metrics: vec![values],
+        };
+        let back: CheckpointState<[f64; 3]> =
+            serde_json::from_str(&serde_json::to_string(&state).unwrap()).unwrap();
+        for (a, b) in back.metrics[0].iter().zip(values) {
+            assert_eq!(a.to_bits(), b.to_bits(), "{a} read back from {b}");
+        }
+    }
+
+    #[test]
     fn backend_names() {
         assert_eq!(backend_of("Device<Flex(Cpu)>"), "flex");
         assert_eq!(backend_of("Flex(FlexDevice)"), "flex");
