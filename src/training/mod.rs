@@ -580,18 +580,18 @@ mod tests {
             3.999_899_404_048_919_7,
             0.24012028753757478,
         ];
-        let state = CheckpointState {
-            step: 300,
-            rng_word_pos: 7,
-            backend: "flex".into(),
-            matmul: "f32".into(),
-            tool_version: "test".into(),
-            transitions_sha256: "00".into(),
-            tdr_sha256: None,
-            metrics: vec![values],
-        };
+        let rng = <ChaCha8Rng as rand_core::SeedableRng>::seed_from_u64(0);
+        let state = CheckpointState::now(300, &rng, Matmul::F32, "00", None, &[values]);
+        let ck = tempfile::tempdir().unwrap();
+        // written as checkpoints write them, read back by the resume path
+        std::fs::write(ck.path().join("config.json"), "7").unwrap();
+        std::fs::write(
+            ck.path().join("state.json"),
+            serde_json::to_string(&state).unwrap(),
+        )
+        .unwrap();
         let back: CheckpointState<[f64; 3]> =
-            serde_json::from_str(&serde_json::to_string(&state).unwrap()).unwrap();
+            read_resume(ck.path(), &7_u32, |c| c, Matmul::F32, "00").unwrap();
         for (a, b) in back.metrics[0].iter().zip(values) {
             assert_eq!(a.to_bits(), b.to_bits(), "{a} read back from {b}");
         }
