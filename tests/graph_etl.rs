@@ -682,6 +682,116 @@ fn huge_synthetic_width_is_refused() {
     );
 }
 
+/// Bit rot is found wherever a table travels: with no manifest beside it, a table with 64 bytes of a column
+/// chunk zeroed or flipped is refused by `validate` and by a stage that reads it, naming the file and the
+/// column, and the stage writes nothing. The same table undamaged, and a copy another writer made (whose
+/// footer carries the key over with stale checksums), read as before.
+#[test]
+fn tables_with_damaged_chunks_are_refused_without_their_manifest() {
+    use parquet::file::reader::{FileReader, SerializedFileReader};
+    let dir = tempfile::tempdir().unwrap();
+    let emb = embed(&sample("pointmaze-medium-stitch-100ep.npz"), dir.path());
+    let good = std::fs::read(&emb).unwrap();
+    let md = SerializedFileReader::new(std::fs::File::open(&emb).unwrap())
+        .unwrap()
+        .metadata()
+        .clone();
+    assert!(
+        md.file_metadata()
+            .key_value_metadata()
+            .unwrap()
+            .iter()
+            .any(|kv| kv.key == "gas.chunk_crc32"),
+        "no chunk checksums in the footer"
+    );
+    // (column, chunk start, chunk length) of every column chunk
+    let chunks: Vec<(String, usize, usize)> = md
+        .row_groups()
+        .iter()
+        .flat_map(|rg| rg.columns().iter())
+        .map(|c| {
+            let (start, len) = c.byte_range();
+            (
+                c.column_descr().path().parts()[0].clone(),
+                start as usize,
+                len as usize,
+            )
+        })
+        .collect();
+    assert!(chunks.len() >= 3, "{chunks:?}");
+    let te = |e: &Path, out: &Path| {
+        run(&[
+            "te-filter",
+            "--embeddings",
+            e.to_str().unwrap(),
+            "--way-steps",
+            "8",
+            "--thresh",
+            "0.9",
+            "--out",
+            out.to_str().unwrap(),
+        ])
+    };
+    let mut cases = 0;
+    for (k, (column, start, len)) in chunks.iter().enumerate() {
+        assert!(*len > 64, "chunk of {column} is {len} bytes");
+        // at the chunk's start (a page header), its middle and its end, zeroed and flipped
+        for (o, at) in [*start, start + len / 2 - 32, start + len - 64]
+            .into_iter()
+            .enumerate()
+        {
+            for zero in [true, false] {
+                let mut bad = good.clone();
+                let slice = &mut bad[at..at + 64];
+                if zero {
+                    if slice.iter().all(|b| *b == 0) {
+                        continue; // zeroing changes nothing here; the flip below covers the offset
+                    }
+                    slice.fill(0);
+                } else {
+                    slice.iter_mut().for_each(|b| *b = !*b);
+                }
+                let sub = dir.path().join(format!("c{k}-{o}-{zero}"));
+                std::fs::create_dir_all(&sub).unwrap();
+                let e = sub.join("embeddings.parquet");
+                std::fs::write(&e, &bad).unwrap();
+                let (code, out, err) = run(&["validate", e.to_str().unwrap()]);
+                assert_ne!(code, 0, "validate passed a table damaged at {at}: {out}");
+                let named = |err: &str| {
+                    err.contains(e.to_str().unwrap()) && err.contains(&format!("column `{column}`"))
+                };
+                assert!(named(&err), "damage at {at} in {column}: {err}");
+                let t = sub.join("te.parquet");
+                let (code, _, err) = te(&e, &t);
+                assert_ne!(code, 0, "te-filter read a table damaged at {at}");
+                assert!(named(&err), "te-filter, damage at {at} in {column}: {err}");
+                assert!(!t.exists(), "te-filter wrote from a damaged table");
+                cases += 1;
+            }
+        }
+    }
+    assert!(cases >= 2 * chunks.len() * 2, "{cases} cases");
+    // undamaged, without its manifest: reads
+    let sub = dir.path().join("good");
+    std::fs::create_dir_all(&sub).unwrap();
+    std::fs::copy(&emb, sub.join("embeddings.parquet")).unwrap();
+    let (code, out, err) = run(&["validate", sub.join("embeddings.parquet").to_str().unwrap()]);
+    assert_eq!(code, 0, "{out}{err}");
+    // rewritten by another writer that kept the footer's key-value pairs: the stale checksums are not applied
+    let other = dir.path().join("other");
+    std::fs::create_dir_all(&other).unwrap();
+    recompress(
+        &emb,
+        &other.join("embeddings.parquet"),
+        parquet::basic::Compression::SNAPPY,
+    );
+    let (code, out, err) = run(&[
+        "validate",
+        other.join("embeddings.parquet").to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{out}{err}");
+}
+
 /// Rewrite a Parquet table with another codec, keeping its rows and key-value metadata (as pyarrow, polars
 /// or DuckDB would write it).
 fn recompress(src: &Path, dst: &Path, codec: parquet::basic::Compression) {

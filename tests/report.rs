@@ -265,6 +265,66 @@ fn the_documented_queries_answer() {
     assert!(!dir.path().join("psi.csv").exists());
 }
 
+/// The SQL surface is the run's tables: polars' file-reading table functions are not compiled in, so a query
+/// cannot read other files (nor panic on a text file), and an answer never lands inside the run's tree, where
+/// it could replace one of the tables later queries read.
+#[test]
+fn queries_see_only_the_run_and_never_write_into_it() {
+    let Some(root) = demo_run() else { return };
+    let summary = pipeline::read_summary(root).unwrap();
+    let nodes = summary
+        .stage_dir(Stage::Graph)
+        .unwrap()
+        .join("nodes.parquet");
+    for sql in [
+        format!(
+            "SELECT count(*) AS n FROM read_parquet('{}')",
+            nodes.display()
+        ),
+        "SELECT * FROM read_csv('/etc/passwd')".to_string(),
+        "SELECT * FROM read_ipc('/etc/hostname')".to_string(),
+        "SELECT * FROM read_json('/etc/hostname')".to_string(),
+    ] {
+        let (code, out, err) = run(&["query", &s(root), &sql]);
+        assert_eq!(code, 2, "{sql}: {out}{err}");
+        assert!(
+            err.contains("not a supported table function"),
+            "{sql}: {err}"
+        );
+        assert_eq!(err.trim().lines().count(), 1, "{err}");
+    }
+    let before = std::fs::read(&nodes).unwrap();
+    for out in [
+        nodes.clone(),
+        root.join("answer.csv"),
+        nodes.parent().unwrap().join("new/answer.parquet"),
+    ] {
+        let (code, _, err) = run(&[
+            "query",
+            &s(root),
+            "SELECT node_id FROM nodes LIMIT 3",
+            "--out",
+            &s(&out),
+        ]);
+        assert_eq!(code, 2, "{}: {err}", out.display());
+        assert!(
+            err.contains("inside the run's directory") && err.contains("fix:"),
+            "{err}"
+        );
+        assert!(
+            !out.exists() || out == nodes,
+            "{} was written",
+            out.display()
+        );
+    }
+    assert_eq!(
+        std::fs::read(&nodes).unwrap(),
+        before,
+        "the run's nodes table changed"
+    );
+    assert!(!nodes.parent().unwrap().join("new").exists());
+}
+
 #[test]
 fn bad_queries_exit_2_with_one_clear_error() {
     let Some(root) = demo_run() else { return };

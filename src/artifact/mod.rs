@@ -7,8 +7,10 @@
 //! - `gas.config`: canonical JSON (sorted keys, no whitespace) of the stage's parameters;
 //! - `gas.inputs`: canonical JSON object `{name: sha256}` of every input file;
 //! - `gas.content_hash`: sha256 of schema, config and inputs. Two runs with the same inputs and config
-//!   produce the same hash, and the same bytes.
+//!   produce the same hash, and the same bytes;
+//! - `gas.chunk_crc32`: the CRC32 of every column chunk, checked by every reader ([`checksum`]).
 
+pub mod checksum;
 pub mod schema;
 pub mod table;
 pub mod validate;
@@ -380,13 +382,16 @@ pub fn write_atomic(dest: &Path, bytes: &[u8]) -> Result<()> {
     f.commit()
 }
 
+/// The start of the `created_by` of every table gas-etl writes.
+pub const CREATED_BY_PREFIX: &str = "gas-etl ";
+
 /// Writer properties shared by every table: deterministic (fixed created_by, no timestamps),
 /// snappy-compressed, page statistics on.
 fn writer_properties(prov: &Provenance, max_row_group_rows: usize) -> WriterProperties {
     WriterProperties::builder()
         .set_compression(Compression::SNAPPY)
         .set_dictionary_enabled(false)
-        .set_created_by(format!("gas-etl {}", env!("CARGO_PKG_VERSION")))
+        .set_created_by(format!("{CREATED_BY_PREFIX}{}", env!("CARGO_PKG_VERSION")))
         .set_max_row_group_row_count(Some(max_row_group_rows.max(1)))
         .set_statistics_enabled(EnabledStatistics::Chunk)
         .set_key_value_metadata(Some(prov.key_values()))
@@ -441,9 +446,20 @@ impl TableWriter {
             .map_err(|e| ArtifactError::parquet_write(&self.atomic.dest, e))
     }
 
-    /// Finish the Parquet footer, rename into place and record the table in the directory manifest.
-    pub fn finish(self) -> Result<TableSummary> {
+    /// Finish the Parquet footer (with the chunk checksums), rename into place and record the table in the
+    /// directory manifest.
+    pub fn finish(mut self) -> Result<TableSummary> {
         let dest = self.atomic.dest.clone();
+        self.writer
+            .flush()
+            .map_err(|e| ArtifactError::parquet_write(&dest, e))?;
+        self.writer
+            .sync()
+            .map_err(|e| ArtifactError::io(&dest, e))?;
+        let crcs = checksum::encode(self.atomic.file(), self.writer.flushed_row_groups())
+            .map_err(|e| ArtifactError::io(&dest, e))?;
+        self.writer
+            .append_key_value_metadata(KeyValue::new(checksum::KEY.to_string(), crcs));
         self.writer
             .close()
             .map_err(|e| ArtifactError::parquet_write(&dest, e))?;
@@ -712,10 +728,11 @@ pub fn table_info(path: &Path) -> Result<TableInfo> {
     })
 }
 
-/// Stream a table's record batches.
+/// Stream a table's record batches (its chunk checksums checked first).
 pub fn open_batches(path: &Path, batch_rows: usize) -> Result<ParquetRecordBatchReader> {
-    builder(path)?
-        .with_batch_size(batch_rows)
+    let b = builder(path)?;
+    checksum::verify(path, b.metadata(), None)?;
+    b.with_batch_size(batch_rows)
         .build()
         .map_err(|e| ArtifactError::Parquet {
             path: path.to_path_buf(),
@@ -725,13 +742,44 @@ pub fn open_batches(path: &Path, batch_rows: usize) -> Result<ParquetRecordBatch
 
 /// Decode every row group of a table in parallel (rayon) and return the batches in file order.
 pub fn read_batches_parallel(path: &Path, batch_rows: usize) -> Result<Vec<RecordBatch>> {
+    read_columns_parallel(path, None, batch_rows)
+}
+
+/// Like [`read_batches_parallel`], of the named top-level columns only (all when None), in file order; each
+/// row group's chunk checksums are checked before it is decoded.
+pub fn read_columns_parallel(
+    path: &Path,
+    columns: Option<&[&str]>,
+    batch_rows: usize,
+) -> Result<Vec<RecordBatch>> {
     use rayon::prelude::*;
-    let groups = builder(path)?.metadata().num_row_groups();
+    let first = builder(path)?;
+    let groups = first.metadata().num_row_groups();
+    let mask = match columns {
+        None => parquet::arrow::ProjectionMask::all(),
+        Some(names) => {
+            let fields = first.schema().fields();
+            let mut roots = Vec::with_capacity(names.len());
+            for n in names {
+                let i = fields.iter().position(|f| f.name() == n).ok_or_else(|| {
+                    ArtifactError::invalid(
+                        path,
+                        format!("has no column `{n}`; fix: name one of its columns"),
+                    )
+                })?;
+                roots.push(i);
+            }
+            parquet::arrow::ProjectionMask::roots(first.parquet_schema(), roots)
+        }
+    };
     let per_group: Vec<Result<Vec<RecordBatch>>> = (0..groups)
         .into_par_iter()
         .map(|g| {
-            let reader = builder(path)?
+            let b = builder(path)?;
+            checksum::verify(path, b.metadata(), Some(&[g]))?;
+            let reader = b
                 .with_row_groups(vec![g])
+                .with_projection(mask.clone())
                 .with_batch_size(batch_rows)
                 .build()
                 .map_err(|e| ArtifactError::Parquet {

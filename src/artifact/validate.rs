@@ -48,7 +48,9 @@ pub fn inspect(path: &Path) -> Result<String, ArtifactError> {
     }
     let _ = writeln!(s, "metadata:");
     for (k, v) in &info.key_values {
-        if k.starts_with("gas.") {
+        if k == artifact::checksum::KEY {
+            let _ = writeln!(s, "  {k}: {} column chunks", v.split([',', ';']).count());
+        } else if k.starts_with("gas.") {
             let _ = writeln!(s, "  {k}: {v}");
         }
     }

@@ -103,7 +103,7 @@ impl Query {
         let mut df = query::query(&self.dir, &self.sql)?;
         match &self.out {
             Some(path) => {
-                query::write_answer(&mut df, path)?;
+                query::write_answer(&mut df, path, &self.dir)?;
                 println!("wrote {} ({} rows)", path.display(), df.height());
             }
             None => print!("{}", query::render(&df, self.max_rows)),

@@ -1,16 +1,19 @@
 //! `gas-etl query ARTIFACTS/<file> "SQL"`: SQL over the tables of a pipeline's last run, with polars.
 //!
-//! Every table of the run is registered under its name ([`TABLES`]) as a lazy Parquet scan, so a query reads
-//! only the columns and row groups it needs. Vector columns (`psi`, `observation`, `obs_mean`) are polars
-//! arrays; `psi[1]` picks an element (1-based, as in SQL). The answer is printed as an aligned table or
-//! written with `--out X.parquet|X.csv` (atomically, like every gas-etl output).
+//! Every table of the run is registered under its name ([`TABLES`]) as a scan that reads only the columns a
+//! query needs (arrow-rs, the tables' chunk checksums checked; [`super::frame`]). Vector columns (`psi`,
+//! `observation`, `obs_mean`) are polars lists; `psi[1]` picks an element (1-based, as in SQL). The answer
+//! is printed as an aligned table or written with `--out X.parquet|X.csv` (atomically, like every gas-etl
+//! output).
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
 
 use polars::prelude::*;
 use polars::sql::SQLContext;
 
+use super::frame::{self, TableScan};
 use crate::artifact::{self, ArtifactError};
 use crate::pipeline::{self, PipelineError, Stage};
 
@@ -48,6 +51,11 @@ pub enum QueryError {
         column: String,
         dtype: String,
     },
+    #[error(
+        "{path}: inside the run's directory {run}, whose tables only its stages write; fix: write the answer \
+         outside it"
+    )]
+    InsideRun { path: PathBuf, run: PathBuf },
     #[error("{path}: unknown output format; fix: name the file X.parquet or X.csv")]
     OutFormat { path: PathBuf },
     #[error("{path}: writing the answer failed: {msg}")]
@@ -98,18 +106,21 @@ pub fn query_tables(tables: &[(&str, PathBuf)], sql: &str) -> Result<DataFrame, 
             },
         }
     };
+    let failure = Arc::new(Mutex::new(None));
     let mut ctx = SQLContext::new();
     for (name, path) in tables {
-        let lf = LazyFrame::scan_parquet(
-            PlRefPath::try_from_path(path).map_err(invalid)?,
-            ScanArgsParquet::default(),
-        )
-        .map_err(invalid)?;
+        let lf = TableScan::open(path, failure.clone())?
+            .lazy()
+            .map_err(invalid)?;
         ctx.register(name, lf);
     }
-    ctx.execute(sql)
-        .and_then(|lf| lf.collect())
-        .map_err(invalid)
+    ctx.execute(sql).and_then(|lf| lf.collect()).map_err(|e| {
+        match failure.lock().expect("scan failure lock").take() {
+            // a table that could not be read (damaged, say) is reported as such, not as a bad query
+            Some(read) => QueryError::Artifact(read),
+            None => invalid(e),
+        }
+    })
 }
 
 /// The answer as an aligned text table: a header, a rule, at most `max_rows` rows (numbers right-aligned),
@@ -204,8 +215,38 @@ fn float(x: f64) -> String {
     }
 }
 
-/// Write the answer to `path` (`.parquet` or `.csv`, chosen by the extension), atomically.
-pub fn write_answer(df: &mut DataFrame, path: &Path) -> Result<(), QueryError> {
+/// `p` made absolute with the symbolic links of its existing part resolved (the rest need not exist yet).
+fn resolved(p: &Path) -> PathBuf {
+    let abs = std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf());
+    let mut existing = abs.as_path();
+    let mut rest = Vec::new();
+    while !existing.exists() {
+        match (existing.parent(), existing.file_name()) {
+            (Some(parent), Some(name)) => {
+                rest.push(name);
+                existing = parent;
+            }
+            _ => break,
+        }
+    }
+    let mut out = existing
+        .canonicalize()
+        .unwrap_or_else(|_| existing.to_path_buf());
+    out.extend(rest.iter().rev());
+    out
+}
+
+/// Write the answer to `path` (`.parquet` or `.csv`, chosen by the extension), atomically. `path` may not lie
+/// inside `run` (the pipeline's artifact directory), whose tables gas-etl alone writes: an answer there could
+/// replace a table later queries and stages read.
+pub fn write_answer(df: &mut DataFrame, path: &Path, run: &Path) -> Result<(), QueryError> {
+    let run_dir = resolved(run);
+    if resolved(path).starts_with(&run_dir) {
+        return Err(QueryError::InsideRun {
+            path: path.to_path_buf(),
+            run: run.to_path_buf(),
+        });
+    }
     let ext = path
         .extension()
         .and_then(|e| e.to_str())
@@ -232,18 +273,66 @@ pub fn write_answer(df: &mut DataFrame, path: &Path) -> Result<(), QueryError> {
         });
     }
     artifact::check_replaceable(path)?;
-    let write_err = |e: PolarsError| QueryError::Write {
+    let write_err = |msg: String| QueryError::Write {
         path: path.to_path_buf(),
-        msg: e.to_string(),
+        msg,
     };
+    let batch = frame::to_batch(df).map_err(|e| write_err(e.to_string()))?;
     let mut f = artifact::AtomicFile::create(path)?;
     if csv {
-        CsvWriter::new(f.file()).finish(df).map_err(write_err)?;
+        write_csv(f.file(), &batch).map_err(write_err)?;
     } else {
-        ParquetWriter::new(f.file()).finish(df).map_err(write_err)?;
+        let mut w = parquet::arrow::ArrowWriter::try_new(f.file(), batch.schema(), None)
+            .map_err(|e| write_err(e.to_string()))?;
+        w.write(&batch).map_err(|e| write_err(e.to_string()))?;
+        w.close().map_err(|e| write_err(e.to_string()))?;
     }
     f.commit()?;
     Ok(())
+}
+
+/// CSV with a header line; floats in their shortest exact form, missing values as empty fields.
+fn write_csv(out: &mut std::fs::File, batch: &arrow_array::RecordBatch) -> Result<(), String> {
+    use arrow_array::Array;
+    let mut w = csv::Writer::from_writer(std::io::BufWriter::new(out));
+    let names: Vec<&str> = batch
+        .schema_ref()
+        .fields()
+        .iter()
+        .map(|f| f.name().as_str())
+        .collect();
+    w.write_record(&names).map_err(|e| e.to_string())?;
+    let columns = batch.columns();
+    let mut row = Vec::with_capacity(columns.len());
+    for i in 0..batch.num_rows() {
+        row.clear();
+        for c in columns {
+            row.push(if c.is_null(i) {
+                String::new()
+            } else {
+                csv_cell(c.as_ref(), i)
+            });
+        }
+        w.write_record(&row).map_err(|e| e.to_string())?;
+    }
+    w.flush().map_err(|e| e.to_string())
+}
+
+fn csv_cell(c: &dyn arrow_array::Array, i: usize) -> String {
+    use arrow_array::cast::AsArray;
+    use arrow_array::types::*;
+    use arrow_schema::DataType as T;
+    match c.data_type() {
+        T::Boolean => c.as_boolean().value(i).to_string(),
+        T::Int32 => c.as_primitive::<Int32Type>().value(i).to_string(),
+        T::Int64 => c.as_primitive::<Int64Type>().value(i).to_string(),
+        T::UInt32 => c.as_primitive::<UInt32Type>().value(i).to_string(),
+        T::UInt64 => c.as_primitive::<UInt64Type>().value(i).to_string(),
+        T::Float32 => c.as_primitive::<Float32Type>().value(i).to_string(),
+        T::Float64 => c.as_primitive::<Float64Type>().value(i).to_string(),
+        T::Utf8 => c.as_string::<i32>().value(i).to_string(),
+        other => unreachable!("{other} reaches CSV only as text (frame::to_batch)"),
+    }
 }
 
 #[cfg(test)]
@@ -280,10 +369,24 @@ mod tests {
     fn unknown_tables_and_bad_sql_are_named() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("t.parquet");
-        let mut df = df! { "a" => [1i64, 2, 3] }.unwrap();
-        ParquetWriter::new(std::fs::File::create(&p).unwrap())
-            .finish(&mut df)
-            .unwrap();
+        let schema =
+            artifact::schema_ref(arrow_schema::Schema::new(vec![arrow_schema::Field::new(
+                "a",
+                arrow_schema::DataType::Int64,
+                false,
+            )]));
+        let batch = arrow_array::RecordBatch::try_new(
+            schema.clone(),
+            vec![std::sync::Arc::new(arrow_array::Int64Array::from(vec![
+                1i64, 2, 3,
+            ]))],
+        )
+        .unwrap();
+        let mut w =
+            parquet::arrow::ArrowWriter::try_new(std::fs::File::create(&p).unwrap(), schema, None)
+                .unwrap();
+        w.write(&batch).unwrap();
+        w.close().unwrap();
         let tables = [("t", p)];
         let ok = query_tables(&tables, "SELECT sum(a) AS s FROM t").unwrap();
         assert_eq!(ok.column("s").unwrap().get(0).unwrap(), AnyValue::Int64(6));
