@@ -56,6 +56,12 @@ pub enum QueryError {
          outside it"
     )]
     InsideRun { path: PathBuf, run: PathBuf },
+    #[error(
+        "the query has {n} AND/OR operators, more than the {max} one query may hold (polars plans long chains \
+         slowly); fix: write a list of alternatives as `column IN (a, b, ...)`, which has no such limit",
+        max = MAX_BOOLEAN_OPERATORS
+    )]
+    TooManyOperators { n: usize },
     #[error("{path}: unknown output format; fix: name the file X.parquet or X.csv")]
     OutFormat { path: PathBuf },
     #[error("{path}: writing the answer failed: {msg}")]
@@ -82,8 +88,31 @@ pub fn query(root: &Path, sql: &str) -> Result<DataFrame, QueryError> {
     query_tables(&tables, sql)
 }
 
+/// The most AND/OR operators one query may hold: polars plans a long chain of them in time that grows
+/// faster than the chain (seconds at a thousand) and a few thousand overflow its stack.
+pub const MAX_BOOLEAN_OPERATORS: usize = 500;
+
+/// The AND and OR operators of `sql` (keywords, not words inside strings or quoted names).
+fn boolean_operators(sql: &str) -> Option<usize> {
+    use sqlparser::keywords::Keyword;
+    use sqlparser::tokenizer::{Token, Tokenizer};
+    let tokens = Tokenizer::new(&sqlparser::dialect::GenericDialect {}, sql)
+        .tokenize()
+        .ok()?;
+    Some(
+        tokens
+            .iter()
+            .filter(|t| matches!(t, Token::Word(w) if w.quote_style.is_none() && matches!(w.keyword, Keyword::AND | Keyword::OR)))
+            .count(),
+    )
+}
+
 /// Run `sql` over the given named Parquet tables.
 pub fn query_tables(tables: &[(&str, PathBuf)], sql: &str) -> Result<DataFrame, QueryError> {
+    // a query the tokenizer refuses is left to polars, whose message names the fault
+    if let Some(n) = boolean_operators(sql).filter(|n| *n > MAX_BOOLEAN_OPERATORS) {
+        return Err(QueryError::TooManyOperators { n });
+    }
     let known = tables
         .iter()
         .map(|(n, _)| *n)
@@ -401,5 +430,40 @@ mod tests {
             query_tables(&tables, "SELEKT 1"),
             Err(QueryError::Invalid { .. })
         ));
+        // a long OR chain is refused before planning (6,000 terms overflowed polars' stack), the same
+        // alternatives as IN answer, and AND/OR inside strings or quoted names do not count
+        let ors = |n: usize| {
+            (0..n)
+                .map(|i| format!("a = {i}"))
+                .collect::<Vec<_>>()
+                .join(" OR ")
+        };
+        let t = std::time::Instant::now();
+        match query_tables(
+            &tables,
+            &format!("SELECT count(*) AS n FROM t WHERE {}", ors(6000)),
+        ) {
+            Err(QueryError::TooManyOperators { n }) => assert_eq!(n, 5999),
+            other => panic!("{other:?}"),
+        }
+        assert!(t.elapsed().as_secs_f64() < 5.0, "{:?}", t.elapsed());
+        let ok = query_tables(
+            &tables,
+            &format!("SELECT count(*) AS n FROM t WHERE {}", ors(50)),
+        )
+        .unwrap();
+        assert_eq!(ok.column("n").unwrap().get(0).unwrap(), AnyValue::UInt32(3));
+        let list = (0..6000)
+            .map(|i| i.to_string())
+            .collect::<Vec<_>>()
+            .join(", ");
+        let ok = query_tables(
+            &tables,
+            &format!("SELECT count(*) AS n FROM t WHERE a IN ({list})"),
+        )
+        .unwrap();
+        assert_eq!(ok.column("n").unwrap().get(0).unwrap(), AnyValue::UInt32(3));
+        let words = format!("SELECT '{}' AS s FROM t", " OR".repeat(1000));
+        assert_eq!(query_tables(&tables, &words).unwrap().height(), 3);
     }
 }
