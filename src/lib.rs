@@ -15,12 +15,14 @@
 //! - [`policy`]: the low-level agent (paper §4.3); [`training`]: what both trainers share;
 //! - [`eval`]: the planner and the real environment (paper §5);
 //! - [`pipeline`]: whole runs with a content-hash cache; [`report`]: the report page and SQL;
-//! - [`settings`]: the per-dataset defaults; [`kernels`]: the hand-written numeric kernels.
+//! - [`settings`]: the per-dataset defaults; [`kernels`]: the hand-written numeric kernels;
+//! - [`interrupt`]: graceful stops on SIGINT and SIGTERM.
 
 pub mod artifact;
 pub mod eval;
 pub mod graph;
 pub mod ingest;
+pub mod interrupt;
 pub mod kernels;
 pub mod params;
 pub mod pipeline;

@@ -76,10 +76,24 @@ impl Cmd {
 }
 
 fn main() -> ExitCode {
-    // Die quietly on a closed pipe (`gas-etl inspect T | head`), as command-line tools do, instead of panicking.
-    // SAFETY: called first thing, before any thread exists; SIG_DFL is a valid disposition for SIGPIPE.
-    unsafe {
-        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    // SIGPIPE stays ignored (Rust's default), so that writing to an environment bridge that died is an error
+    // the evaluation reports, not a silent death. A closed standard output (`gas-etl inspect T | head`) ends
+    // the command quietly, as command-line tools do, with the status a SIGPIPE death gives (128 + 13).
+    let default_hook = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        let msg = info
+            .payload()
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| info.payload().downcast_ref::<&str>().copied())
+            .unwrap_or("");
+        if msg.starts_with("failed printing to stdout") && msg.contains("Broken pipe") {
+            std::process::exit(141);
+        }
+        default_hook(info)
+    }));
+    if let Err(e) = gas_etl::interrupt::install() {
+        eprintln!("warning: SIGINT and SIGTERM will end gas-etl without a checkpoint ({e})");
     }
     tracing_subscriber::fmt()
         .with_env_filter(
@@ -92,7 +106,11 @@ fn main() -> ExitCode {
         Err(e) => {
             // thiserror messages already embed their sources; print the outermost one on one line.
             eprintln!("error: {}", e.to_string().replace('\n', " "));
-            ExitCode::from(2)
+            // stopped by a signal: the status a death by it gives (128 + its number), as shells and Slurm expect
+            match gas_etl::interrupt::requested() {
+                Some(sig) => ExitCode::from((128 + sig) as u8),
+                None => ExitCode::from(2),
+            }
         }
     }
 }

@@ -98,6 +98,58 @@ pub fn widths(field: &'static str, v: &[usize]) -> Result<(), ParamError> {
     Ok(())
 }
 
+/// This machine's memory in bytes (`MemTotal` of /proc/meminfo), when it can be read.
+pub fn machine_memory() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let kib: u64 = text
+        .lines()
+        .find_map(|l| l.strip_prefix("MemTotal:"))?
+        .trim()
+        .strip_suffix("kB")?
+        .trim()
+        .parse()
+        .ok()?;
+    Some(kib * 1024)
+}
+
+/// Training `nets` networks of hidden `widths` at `batch` rows fits in `memory` bytes. The need is a lower
+/// bound from the layer sizes alone: five copies of the weights between hidden layers (the network, its
+/// target, the gradients and Adam's two moments) and three values per hidden unit and batch row (the
+/// activation, its normalisation and its gradient), 4 bytes each. Refusing here stops a run before any work
+/// instead of aborting on an allocation after the earlier stages ran.
+pub fn training_fits(
+    field: &'static str,
+    batch: usize,
+    widths: &[usize],
+    nets: usize,
+    memory: Option<u64>,
+) -> Result<(), ParamError> {
+    let Some(memory) = memory else {
+        return Ok(());
+    };
+    let weights: f64 = widths
+        .windows(2)
+        .map(|w| w[0] as f64 * w[1] as f64)
+        .sum::<f64>();
+    let units: f64 = widths.iter().map(|w| *w as f64).sum();
+    let (nets_f, batch_f) = (nets as f64, batch as f64);
+    let need = 4.0 * nets_f * (5.0 * weights + 3.0 * batch_f * units);
+    if need <= memory as f64 {
+        return Ok(());
+    }
+    let gb = |b: f64| b / 1e9;
+    Err(ParamError::new(
+        field,
+        format!(
+            "{widths:?} at batch {batch} needs at least {:.1} GB to train ({nets} network(s) × (5 copies × {weights:.3e} \
+             weights + 3 × {batch} rows × {units} units) × 4 bytes), more than this machine's {:.1} GB",
+            gb(need),
+            gb(memory as f64)
+        ),
+        "use narrower layers or a smaller batch (the paper trains [512, 512, 512] at batch 1024)",
+    ))
+}
+
 /// H_TD, the subgoal horizon in steps: a whole number ≥ 1.
 pub fn way_steps(v: u32) -> Result<(), ParamError> {
     if v == 0 {
@@ -178,5 +230,21 @@ mod tests {
         assert!(h(r#"{"h": -1}"#).is_err());
         assert!(h(r#"{"h": "8"}"#).is_err());
         assert!(h(r#"{"h": 5000000000}"#).is_err());
+    }
+
+    #[test]
+    fn training_that_cannot_fit_is_refused_with_its_arithmetic() {
+        let gb24 = Some(24_000_000_000);
+        assert!(training_fits("hidden", 1024, &[512, 512, 512], 2, gb24).is_ok());
+        assert!(training_fits("hidden", 1024, &[512, 512, 512], 2, None).is_ok());
+        let e = training_fits("hidden", 1024, &[60000, 60000], 2, gb24).unwrap_err();
+        assert_eq!(e.field, "hidden");
+        assert!(
+            e.problem.contains("146.9 GB") && e.problem.contains("24.0 GB"),
+            "{e}"
+        );
+        let e = training_fits("batch", 100_000_000, &[512, 512, 512], 2, gb24).unwrap_err();
+        assert!(e.problem.contains("batch 100000000"), "{e}");
+        assert!(training_fits("hidden", 256, &[4_000_000_000, 4_000_000_000], 1, gb24).is_err());
     }
 }

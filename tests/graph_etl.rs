@@ -792,6 +792,61 @@ fn tables_with_damaged_chunks_are_refused_without_their_manifest() {
     assert_eq!(code, 0, "{out}{err}");
 }
 
+/// A FIFO given where a file belongs (a table to inspect or validate, a dataset to ingest) is refused at once
+/// with one line naming it, instead of waiting forever for a writer.
+#[test]
+fn fifos_given_as_inputs_are_refused_without_waiting() {
+    let dir = tempfile::tempdir().unwrap();
+    let fifo = dir.path().join("t.parquet");
+    let npz = dir.path().join("d.npz");
+    for f in [&fifo, &npz] {
+        let ok = std::process::Command::new("mkfifo")
+            .arg(f)
+            .status()
+            .unwrap();
+        assert!(ok.success(), "mkfifo");
+    }
+    let out = dir.path().join("out");
+    for args in [
+        vec!["inspect", fifo.to_str().unwrap()],
+        vec!["validate", fifo.to_str().unwrap()],
+        vec![
+            "ingest",
+            "--input",
+            npz.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    ] {
+        let mut child = bin()
+            .args(&args)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let start = std::time::Instant::now();
+        let status = loop {
+            if let Some(s) = child.try_wait().unwrap() {
+                break s;
+            }
+            if start.elapsed().as_secs() > 30 {
+                let _ = child.kill();
+                panic!("{args:?} still waits on the FIFO after 30 s");
+            }
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        };
+        let mut err = String::new();
+        std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+        assert_eq!(status.code(), Some(2), "{args:?}: {err}");
+        assert!(
+            err.contains("not a regular file (a FIFO)"),
+            "{args:?}: {err}"
+        );
+        assert_eq!(err.trim().lines().count(), 1, "{args:?}: {err}");
+    }
+    assert!(!out.exists(), "ingest wrote from a FIFO");
+}
+
 /// Rewrite a Parquet table with another codec, keeping its rows and key-value metadata (as pyarrow, polars
 /// or DuckDB would write it).
 fn recompress(src: &Path, dst: &Path, codec: parquet::basic::Compression) {

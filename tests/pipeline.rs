@@ -219,7 +219,8 @@ fn cached_reproducible_and_dag_aware() {
     .unwrap();
     assert_eq!(status_of(&forced, TeFilter), Status::Ran);
     assert_eq!(status_of(&forced, Cluster), Status::UpToDate);
-    // One run at a time per tree: a live lock holder is refused, a dead one's lock is taken over.
+    // One run at a time per tree: a live holder of the lock (this test, through its own open file) is
+    // refused; a lock file no live process holds (a killed run's, whatever pid it names) is taken over.
     let ingest_only = || {
         pipeline::run(
             &p2,
@@ -231,15 +232,21 @@ fn cached_reproducible_and_dag_aware() {
         )
     };
     let lock = root.join("run.lock");
-    std::fs::write(&lock, format!("{}\n", std::process::id())).unwrap();
+    std::fs::write(&lock, "4242\n").unwrap();
+    let held = std::fs::File::open(&lock).unwrap();
+    held.lock().unwrap();
     let e = ingest_only().unwrap_err().to_string();
-    assert!(e.contains("another `gas-etl run`"), "{e}");
-    // a live process that is not a gas-etl run (pid 1) holds no lock either
-    std::fs::write(&lock, "1\n").unwrap();
-    ingest_only().unwrap();
-    std::fs::write(&lock, "999999999\n").unwrap();
-    ingest_only().unwrap();
-    assert!(!lock.exists(), "the lock is released");
+    assert!(e.contains("another `gas-etl run` (pid 4242)"), "{e}");
+    drop(held);
+    for stale in [
+        format!("{}\n", std::process::id()),
+        "999999999\n".into(),
+        String::new(),
+    ] {
+        std::fs::write(&lock, &stale).unwrap();
+        ingest_only().unwrap();
+        assert!(!lock.exists(), "the lock is released");
+    }
     // a profile changes the hashes of the stages it touches and of everything downstream
     let other = Pipeline::load(&file, Some("other"), None, None).unwrap();
     assert_eq!(other.tdr.seed, 3);
@@ -320,11 +327,207 @@ fn an_interrupted_training_stage_resumes_exactly() {
     );
 }
 
+/// SIGTERM (what `scancel` and Slurm's preemption send) during training: the trainer writes a checkpoint at
+/// the next logged step, says so, exits with 143 and leaves no `run.lock`; the rerun resumes from that
+/// checkpoint and ends with the weights of an uninterrupted run.
+#[test]
+fn sigterm_during_training_checkpoints_and_resumes_exactly() {
+    let tmp = tempfile::tempdir().unwrap();
+    let file = tiny_pipeline(tmp.path(), 0.99, 2400);
+    let args = |root: &Path| {
+        vec![
+            "run".to_string(),
+            s(&file),
+            "--until".into(),
+            "train-tdr".into(),
+            "--artifacts".into(),
+            s(root),
+        ]
+    };
+    let full = tmp.path().join("full");
+    let a = args(&full);
+    let (code, _, err) = run(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    assert_eq!(code, 0, "{err}");
+    let cut = tmp.path().join("cut");
+    let root = cut.join("pointmaze-medium-stitch-100ep");
+    let stage_dir = root.join("train-tdr");
+    let mut child = common::bin()
+        .args(args(&cut))
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // once training runs (its first periodic checkpoint exists), ask it to stop
+    let t0 = Instant::now();
+    let checkpoints = || -> Vec<String> {
+        std::fs::read_dir(&stage_dir)
+            .into_iter()
+            .flatten()
+            .flatten()
+            .filter(|e| e.file_name().to_string_lossy().ends_with(".partial"))
+            .flat_map(|e| {
+                std::fs::read_dir(e.path().join("checkpoints"))
+                    .into_iter()
+                    .flatten()
+                    .flatten()
+            })
+            .map(|c| c.file_name().to_string_lossy().into_owned())
+            .filter(|n| n.starts_with("step-"))
+            .collect()
+    };
+    while checkpoints().is_empty() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(120),
+            "no checkpoint appeared"
+        );
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the run finished before it could be stopped"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let killed = std::process::Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(killed.success());
+    let status = child.wait().unwrap();
+    let mut err = String::new();
+    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+    assert_eq!(status.code(), Some(143), "{err}");
+    let last = err.trim().lines().last().unwrap_or_default().to_string();
+    assert!(
+        last.contains("stopped by SIGTERM") && last.contains("resume"),
+        "{err}"
+    );
+    assert!(!root.join("run.lock").exists(), "run.lock left behind");
+    let b = args(&cut);
+    let (code, out, err) = run(&b.iter().map(String::as_str).collect::<Vec<_>>());
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        out.lines()
+            .any(|l| l.starts_with("train-tdr") && l.contains("resumed")),
+        "{out}"
+    );
+    let read = |root: &Path, f: &str| {
+        std::fs::read(
+            root.join("pointmaze-medium-stitch-100ep/train-tdr/latest")
+                .join(f),
+        )
+        .unwrap()
+    };
+    assert_eq!(
+        read(&full, "model.bpk"),
+        read(&cut, "model.bpk"),
+        "resumed ψ differs"
+    );
+    // the metrics rows too (their speed column aside, a timing)
+    let curve = |root: &Path| {
+        let m = root.join("pointmaze-medium-stitch-100ep/train-tdr/latest/metrics.parquet");
+        let df = gas_etl::report::query::query_tables(
+            &[("m", m)],
+            "SELECT step, loss, val_loss, mean_distance FROM m ORDER BY step",
+        )
+        .unwrap();
+        gas_etl::report::query::render(&df, 100_000)
+    };
+    assert_eq!(
+        curve(&full),
+        curve(&cut),
+        "the resumed run's metrics differ"
+    );
+}
+
+/// Paths that are not UTF-8 are refused before any work: the run's JSON records (summary.json, stage.json)
+/// cannot hold them, and the run used to panic after its stages had run.
+#[test]
+fn non_utf8_paths_are_refused_before_any_work() {
+    use std::os::unix::ffi::OsStrExt;
+    let tmp = tempfile::tempdir().unwrap();
+    let file = tiny_pipeline(tmp.path(), 0.99, 10);
+    let p = Pipeline::load(&file, None, None, None).unwrap();
+    let arts = tmp.path().join(std::ffi::OsStr::from_bytes(b"art-\xff"));
+    let opts = RunOptions {
+        artifacts: arts.clone(),
+        until: Some(Stage::Ingest),
+        ..Default::default()
+    };
+    let err = pipeline::run(&p, &opts, &pipeline::Quiet)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("not valid UTF-8") && err.contains("--artifacts") && err.contains("fix:"),
+        "{err}"
+    );
+    assert!(!arts.exists(), "the run created its artifact directory");
+}
+
+/// A bridge that dies (here one that exits at once) ends the run with one clear error and exit 2, not a silent
+/// SIGPIPE death: no `.partial` evaluation directory and no `run.lock` are left behind. A closed standard
+/// output still ends a command quietly.
+#[test]
+fn a_dead_bridge_is_reported_and_leaves_nothing_behind() {
+    let tmp = tempfile::tempdir().unwrap();
+    let file = tiny_pipeline(tmp.path(), 0.99, 10);
+    let arts = tmp.path().join("arts");
+    let (code, out, err) = run(&[
+        "run",
+        &s(&file),
+        "--artifacts",
+        &s(&arts),
+        "--python",
+        "/bin/true",
+    ]);
+    assert_eq!(code, 2, "{out}{err}");
+    let last = err.trim().lines().last().unwrap_or_default();
+    assert!(
+        last.starts_with("error:") && last.contains("/bin/true"),
+        "{err}"
+    );
+    let root = arts.join("pointmaze-medium-stitch-100ep");
+    assert!(!root.join("run.lock").exists(), "run.lock left behind");
+    if let Ok(entries) = std::fs::read_dir(root.join("eval")) {
+        for e in entries.flatten() {
+            assert!(
+                !e.file_name().to_string_lossy().ends_with(".partial"),
+                "{:?} left behind",
+                e.path()
+            );
+        }
+    }
+    // a long answer into `head -c 10`: the reader goes away early and gas-etl stops without a panic message,
+    // with the status of a SIGPIPE death
+    let (code, _, err) = run(&[
+        "run",
+        &s(&file),
+        "--artifacts",
+        &s(&arts),
+        "--until",
+        "graph",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let sh = format!(
+        "{} query {} 'SELECT * FROM transitions' --max-rows 1000000 | head -c 10 >/dev/null; echo \"status ${{PIPESTATUS[0]}}\"",
+        env!("CARGO_BIN_EXE_gas-etl"),
+        root.display()
+    );
+    let o = std::process::Command::new("bash")
+        .args(["-c", &sh])
+        .output()
+        .unwrap();
+    let (stdout, stderr) = (
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr),
+    );
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert_eq!(stdout.trim(), "status 141", "{stderr}");
+}
+
 #[test]
 fn bad_pipeline_files_are_refused_before_any_work() {
     let tmp = tempfile::tempdir().unwrap();
     let base = std::fs::read_to_string(tiny_pipeline(tmp.path(), 0.99, 10)).unwrap();
-    let cases: [(&str, String, &[&str]); 7] = [
+    let cases: [(&str, String, &[&str]); 12] = [
         (
             "unknown key",
             base.replace("expectile = 0.95", "expectyle = 0.95"),
@@ -366,6 +569,31 @@ fn bad_pipeline_files_are_refused_before_any_work() {
             "stray section",
             format!("{base}\n[planner]\nx = 1\n"),
             &["unknown key `planner`"],
+        ),
+        (
+            "task out of range",
+            base.replace("tasks = [1, 2]", "tasks = [1, 99]"),
+            &["tasks", "task 99", "1 to 5"],
+        ),
+        (
+            "nan",
+            base.replace("expectile = 0.95", "expectile = nan"),
+            &["[tdr]", "expectile", "not a finite number"],
+        ),
+        (
+            "inf",
+            base.replace("expectile = 0.95", "expectile = 0.95\nlr = inf"),
+            &["[tdr]", "lr", "not a finite number"],
+        ),
+        (
+            "layers too wide for the machine",
+            base.replacen("hidden = [32, 32]", "hidden = [60000, 60000]", 1),
+            &["[tdr]", "hidden", "GB to train"],
+        ),
+        (
+            "batch too large for the machine",
+            base.replacen("batch = 64", "batch = 100000000", 1),
+            &["[tdr]", "batch", "GB to train"],
         ),
     ];
     for (what, text, needles) in cases {

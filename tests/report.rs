@@ -448,6 +448,33 @@ fn run_until_graph(dataset: &str, file: &str) -> (tempfile::TempDir, PathBuf) {
     (dir, root)
 }
 
+/// A file where the report's directory goes is named and left where it is, on every try; a leftover
+/// `.report.old` file does not stop the report.
+#[test]
+fn a_file_in_the_way_of_the_report_is_named_and_kept() {
+    let (_dir, root) = run_until_graph(
+        "pointmaze-medium-stitch-v0",
+        "pointmaze-medium-stitch-100ep",
+    );
+    let report = root.join("report");
+    let _ = std::fs::remove_dir_all(&report);
+    std::fs::write(&report, "notes").unwrap();
+    for _ in 0..2 {
+        let (code, _, err) = run(&["report", &s(&root)]);
+        assert_eq!(code, 2, "{err}");
+        assert!(
+            err.contains(&s(&report)) && err.contains("in the way"),
+            "{err}"
+        );
+        assert_eq!(std::fs::read_to_string(&report).unwrap(), "notes");
+    }
+    std::fs::remove_file(&report).unwrap();
+    std::fs::write(root.join(".report.old"), "left over").unwrap();
+    let (code, _, err) = run(&["report", &s(&root)]);
+    assert_eq!(code, 0, "{err}");
+    assert!(report.join("index.html").exists() && !root.join(".report.old").exists());
+}
+
 /// A run stopped after the graph: the report has the graph, TE and TDR curve, and says why the evaluation
 /// and the policy's curve are missing. Scene-like data without xy would use PCA; here the maze has xy.
 #[test]

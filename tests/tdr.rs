@@ -220,6 +220,44 @@ fn resume_gives_the_weights_of_an_uninterrupted_run() {
     assert!(e.contains("another config"), "{e}");
 }
 
+/// A latest checkpoint damaged on disk (its files cut to half) is passed over for the intact one before it,
+/// and the resumed run still ends with the weights of an uninterrupted one.
+#[test]
+fn a_damaged_latest_checkpoint_resumes_from_the_one_before() {
+    let dir = tempfile::tempdir().unwrap();
+    let t = chain(dir.path(), 5, 11);
+    let pb = indicatif::ProgressBar::hidden();
+    let mut cfg = small(12);
+    cfg.checkpoint_every = 4;
+    let a = dir.path().join("a");
+    train(&t, None, &a, &cfg, false, &pb).unwrap();
+    let b = dir.path().join("b");
+    train(
+        &t,
+        None,
+        &b,
+        &TdrParams {
+            steps: 8,
+            ..cfg.clone()
+        },
+        false,
+        &pb,
+    )
+    .unwrap();
+    let latest = b.join("checkpoints/step-0000000008");
+    assert!(latest.join("sha256.json").exists());
+    for f in ["model.bpk", "optim.bpk"] {
+        let bytes = std::fs::read(latest.join(f)).unwrap();
+        std::fs::write(latest.join(f), &bytes[..bytes.len() / 2]).unwrap();
+    }
+    let r = train(&t, None, &b, &cfg, true, &pb).unwrap();
+    assert_eq!(r.resumed_from, Some(4));
+    assert!(
+        std::fs::read(a.join("model.bpk")).unwrap() == std::fs::read(b.join("model.bpk")).unwrap(),
+        "resumed weights differ"
+    );
+}
+
 #[test]
 fn nan_loss_stops_and_keeps_the_last_checkpoint() {
     let dir = tempfile::tempdir().unwrap();

@@ -100,7 +100,7 @@ pub fn verify(path: &Path, md: &ParquetMetaData, row_groups: Option<&[usize]>) -
     let Some(groups) = recorded(path, md)? else {
         return Ok(());
     };
-    let file = File::open(path).map_err(|e| ArtifactError::io(path, e))?;
+    let file = super::open_regular(path).map_err(|e| ArtifactError::io(path, e))?;
     let all: Vec<usize> = (0..md.num_row_groups()).collect();
     let mut buf = Vec::new();
     for &r in row_groups.unwrap_or(&all) {

@@ -128,9 +128,33 @@ pub fn canonical_json<T: Serialize>(value: &T) -> String {
     serde_json::to_string(&v).expect("JSON value serialises")
 }
 
+/// Open a regular file for reading. A FIFO, a device or a directory is refused without being opened: opening
+/// a FIFO waits for a writer, forever if none comes.
+pub fn open_regular(path: &Path) -> io::Result<File> {
+    let m = fs::metadata(path)?;
+    if !m.is_file() {
+        use std::os::unix::fs::FileTypeExt;
+        let t = m.file_type();
+        let what = if t.is_fifo() {
+            "a FIFO"
+        } else if t.is_dir() {
+            "a directory"
+        } else if t.is_socket() {
+            "a socket"
+        } else {
+            "a device"
+        };
+        return Err(io::Error::new(
+            io::ErrorKind::InvalidInput,
+            format!("not a regular file ({what}); fix: give the path of a file"),
+        ));
+    }
+    File::open(path)
+}
+
 /// Streaming sha256 of a file, hex encoded.
 pub fn file_sha256(path: &Path) -> Result<String> {
-    let f = File::open(path).map_err(|e| ArtifactError::io(path, e))?;
+    let f = open_regular(path).map_err(|e| ArtifactError::io(path, e))?;
     let mut r = BufReader::with_capacity(1 << 20, f);
     let mut h = Sha256::new();
     let mut buf = vec![0u8; 1 << 20];
@@ -703,7 +727,7 @@ impl TableInfo {
 }
 
 fn builder(path: &Path) -> Result<ParquetRecordBatchReaderBuilder<File>> {
-    let f = File::open(path).map_err(|e| ArtifactError::io(path, e))?;
+    let f = open_regular(path).map_err(|e| ArtifactError::io(path, e))?;
     ParquetRecordBatchReaderBuilder::try_new(f).map_err(|e| ArtifactError::Parquet {
         path: path.to_path_buf(),
         source: e,

@@ -53,7 +53,20 @@ pub enum EvalError {
     Graph(#[from] GraphError),
     #[error(transparent)]
     Artifact(#[from] ArtifactError),
+    #[error(
+        "stopped by {} after {done} of {total} episodes (the bridges closed); fix: rerun the same command to \
+         evaluate again",
+        crate::interrupt::name(*signal)
+    )]
+    Interrupted {
+        signal: i32,
+        done: usize,
+        total: usize,
+    },
 }
+
+/// The evaluation tasks of every OGBench environment: five goals, numbered from 1 (the paper's protocol, §5).
+pub const OGBENCH_TASKS: usize = 5;
 
 /// How the evaluation is run (paper §5), unchecked; `[eval]` in a pipeline file. [`EvalParams::check`] gives
 /// the [`EvalConfig`] the episodes run with, [`EvalParams::knobs`] how they are run.
@@ -112,6 +125,17 @@ impl EvalParams {
                 "tasks",
                 format!("must list 1-based task ids (got {:?})", self.tasks),
                 "give e.g. [1, 2, 3, 4, 5]",
+            ));
+        }
+        if let Some(t) = self.tasks.iter().find(|t| **t > OGBENCH_TASKS) {
+            return Err(ParamError::new(
+                "tasks",
+                format!(
+                    "task {t} does not exist: OGBench's evaluation environments have tasks 1 to {OGBENCH_TASKS} \
+                     (got {:?})",
+                    self.tasks
+                ),
+                "list tasks from 1 to 5, e.g. [1, 2, 3, 4, 5]",
             ));
         }
         params::at_least_one("episodes", self.episodes as u64, "50")?;
@@ -384,6 +408,14 @@ pub fn evaluate(
             }
         }
     }
+    // first: a terminal's Ctrl-C also reaches the bridges, whose episodes then fail
+    if let Some(signal) = crate::interrupt::requested() {
+        return Err(EvalError::Interrupted {
+            signal,
+            done: done.len(),
+            total: jobs.len(),
+        });
+    }
     if let Some((_, e)) = failure {
         return Err(e);
     }
@@ -415,7 +447,8 @@ impl Worker<'_, '_> {
     fn run(&self, mut bridge: Bridge) -> WorkerOutcome {
         let mut out = Vec::new();
         loop {
-            if self.abort.load(Ordering::Relaxed) {
+            // a stop asked for by a signal: no new episode; the bridge closes as this returns
+            if self.abort.load(Ordering::Relaxed) || crate::interrupt::requested().is_some() {
                 return Ok(out);
             }
             let j = self.next.fetch_add(1, Ordering::Relaxed);

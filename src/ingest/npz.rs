@@ -82,7 +82,7 @@ pub enum NpzError {
 }
 
 fn open_archive(path: &Path) -> Result<zip::ZipArchive<BufReader<File>>, NpzError> {
-    let f = File::open(path).map_err(NpzError::Io)?;
+    let f = crate::artifact::open_regular(path).map_err(NpzError::Io)?;
     let len = f.metadata().map_err(NpzError::Io)?.len();
     if len == 0 {
         return Err(NpzError::Empty);

@@ -40,76 +40,66 @@ pub(super) fn input_sha256(file: &Path, cache: &Path) -> Result<String, Pipeline
     Ok(sha)
 }
 
-/// `ARTIFACTS/<file>/run.lock`: one run at a time per tree. It holds the owner's pid; a lock whose process is
-/// gone (a killed run) is taken over.
-pub(super) struct RunLock(PathBuf);
+/// `ARTIFACTS/<file>/run.lock`: one run at a time per tree, held as an exclusive `flock` on the file (which
+/// names the holder's pid, for the message). The kernel releases the lock when its holder exits, however it
+/// ends, so a lock file a killed run left behind is no lock, and two runs cannot both take one over.
+pub(super) struct RunLock {
+    path: PathBuf,
+    /// Holds the lock while open.
+    _file: std::fs::File,
+}
 
 impl RunLock {
     pub(super) fn take(root: &Path) -> Result<Self, PipelineError> {
+        use std::io::Write;
+        use std::os::unix::fs::MetadataExt;
         let path = root.join("run.lock");
-        for _ in 0..2 {
-            match std::fs::OpenOptions::new()
+        loop {
+            let mut f = std::fs::OpenOptions::new()
+                .read(true)
                 .write(true)
-                .create_new(true)
+                .create(true)
+                .truncate(false)
                 .open(&path)
-            {
-                Ok(mut f) => {
-                    use std::io::Write;
-                    writeln!(f, "{}", std::process::id()).map_err(io_err(&path))?;
-                    return Ok(Self(path));
-                }
-                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
-                    let pid: Option<i32> = std::fs::read_to_string(&path)
+                .map_err(io_err(&path))?;
+            match f.try_lock() {
+                Ok(()) => {}
+                Err(std::fs::TryLockError::WouldBlock) => {
+                    let holder = std::fs::read_to_string(&path)
                         .ok()
-                        .and_then(|t| t.trim().parse().ok());
-                    // SAFETY: kill with signal 0 only checks whether the process exists.
-                    let alive = pid.is_some_and(|p| p > 0 && unsafe { libc::kill(p, 0) } == 0);
-                    if alive && pid.is_some_and(is_gas_etl) {
-                        return Err(PipelineError::Config {
-                            path: path.clone(),
-                            msg: format!(
-                                "another `gas-etl run` (pid {}) is working on this artifact tree",
-                                pid.unwrap_or(0)
-                            ),
-                            fix: "wait for it to finish, or use another --artifacts directory"
-                                .into(),
-                        });
-                    }
-                    let _ = std::fs::remove_file(&path);
+                        .and_then(|t| t.trim().parse::<u32>().ok())
+                        .map(|p| format!(" (pid {p})"))
+                        .unwrap_or_default();
+                    return Err(PipelineError::Config {
+                        path: path.clone(),
+                        msg: format!(
+                            "another `gas-etl run`{holder} is working on this artifact tree"
+                        ),
+                        fix: "wait for it to finish, or use another --artifacts directory".into(),
+                    });
                 }
-                Err(e) => return Err(io_err(&path)(e)),
+                Err(std::fs::TryLockError::Error(e)) => return Err(io_err(&path)(e)),
             }
+            // the holder before us may have removed the file between our open and our lock: lock the new one
+            let same = match (f.metadata(), std::fs::metadata(&path)) {
+                (Ok(a), Ok(b)) => a.dev() == b.dev() && a.ino() == b.ino(),
+                _ => false,
+            };
+            if !same {
+                continue;
+            }
+            f.set_len(0)
+                .and_then(|_| writeln!(f, "{}", std::process::id()))
+                .map_err(io_err(&path))?;
+            return Ok(Self { path, _file: f });
         }
-        Err(PipelineError::Config {
-            path: path.clone(),
-            msg: "cannot take the run lock".into(),
-            fix: "remove the file if no run is active".into(),
-        })
     }
-}
-
-/// Whether process `pid` is a gas-etl run: the same executable as this one, or `gas-etl` on its command line.
-/// A lock whose pid was reused by an unrelated process is stale. Without `/proc`, any live process counts.
-pub(super) fn is_gas_etl(pid: i32) -> bool {
-    let proc = Path::new("/proc").join(pid.to_string());
-    if !Path::new("/proc/self").exists() {
-        return true;
-    }
-    let same_exe = match (
-        std::fs::read_link(proc.join("exe")),
-        std::env::current_exe(),
-    ) {
-        (Ok(a), Ok(b)) => a == b,
-        _ => false,
-    };
-    same_exe
-        || std::fs::read(proc.join("cmdline"))
-            .is_ok_and(|c| String::from_utf8_lossy(&c).contains("gas-etl"))
 }
 
 impl Drop for RunLock {
     fn drop(&mut self) {
-        let _ = std::fs::remove_file(&self.0);
+        // removed while still held, so that no other run can lock this file once it is gone
+        let _ = std::fs::remove_file(&self.path);
     }
 }
 
@@ -213,6 +203,9 @@ pub(super) fn continue_shorter_run(
             continue;
         };
         for ck in cks.flatten() {
+            if crate::training::checkpoint_intact(&ck.path()).is_err() {
+                continue;
+            }
             let state: Option<Value> = std::fs::read(ck.path().join("state.json"))
                 .ok()
                 .and_then(|b| serde_json::from_slice(&b).ok());

@@ -168,6 +168,24 @@ fn overlay<T: Serialize + for<'de> Deserialize<'de>>(
             &format!("remove `{k}`"),
         ));
     }
+    // JSON, which the settings pass through, has no nan or inf: name them here, not as a type error
+    fn finite(v: &toml::Value) -> bool {
+        match v {
+            toml::Value::Float(f) => f.is_finite(),
+            toml::Value::Array(a) => a.iter().all(finite),
+            toml::Value::Table(t) => t.values().all(finite),
+            _ => true,
+        }
+    }
+    if let Some((k, val)) = keys.iter().find(|(_, v)| !finite(v)) {
+        return Err(config_err(
+            path,
+            format!("[{section}] {k} = {val}: not a finite number"),
+            &format!(
+                "give `{k}` a finite value (`gas-etl defaults DATASET` lists each key's range)"
+            ),
+        ));
+    }
     with(&mut keys.iter()).map_err(|e| {
         // serde does not name the field of a type error: find the key that breaks it alone.
         let culprit = keys

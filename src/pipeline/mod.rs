@@ -371,6 +371,20 @@ pub fn run(p: &Pipeline, opts: &RunOptions, rep: &dyn Reporter) -> Result<Summar
     let started = Instant::now();
     let root = opts.artifacts.join(&p.file);
     let (train_npz, val_npz) = check_data_files(p, rep)?;
+    // summary.json and stage.json record these paths, and JSON holds text only
+    for (path, what) in [
+        (&p.path, "the pipeline file's path"),
+        (&root, "the artifact directory's path (--artifacts)"),
+        (&train_npz, "the data file's path (data_dir, --data-dir)"),
+    ] {
+        if path.to_str().is_none() {
+            return Err(PipelineError::Config {
+                path: path.clone(),
+                msg: format!("{what} is not valid UTF-8, which the run's JSON records cannot hold"),
+                fix: "rename it, or choose a path in UTF-8".into(),
+            });
+        }
+    }
     std::fs::create_dir_all(&root).map_err(io_err(&root))?;
     let _lock = RunLock::take(&root)?;
     let cache_path = root.join("verified.json");
@@ -537,10 +551,15 @@ fn build(
         ));
     }
     let t0 = Instant::now();
+    let built = run_stage(p, opts, stage, dirs, &partial, rep);
+    if built.is_err() && !training {
+        // nothing half-built stays behind; a training stage keeps its checkpoints to resume from
+        let _ = std::fs::remove_dir_all(&partial);
+    }
     let stages::Built {
         mut figures,
         resumed,
-    } = run_stage(p, opts, stage, dirs, &partial, rep)?;
+    } = built?;
     if let Some(c) = continued {
         figures.insert("continued_from".into(), json!(c.hash));
     }

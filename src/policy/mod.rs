@@ -184,6 +184,14 @@ impl PolicyParams {
         params::unit_rate("polyak", self.polyak, "0.005")?;
         params::at_least_one("batch", self.batch as u64, "1024")?;
         params::at_least_one("steps", self.steps, "1000000")?;
+        let field = if self.batch > 1 << 20 {
+            "batch"
+        } else {
+            "hidden"
+        };
+        let memory = params::machine_memory();
+        params::training_fits(field, self.batch, &self.hidden, 2, memory)?;
+        params::training_fits(field, self.batch, self.actor_widths(), 1, memory)?;
         params::at_least_one("checkpoint_every", self.checkpoint_every, "10000")?;
         params::at_least_one("log_every", self.log_every, "100")?;
         let matmul = Matmul::resolve(self.precision, backend_name())?;
@@ -775,7 +783,9 @@ pub fn train(
                 metrics.push(row);
                 window = LossWindow::new();
             }
-            if step % cfg.checkpoint_every == 0 || step == cfg.steps {
+            // a stop asked for by a signal waits for a logged step: resumed there, the metrics match
+            let stop = crate::interrupt::requested().filter(|_| step % cfg.log_every == 0);
+            if step % cfg.checkpoint_every == 0 || step == cfg.steps || stop.is_some() {
                 let st = PolicyState::now(
                     step,
                     &batch_rng,
@@ -787,6 +797,14 @@ pub fn train(
                 last_ckpt = save_checkpoint(out, &run, &agent, &target, &optim, &st, step)?
                     .display()
                     .to_string();
+            }
+            if let Some(signal) = stop {
+                return Err(TrainError::Interrupted {
+                    signal,
+                    step,
+                    checkpoint: last_ckpt,
+                }
+                .into());
             }
             progress.set_position(step);
         }

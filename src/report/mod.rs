@@ -111,6 +111,13 @@ pub fn build(root: &Path, progress: &ProgressBar) -> Result<ReportOutcome, Repor
         let path = path.to_path_buf();
         move |e| ReportError::Artifact(ArtifactError::io(path, e))
     };
+    let out = root.join(DIR);
+    if out.symlink_metadata().is_ok_and(|m| !m.is_dir()) {
+        return Err(ReportError::Artifact(ArtifactError::invalid(
+            &out,
+            "a file is in the way of the report's directory; fix: move or remove it, then rerun",
+        )));
+    }
     if work.exists() {
         std::fs::remove_dir_all(&work).map_err(io(&work))?;
     }
@@ -141,16 +148,18 @@ pub fn build(root: &Path, progress: &ProgressBar) -> Result<ReportOutcome, Repor
     progress.inc(1);
     let html = render(&summary, &page.sections);
     artifact::write_atomic(&work.join("index.html"), html.as_bytes())?;
-    let out = root.join(DIR);
     let old = root.join(".report.old");
+    let clear = |p: &Path| match p.symlink_metadata() {
+        Ok(m) if m.is_dir() => std::fs::remove_dir_all(p),
+        Ok(_) => std::fs::remove_file(p),
+        Err(_) => Ok(()),
+    };
     if out.exists() {
-        let _ = std::fs::remove_dir_all(&old);
+        clear(&old).map_err(io(&old))?;
         std::fs::rename(&out, &old).map_err(io(&out))?;
     }
     std::fs::rename(&work, &out).map_err(io(&out))?;
-    if old.exists() {
-        std::fs::remove_dir_all(&old).map_err(io(&old))?;
-    }
+    clear(&old).map_err(io(&old))?;
     Ok(ReportOutcome {
         index: out.join("index.html"),
         figures: page

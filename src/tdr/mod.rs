@@ -165,6 +165,18 @@ impl TdrParams {
         params::unit_rate("polyak", self.polyak, "0.005")?;
         params::at_least_one("batch", self.batch as u64, "1024")?;
         params::at_least_one("steps", self.steps, "1000000")?;
+        let field = if self.batch > 1 << 20 {
+            "batch"
+        } else {
+            "hidden"
+        };
+        params::training_fits(
+            field,
+            self.batch,
+            &self.hidden,
+            self.ensemble,
+            params::machine_memory(),
+        )?;
         if !(self.p_traj_goal >= 0.0
             && self.p_random_goal >= 0.0
             && (self.p_traj_goal + self.p_random_goal - 1.0).abs() <= 1e-9)
@@ -668,7 +680,9 @@ pub fn train(
                 metrics.push(row);
                 window = LossWindow::new();
             }
-            if step.is_multiple_of(cfg.checkpoint_every) || step == cfg.steps {
+            // a stop asked for by a signal waits for a logged step: resumed there, the metrics match
+            let stop = crate::interrupt::requested().filter(|_| step.is_multiple_of(cfg.log_every));
+            if step.is_multiple_of(cfg.checkpoint_every) || step == cfg.steps || stop.is_some() {
                 let state = TrainState::now(
                     step,
                     &batch_rng,
@@ -679,6 +693,14 @@ pub fn train(
                 );
                 let ck = save_checkpoint(out, &run, &online, &target, &optim, &state, step)?;
                 last_ckpt = ck.display().to_string();
+            }
+            if let Some(signal) = stop {
+                return Err(TrainError::Interrupted {
+                    signal,
+                    step,
+                    checkpoint: last_ckpt,
+                }
+                .into());
             }
             progress.set_position(step);
         }

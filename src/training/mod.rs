@@ -32,6 +32,16 @@ pub enum TrainError {
     )]
     NonFiniteLoss { step: u64, last: String },
     #[error(
+        "stopped by {} at step {step}, with a checkpoint there ({checkpoint}); fix: rerun the same command to \
+         resume from it",
+        crate::interrupt::name(*signal)
+    )]
+    Interrupted {
+        signal: i32,
+        step: u64,
+        checkpoint: String,
+    },
+    #[error(
         "could not start the training's {threads} thread(s): {msg}; fix: pass fewer --train-threads"
     )]
     Threads { threads: usize, msg: String },
@@ -220,10 +230,63 @@ pub fn ckpt_root(dir: &Path) -> PathBuf {
     dir.join("checkpoints")
 }
 
+/// The fix for a checkpoint that cannot be read back.
+const DAMAGED_CHECKPOINT_FIX: &str = "delete that checkpoint directory to resume from the one before, or \
+     retrain from the start (--force STAGE with `gas-etl run`, a new --out with the training command)";
+
+/// The file in each checkpoint that lists the sha256 of the others, written last.
+const CHECKPOINT_SUMS: &str = "sha256.json";
+
+/// Whether checkpoint `ck` holds its files as they were written: a `state.json`, and every file its
+/// `sha256.json` lists with that sha256 (checkpoints written before the list existed are trusted).
+pub fn checkpoint_intact(ck: &Path) -> Result<(), String> {
+    if !ck.join("state.json").is_file() {
+        return Err("it has no state.json".into());
+    }
+    let Ok(bytes) = std::fs::read(ck.join(CHECKPOINT_SUMS)) else {
+        return Ok(());
+    };
+    let sums: std::collections::BTreeMap<String, String> = serde_json::from_slice(&bytes)
+        .map_err(|e| format!("its {CHECKPOINT_SUMS} is unreadable ({e})"))?;
+    for (file, want) in &sums {
+        let got = artifact::file_sha256(&ck.join(file)).map_err(|e| e.to_string())?;
+        if got != *want {
+            return Err(format!(
+                "its {file} differs from the sha256 recorded when it was written"
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// The newest intact checkpoint of a run: the one `latest` names, else (damaged: cut short by a crash of
+/// the machine, say) the one before it, with a warning naming what was passed over. None without `latest`.
 pub fn latest_checkpoint(dir: &Path) -> Option<PathBuf> {
-    let name = std::fs::read_to_string(ckpt_root(dir).join("latest")).ok()?;
-    let p = ckpt_root(dir).join(name.trim());
-    p.join("state.json").exists().then_some(p)
+    let root = ckpt_root(dir);
+    let latest = std::fs::read_to_string(root.join("latest")).ok()?;
+    let latest = latest.trim().to_string();
+    let mut older: Vec<String> = std::fs::read_dir(&root)
+        .into_iter()
+        .flatten()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with("step-") && *n < latest)
+        .collect();
+    older.sort();
+    for name in std::iter::once(latest).chain(older.into_iter().rev()) {
+        let p = root.join(&name);
+        if !p.is_dir() {
+            continue;
+        }
+        match checkpoint_intact(&p) {
+            Ok(()) => return Some(p),
+            Err(why) => tracing::warn!(
+                "checkpoint {} is damaged ({why}): passing it over for the one before",
+                p.display()
+            ),
+        }
+    }
+    None
 }
 
 pub fn io(path: &Path) -> impl Fn(std::io::Error) -> TrainError + '_ {
@@ -321,6 +384,7 @@ fn write_checkpoint_files<M: Module, T: Module, C: Serialize, S: Serialize>(
         serde_json::to_string(state).expect("state serialises"),
     )
     .map_err(io(tmp))?;
+    let mut sums = std::collections::BTreeMap::new();
     for f in [
         "model.bpk",
         "target.bpk",
@@ -331,7 +395,15 @@ fn write_checkpoint_files<M: Module, T: Module, C: Serialize, S: Serialize>(
         std::fs::File::open(tmp.join(f))
             .and_then(|f| f.sync_all())
             .map_err(io(tmp))?;
+        sums.insert(f, artifact::file_sha256(&tmp.join(f))?);
     }
+    let sums_path = tmp.join(CHECKPOINT_SUMS);
+    std::fs::write(
+        &sums_path,
+        serde_json::to_string_pretty(&sums).expect("sums serialise") + "\n",
+    )
+    .and_then(|_| std::fs::File::open(&sums_path).and_then(|f| f.sync_all()))
+    .map_err(io(&sums_path))?;
     Ok(())
 }
 
@@ -379,7 +451,7 @@ pub fn load_checkpoint<M: Module, T: Module>(
     target: T,
     optim: burn::optim::ModuleOptimizer,
 ) -> Result<(M, T, burn::optim::ModuleOptimizer), TrainError> {
-    let fix = "restore the checkpoint or retrain";
+    let fix = DAMAGED_CHECKPOINT_FIX;
     let load = |f: &str| burn::store::ModuleRecord::load(ck.join(f)).map_err(rec_err(ck, fix));
     let online = online
         .try_load_record(load("model.bpk")?)
@@ -519,7 +591,7 @@ where
     let state_path = ck.join("state.json");
     let state: CheckpointState<M> =
         serde_json::from_str(&std::fs::read_to_string(&state_path).map_err(io(&state_path))?)
-            .map_err(|e| bad(ck, e.to_string(), "restore the checkpoint or retrain"))?;
+            .map_err(|e| bad(ck, e.to_string(), DAMAGED_CHECKPOINT_FIX))?;
     if state.backend != backend_name() {
         return Err(bad(
             ck,
