@@ -1,10 +1,10 @@
 //! Graceful stops on SIGINT and SIGTERM (Ctrl-C, `kill`, Slurm's `scancel` and preemption).
 //!
 //! The binary calls [`install`]; long stages then ask [`requested`] between units of work. A training stage
-//! finishes the step it is on up to the next logged step, writes a checkpoint there and stops with
+//! finishes the step it is on, writes a checkpoint there (with its open metrics window) and stops with
 //! [`crate::training::TrainError::Interrupted`], so a rerun resumes from it with the bytes of an uninterrupted
-//! run. A second signal ends the process at once (exit 128 + the signal). Without [`install`] (the library
-//! used on its own) nothing is ever requested.
+//! run; an evaluation starts no new episode and closes its bridges. A second signal ends the process at once
+//! (exit 128 + the signal). Without [`install`] (the library used on its own) nothing is ever requested.
 
 use std::sync::Arc;
 use std::sync::OnceLock;

@@ -682,6 +682,21 @@ fn huge_synthetic_width_is_refused() {
     );
 }
 
+/// `gas-etl te-filter` of embeddings `e` into `out` (H 8, θ 0.9).
+fn te_filter(e: &Path, out: &Path) -> (i32, String, String) {
+    run(&[
+        "te-filter",
+        "--embeddings",
+        e.to_str().unwrap(),
+        "--way-steps",
+        "8",
+        "--thresh",
+        "0.9",
+        "--out",
+        out.to_str().unwrap(),
+    ])
+}
+
 /// Bit rot is found wherever a table travels: with no manifest beside it, a table with 64 bytes of a column
 /// chunk zeroed or flipped is refused by `validate` and by a stage that reads it, naming the file and the
 /// column, and the stage writes nothing. The same table undamaged, and a copy another writer made (whose
@@ -719,19 +734,7 @@ fn tables_with_damaged_chunks_are_refused_without_their_manifest() {
         })
         .collect();
     assert!(chunks.len() >= 3, "{chunks:?}");
-    let te = |e: &Path, out: &Path| {
-        run(&[
-            "te-filter",
-            "--embeddings",
-            e.to_str().unwrap(),
-            "--way-steps",
-            "8",
-            "--thresh",
-            "0.9",
-            "--out",
-            out.to_str().unwrap(),
-        ])
-    };
+    let te = te_filter;
     let mut cases = 0;
     for (k, (column, start, len)) in chunks.iter().enumerate() {
         assert!(*len > 64, "chunk of {column} is {len} bytes");
@@ -872,19 +875,7 @@ fn tables_in_every_common_codec_are_read() {
     use parquet::basic::{BrotliLevel, Compression, GzipLevel, ZstdLevel};
     let dir = tempfile::tempdir().unwrap();
     let emb = embed(&sample("pointmaze-medium-stitch-100ep.npz"), dir.path());
-    let te_args = |e: &Path, out: &Path| {
-        run(&[
-            "te-filter",
-            "--embeddings",
-            e.to_str().unwrap(),
-            "--way-steps",
-            "8",
-            "--thresh",
-            "0.9",
-            "--out",
-            out.to_str().unwrap(),
-        ])
-    };
+    let te_args = te_filter;
     let reference = dir.path().join("te-snappy.parquet");
     let (code, _, err) = te_args(&emb, &reference);
     assert_eq!(code, 0, "{err}");

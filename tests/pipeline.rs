@@ -254,188 +254,115 @@ fn cached_reproducible_and_dag_aware() {
     assert_ne!(p.stage_config(TrainTdr), other.stage_config(TrainTdr));
 }
 
+/// `gas-etl run FILE --until train-tdr --artifacts ROOT`.
+fn until_tdr(file: &Path, root: &Path) -> Vec<String> {
+    [
+        "run",
+        &s(file),
+        "--until",
+        "train-tdr",
+        "--artifacts",
+        &s(root),
+    ]
+    .map(String::from)
+    .to_vec()
+}
+
+fn run_owned(args: &[String]) -> (i32, String, String) {
+    run(&args.iter().map(String::as_str).collect::<Vec<_>>())
+}
+
+/// A training stage stopped part-way resumes exactly. Killed outright (SIGKILL) it resumes from its last
+/// periodic checkpoint (between two logged steps); stopped by SIGTERM (what `scancel` and Slurm's preemption
+/// send) it writes a checkpoint at the step it is on, says so, exits with 143 and leaves no `run.lock`. Either
+/// way the rerun ends with the weights and the metrics of an uninterrupted run.
 #[test]
 fn an_interrupted_training_stage_resumes_exactly() {
     let tmp = tempfile::tempdir().unwrap();
     let file = tiny_pipeline(tmp.path(), 0.99, 2400);
-    let args = |root: &Path| {
-        vec![
-            "run".to_string(),
-            s(&file),
-            "--until".into(),
-            "train-tdr".into(),
-            "--artifacts".into(),
-            s(root),
-        ]
-    };
-    // uninterrupted
+    let args = |root: &Path| until_tdr(&file, root);
     let full = tmp.path().join("full");
-    let a: Vec<String> = args(&full);
-    let (code, _, err) = run(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    let (code, _, err) = run_owned(&args(&full));
     assert_eq!(code, 0, "{err}");
-    // interrupted: kill once a checkpoint exists in the unfinished stage directory
-    let cut = tmp.path().join("cut");
-    let stage_dir = cut.join("pointmaze-medium-stitch-100ep/train-tdr");
-    let mut child = common::bin()
-        .args(args(&cut))
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-    let t0 = Instant::now();
-    let checkpointed = || {
-        std::fs::read_dir(&stage_dir).ok().is_some_and(|rd| {
-            rd.flatten().any(|e| {
-                e.file_name().to_string_lossy().ends_with(".partial")
-                    && e.path().join("checkpoints/latest").exists()
-            })
-        })
+    let latest = |root: &Path, f: &str| {
+        root.join("pointmaze-medium-stitch-100ep/train-tdr/latest")
+            .join(f)
     };
-    while !checkpointed() {
-        assert!(
-            t0.elapsed() < Duration::from_secs(120),
-            "no checkpoint appeared"
-        );
-        if child.try_wait().unwrap().is_some() {
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    let finished_early = child.try_wait().unwrap().is_some();
-    child.kill().ok();
-    child.wait().unwrap();
-    assert!(
-        !finished_early,
-        "the run finished before it could be interrupted"
-    );
-    let b = args(&cut);
-    let (code, out, err) = run(&b.iter().map(String::as_str).collect::<Vec<_>>());
-    assert_eq!(code, 0, "{err}");
-    assert!(
-        out.lines()
-            .any(|l| l.starts_with("train-tdr") && l.contains("resumed")),
-        "{out}"
-    );
-    let model = |root: &Path| {
-        std::fs::read(root.join("pointmaze-medium-stitch-100ep/train-tdr/latest/model.bpk"))
-            .unwrap()
-    };
-    assert_eq!(
-        model(&full),
-        model(&cut),
-        "resumed ψ differs from the uninterrupted one"
-    );
-}
-
-/// SIGTERM (what `scancel` and Slurm's preemption send) during training: the trainer writes a checkpoint at
-/// the next logged step, says so, exits with 143 and leaves no `run.lock`; the rerun resumes from that
-/// checkpoint and ends with the weights of an uninterrupted run.
-#[test]
-fn sigterm_during_training_checkpoints_and_resumes_exactly() {
-    let tmp = tempfile::tempdir().unwrap();
-    let file = tiny_pipeline(tmp.path(), 0.99, 2400);
-    let args = |root: &Path| {
-        vec![
-            "run".to_string(),
-            s(&file),
-            "--until".into(),
-            "train-tdr".into(),
-            "--artifacts".into(),
-            s(root),
-        ]
-    };
-    let full = tmp.path().join("full");
-    let a = args(&full);
-    let (code, _, err) = run(&a.iter().map(String::as_str).collect::<Vec<_>>());
-    assert_eq!(code, 0, "{err}");
-    let cut = tmp.path().join("cut");
-    let root = cut.join("pointmaze-medium-stitch-100ep");
-    let stage_dir = root.join("train-tdr");
-    let mut child = common::bin()
-        .args(args(&cut))
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    // once training runs (its first periodic checkpoint exists), ask it to stop
-    let t0 = Instant::now();
-    let checkpoints = || -> Vec<String> {
-        std::fs::read_dir(&stage_dir)
-            .into_iter()
-            .flatten()
-            .flatten()
-            .filter(|e| e.file_name().to_string_lossy().ends_with(".partial"))
-            .flat_map(|e| {
-                std::fs::read_dir(e.path().join("checkpoints"))
-                    .into_iter()
-                    .flatten()
-                    .flatten()
-            })
-            .map(|c| c.file_name().to_string_lossy().into_owned())
-            .filter(|n| n.starts_with("step-"))
-            .collect()
-    };
-    while checkpoints().is_empty() {
-        assert!(
-            t0.elapsed() < Duration::from_secs(120),
-            "no checkpoint appeared"
-        );
-        assert!(
-            child.try_wait().unwrap().is_none(),
-            "the run finished before it could be stopped"
-        );
-        std::thread::sleep(Duration::from_millis(10));
-    }
-    let killed = std::process::Command::new("kill")
-        .args(["-TERM", &child.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(killed.success());
-    let status = child.wait().unwrap();
-    let mut err = String::new();
-    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
-    assert_eq!(status.code(), Some(143), "{err}");
-    let last = err.trim().lines().last().unwrap_or_default().to_string();
-    assert!(
-        last.contains("stopped by SIGTERM") && last.contains("resume"),
-        "{err}"
-    );
-    assert!(!root.join("run.lock").exists(), "run.lock left behind");
-    let b = args(&cut);
-    let (code, out, err) = run(&b.iter().map(String::as_str).collect::<Vec<_>>());
-    assert_eq!(code, 0, "{err}");
-    assert!(
-        out.lines()
-            .any(|l| l.starts_with("train-tdr") && l.contains("resumed")),
-        "{out}"
-    );
-    let read = |root: &Path, f: &str| {
-        std::fs::read(
-            root.join("pointmaze-medium-stitch-100ep/train-tdr/latest")
-                .join(f),
-        )
-        .unwrap()
-    };
-    assert_eq!(
-        read(&full, "model.bpk"),
-        read(&cut, "model.bpk"),
-        "resumed ψ differs"
-    );
-    // the metrics rows too (their speed column aside, a timing)
+    // the metrics rows (their speed column aside, a timing)
     let curve = |root: &Path| {
-        let m = root.join("pointmaze-medium-stitch-100ep/train-tdr/latest/metrics.parquet");
         let df = gas_etl::report::query::query_tables(
-            &[("m", m)],
+            &[("m", latest(root, "metrics.parquet"))],
             "SELECT step, loss, val_loss, mean_distance FROM m ORDER BY step",
         )
         .unwrap();
         gas_etl::report::query::render(&df, 100_000)
     };
-    assert_eq!(
-        curve(&full),
-        curve(&cut),
-        "the resumed run's metrics differ"
-    );
+    for signal in ["KILL", "TERM"] {
+        let cut = tmp.path().join(signal);
+        let root = cut.join("pointmaze-medium-stitch-100ep");
+        let stage_dir = root.join("train-tdr");
+        let mut child = common::bin()
+            .args(args(&cut))
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        // once training runs (a periodic checkpoint exists in the unfinished stage directory), stop it
+        let t0 = Instant::now();
+        let checkpointed = || {
+            std::fs::read_dir(&stage_dir).ok().is_some_and(|rd| {
+                rd.flatten().any(|e| {
+                    e.file_name().to_string_lossy().ends_with(".partial")
+                        && e.path().join("checkpoints/latest").exists()
+                })
+            })
+        };
+        while !checkpointed() {
+            assert!(
+                t0.elapsed() < Duration::from_secs(120),
+                "no checkpoint appeared"
+            );
+            assert!(
+                child.try_wait().unwrap().is_none(),
+                "the run finished before it could be stopped"
+            );
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let sent = std::process::Command::new("kill")
+            .args([format!("-{signal}"), child.id().to_string()])
+            .status()
+            .unwrap();
+        assert!(sent.success());
+        let status = child.wait().unwrap();
+        let mut err = String::new();
+        std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+        if signal == "TERM" {
+            assert_eq!(status.code(), Some(143), "{err}");
+            let last = err.trim().lines().last().unwrap_or_default().to_string();
+            assert!(
+                last.contains("stopped by SIGTERM") && last.contains("resume"),
+                "{err}"
+            );
+            assert!(!root.join("run.lock").exists(), "run.lock left behind");
+        }
+        let (code, out, err) = run_owned(&args(&cut));
+        assert_eq!(code, 0, "{signal}: {err}");
+        assert!(
+            out.lines()
+                .any(|l| l.starts_with("train-tdr") && l.contains("resumed")),
+            "{signal}: {out}"
+        );
+        assert_eq!(
+            std::fs::read(latest(&full, "model.bpk")).unwrap(),
+            std::fs::read(latest(&cut, "model.bpk")).unwrap(),
+            "{signal}: resumed ψ differs from the uninterrupted one"
+        );
+        assert_eq!(
+            curve(&full),
+            curve(&cut),
+            "{signal}: the resumed run's metrics differ"
+        );
+    }
 }
 
 /// Paths that are not UTF-8 are refused before any work: the run's JSON records (summary.json, stage.json)

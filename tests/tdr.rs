@@ -3,7 +3,7 @@
 
 mod common;
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use common::*;
 use gas_etl::tdr::{self, TdrParams};
@@ -180,28 +180,34 @@ fn tdr_eval_without_a_maze_measures_time_and_object_twins() {
     assert!(err.contains("--way-steps"), "{err}");
 }
 
+/// On a chain: a 12-step run in `DIR/a` and the same settings stopped after `cut` steps in `DIR/b`, with
+/// checkpoints every `every` steps. Returns the transitions, both directories and the 12-step settings.
+fn full_and_cut(
+    dir: &Path,
+    every: u64,
+    cut: u64,
+    pb: &ProgressBar,
+) -> (PathBuf, PathBuf, PathBuf, TdrParams) {
+    let t = chain(dir, 5, 11);
+    let cfg = TdrParams {
+        checkpoint_every: every,
+        ..small(12)
+    };
+    let (a, b) = (dir.join("a"), dir.join("b"));
+    train(&t, None, &a, &cfg, false, pb).unwrap();
+    let short = TdrParams {
+        steps: cut,
+        ..cfg.clone()
+    };
+    train(&t, None, &b, &short, false, pb).unwrap();
+    (t, a, b, cfg)
+}
+
 #[test]
 fn resume_gives_the_weights_of_an_uninterrupted_run() {
     let dir = tempfile::tempdir().unwrap();
-    let t = chain(dir.path(), 5, 11);
     let pb = indicatif::ProgressBar::hidden();
-    let a = dir.path().join("a");
-    let mut cfg = small(12);
-    cfg.checkpoint_every = 6;
-    train(&t, None, &a, &cfg, false, &pb).unwrap();
-    let b = dir.path().join("b");
-    train(
-        &t,
-        None,
-        &b,
-        &TdrParams {
-            steps: 6,
-            ..cfg.clone()
-        },
-        false,
-        &pb,
-    )
-    .unwrap();
+    let (t, a, b, cfg) = full_and_cut(dir.path(), 6, 6, &pb);
     let r = train(&t, None, &b, &cfg, true, &pb).unwrap();
     assert_eq!(r.resumed_from, Some(6));
     assert!(
@@ -225,25 +231,8 @@ fn resume_gives_the_weights_of_an_uninterrupted_run() {
 #[test]
 fn a_damaged_latest_checkpoint_resumes_from_the_one_before() {
     let dir = tempfile::tempdir().unwrap();
-    let t = chain(dir.path(), 5, 11);
     let pb = indicatif::ProgressBar::hidden();
-    let mut cfg = small(12);
-    cfg.checkpoint_every = 4;
-    let a = dir.path().join("a");
-    train(&t, None, &a, &cfg, false, &pb).unwrap();
-    let b = dir.path().join("b");
-    train(
-        &t,
-        None,
-        &b,
-        &TdrParams {
-            steps: 8,
-            ..cfg.clone()
-        },
-        false,
-        &pb,
-    )
-    .unwrap();
+    let (t, a, b, cfg) = full_and_cut(dir.path(), 4, 8, &pb);
     let latest = b.join("checkpoints/step-0000000008");
     assert!(latest.join("sha256.json").exists());
     for f in ["model.bpk", "optim.bpk"] {

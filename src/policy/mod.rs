@@ -744,11 +744,13 @@ pub fn train(
     let mut step = 0;
     let mut metrics = Vec::new();
     let mut resumed_from = None;
+    let mut window = LossWindow::<4>::new();
     if resume && let Some(ck) = latest_checkpoint(out) {
         let st = resume_state(&ck, &run, cfg, &transitions_sha256, &model.weights_sha256)?;
         (agent, target, optim) = load_checkpoint(&ck, agent, target, optim)?;
         batch_rng.set_word_pos(st.rng_word_pos);
         step = st.step;
+        window = st.window();
         metrics = st.metrics;
         resumed_from = Some(step);
     }
@@ -757,7 +759,6 @@ pub fn train(
     let mut last_ckpt = latest_checkpoint(out)
         .map(|p| p.display().to_string())
         .unwrap_or_else(|| "none".into());
-    let mut window = LossWindow::<4>::new();
     // small updates train faster on one thread: see training::default_train_threads
     crate::training::on_threads(cfg.threads(), || -> Result<(), PolicyError> {
         while step < cfg.steps {
@@ -783,8 +784,8 @@ pub fn train(
                 metrics.push(row);
                 window = LossWindow::new();
             }
-            // a stop asked for by a signal waits for a logged step: resumed there, the metrics match
-            let stop = crate::interrupt::requested().filter(|_| step % cfg.log_every == 0);
+            // a stop asked for by a signal: a checkpoint at this step, the metrics window with it
+            let stop = crate::interrupt::requested();
             if step % cfg.checkpoint_every == 0 || step == cfg.steps || stop.is_some() {
                 let st = PolicyState::now(
                     step,
@@ -793,19 +794,13 @@ pub fn train(
                     &transitions_sha256,
                     Some(&model.weights_sha256),
                     &metrics,
-                );
+                )
+                .with_window(&window);
                 last_ckpt = save_checkpoint(out, &run, &agent, &target, &optim, &st, step)?
                     .display()
                     .to_string();
             }
-            if let Some(signal) = stop {
-                return Err(TrainError::Interrupted {
-                    signal,
-                    step,
-                    checkpoint: last_ckpt,
-                }
-                .into());
-            }
+            crate::training::interrupted(stop, step, &last_ckpt)?;
             progress.set_position(step);
         }
         Ok(())

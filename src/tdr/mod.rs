@@ -632,11 +632,13 @@ pub fn train(
     let mut step = 0u64;
     let mut metrics: Vec<MetricRow> = Vec::new();
     let mut resumed_from = None;
+    let mut window = LossWindow::<2>::new();
     if resume && let Some(ck) = latest_checkpoint(out) {
         let state = resume_state(&ck, &run, cfg, &transitions_sha256)?;
         (online, target, optim) = load_checkpoint(&ck, online, target, optim)?;
         batch_rng.set_word_pos(state.rng_word_pos);
         step = state.step;
+        window = state.window();
         metrics = state.metrics;
         resumed_from = Some(step);
         tracing::info!(step, "resumed from {}", ck.display());
@@ -646,7 +648,6 @@ pub fn train(
     let mut last_ckpt = latest_checkpoint(out)
         .map(|p| p.display().to_string())
         .unwrap_or_else(|| "none".into());
-    let mut window = LossWindow::<2>::new();
     // small updates train faster on one thread: see training::default_train_threads
     crate::training::on_threads(cfg.threads(), || -> Result<(), TdrError> {
         while step < cfg.steps {
@@ -680,8 +681,8 @@ pub fn train(
                 metrics.push(row);
                 window = LossWindow::new();
             }
-            // a stop asked for by a signal waits for a logged step: resumed there, the metrics match
-            let stop = crate::interrupt::requested().filter(|_| step.is_multiple_of(cfg.log_every));
+            // a stop asked for by a signal: a checkpoint at this step, the metrics window with it
+            let stop = crate::interrupt::requested();
             if step.is_multiple_of(cfg.checkpoint_every) || step == cfg.steps || stop.is_some() {
                 let state = TrainState::now(
                     step,
@@ -690,18 +691,12 @@ pub fn train(
                     &transitions_sha256,
                     None,
                     &metrics,
-                );
+                )
+                .with_window(&window);
                 let ck = save_checkpoint(out, &run, &online, &target, &optim, &state, step)?;
                 last_ckpt = ck.display().to_string();
             }
-            if let Some(signal) = stop {
-                return Err(TrainError::Interrupted {
-                    signal,
-                    step,
-                    checkpoint: last_ckpt,
-                }
-                .into());
-            }
+            crate::training::interrupted(stop, step, &last_ckpt)?;
             progress.set_position(step);
         }
         Ok(())

@@ -230,6 +230,19 @@ pub fn ckpt_root(dir: &Path) -> PathBuf {
     dir.join("checkpoints")
 }
 
+/// The training loops' answer to a stop a signal asked for (`stop`, at a logged step, once the checkpoint
+/// there is written as `checkpoint`): an [`TrainError::Interrupted`] to end the stage with.
+pub fn interrupted(stop: Option<i32>, step: u64, checkpoint: &str) -> Result<(), TrainError> {
+    match stop {
+        Some(signal) => Err(TrainError::Interrupted {
+            signal,
+            step,
+            checkpoint: checkpoint.to_string(),
+        }),
+        None => Ok(()),
+    }
+}
+
 /// The fix for a checkpoint that cannot be read back.
 const DAMAGED_CHECKPOINT_FIX: &str = "delete that checkpoint directory to resume from the one before, or \
      retrain from the start (--force STAGE with `gas-etl run`, a new --out with the training command)";
@@ -531,6 +544,17 @@ pub struct CheckpointState<M> {
     pub tdr_sha256: Option<String>,
     /// The training curve so far.
     pub metrics: Vec<M>,
+    /// The loss sums of the metrics window the checkpoint falls in (none at a logged step), so that a run
+    /// resumed from it logs that window's row as an uninterrupted run does.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub window_sums: Vec<f64>,
+    /// The steps those sums cover.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub window_steps: u64,
+}
+
+fn is_zero(n: &u64) -> bool {
+    *n == 0
 }
 
 impl<M: Clone> CheckpointState<M> {
@@ -552,7 +576,28 @@ impl<M: Clone> CheckpointState<M> {
             transitions_sha256: transitions_sha256.into(),
             tdr_sha256: tdr_sha256.map(String::from),
             metrics: metrics.to_vec(),
+            window_sums: Vec::new(),
+            window_steps: 0,
         }
+    }
+
+    /// The same, with the metrics window the checkpoint falls in.
+    pub fn with_window<const N: usize>(mut self, window: &LossWindow<N>) -> Self {
+        if window.steps > 0 {
+            self.window_sums = window.sums.to_vec();
+            self.window_steps = window.steps;
+        }
+        self
+    }
+
+    /// The metrics window to go on with when resuming from this state.
+    pub fn window<const N: usize>(&self) -> LossWindow<N> {
+        let mut w = LossWindow::new();
+        if self.window_steps > 0 && self.window_sums.len() == N {
+            w.steps = self.window_steps;
+            w.sums.copy_from_slice(&self.window_sums);
+        }
+        w
     }
 }
 
