@@ -148,16 +148,39 @@ print(json.dumps({"protocol": "gas-bridge/1", "env": sys.argv[1], "obs_dim": 2, 
 fn a_hung_bridge_times_out_and_a_dead_one_is_reported() {
     let dir = tempfile::tempdir().unwrap();
     let py = PathBuf::from("python3");
+    // a hung bridge that started a process of its own: both are gone once the timeout ends it
+    let child_pid = dir.path().join("child.pid");
     let hang = fake(
         dir.path(),
         "hang.py",
-        &format!("{HELLO}\nsys.stdin.readline()\ntime.sleep(60)\n"),
+        &format!(
+            "{HELLO}\nimport subprocess\np = subprocess.Popen(['sleep', '300'])\nopen({:?}, 'w').write(str(p.pid))\n\
+             sys.stdin.readline()\ntime.sleep(60)\n",
+            child_pid.display().to_string()
+        ),
     );
     // long enough for python to start on a loaded machine (the same limit covers the handshake)
     let mut b = Bridge::start(&py, &hang, "fake-v0", Duration::from_secs(3)).unwrap();
     let e = b.reset(1, 0).unwrap_err();
     assert!(matches!(e, EnvError::Timeout { .. }), "{e}");
     assert!(e.to_string().contains("did not answer"), "{e}");
+    let pid = std::fs::read_to_string(&child_pid).unwrap();
+    let t0 = std::time::Instant::now();
+    // killed: its /proc entry goes, or shows a zombie until whoever inherits it reaps it
+    let alive = || {
+        std::fs::read_to_string(Path::new("/proc").join(pid.trim()).join("stat")).is_ok_and(|st| {
+            st.rsplit(')')
+                .next()
+                .is_some_and(|rest| !rest.trim_start().starts_with('Z'))
+        })
+    };
+    while alive() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(10),
+            "the bridge's child {pid} still runs"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
     let die = fake(
         dir.path(),
         "die.py",

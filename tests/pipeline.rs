@@ -365,6 +365,108 @@ fn an_interrupted_training_stage_resumes_exactly() {
     }
 }
 
+/// The live processes (zombies aside) whose environment holds `mark` (`NAME=value`).
+fn marked(mark: &str) -> Vec<String> {
+    std::fs::read_dir("/proc")
+        .unwrap()
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().parse::<u32>().is_ok())
+        .filter(|e| {
+            std::fs::read(e.path().join("environ"))
+                .is_ok_and(|env| env.split(|b| *b == 0).any(|v| v == mark.as_bytes()))
+        })
+        .filter(|e| {
+            std::fs::read_to_string(e.path().join("stat")).is_ok_and(|st| {
+                st.rsplit(')')
+                    .next()
+                    .is_some_and(|r| !r.trim_start().starts_with('Z'))
+            })
+        })
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .collect()
+}
+
+/// SIGTERM during the evaluation: no new episode starts, the bridges close, and gas-etl says so and exits with
+/// 143, leaving no `run.lock`, no `.partial` evaluation and no bridge process behind.
+#[test]
+fn sigterm_during_evaluation_stops_it_cleanly() {
+    let Some(python) = python_with_ogbench() else {
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let base = std::fs::read_to_string(tiny_pipeline(tmp.path(), 0.99, 20)).unwrap();
+    let file = tmp.path().join("long-eval.toml");
+    std::fs::write(
+        &file,
+        base.replace("episodes = 1", "episodes = 200")
+            .replace("max_steps = 20", "max_steps = 200"),
+    )
+    .unwrap();
+    let arts = tmp.path().join("arts");
+    let root = arts.join("pointmaze-medium-stitch-100ep");
+    // a mark in the environment, which the bridges inherit: how their processes are found afterwards
+    let mark = format!("GAS_TEST_MARK={}", s(tmp.path()));
+    let mut child = common::bin()
+        .args([
+            "run",
+            &s(&file),
+            "--artifacts",
+            &s(&arts),
+            "--python",
+            &s(&python),
+        ])
+        .env("GAS_TEST_MARK", s(tmp.path()))
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let evaluating = || {
+        std::fs::read_dir(root.join("eval"))
+            .into_iter()
+            .flatten()
+            .flatten()
+            .any(|e| e.file_name().to_string_lossy().ends_with(".partial"))
+    };
+    let t0 = Instant::now();
+    while !evaluating() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(300),
+            "the evaluation did not start"
+        );
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the run ended before its evaluation"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(
+        !marked(&mark).is_empty(),
+        "the run's processes are not found by their mark"
+    );
+    std::thread::sleep(Duration::from_secs(3)); // episodes under way
+    let sent = std::process::Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(sent.success());
+    let status = child.wait().unwrap();
+    let mut err = String::new();
+    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+    assert_eq!(status.code(), Some(143), "{err}");
+    let last = err.trim().lines().last().unwrap_or_default().to_string();
+    assert!(
+        last.contains("stopped by SIGTERM after") && last.contains("episodes"),
+        "{err}"
+    );
+    assert!(!root.join("run.lock").exists(), "run.lock left behind");
+    assert!(!evaluating(), "an evaluation .partial left behind");
+    let left = marked(&mark);
+    assert!(
+        left.is_empty(),
+        "processes of the run left running: {left:?}"
+    );
+}
+
 /// Paths that are not UTF-8 are refused before any work: the run's JSON records (summary.json, stage.json)
 /// cannot hold them, and the run used to panic after its stages had run.
 #[test]

@@ -282,6 +282,9 @@ impl Bridge {
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit());
+        // its own process group, ended as a whole (the bridge and whatever it started); a terminal's Ctrl-C
+        // reaches gas-etl only, which then closes the bridges itself
+        std::os::unix::process::CommandExt::process_group(&mut cmd, 0);
         if std::env::var_os("MUJOCO_GL").is_none() {
             cmd.env("MUJOCO_GL", "egl");
         }
@@ -338,6 +341,18 @@ impl Bridge {
         Ok(b)
     }
 
+    /// Kill the bridge's whole process group (it leads it: its pid is the group's id), then reap it.
+    fn kill_group(&mut self) {
+        let _ = Command::new("kill")
+            .args(["-KILL", "--", &format!("-{}", self.child.id())])
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .status();
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+
     fn died(&mut self, detail: String) -> EnvError {
         let status = self
             .child
@@ -365,8 +380,7 @@ impl Bridge {
                 Err(self.died("its output closed".into()))
             }
             Err(RecvTimeoutError::Timeout) => {
-                let _ = self.child.kill();
-                let _ = self.child.wait();
+                self.kill_group();
                 Err(EnvError::Timeout {
                     env: self.env.clone(),
                     secs: self.timeout.as_secs(),
@@ -450,7 +464,6 @@ impl Drop for Bridge {
             }
             std::thread::sleep(Duration::from_millis(20));
         }
-        let _ = self.child.kill();
-        let _ = self.child.wait();
+        self.kill_group();
     }
 }
