@@ -276,6 +276,35 @@ fn run_owned(args: &[String]) -> (i32, String, String) {
 /// periodic checkpoint (between two logged steps); stopped by SIGTERM (what `scancel` and Slurm's preemption
 /// send) it writes a checkpoint at the step it is on, says so, exits with 143 and leaves no `run.lock`. Either
 /// way the rerun ends with the weights and the metrics of an uninterrupted run.
+/// Wait (at most 5 minutes) until `ready`, while `child` still runs.
+fn wait_for(child: &mut std::process::Child, what: &str, ready: impl Fn() -> bool) {
+    let t0 = Instant::now();
+    while !ready() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(300),
+            "no {what} after 5 minutes"
+        );
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the run ended before {what}"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// Send `child` SIG`signal` (`TERM`, `KILL`); its exit status and stderr (piped).
+fn stop(mut child: std::process::Child, signal: &str) -> (std::process::ExitStatus, String) {
+    let sent = std::process::Command::new("kill")
+        .args([format!("-{signal}"), child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(sent.success());
+    let status = child.wait().unwrap();
+    let mut err = String::new();
+    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+    (status, err)
+}
+
 #[test]
 fn an_interrupted_training_stage_resumes_exactly() {
     let tmp = tempfile::tempdir().unwrap();
@@ -308,7 +337,6 @@ fn an_interrupted_training_stage_resumes_exactly() {
             .spawn()
             .unwrap();
         // once training runs (a periodic checkpoint exists in the unfinished stage directory), stop it
-        let t0 = Instant::now();
         let checkpointed = || {
             std::fs::read_dir(&stage_dir).ok().is_some_and(|rd| {
                 rd.flatten().any(|e| {
@@ -317,25 +345,8 @@ fn an_interrupted_training_stage_resumes_exactly() {
                 })
             })
         };
-        while !checkpointed() {
-            assert!(
-                t0.elapsed() < Duration::from_secs(120),
-                "no checkpoint appeared"
-            );
-            assert!(
-                child.try_wait().unwrap().is_none(),
-                "the run finished before it could be stopped"
-            );
-            std::thread::sleep(Duration::from_millis(10));
-        }
-        let sent = std::process::Command::new("kill")
-            .args([format!("-{signal}"), child.id().to_string()])
-            .status()
-            .unwrap();
-        assert!(sent.success());
-        let status = child.wait().unwrap();
-        let mut err = String::new();
-        std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+        wait_for(&mut child, "a checkpoint", checkpointed);
+        let (status, err) = stop(child, signal);
         if signal == "TERM" {
             assert_eq!(status.code(), Some(143), "{err}");
             let last = err.trim().lines().last().unwrap_or_default().to_string();
@@ -427,31 +438,13 @@ fn sigterm_during_evaluation_stops_it_cleanly() {
             .flatten()
             .any(|e| e.file_name().to_string_lossy().ends_with(".partial"))
     };
-    let t0 = Instant::now();
-    while !evaluating() {
-        assert!(
-            t0.elapsed() < Duration::from_secs(300),
-            "the evaluation did not start"
-        );
-        assert!(
-            child.try_wait().unwrap().is_none(),
-            "the run ended before its evaluation"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    wait_for(&mut child, "the evaluation", evaluating);
     assert!(
         !marked(&mark).is_empty(),
         "the run's processes are not found by their mark"
     );
     std::thread::sleep(Duration::from_secs(3)); // episodes under way
-    let sent = std::process::Command::new("kill")
-        .args(["-TERM", &child.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(sent.success());
-    let status = child.wait().unwrap();
-    let mut err = String::new();
-    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+    let (status, err) = stop(child, "TERM");
     assert_eq!(status.code(), Some(143), "{err}");
     let last = err.trim().lines().last().unwrap_or_default().to_string();
     assert!(
