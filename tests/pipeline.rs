@@ -460,6 +460,34 @@ fn sigterm_during_evaluation_stops_it_cleanly() {
     );
 }
 
+/// A data file that is a zip archive without the dataset's arrays fails the ingest stage with one line naming
+/// the missing key, and leaves no `.partial` (nor an empty stage directory) behind.
+#[test]
+fn a_zip_without_the_arrays_leaves_nothing_behind() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    std::fs::create_dir_all(&data).unwrap();
+    common::write_npz(
+        &data.join("pointmaze-medium-stitch-100ep.npz"),
+        &[("readme", common::npy(&[1], &[0u8]))],
+    );
+    let file = tmp.path().join("z.toml");
+    let text = std::fs::read_to_string(tiny_pipeline(tmp.path(), 0.99, 10)).unwrap();
+    let text = text.replace(&s(&repo().join("data")), &s(&data));
+    std::fs::write(&file, text).unwrap();
+    let arts = tmp.path().join("arts");
+    let (code, _, err) = run(&["run", &s(&file), "--artifacts", &s(&arts)]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("missing key `observations`"), "{err}");
+    let root = arts.join("pointmaze-medium-stitch-100ep");
+    assert!(
+        !root.join("ingest").exists(),
+        "the ingest stage left {:?}",
+        common::files_in(&root)
+    );
+    assert!(!root.join("run.lock").exists());
+}
+
 /// Paths that are not UTF-8 are refused before any work: the run's JSON records (summary.json, stage.json)
 /// cannot hold them, and the run used to panic after its stages had run.
 #[test]

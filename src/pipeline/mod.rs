@@ -553,8 +553,10 @@ fn build(
     let t0 = Instant::now();
     let built = run_stage(p, opts, stage, dirs, &partial, rep);
     if built.is_err() && !training {
-        // nothing half-built stays behind; a training stage keeps its checkpoints to resume from
+        // nothing half-built stays behind (nor a stage directory left empty); a training stage keeps its
+        // checkpoints to resume from
         let _ = std::fs::remove_dir_all(&partial);
+        let _ = std::fs::remove_dir(stage_dir);
     }
     let stages::Built {
         mut figures,
