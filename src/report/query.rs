@@ -88,8 +88,8 @@ pub fn query(root: &Path, sql: &str) -> Result<DataFrame, QueryError> {
     query_tables(&tables, sql)
 }
 
-/// The most AND/OR operators one query may hold: polars plans a long chain of them in time that grows
-/// faster than the chain (seconds at a thousand) and a few thousand overflow its stack.
+/// The most AND/OR operators one query may hold: polars plans a chain of them in time that grows faster
+/// than the chain, and a long one overflows its stack.
 pub const MAX_BOOLEAN_OPERATORS: usize = 500;
 
 /// The AND and OR operators of `sql` (keywords, not words inside strings or quoted names).
@@ -430,8 +430,8 @@ mod tests {
             query_tables(&tables, "SELEKT 1"),
             Err(QueryError::Invalid { .. })
         ));
-        // a long OR chain is refused before planning (6,000 terms overflowed polars' stack), the same
-        // alternatives as IN answer, and AND/OR inside strings or quoted names do not count
+        // a long OR chain is refused before planning, the same alternatives as IN answer, and AND/OR inside
+        // strings or quoted names do not count
         let ors = |n: usize| {
             (0..n)
                 .map(|i| format!("a = {i}"))
