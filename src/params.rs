@@ -112,13 +112,13 @@ pub fn machine_memory() -> Option<u64> {
     Some(kib * 1024)
 }
 
-/// Training `nets` networks of hidden `widths` at `batch` rows fits in `memory` bytes. The need is a lower
+/// Training `nets` networks of hidden `widths` at `batch` rows fits in `memory` bytes; the error names `hidden`
+/// or `batch`, whichever term of the need is larger. The need is a lower
 /// bound from the layer sizes alone: five copies of the weights between hidden layers (the network, its
 /// target, the gradients and Adam's two moments) and three values per hidden unit and batch row (the
 /// activation, its normalisation and its gradient), 4 bytes each. Refusing here stops a run before any work
 /// instead of aborting on an allocation after the earlier stages ran.
 pub fn training_fits(
-    field: &'static str,
     batch: usize,
     widths: &[usize],
     nets: usize,
@@ -133,10 +133,17 @@ pub fn training_fits(
         .sum::<f64>();
     let units: f64 = widths.iter().map(|w| *w as f64).sum();
     let (nets_f, batch_f) = (nets as f64, batch as f64);
-    let need = 4.0 * nets_f * (5.0 * weights + 3.0 * batch_f * units);
+    let (weight_bytes, activation_bytes) = (5.0 * weights, 3.0 * batch_f * units);
+    let need = 4.0 * nets_f * (weight_bytes + activation_bytes);
     if need <= memory as f64 {
         return Ok(());
     }
+    // the setting whose term dominates is the one to change
+    let field = if activation_bytes > weight_bytes {
+        "batch"
+    } else {
+        "hidden"
+    };
     let gb = |b: f64| b / 1e9;
     Err(ParamError::new(
         field,
@@ -235,16 +242,17 @@ mod tests {
     #[test]
     fn training_that_cannot_fit_is_refused_with_its_arithmetic() {
         let gb24 = Some(24_000_000_000);
-        assert!(training_fits("hidden", 1024, &[512, 512, 512], 2, gb24).is_ok());
-        assert!(training_fits("hidden", 1024, &[512, 512, 512], 2, None).is_ok());
-        let e = training_fits("hidden", 1024, &[60000, 60000], 2, gb24).unwrap_err();
+        assert!(training_fits(1024, &[512, 512, 512], 2, gb24).is_ok());
+        assert!(training_fits(1024, &[512, 512, 512], 2, None).is_ok());
+        let e = training_fits(1024, &[60000, 60000], 2, gb24).unwrap_err();
         assert_eq!(e.field, "hidden");
         assert!(
             e.problem.contains("146.9 GB") && e.problem.contains("24.0 GB"),
             "{e}"
         );
-        let e = training_fits("batch", 100_000_000, &[512, 512, 512], 2, gb24).unwrap_err();
+        let e = training_fits(100_000_000, &[512, 512, 512], 2, gb24).unwrap_err();
+        assert_eq!(e.field, "batch");
         assert!(e.problem.contains("batch 100000000"), "{e}");
-        assert!(training_fits("hidden", 256, &[4_000_000_000, 4_000_000_000], 1, gb24).is_err());
+        assert!(training_fits(256, &[4_000_000_000, 4_000_000_000], 1, gb24).is_err());
     }
 }

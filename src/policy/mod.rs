@@ -184,14 +184,9 @@ impl PolicyParams {
         params::unit_rate("polyak", self.polyak, "0.005")?;
         params::at_least_one("batch", self.batch as u64, "1024")?;
         params::at_least_one("steps", self.steps, "1000000")?;
-        let field = if self.batch > 1 << 20 {
-            "batch"
-        } else {
-            "hidden"
-        };
         let memory = params::machine_memory();
-        params::training_fits(field, self.batch, &self.hidden, 2, memory)?;
-        params::training_fits(field, self.batch, self.actor_widths(), 1, memory)?;
+        params::training_fits(self.batch, &self.hidden, 2, memory)?;
+        params::training_fits(self.batch, self.actor_widths(), 1, memory)?;
         params::at_least_one("checkpoint_every", self.checkpoint_every, "10000")?;
         params::at_least_one("log_every", self.log_every, "100")?;
         let matmul = Matmul::resolve(self.precision, backend_name())?;
@@ -745,7 +740,12 @@ pub fn train(
     let mut metrics = Vec::new();
     let mut resumed_from = None;
     let mut window = LossWindow::<4>::new();
-    if resume && let Some(ck) = latest_checkpoint(out) {
+    // the checkpoint a non-finite loss or a stop falls back on (checked once: its files are hashed)
+    let found = latest_checkpoint(out);
+    let mut last_ckpt = found
+        .as_ref()
+        .map_or_else(|| "none".into(), |p| p.display().to_string());
+    if resume && let Some(ck) = found {
         let st = resume_state(&ck, &run, cfg, &transitions_sha256, &model.weights_sha256)?;
         (agent, target, optim) = load_checkpoint(&ck, agent, target, optim)?;
         batch_rng.set_word_pos(st.rng_word_pos);
@@ -756,9 +756,6 @@ pub fn train(
     }
     progress.set_length(cfg.steps);
     progress.set_position(step);
-    let mut last_ckpt = latest_checkpoint(out)
-        .map(|p| p.display().to_string())
-        .unwrap_or_else(|| "none".into());
     // small updates train faster on one thread: see training::default_train_threads
     crate::training::on_threads(cfg.threads(), || -> Result<(), PolicyError> {
         while step < cfg.steps {

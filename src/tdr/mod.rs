@@ -165,13 +165,7 @@ impl TdrParams {
         params::unit_rate("polyak", self.polyak, "0.005")?;
         params::at_least_one("batch", self.batch as u64, "1024")?;
         params::at_least_one("steps", self.steps, "1000000")?;
-        let field = if self.batch > 1 << 20 {
-            "batch"
-        } else {
-            "hidden"
-        };
         params::training_fits(
-            field,
             self.batch,
             &self.hidden,
             self.ensemble,
@@ -633,7 +627,12 @@ pub fn train(
     let mut metrics: Vec<MetricRow> = Vec::new();
     let mut resumed_from = None;
     let mut window = LossWindow::<2>::new();
-    if resume && let Some(ck) = latest_checkpoint(out) {
+    // the checkpoint a non-finite loss or a stop falls back on (checked once: its files are hashed)
+    let found = latest_checkpoint(out);
+    let mut last_ckpt = found
+        .as_ref()
+        .map_or_else(|| "none".into(), |p| p.display().to_string());
+    if resume && let Some(ck) = found {
         let state = resume_state(&ck, &run, cfg, &transitions_sha256)?;
         (online, target, optim) = load_checkpoint(&ck, online, target, optim)?;
         batch_rng.set_word_pos(state.rng_word_pos);
@@ -645,9 +644,6 @@ pub fn train(
     }
     progress.set_length(cfg.steps);
     progress.set_position(step);
-    let mut last_ckpt = latest_checkpoint(out)
-        .map(|p| p.display().to_string())
-        .unwrap_or_else(|| "none".into());
     // small updates train faster on one thread: see training::default_train_threads
     crate::training::on_threads(cfg.threads(), || -> Result<(), TdrError> {
         while step < cfg.steps {
