@@ -218,20 +218,9 @@ fn the_documented_queries_answer() {
     let df =
         gas_etl::report::query::query(root, "SELECT count(*) AS n, sum(n_members) AS m FROM nodes")
             .unwrap();
-    assert_eq!(
-        df.column("n").unwrap().get(0).unwrap().extract::<u64>(),
-        Some(nodes)
-    );
+    assert_eq!(df.u64("n", 0), Some(nodes));
     let members = gas_etl::report::query::query(root, "SELECT count(*) AS n FROM members").unwrap();
-    assert_eq!(
-        df.column("m").unwrap().get(0).unwrap().extract::<u64>(),
-        members
-            .column("n")
-            .unwrap()
-            .get(0)
-            .unwrap()
-            .extract::<u64>()
-    );
+    assert_eq!(df.u64("m", 0), members.u64("n", 0));
     // --out writes parquet and csv; a vector column cannot go to CSV
     let dir = tempfile::tempdir().unwrap();
     let csv = dir.path().join("eval.csv");
@@ -265,7 +254,7 @@ fn the_documented_queries_answer() {
     assert!(!dir.path().join("psi.csv").exists());
 }
 
-/// The SQL surface is the run's tables: polars' file-reading table functions are not compiled in, so a query
+/// The SQL surface is the run's tables: no file-reading table function exists, so a query
 /// cannot read other files (nor panic on a text file), and an answer never lands inside the run's tree, where
 /// it could replace one of the tables later queries read.
 #[test]
@@ -362,20 +351,8 @@ fn nodes_know_where_they_are_and_tables_show_provenance() {
         "SELECT n.node_id, n.x, n.y, n.obs_mean FROM nodes n ORDER BY n.n_members DESC LIMIT 1",
     )
     .unwrap();
-    let id = df
-        .column("node_id")
-        .unwrap()
-        .get(0)
-        .unwrap()
-        .extract::<u32>()
-        .unwrap();
-    let x = df
-        .column("x")
-        .unwrap()
-        .get(0)
-        .unwrap()
-        .extract::<f64>()
-        .unwrap();
+    let id = df.u64("node_id", 0).unwrap();
+    let x = df.f64("x", 0).unwrap();
     let members = gas_etl::report::query::query(
         root,
         &format!("SELECT episode, t FROM members WHERE node_id = {id}"),
@@ -391,15 +368,11 @@ fn nodes_know_where_they_are_and_tables_show_provenance() {
     let at: std::collections::HashMap<(u32, u32), usize> = (0..data.len())
         .map(|i| ((data.episode[i], data.t[i]), i))
         .collect();
-    let (ep, t) = (
-        members.column("episode").unwrap(),
-        members.column("t").unwrap(),
-    );
     let mut sum = 0.0;
     for i in 0..members.height() {
         let key = (
-            ep.get(i).unwrap().extract::<u32>().unwrap(),
-            t.get(i).unwrap().extract::<u32>().unwrap(),
+            members.u64("episode", i).unwrap() as u32,
+            members.u64("t", i).unwrap() as u32,
         );
         sum += data.row(at[&key])[0] as f64;
     }
@@ -520,11 +493,7 @@ fn a_scene_run_reports_over_psi() {
     let (_dir, root) = run_until_graph("scene-play-v0", "scene-play-2ep");
     // no xy for scene: the nodes have obs_mean but no x, y
     let cols = gas_etl::report::query::query(&root, "SELECT * FROM nodes LIMIT 1").unwrap();
-    let names: Vec<String> = cols
-        .get_column_names()
-        .iter()
-        .map(|n| n.to_string())
-        .collect();
+    let names: Vec<String> = cols.names().iter().map(|n| n.to_string()).collect();
     assert!(names.contains(&"obs_mean".to_string()), "{names:?}");
     assert!(!names.contains(&"x".to_string()), "{names:?}");
     let r = gas_etl::report::build(&root, &indicatif::ProgressBar::hidden()).unwrap();

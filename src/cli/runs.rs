@@ -82,7 +82,7 @@ impl Report {
     }
 }
 
-/// SQL over the tables of a pipeline's last run (polars): transitions, embeddings, te, nodes, members,
+/// SQL (SQLite) over the tables of a pipeline's last run: transitions, embeddings, te, nodes, members,
 /// edges, eval, trajectories, tdr_metrics, policy_metrics, val_transitions.
 #[derive(clap::Args)]
 pub struct Query {
@@ -100,13 +100,13 @@ pub struct Query {
 
 impl Query {
     pub fn exec(self) -> Result<()> {
-        let mut df = query::query(&self.dir, &self.sql)?;
+        let answer = query::query(&self.dir, &self.sql)?;
         match &self.out {
             Some(path) => {
-                query::write_answer(&mut df, path, &self.dir)?;
-                println!("wrote {} ({} rows)", path.display(), df.height());
+                query::write_answer(&answer, path, &self.dir)?;
+                println!("wrote {} ({} rows)", path.display(), answer.height());
             }
-            None => print!("{}", query::render(&df, self.max_rows)),
+            None => print!("{}", query::render(&answer, self.max_rows)),
         }
         Ok(())
     }

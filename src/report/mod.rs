@@ -6,8 +6,8 @@
 //! built in `ARTIFACTS/<file>/.report.partial/`, then renamed to `report/`, so a reader never sees half a
 //! report. A section whose inputs do not exist yet (no evaluation, say) is left out with a note saying why.
 
-pub mod frame;
 pub mod query;
+pub mod sql;
 
 pub mod plot;
 

@@ -1,19 +1,23 @@
-//! `gas-etl query ARTIFACTS/<file> "SQL"`: SQL over the tables of a pipeline's last run, with polars.
+//! `gas-etl query ARTIFACTS/<file> "SQL"`: SQL over the tables of a pipeline's last run, with SQLite.
 //!
-//! Every table of the run is registered under its name ([`TABLES`]) as a scan that reads only the columns a
-//! query needs (arrow-rs, the tables' chunk checksums checked; [`super::frame`]). Vector columns (`psi`,
-//! `observation`, `obs_mean`) are polars lists; `psi[1]` picks an element (1-based, as in SQL). The answer
-//! is printed as an aligned table or written with `--out X.parquet|X.csv` (atomically, like every gas-etl
-//! output).
+//! Each table of the run ([`TABLES`]) that a query names is copied into an in-memory SQLite database, with
+//! only the columns the query names (all of them for `*`), after its chunk checksums are checked
+//! ([`super::sql`]). Vector columns (`psi`, `observation`, `obs_mean`) are vectors SQL indexes as `psi[1]`
+//! (1-based, as in SQL; rewritten to `element(psi, 1)`). Only reading statements run: an authorizer refuses
+//! anything that would write, attach a file or change a setting. The answer is printed as an aligned table
+//! or written with `--out X.parquet|X.csv` (atomically, like every gas-etl output).
 
+use std::collections::HashSet;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
-use polars::prelude::*;
-use polars::sql::SQLContext;
+use arrow_array::{Array, ArrayRef, RecordBatch};
+use rusqlite::hooks::{AuthAction, AuthContext, Authorization};
+use rusqlite::{Connection, limits::Limit};
+use sqlparser::tokenizer::{Token, TokenWithSpan, Tokenizer};
 
-use super::frame::{self, TableScan};
+use super::sql::{self, LoadError};
 use crate::artifact::{self, ArtifactError};
 use crate::pipeline::{self, PipelineError, Stage};
 
@@ -40,6 +44,11 @@ pub enum QueryError {
         "unknown table `{name}`; fix: the tables of this run are {known} (tables of stages not yet run are absent)"
     )]
     UnknownTable { name: String, known: String },
+    #[error(
+        "'{name}' is not a supported table function; fix: name one of this run's tables ({known}), which are all \
+         a query reads"
+    )]
+    TableFunction { name: String, known: String },
     #[error("invalid query: {msg}; fix: correct the SQL (the tables of this run are {known})")]
     Invalid { msg: String, known: String },
     #[error(
@@ -57,11 +66,14 @@ pub enum QueryError {
     )]
     InsideRun { path: PathBuf, run: PathBuf },
     #[error(
-        "the query has {n} AND/OR operators, more than the {max} one query may hold (polars plans long chains \
-         slowly); fix: write a list of alternatives as `column IN (a, b, ...)`, which has no such limit",
+        "the query has {n} AND/OR operators, more than the {max} one query may hold (SQLite nests a chain of \
+         them one level per operator, to a depth of 1000 at most); fix: write a list of alternatives as \
+         `column IN (a, b, ...)`, which has no such limit",
         max = MAX_BOOLEAN_OPERATORS
     )]
     TooManyOperators { n: usize },
+    #[error("stopped by {signal} before the answer was complete")]
+    Interrupted { signal: &'static str },
     #[error("{path}: unknown output format; fix: name the file X.parquet or X.csv")]
     OutFormat { path: PathBuf },
     #[error("{path}: writing the answer failed: {msg}")]
@@ -83,98 +95,341 @@ pub fn run_tables(root: &Path) -> Result<Vec<(&'static str, PathBuf)>, QueryErro
 }
 
 /// Run `sql` over the tables of the last run under `root`.
-pub fn query(root: &Path, sql: &str) -> Result<DataFrame, QueryError> {
+pub fn query(root: &Path, sql: &str) -> Result<Answer, QueryError> {
     let tables = run_tables(root)?;
     query_tables(&tables, sql)
 }
 
-/// The most AND/OR operators one query may hold: polars plans a chain of them in time that grows faster
-/// than the chain, and a long one overflows its stack.
+/// The answer to a query: its columns as one Arrow batch, typed as their tables' columns where they are one.
+#[derive(Debug)]
+pub struct Answer {
+    pub batch: RecordBatch,
+}
+
+impl Answer {
+    pub fn height(&self) -> usize {
+        self.batch.num_rows()
+    }
+
+    /// The column names, in order.
+    pub fn names(&self) -> Vec<&str> {
+        self.batch
+            .schema_ref()
+            .fields()
+            .iter()
+            .map(|f| f.name().as_str())
+            .collect()
+    }
+
+    pub fn column(&self, name: &str) -> Option<&ArrayRef> {
+        self.batch.column_by_name(name)
+    }
+
+    /// Row `row` of column `name` as a float, if it is a number there.
+    pub fn f64(&self, name: &str, row: usize) -> Option<f64> {
+        use arrow_array::cast::AsArray;
+        use arrow_array::types::*;
+        use arrow_schema::DataType as T;
+        let a = self.column(name)?;
+        if row >= a.len() || a.is_null(row) {
+            return None;
+        }
+        Some(match a.data_type() {
+            T::Int32 => a.as_primitive::<Int32Type>().value(row) as f64,
+            T::Int64 => a.as_primitive::<Int64Type>().value(row) as f64,
+            T::UInt32 => a.as_primitive::<UInt32Type>().value(row) as f64,
+            T::UInt64 => a.as_primitive::<UInt64Type>().value(row) as f64,
+            T::Float32 => a.as_primitive::<Float32Type>().value(row) as f64,
+            T::Float64 => a.as_primitive::<Float64Type>().value(row),
+            T::Boolean => a.as_boolean().value(row) as u8 as f64,
+            _ => return None,
+        })
+    }
+
+    /// Row `row` of column `name` as a whole number, if it is one there.
+    pub fn u64(&self, name: &str, row: usize) -> Option<u64> {
+        use arrow_array::cast::AsArray;
+        use arrow_array::types::*;
+        use arrow_schema::DataType as T;
+        let a = self.column(name)?;
+        if row >= a.len() || a.is_null(row) {
+            return None;
+        }
+        match a.data_type() {
+            T::Int32 => u64::try_from(a.as_primitive::<Int32Type>().value(row)).ok(),
+            T::Int64 => u64::try_from(a.as_primitive::<Int64Type>().value(row)).ok(),
+            T::UInt32 => Some(a.as_primitive::<UInt32Type>().value(row) as u64),
+            T::UInt64 => Some(a.as_primitive::<UInt64Type>().value(row)),
+            _ => None,
+        }
+    }
+}
+
+/// The most AND/OR operators one query may hold: SQLite parses a chain of them into a tree one level deeper
+/// per operator, and refuses trees deeper than 1000.
 pub const MAX_BOOLEAN_OPERATORS: usize = 500;
 
-/// The AND and OR operators of `sql` (keywords, not words inside strings or quoted names).
-fn boolean_operators(sql: &str) -> Option<usize> {
+/// What the tokens of a query tell before it runs.
+#[derive(Debug, Default, PartialEq)]
+struct Scan {
+    /// The query with each `v[i]` rewritten to `element(v, i)`.
+    sql: String,
+    /// Every name in it (unquoted, lower case): the tables and columns it can touch.
+    words: HashSet<String>,
+    /// The names followed by `(`: functions, or table functions where a table belongs.
+    called: HashSet<String>,
+    /// A `*` or `t.*` in a select list: every column of the tables named.
+    wildcard: bool,
+    /// AND and OR keywords (not words inside strings or quoted names).
+    boolean_operators: usize,
+}
+
+fn tokens(sql: &str) -> Option<Vec<TokenWithSpan>> {
+    Tokenizer::new(&sqlparser::dialect::GenericDialect {}, sql)
+        .tokenize_with_location()
+        .ok()
+}
+
+/// The byte offset where each token starts (and the text's length last), from the tokens' line and column.
+fn offsets(sql: &str, toks: &[TokenWithSpan]) -> Option<Vec<usize>> {
+    let mut line_starts = vec![0];
+    line_starts.extend(sql.match_indices('\n').map(|(i, _)| i + 1));
+    let mut out = Vec::with_capacity(toks.len() + 1);
+    for t in toks {
+        let (line, col) = (t.span.start.line as usize, t.span.start.column as usize);
+        let start = *line_starts.get(line.checked_sub(1)?)?;
+        let rest = &sql[start..];
+        let at = rest
+            .char_indices()
+            .nth(col.checked_sub(1)?)
+            .map_or(rest.len(), |(i, _)| i);
+        out.push(start + at);
+    }
+    out.push(sql.len());
+    out.windows(2).all(|w| w[0] <= w[1]).then_some(out)
+}
+
+/// Scan `sql`'s tokens; `None` when it does not tokenize (SQLite's parser then names the fault).
+fn scan(sql: &str) -> Option<Scan> {
     use sqlparser::keywords::Keyword;
-    use sqlparser::tokenizer::{Token, Tokenizer};
-    let tokens = Tokenizer::new(&sqlparser::dialect::GenericDialect {}, sql)
-        .tokenize()
-        .ok()?;
-    Some(
-        tokens
-            .iter()
-            .filter(|t| matches!(t, Token::Word(w) if w.quote_style.is_none() && matches!(w.keyword, Keyword::AND | Keyword::OR)))
-            .count(),
-    )
+    let toks = tokens(sql)?;
+    let off = offsets(sql, &toks)?;
+    let mut out = Scan::default();
+    let mut cursor = 0;
+    let mut prev: Option<&Token> = None;
+    let mut t = 0;
+    while t < toks.len() {
+        let tok = &toks[t].token;
+        match tok {
+            Token::Word(w) => {
+                out.words.insert(w.value.to_lowercase());
+                if w.quote_style.is_none() && matches!(w.keyword, Keyword::AND | Keyword::OR) {
+                    out.boolean_operators += 1;
+                }
+            }
+            Token::LParen => {
+                if let Some(Token::Word(w)) = prev {
+                    out.called.insert(w.value.to_lowercase());
+                }
+            }
+            Token::Mul => {
+                out.wildcard |= match prev {
+                    None | Some(Token::Comma | Token::Period) => true,
+                    Some(Token::Word(w)) => {
+                        w.quote_style.is_none()
+                            && matches!(
+                                w.keyword,
+                                Keyword::SELECT | Keyword::DISTINCT | Keyword::ALL
+                            )
+                    }
+                    _ => false,
+                };
+            }
+            // `v[i]`: a (dotted) name right before the bracket
+            Token::LBracket if t > 0 && matches!(toks[t - 1].token, Token::Word(_)) => {
+                let mut first = t - 1;
+                while first >= 2
+                    && matches!(toks[first - 1].token, Token::Period)
+                    && matches!(toks[first - 2].token, Token::Word(_))
+                {
+                    first -= 2;
+                }
+                let mut depth = 0usize;
+                let close = (t..toks.len()).find(|&k| {
+                    match toks[k].token {
+                        Token::LBracket => depth += 1,
+                        Token::RBracket => depth -= 1,
+                        _ => {}
+                    }
+                    depth == 0
+                });
+                if let Some(close) = close {
+                    let inner = scan(&sql[off[t + 1]..off[close]])?;
+                    out.words.extend(inner.words);
+                    out.called.extend(inner.called);
+                    out.wildcard |= inner.wildcard;
+                    out.boolean_operators += inner.boolean_operators;
+                    out.sql.push_str(&sql[cursor..off[first]]);
+                    let _ = write!(
+                        out.sql,
+                        "element({}, {})",
+                        &sql[off[first]..off[t]],
+                        inner.sql
+                    );
+                    cursor = off[close + 1];
+                    prev = Some(&toks[close].token);
+                    t = close + 1;
+                    continue;
+                }
+            }
+            _ => {}
+        }
+        if !matches!(tok, Token::Whitespace(_)) {
+            prev = Some(tok);
+        }
+        t += 1;
+    }
+    out.sql.push_str(&sql[cursor..]);
+    Some(out)
 }
 
 /// Run `sql` over the given named Parquet tables.
-pub fn query_tables(tables: &[(&str, PathBuf)], sql: &str) -> Result<DataFrame, QueryError> {
-    // a query the tokenizer refuses is left to polars, whose message names the fault
-    if let Some(n) = boolean_operators(sql).filter(|n| *n > MAX_BOOLEAN_OPERATORS) {
-        return Err(QueryError::TooManyOperators { n });
-    }
+pub fn query_tables(tables: &[(&str, PathBuf)], sql: &str) -> Result<Answer, QueryError> {
     let known = tables
         .iter()
         .map(|(n, _)| *n)
         .collect::<Vec<_>>()
         .join(", ");
-    let invalid = |e: PolarsError| {
-        let msg = e.to_string();
-        // polars: "relation 'x' was not found"
-        match msg
-            .split_once("relation '")
-            .and_then(|(_, rest)| rest.split_once("' was not found"))
-        {
-            Some((name, _)) => QueryError::UnknownTable {
-                name: name.to_string(),
-                known: known.clone(),
-            },
-            None => QueryError::Invalid {
-                msg: msg.trim().replace('\n', " "),
-                known: known.clone(),
-            },
-        }
+    let invalid = |msg: String| QueryError::Invalid {
+        msg,
+        known: known.clone(),
     };
-    let failure = Arc::new(Mutex::new(None));
-    let mut ctx = SQLContext::new();
-    for (name, path) in tables {
-        let lf = TableScan::open(path, failure.clone())?
-            .lazy()
-            .map_err(invalid)?;
-        ctx.register(name, lf);
+    // a query the tokenizer refuses goes to SQLite whole, whose parser names the fault
+    let scanned = scan(sql);
+    if let Some(s) = &scanned
+        && s.boolean_operators > MAX_BOOLEAN_OPERATORS
+    {
+        return Err(QueryError::TooManyOperators {
+            n: s.boolean_operators,
+        });
     }
-    ctx.execute(sql).and_then(|lf| lf.collect()).map_err(|e| {
-        match failure.lock().expect("scan failure lock").take() {
-            // a table that could not be read (damaged, say) is reported as such, not as a bad query
-            Some(read) => QueryError::Artifact(read),
-            None => invalid(e),
+    let sqlite = |e: rusqlite::Error| invalid(e.to_string());
+    let mut conn = Connection::open_in_memory().map_err(sqlite)?;
+    // no other database file can be opened from SQL
+    conn.set_limit(Limit::SQLITE_LIMIT_ATTACHED, 0)
+        .map_err(sqlite)?;
+    sql::register_functions(&conn).map_err(sqlite)?;
+    for (name, path) in tables {
+        let (named, wanted) = match &scanned {
+            Some(s) => (
+                s.words.contains(&name.to_lowercase()),
+                Some((&s.words, s.wildcard)),
+            ),
+            None => (true, None),
+        };
+        if !named {
+            continue;
         }
-    })
+        let wants = |col: &str| match wanted {
+            Some((words, wildcard)) => wildcard || words.contains(&col.to_lowercase()),
+            None => true,
+        };
+        sql::load(&conn, name, path, wants).map_err(|e| match e {
+            LoadError::Artifact(e) => QueryError::Artifact(e),
+            LoadError::Sqlite(e) => sqlite(e),
+        })?;
+    }
+    let refused: Arc<Mutex<Option<String>>> = Arc::default();
+    let seen = refused.clone();
+    conn.authorizer(Some(move |ctx: AuthContext<'_>| {
+        let what = match ctx.action {
+            AuthAction::Select | AuthAction::Read { .. } | AuthAction::Recursive => {
+                return Authorization::Allow;
+            }
+            AuthAction::Function { function_name }
+                if !function_name.eq_ignore_ascii_case("load_extension") =>
+            {
+                return Authorization::Allow;
+            }
+            AuthAction::Function { function_name } => format!("the function {function_name}"),
+            AuthAction::Pragma { pragma_name, .. } => format!("PRAGMA {pragma_name}"),
+            AuthAction::Attach { .. } => "ATTACH".to_string(),
+            other => format!("{other:?}")
+                .split([' ', '{'])
+                .next()
+                .unwrap_or("it")
+                .to_uppercase(),
+        };
+        *seen.lock().expect("authorizer lock") = Some(what);
+        Authorization::Deny
+    }))
+    .map_err(sqlite)?;
+    let interrupted = || {
+        crate::interrupt::requested().map(|s| QueryError::Interrupted {
+            signal: crate::interrupt::name(s),
+        })
+    };
+    conn.progress_handler(100_000, Some(|| crate::interrupt::requested().is_some()))
+        .map_err(sqlite)?;
+    let text = scanned.as_ref().map_or(sql, |s| s.sql.as_str());
+    let failed = |e: rusqlite::Error| -> QueryError {
+        if let Some(e) = interrupted() {
+            return e;
+        }
+        if let Some(what) = refused.lock().expect("authorizer lock").take() {
+            return invalid(format!(
+                "{what} is not allowed: a query only reads this run's tables with SELECT (or WITH ... SELECT)"
+            ));
+        }
+        if matches!(e, rusqlite::Error::MultipleStatement) {
+            return invalid("more than one statement".into());
+        }
+        let msg = match &e {
+            rusqlite::Error::SqliteFailure(_, Some(m)) => m.clone(),
+            other => other.to_string(),
+        };
+        if let Some(name) = msg.strip_prefix("no such table: ") {
+            let name = name.trim_start_matches("main.");
+            if scanned
+                .as_ref()
+                .is_some_and(|s| s.called.contains(&name.to_lowercase()))
+            {
+                return QueryError::TableFunction {
+                    name: name.to_string(),
+                    known: known.clone(),
+                };
+            }
+            return QueryError::UnknownTable {
+                name: name.trim_start_matches("main.").to_string(),
+                known: known.clone(),
+            };
+        }
+        invalid(msg.trim().replace('\n', " "))
+    };
+    let mut stmt = conn.prepare(text).map_err(failed)?;
+    let batch = sql::answer(&mut stmt).map_err(failed)?;
+    Ok(Answer { batch })
 }
 
 /// The answer as an aligned text table: a header, a rule, at most `max_rows` rows (numbers right-aligned),
 /// and a last line with the row count.
-pub fn render(df: &DataFrame, max_rows: usize) -> String {
-    let cols = df.columns();
-    let shown = df.height().min(max_rows);
-    let mut cells: Vec<Vec<String>> = vec![Vec::with_capacity(shown); cols.len()];
-    for (c, col) in cols.iter().enumerate() {
-        for i in 0..shown {
-            let v = col.get(i).map(|v| cell(&v)).unwrap_or_default();
-            cells[c].push(v);
-        }
-    }
-    let numeric: Vec<bool> = cols
+pub fn render(answer: &Answer, max_rows: usize) -> String {
+    let batch = &answer.batch;
+    let names = answer.names();
+    let cols = batch.columns();
+    let shown = batch.num_rows().min(max_rows);
+    let cells: Vec<Vec<String>> = cols
         .iter()
-        .map(|c| c.dtype().is_primitive_numeric())
+        .map(|c| (0..shown).map(|i| sql::cell(c.as_ref(), i)).collect())
         .collect();
-    let widths: Vec<usize> = cols
+    let numeric: Vec<bool> = cols.iter().map(|c| c.data_type().is_numeric()).collect();
+    let widths: Vec<usize> = names
         .iter()
         .zip(&cells)
-        .map(|(c, v)| {
+        .map(|(name, v)| {
             v.iter()
                 .map(|s| s.chars().count())
-                .chain([c.name().chars().count()])
+                .chain([name.chars().count()])
                 .max()
                 .unwrap_or(0)
         })
@@ -188,10 +443,10 @@ pub fn render(df: &DataFrame, max_rows: usize) -> String {
         }
     };
     let mut out = String::new();
-    let header: Vec<String> = cols
+    let header: Vec<String> = names
         .iter()
         .enumerate()
-        .map(|(c, col)| pad(col.name(), widths[c], numeric[c]))
+        .map(|(c, name)| pad(name, widths[c], numeric[c]))
         .collect();
     let _ = writeln!(out, "{}", header.join("  ").trim_end());
     let rule: Vec<String> = widths.iter().map(|w| "-".repeat(*w)).collect();
@@ -205,7 +460,7 @@ pub fn render(df: &DataFrame, max_rows: usize) -> String {
             .collect();
         let _ = writeln!(out, "{}", row.join("  ").trim_end());
     }
-    let n = df.height();
+    let n = batch.num_rows();
     let _ = if shown < n {
         writeln!(
             out,
@@ -215,33 +470,6 @@ pub fn render(df: &DataFrame, max_rows: usize) -> String {
         writeln!(out, "({n} row{})", if n == 1 { "" } else { "s" })
     };
     out
-}
-
-fn cell(v: &AnyValue) -> String {
-    match v {
-        AnyValue::Null => "null".into(),
-        AnyValue::String(s) => (*s).to_string(),
-        AnyValue::StringOwned(s) => s.to_string(),
-        AnyValue::Float64(x) => float(*x),
-        AnyValue::Float32(x) => float(*x as f64),
-        other => other.to_string(),
-    }
-}
-
-/// The shortest text that reads back as the same value, or 6 decimals (6 significant digits in exponent
-/// form outside 0.001..10⁶) when that is long.
-fn float(x: f64) -> String {
-    let short = format!("{x}");
-    if short.len() <= 10 {
-        short
-    } else if (1e-3..1e6).contains(&x.abs()) {
-        format!("{x:.6}")
-            .trim_end_matches('0')
-            .trim_end_matches('.')
-            .to_string()
-    } else {
-        format!("{x:.5e}")
-    }
 }
 
 /// `p` made absolute with the symbolic links of its existing part resolved (the rest need not exist yet).
@@ -268,7 +496,7 @@ fn resolved(p: &Path) -> PathBuf {
 /// Write the answer to `path` (`.parquet` or `.csv`, chosen by the extension), atomically. `path` may not lie
 /// inside `run` (the pipeline's artifact directory), whose tables gas-etl alone writes: an answer there could
 /// replace a table later queries and stages read.
-pub fn write_answer(df: &mut DataFrame, path: &Path, run: &Path) -> Result<(), QueryError> {
+pub fn write_answer(answer: &Answer, path: &Path, run: &Path) -> Result<(), QueryError> {
     let run_dir = resolved(run);
     if resolved(path).starts_with(&run_dir) {
         return Err(QueryError::InsideRun {
@@ -289,16 +517,18 @@ pub fn write_answer(df: &mut DataFrame, path: &Path, run: &Path) -> Result<(), Q
             });
         }
     };
+    let batch = &answer.batch;
     if csv
-        && let Some(c) = df
-            .columns()
+        && let Some(f) = batch
+            .schema_ref()
+            .fields()
             .iter()
-            .find(|c| matches!(c.dtype(), DataType::Array(..) | DataType::List(_)))
+            .find(|f| f.data_type().is_nested())
     {
         return Err(QueryError::CsvVector {
             path: path.to_path_buf(),
-            column: c.name().to_string(),
-            dtype: c.dtype().to_string(),
+            column: f.name().to_string(),
+            dtype: f.data_type().to_string(),
         });
     }
     artifact::check_replaceable(path)?;
@@ -306,14 +536,13 @@ pub fn write_answer(df: &mut DataFrame, path: &Path, run: &Path) -> Result<(), Q
         path: path.to_path_buf(),
         msg,
     };
-    let batch = frame::to_batch(df).map_err(|e| write_err(e.to_string()))?;
     let mut f = artifact::AtomicFile::create(path)?;
     if csv {
-        write_csv(f.file(), &batch).map_err(write_err)?;
+        write_csv(f.file(), batch).map_err(write_err)?;
     } else {
         let mut w = parquet::arrow::ArrowWriter::try_new(f.file(), batch.schema(), None)
             .map_err(|e| write_err(e.to_string()))?;
-        w.write(&batch).map_err(|e| write_err(e.to_string()))?;
+        w.write(batch).map_err(|e| write_err(e.to_string()))?;
         w.close().map_err(|e| write_err(e.to_string()))?;
     }
     f.commit()?;
@@ -321,8 +550,7 @@ pub fn write_answer(df: &mut DataFrame, path: &Path, run: &Path) -> Result<(), Q
 }
 
 /// CSV with a header line; floats in their shortest exact form, missing values as empty fields.
-fn write_csv(out: &mut std::fs::File, batch: &arrow_array::RecordBatch) -> Result<(), String> {
-    use arrow_array::Array;
+fn write_csv(out: &mut std::fs::File, batch: &RecordBatch) -> Result<(), String> {
     let mut w = csv::Writer::from_writer(std::io::BufWriter::new(out));
     let names: Vec<&str> = batch
         .schema_ref()
@@ -347,7 +575,7 @@ fn write_csv(out: &mut std::fs::File, batch: &arrow_array::RecordBatch) -> Resul
     w.flush().map_err(|e| e.to_string())
 }
 
-fn csv_cell(c: &dyn arrow_array::Array, i: usize) -> String {
+fn csv_cell(c: &dyn Array, i: usize) -> String {
     use arrow_array::cast::AsArray;
     use arrow_array::types::*;
     use arrow_schema::DataType as T;
@@ -360,7 +588,8 @@ fn csv_cell(c: &dyn arrow_array::Array, i: usize) -> String {
         T::Float32 => c.as_primitive::<Float32Type>().value(i).to_string(),
         T::Float64 => c.as_primitive::<Float64Type>().value(i).to_string(),
         T::Utf8 => c.as_string::<i32>().value(i).to_string(),
-        other => unreachable!("{other} reaches CSV only as text (frame::to_batch)"),
+        // vectors are refused before; bytes (an expression's BLOB) as the printed table shows them
+        _ => sql::cell(c, i),
     }
 }
 
@@ -368,15 +597,29 @@ fn csv_cell(c: &dyn arrow_array::Array, i: usize) -> String {
 mod tests {
     use super::*;
 
+    fn answer(columns: Vec<(&str, ArrayRef)>) -> Answer {
+        Answer {
+            batch: RecordBatch::try_from_iter(columns).unwrap(),
+        }
+    }
+
     #[test]
     fn render_aligns_and_counts() {
-        let df = df! {
-            "node" => [1u32, 22, 333],
-            "name" => ["a", "bb", "c"],
-            "w" => [0.5f64, 1.25, 10.0],
-        }
-        .unwrap();
-        let t = render(&df, 2);
+        let a = answer(vec![
+            (
+                "node",
+                Arc::new(arrow_array::UInt32Array::from(vec![1u32, 22, 333])) as ArrayRef,
+            ),
+            (
+                "name",
+                Arc::new(arrow_array::StringArray::from(vec!["a", "bb", "c"])),
+            ),
+            (
+                "w",
+                Arc::new(arrow_array::Float64Array::from(vec![0.5f64, 1.25, 10.0])),
+            ),
+        ]);
+        let t = render(&a, 2);
         let lines: Vec<&str> = t.lines().collect();
         // widths follow the rows shown
         assert_eq!(lines[0], "node  name     w");
@@ -388,27 +631,58 @@ mod tests {
     }
 
     #[test]
-    fn floats_are_short() {
-        assert_eq!(float(0.5), "0.5");
-        assert_eq!(float(1.0 / 3.0), "0.333333");
-        assert_eq!(float(1e-9 / 3.0), "3.33333e-10");
+    fn subscripts_become_element_calls_and_names_are_collected() {
+        let s = scan("SELECT n.psi[1], min(observation[i + 1]) AS x FROM nodes n WHERE a = 'v[1]' AND b OR c")
+            .unwrap();
+        assert_eq!(
+            s.sql,
+            "SELECT element(n.psi, 1), min(element(observation, i + 1)) AS x FROM nodes n WHERE a = 'v[1]' AND b OR c"
+        );
+        assert_eq!(s.boolean_operators, 2);
+        assert!(!s.wildcard);
+        for w in [
+            "psi",
+            "observation",
+            "i",
+            "nodes",
+            "n",
+            "a",
+            "b",
+            "c",
+            "min",
+        ] {
+            assert!(s.words.contains(w), "{w}: {:?}", s.words);
+        }
+        assert!(!s.words.contains("v"));
+        // lines and wide characters keep their offsets
+        let s = scan("SELECT 'é', x\n  , psi[2]\nFROM t").unwrap();
+        assert_eq!(s.sql, "SELECT 'é', x\n  , element(psi, 2)\nFROM t");
+        for (sql, wildcard) in [
+            ("SELECT * FROM t", true),
+            ("SELECT DISTINCT * FROM t", true),
+            ("SELECT a, t.* FROM t", true),
+            ("SELECT count(*) FROM t", false),
+            ("SELECT a * b FROM t", false),
+            ("SELECT 2 * 3", false),
+        ] {
+            assert_eq!(scan(sql).unwrap().wildcard, wildcard, "{sql}");
+        }
     }
 
     #[test]
     fn unknown_tables_and_bad_sql_are_named() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("t.parquet");
-        let schema =
-            artifact::schema_ref(arrow_schema::Schema::new(vec![arrow_schema::Field::new(
-                "a",
-                arrow_schema::DataType::Int64,
-                false,
-            )]));
-        let batch = arrow_array::RecordBatch::try_new(
+        let schema = artifact::schema_ref(arrow_schema::Schema::new(vec![
+            arrow_schema::Field::new("a", arrow_schema::DataType::Int64, false),
+            arrow_schema::Field::new("ok", arrow_schema::DataType::Boolean, false),
+        ]));
+        let batch = RecordBatch::try_new(
             schema.clone(),
-            vec![std::sync::Arc::new(arrow_array::Int64Array::from(vec![
-                1i64, 2, 3,
-            ]))],
+            vec![
+                Arc::new(arrow_array::Int64Array::from(vec![1i64, 2, 3])),
+                Arc::new(arrow_array::BooleanArray::from(vec![true, false, true])),
+            ],
         )
         .unwrap();
         let mut w =
@@ -417,8 +691,20 @@ mod tests {
         w.write(&batch).unwrap();
         w.close().unwrap();
         let tables = [("t", p)];
-        let ok = query_tables(&tables, "SELECT sum(a) AS s FROM t").unwrap();
-        assert_eq!(ok.column("s").unwrap().get(0).unwrap(), AnyValue::Int64(6));
+        let ok = query_tables(&tables, "SELECT sum(a) AS s, ok FROM t WHERE a = 1").unwrap();
+        assert_eq!(ok.u64("s", 0), Some(1));
+        // a table's column keeps its type; an expression over it takes its values'
+        assert_eq!(
+            ok.column("ok").unwrap().data_type(),
+            &arrow_schema::DataType::Boolean
+        );
+        let ok = query_tables(
+            &tables,
+            "SELECT ok, avg(CAST(ok AS DOUBLE)) AS f FROM t GROUP BY ok ORDER BY ok",
+        )
+        .unwrap();
+        assert_eq!(render(&ok, 10).lines().nth(2), Some("false  0"));
+        assert_eq!(ok.f64("f", 1), Some(1.0));
         match query_tables(&tables, "SELECT * FROM nope") {
             Err(QueryError::UnknownTable { name, known }) => {
                 assert_eq!(name, "nope");
@@ -430,6 +716,27 @@ mod tests {
             query_tables(&tables, "SELEKT 1"),
             Err(QueryError::Invalid { .. })
         ));
+        match query_tables(&tables, "SELECT * FROM read_csv('/etc/passwd')") {
+            Err(QueryError::TableFunction { name, .. }) => assert_eq!(name, "read_csv"),
+            other => panic!("{other:?}"),
+        }
+        // only reading statements run
+        for sql in [
+            "DELETE FROM t",
+            "CREATE TABLE x (a INT)",
+            "PRAGMA table_info(t)",
+            "ATTACH DATABASE 'x.db' AS x",
+            "SELECT load_extension('x')",
+            "SELECT 1; DELETE FROM t",
+        ] {
+            match query_tables(&tables, sql) {
+                Err(QueryError::Invalid { msg, .. }) => {
+                    assert!(!msg.is_empty(), "{sql}")
+                }
+                other => panic!("{sql}: {other:?}"),
+            }
+        }
+        assert!(!std::path::Path::new("x.db").exists());
         // a long OR chain is refused before planning, the same alternatives as IN answer, and AND/OR inside
         // strings or quoted names do not count
         let ors = |n: usize| {
@@ -449,10 +756,13 @@ mod tests {
         assert!(t.elapsed().as_secs_f64() < 5.0, "{:?}", t.elapsed());
         let ok = query_tables(
             &tables,
-            &format!("SELECT count(*) AS n FROM t WHERE {}", ors(50)),
+            &format!(
+                "SELECT count(*) AS n FROM t WHERE {}",
+                ors(MAX_BOOLEAN_OPERATORS + 1)
+            ),
         )
         .unwrap();
-        assert_eq!(ok.column("n").unwrap().get(0).unwrap(), AnyValue::UInt32(3));
+        assert_eq!(ok.u64("n", 0), Some(3));
         let list = (0..6000)
             .map(|i| i.to_string())
             .collect::<Vec<_>>()
@@ -462,7 +772,7 @@ mod tests {
             &format!("SELECT count(*) AS n FROM t WHERE a IN ({list})"),
         )
         .unwrap();
-        assert_eq!(ok.column("n").unwrap().get(0).unwrap(), AnyValue::UInt32(3));
+        assert_eq!(ok.u64("n", 0), Some(3));
         let words = format!("SELECT '{}' AS s FROM t", " OR".repeat(1000));
         assert_eq!(query_tables(&tables, &words).unwrap().height(), 3);
     }
