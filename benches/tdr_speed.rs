@@ -62,8 +62,8 @@ fn time_steps(cfg: &TdrParams, steps: usize, threads: usize) -> f64 {
     let c = c.check().unwrap().with_threads(Some(threads));
     let r = tdr::train(&path, None, dir.path(), &c, false, &pb).unwrap();
     let _ = r;
-    // steps/s from the metrics table (skip the 3 warm-up steps)
-    let rows = metrics(&dir.path().join("metrics.parquet"));
+    // steps/s of each logged step (skip the 3 warm-up steps)
+    let rows = metrics(dir.path());
     let tail = &rows[3..];
     tail.len() as f64 / tail.iter().map(|s| 1.0 / s).sum::<f64>()
 }
@@ -151,20 +151,11 @@ fn write_transitions(d: &TransitionData, action_dim: usize, path: &std::path::Pa
     .unwrap();
 }
 
-fn metrics(path: &std::path::Path) -> Vec<f64> {
-    let mut out = Vec::new();
-    for b in gas_etl::artifact::open_batches(path, 1 << 16).unwrap() {
-        let b = b.unwrap();
-        let c = b
-            .column_by_name("steps_per_s")
-            .unwrap()
-            .as_any()
-            .downcast_ref::<arrow_array::Float64Array>()
-            .unwrap()
-            .clone();
-        out.extend(c.values().iter().copied());
-    }
-    out
+/// Each logged window's steps/s, from the exported `state.json` (the metrics table leaves out wall-clock figures).
+fn metrics(dir: &std::path::Path) -> Vec<f64> {
+    let text = std::fs::read_to_string(dir.join("state.json")).unwrap();
+    let state: tdr::TrainState = serde_json::from_str(&text).unwrap();
+    state.metrics.iter().map(|r| r.steps_per_s).collect()
 }
 
 /// The pieces of one hidden layer at [batch × width]; returns the matmul's rate in GFLOP/s.
