@@ -115,6 +115,12 @@ fn case(name: &str, data: &Path) {
         "te-1m" => (1_000_000, 8.0, false, "1M rows, TE-filtered, H=8".into()),
         "all-1m" => (1_000_000, 8.0, true, "1M rows, --all-states, H=8".into()),
         "te-100k" => (100_000, 8.0, false, "100k rows, TE-filtered, H=8".into()),
+        "smoke" => (
+            20_000,
+            8.0,
+            false,
+            "20k rows, TE-filtered, H=8 (smoke)".into(),
+        ),
         "te-5m" => (5_000_000, 8.0, false, "5M rows, TE-filtered, H=8".into()),
         "nodes-h12" => (
             1_000_000,
@@ -156,18 +162,16 @@ fn case(name: &str, data: &Path) {
 fn cli_case(data: &Path) {
     let dir = work_dir();
     let emb_path = dir.join("emb.parquet");
-    let e = embedding(data, 1_000_000);
+    let rows = support::size(1_000_000, 20_000);
+    let e = embedding(data, rows);
     gas_etl::graph::embeddings::write(
         &e,
         &emb_path,
         gas_etl::artifact::Provenance::new("embeddings.v1", &(), Default::default()),
     )
     .unwrap();
-    let bin = env!("CARGO_MANIFEST_DIR").to_string() + "/target/release/gas-etl";
-    if !Path::new(&bin).exists() {
-        println!("(skipping the CLI case: build target/release/gas-etl first)");
-        return;
-    }
+    // the binary cargo builds with this bench, in its profile
+    let bin = env!("CARGO_BIN_EXE_gas-etl");
     let s = |p: &Path| p.to_str().unwrap().to_string();
     let g = dir.join("g");
     let t0 = Instant::now();
@@ -207,7 +211,7 @@ fn cli_case(data: &Path) {
             "--force".into(),
         ],
     ] {
-        let st = Command::new(&bin).args(&args).output().unwrap();
+        let st = Command::new(bin).args(&args).output().unwrap();
         assert!(
             st.status.success(),
             "{}",
@@ -216,21 +220,18 @@ fn cli_case(data: &Path) {
     }
     println!(
         "{:<48} {:.3} s wall for the three CLI stages (Parquet read + hash + compute + write)",
-        "1M rows, TE-filtered, H=8, CLI end to end",
+        format!("{}k rows, TE-filtered, H=8, CLI end to end", rows / 1000),
         t0.elapsed().as_secs_f64()
     );
 }
 
 fn main() {
-    let data =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/pointmaze-giant-stitch-v0.npz");
-    if !data.exists() {
-        println!(
-            "graph_etl bench: {} not found; nothing to measure",
-            data.display()
-        );
+    let Some(data) = support::dataset(
+        "pointmaze-giant-stitch-v0.npz",
+        "pointmaze-medium-stitch-500ep.npz",
+    ) else {
         return;
-    }
+    };
     let args: Vec<String> = std::env::args().collect();
     if let Some(i) = args.iter().position(|a| a == "--case") {
         let name = &args[i + 1];
@@ -242,21 +243,27 @@ fn main() {
         return;
     }
     println!(
-        "graph ETL on pointmaze-giant-stitch-v0 (real trajectories), 32-d synthetic ψ, θ = 0.99, {} threads",
+        "graph ETL on {} (real trajectories), 32-d synthetic ψ, θ = 0.99, {} threads",
+        data.file_name().unwrap().to_string_lossy(),
         rayon::current_num_threads()
     );
     let me = std::env::current_exe().unwrap();
     let filter: Option<&String> = args.iter().skip(1).find(|a| !a.starts_with('-'));
-    for c in [
-        "te-1m",
-        "all-1m",
-        "te-100k",
-        "te-5m",
-        "nodes-h12",
-        "nodes-h3",
-        "nodes-h1.5",
-        "cli",
-    ] {
+    let cases: &[&str] = if support::smoke() {
+        &["smoke", "cli"]
+    } else {
+        &[
+            "te-1m",
+            "all-1m",
+            "te-100k",
+            "te-5m",
+            "nodes-h12",
+            "nodes-h3",
+            "nodes-h1.5",
+            "cli",
+        ]
+    };
+    for &c in cases {
         if filter.is_some_and(|f| !c.contains(f.as_str())) {
             continue;
         }

@@ -49,23 +49,28 @@ fn case(path: &Path, layout: &str) {
 }
 
 fn main() {
-    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data");
     let args: Vec<String> = std::env::args().collect();
     if let Some(i) = args.iter().position(|a| a == "--case") {
         case(Path::new(&args[i + 1]), &args[i + 2]);
         return;
     }
     let me = std::env::current_exe().unwrap();
-    for (name, layout) in [
-        ("pointmaze-giant-stitch-v0.npz", "regular"),
-        ("pointmaze-giant-stitch-v0.npz", "compact"),
-        ("scene-play-300ep-v0.npz", "regular"),
+    for (name, sample, layout) in [
+        (
+            "pointmaze-giant-stitch-v0.npz",
+            "pointmaze-medium-stitch-500ep.npz",
+            "regular",
+        ),
+        (
+            "pointmaze-giant-stitch-v0.npz",
+            "pointmaze-medium-stitch-500ep.npz",
+            "compact",
+        ),
+        ("scene-play-300ep-v0.npz", "scene-play-2ep.npz", "regular"),
     ] {
-        let p = data.join(name);
-        if !p.exists() {
-            println!("{} not found; skipped", p.display());
+        let Some(p) = support::dataset(name, sample) else {
             continue;
-        }
+        };
         let st = Command::new(&me)
             .args(["--case", p.to_str().unwrap(), layout])
             .status()

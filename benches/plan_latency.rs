@@ -2,6 +2,8 @@
 //! pointmaze-giant-stitch states under the synthetic 32-d ψ with H = 3, queried along real trajectories.
 //! `cargo bench --bench plan_latency` (needs ../shared/data).
 
+mod support;
+
 use std::path::Path;
 use std::time::Instant;
 
@@ -10,18 +12,16 @@ use gas_etl::graph::{cluster, edges, synth};
 use gas_etl::ingest;
 
 fn main() {
-    let data =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/pointmaze-giant-stitch-v0.npz");
-    if !data.exists() {
-        println!(
-            "plan_latency bench: {} not found; nothing to measure",
-            data.display()
-        );
+    let Some(data) = support::dataset(
+        "pointmaze-giant-stitch-v0.npz",
+        "pointmaze-medium-stitch-100ep.npz",
+    ) else {
         return;
-    }
-    let dir = std::env::temp_dir().join("gas-etl-bench");
+    };
+    let work = tempfile::tempdir().unwrap();
+    let dir = work.path();
     let cfg = ingest::IngestParams::default().check().unwrap();
-    ingest::ingest(&data, &dir, &cfg, false, &indicatif::ProgressBar::hidden()).unwrap();
+    ingest::ingest(&data, dir, &cfg, false, &indicatif::ProgressBar::hidden()).unwrap();
     let e = synth::embed(&dir.join(ingest::TABLE), &synth::SynthConfig::default()).unwrap();
     for h in [8.0, 3.0, 1.5] {
         let rows: Vec<usize> = (0..e.len()).collect();
@@ -41,18 +41,22 @@ fn main() {
                 goal_attempt_decisions: 0,
             },
         );
-        // 20 episodes: goal = last state of trajectory k, queries = the 200 states of trajectory k + 2500
+        // 20 episodes: goal = last state of trajectory k, queries = the 200 states of trajectory k + 2500 (k + half
+        // the trajectories of a smaller file)
+        let trajectories = e.len() / 200;
+        let later = 2500.min(trajectories / 2);
+        let episodes = 20.min(trajectories - later);
         let mut decisions = 0usize;
         let mut secs = 0.0;
         let mut goal_setup = 0.0;
-        for k in 0..20 {
+        for k in 0..episodes {
             let goal = e.row(k * 200 + 199).to_vec();
             let t0 = Instant::now();
             let mut ep = planner.episode(&goal).unwrap();
             goal_setup += t0.elapsed().as_secs_f64();
             let t1 = Instant::now();
             for i in 0..200 {
-                let t = ep.step(e.row((k + 2500) * 200 + i));
+                let t = ep.step(e.row((k + later) * 200 + i));
                 std::hint::black_box(ep.target_psi(&t));
                 if t == Target::Goal {
                     break;
@@ -66,7 +70,7 @@ fn main() {
             g.nodes.len(),
             edges.len(),
             secs / decisions.max(1) as f64 * 1e6,
-            goal_setup / 20.0 * 1e3
+            goal_setup / episodes as f64 * 1e3
         );
     }
 }

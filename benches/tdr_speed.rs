@@ -6,7 +6,11 @@
 //! and `embed`; the last two time one configuration, for `perf record`). Compare with `benches/jax_tdr.py` (JAX, f32) and `benches/torch_tdr.py` (PyTorch, f32 and bf16
 //! autocast), the same network and loss.
 
+mod support;
+
 use std::time::Instant;
+
+use support::size;
 
 use burn::tensor::{Device, Tensor, TensorData};
 use gas_etl::kernels::bf16::{self, MatRef};
@@ -45,7 +49,7 @@ fn synthetic_data(n: usize, dim: usize) -> TransitionData {
 
 /// Steps/s of `tdr::train` with its loop on `threads` threads.
 fn time_steps(cfg: &TdrParams, steps: usize, threads: usize) -> f64 {
-    let data = synthetic_data(100_000, OBS_DIM);
+    let data = synthetic_data(size(100_000, 2_000), OBS_DIM);
     let device = Device::default().autodiff();
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     let dir = tempfile::tempdir().unwrap();
@@ -71,7 +75,7 @@ fn time_steps(cfg: &TdrParams, steps: usize, threads: usize) -> f64 {
 /// `gas-etl embed` throughput (states/s): a paper-size ψ (briefly trained) over a 100k-row table on disk,
 /// through the public entry point (read, ψ₀ of every row in batches, Parquet write).
 fn embed_throughput(hidden: Vec<usize>) -> f64 {
-    let data = synthetic_data(100_000, 2);
+    let data = synthetic_data(size(100_000, 2_000), 2);
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("t.parquet");
     write_transitions(&data, 2, &path);
@@ -260,7 +264,7 @@ fn add_parts(total: &mut [f64; 5], t: [Instant; 6], steps: usize) {
 fn breakdown(cfg: &TdrParams, steps: usize) -> [f64; 5] {
     use burn::optim::GradientsParams;
     let cfg = &cfg.check().unwrap();
-    let data = synthetic_data(100_000, OBS_DIM);
+    let data = synthetic_data(size(100_000, 2_000), OBS_DIM);
     let device = Device::default().autodiff();
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     let (mut online, mut target, mut optim) = tdr::init_nets(cfg, OBS_DIM, &device);
@@ -537,10 +541,10 @@ fn main() {
             .unwrap_or("none (this CPU lacks them)")
     );
     // the online net's shape [s; g]: 2 × batch rows
-    let rate_paper = pieces(2048, 512);
-    let rate_cpu = pieces(512, 256);
+    let rate_paper = pieces(size(2048, 64), size(512, 32));
+    let rate_cpu = pieces(size(512, 64), size(256, 32));
     if let Some(isa) = bf16::best() {
-        for (rows, w) in [(2048, 512), (512, 256)] {
+        for (rows, w) in [size((2048, 512), (64, 32)), size((512, 256), (64, 32))] {
             println!(
                 "  bf16 kernel ({}) at [{rows}×{w}]·[{w}×{w}]: y = x·W {:.0} GFLOP/s, dx = dy·Wᵀ {:.0}, dW = xᵀ·dy {:.0}",
                 isa.name(),
@@ -550,7 +554,9 @@ fn main() {
             );
         }
     }
-    let profiles: Vec<(&str, Vec<usize>, usize)> = if quick {
+    let profiles: Vec<(&str, Vec<usize>, usize)> = if support::smoke() {
+        vec![("smoke 32×2, batch 32", vec![32, 32], 32)]
+    } else if quick {
         vec![("cpu profile 256×2, batch 256", vec![256, 256], 256)]
     } else {
         vec![
@@ -575,7 +581,7 @@ fn main() {
             };
             let sps = time_steps(
                 &cfg,
-                if *batch >= 1024 { 10 } else { 40 },
+                size(if *batch >= 1024 { 10 } else { 40 }, 3),
                 default_train_threads(*batch, hidden),
             );
             let flops = update_flops(&cfg);
@@ -593,7 +599,7 @@ fn main() {
                 flops / 1e9
             );
             let b = on_threads(default_train_threads(*batch, hidden), || {
-                breakdown(&cfg, if *batch >= 1024 { 5 } else { 20 })
+                breakdown(&cfg, size(if *batch >= 1024 { 5 } else { 20 }, 2))
             })
             .unwrap();
             println!(
@@ -616,14 +622,20 @@ fn main() {
                     hidden,
                     *batch,
                     precision,
-                    if big { 10 } else { 40 },
+                    size(if big { 10 } else { 40 }, 3),
                     default_train_threads(*batch, hidden),
                 );
                 println!(
                     "  policy {name:<27} obs {obs:>2}, action {act} {mm:<12} {sps:>7.2} steps/s"
                 );
                 let b = on_threads(default_train_threads(*batch, hidden), || {
-                    policy_breakdown(fx, hidden, *batch, precision, if big { 5 } else { 20 })
+                    policy_breakdown(
+                        fx,
+                        hidden,
+                        *batch,
+                        precision,
+                        size(if big { 5 } else { 20 }, 2),
+                    )
                 })
                 .unwrap();
                 println!(
@@ -640,26 +652,32 @@ fn main() {
         let mm = Matmul::resolve(precision, gas_etl::training::backend_name())
             .unwrap()
             .name();
-        let hidden = [512, 512, 512];
+        let hidden = size([512, 512, 512], [32, 32, 32]);
+        let batch = size(256, 32);
         let sps = policy_steps(
             &scene,
             &hidden,
-            256,
+            batch,
             precision,
-            20,
-            default_train_threads(256, &hidden),
+            size(20, 3),
+            default_train_threads(batch, &hidden),
         );
         println!(
             "  policy {:<27} obs 40, action 5 {mm:<12} {sps:>7.2} steps/s",
-            "wide 512×3, batch 256"
+            format!("wide {}×{}, batch {batch}", hidden[0], hidden.len())
         );
     }
     if std::env::args().any(|a| a == "no-threads") {
         return;
     }
-    threads(&profiles, &[Precision::F32], &fixtures[1].2);
-    for hidden in [vec![512, 512, 512], vec![256, 256]] {
-        let label = format!("embed 100k states, ψ {hidden:?}");
+    if !support::smoke() {
+        threads(&profiles, &[Precision::F32], &fixtures[1].2);
+    }
+    for hidden in size(
+        vec![vec![512, 512, 512], vec![256, 256]],
+        vec![vec![32, 32]],
+    ) {
+        let label = format!("embed {}k states, ψ {hidden:?}", size(100, 2));
         let eps = embed_throughput(hidden);
         println!("  {label:<32} {eps:>9.0} states/s");
     }
