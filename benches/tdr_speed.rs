@@ -398,7 +398,12 @@ fn policy_steps(
     };
     let base = run(3, "p0");
     let full = run(3 + steps, "p1");
-    steps as f64 / (full - base).max(1e-9)
+    // a longer run that took no longer (noise over a few steps) measures nothing
+    if full > base {
+        steps as f64 / (full - base)
+    } else {
+        f64::NAN
+    }
 }
 
 /// Milliseconds per policy update in each part: batch sampling, forward + the three losses, backward, Adam,

@@ -575,20 +575,15 @@ fn write_csv(out: &mut std::fs::File, batch: &RecordBatch) -> Result<(), String>
     w.flush().map_err(|e| e.to_string())
 }
 
+/// A CSV field: floats in their shortest exact form (the printed table rounds them), everything else as the
+/// printed table shows it (vectors are refused before).
 fn csv_cell(c: &dyn Array, i: usize) -> String {
     use arrow_array::cast::AsArray;
-    use arrow_array::types::*;
+    use arrow_array::types::{Float32Type, Float64Type};
     use arrow_schema::DataType as T;
     match c.data_type() {
-        T::Boolean => c.as_boolean().value(i).to_string(),
-        T::Int32 => c.as_primitive::<Int32Type>().value(i).to_string(),
-        T::Int64 => c.as_primitive::<Int64Type>().value(i).to_string(),
-        T::UInt32 => c.as_primitive::<UInt32Type>().value(i).to_string(),
-        T::UInt64 => c.as_primitive::<UInt64Type>().value(i).to_string(),
         T::Float32 => c.as_primitive::<Float32Type>().value(i).to_string(),
         T::Float64 => c.as_primitive::<Float64Type>().value(i).to_string(),
-        T::Utf8 => c.as_string::<i32>().value(i).to_string(),
-        // vectors are refused before; bytes (an expression's BLOB) as the printed table shows them
         _ => sql::cell(c, i),
     }
 }
