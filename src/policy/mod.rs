@@ -22,7 +22,7 @@ use crate::tdr::{TdrError, TdrModel};
 use crate::training::transitions::{TransitionsError, read_transitions};
 use crate::training::{
     AdamParams, LossWindow, ScalarF64, TrainError, backend_name, export_latest, io,
-    latest_checkpoint, load_checkpoint, polyak, rec_err, save_checkpoint, tensor2, uniform,
+    load_checkpoint, polyak, rec_err, save_checkpoint, tensor2, uniform,
 };
 
 /// Errors of the policy stage.
@@ -81,7 +81,7 @@ pub struct PolicyParams {
     pub hidden: Vec<usize>,
     /// Hidden widths of the actor alone; unset, the actor has `hidden`. The critics' products are most of an
     /// update, so a wide actor beside narrower value and critics trains at a fraction of a wide agent's cost
-    /// (and, on scene, learns less per step: docs/results.md, session 15).
+    /// (and, on scene, learns less per step: measured when this option was added).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub actor_hidden: Option<Vec<usize>>,
     /// Discount γ.
@@ -740,11 +740,7 @@ pub fn train(
     let mut metrics = Vec::new();
     let mut resumed_from = None;
     let mut window = LossWindow::<4>::new();
-    // the checkpoint a non-finite loss or a stop falls back on (checked once: its files are hashed)
-    let found = latest_checkpoint(out);
-    let mut last_ckpt = found
-        .as_ref()
-        .map_or_else(|| "none".into(), |p| p.display().to_string());
+    let (found, mut last_ckpt) = crate::training::starting_checkpoint(out);
     if resume && let Some(ck) = found {
         let st = resume_state(&ck, &run, cfg, &transitions_sha256, &model.weights_sha256)?;
         (agent, target, optim) = load_checkpoint(&ck, agent, target, optim)?;

@@ -536,13 +536,12 @@ fn typed(kind: Kind, vals: &[Value]) -> ArrayRef {
 
 /// A column of vector BLOBs (of element type `e`) as a fixed-size list when `width` is known, else a list.
 fn vectors(e: Elem, width: Option<usize>, vals: &[Value]) -> ArrayRef {
-    let blob = |v: &Value| match v {
-        Value::Blob(b) => Some(b.clone()),
-        _ => None,
-    };
     let lens: Vec<usize> = vals
         .iter()
-        .map(|v| blob(v).and_then(|b| decode(&b)).map_or(0, |(_, n)| n))
+        .map(|v| match v {
+            Value::Blob(b) => decode(b).map_or(0, |(_, n)| n),
+            _ => 0,
+        })
         .collect();
     let nulls: NullBuffer = vals.iter().map(|v| !matches!(v, Value::Null)).collect();
     let nulls = (nulls.null_count() > 0).then_some(nulls);

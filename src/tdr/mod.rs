@@ -30,8 +30,8 @@ use crate::params::{self, ParamError};
 use crate::training::AdamParams;
 use crate::training::transitions::{TransitionData, TransitionsError, read_transitions, read_xy};
 use crate::training::{
-    LossWindow, ScalarF64, TrainError, backend_name, export_latest, latest_checkpoint,
-    load_checkpoint, polyak, rec_err, save_checkpoint, tensor2, uniform,
+    LossWindow, ScalarF64, TrainError, backend_name, export_latest, load_checkpoint, polyak,
+    rec_err, save_checkpoint, tensor2, uniform,
 };
 use model::{PsiNet, Tdr, value};
 
@@ -627,11 +627,7 @@ pub fn train(
     let mut metrics: Vec<MetricRow> = Vec::new();
     let mut resumed_from = None;
     let mut window = LossWindow::<2>::new();
-    // the checkpoint a non-finite loss or a stop falls back on (checked once: its files are hashed)
-    let found = latest_checkpoint(out);
-    let mut last_ckpt = found
-        .as_ref()
-        .map_or_else(|| "none".into(), |p| p.display().to_string());
+    let (found, mut last_ckpt) = crate::training::starting_checkpoint(out);
     if resume && let Some(ck) = found {
         let state = resume_state(&ck, &run, cfg, &transitions_sha256)?;
         (online, target, optim) = load_checkpoint(&ck, online, target, optim)?;

@@ -57,8 +57,8 @@ pub const ONE_THREAD_UPDATE: usize = 256 * 256 * 256;
 /// small updates (batch × widest layer² ≤ [`ONE_THREAD_UPDATE`], the CPU profile), whose ops are too small to
 /// share, every core for larger ones. On the project's 2-core machine one thread trained the CPU-profile
 /// policy faster than two and ψ as fast, leaving a core for a second job, while two threads trained the
-/// paper's size faster (docs/results.md, session 9), as they did scene's batch-128 policy at width 512 (session
-/// 22). Results are bit-identical at any thread count, so this is a matter of speed only and not part of a
+/// paper's size faster, as they did scene's batch-128 policy at width 512 (measured in the sessions that set
+/// this rule; their commits give the figures). Results are bit-identical at any thread count, so this is a matter of speed only and not part of a
 /// stage's hash.
 pub fn default_train_threads(batch: usize, hidden: &[usize]) -> usize {
     let widest = hidden.iter().copied().max().unwrap_or(0);
@@ -230,8 +230,8 @@ pub fn ckpt_root(dir: &Path) -> PathBuf {
     dir.join("checkpoints")
 }
 
-/// The training loops' answer to a stop a signal asked for (`stop`, at a logged step, once the checkpoint
-/// there is written as `checkpoint`): an [`TrainError::Interrupted`] to end the stage with.
+/// The training loops' answer to a stop a signal asked for (`stop`, once the checkpoint at `step` is written
+/// as `checkpoint`): an [`TrainError::Interrupted`] to end the stage with.
 pub fn interrupted(stop: Option<i32>, step: u64, checkpoint: &str) -> Result<(), TrainError> {
     match stop {
         Some(signal) => Err(TrainError::Interrupted {
@@ -270,6 +270,16 @@ pub fn checkpoint_intact(ck: &Path) -> Result<(), String> {
         }
     }
     Ok(())
+}
+
+/// A trainer's starting point: [`latest_checkpoint`] of `dir` (looked up once: its files are hashed), and
+/// how a message names it ("none" without one), which a non-finite loss or a stop falls back on.
+pub fn starting_checkpoint(dir: &Path) -> (Option<PathBuf>, String) {
+    let found = latest_checkpoint(dir);
+    let name = found
+        .as_ref()
+        .map_or_else(|| "none".into(), |p| p.display().to_string());
+    (found, name)
 }
 
 /// The newest intact checkpoint of a run: the one `latest` names, else (damaged: cut short by a crash of
