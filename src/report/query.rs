@@ -15,8 +15,8 @@ use std::sync::{Arc, Mutex};
 use arrow_array::{Array, ArrayRef, RecordBatch};
 use rusqlite::hooks::{AuthAction, AuthContext, Authorization};
 use rusqlite::{Connection, limits::Limit};
-use sqlparser::tokenizer::{Token, TokenWithSpan, Tokenizer};
 
+use super::lex::{self, Kind};
 use super::sql::{self, LoadError};
 use crate::artifact::{self, ArtifactError};
 use crate::pipeline::{self, PipelineError, Stage};
@@ -184,107 +184,74 @@ struct Scan {
     boolean_operators: usize,
 }
 
-fn tokens(sql: &str) -> Option<Vec<TokenWithSpan>> {
-    Tokenizer::new(&sqlparser::dialect::GenericDialect {}, sql)
-        .tokenize_with_location()
-        .ok()
-}
-
-/// The byte offset where each token starts (and the text's length last), from the tokens' line and column.
-fn offsets(sql: &str, toks: &[TokenWithSpan]) -> Option<Vec<usize>> {
-    let mut line_starts = vec![0];
-    line_starts.extend(sql.match_indices('\n').map(|(i, _)| i + 1));
-    let mut out = Vec::with_capacity(toks.len() + 1);
-    for t in toks {
-        let (line, col) = (t.span.start.line as usize, t.span.start.column as usize);
-        let start = *line_starts.get(line.checked_sub(1)?)?;
-        let rest = &sql[start..];
-        let at = rest
-            .char_indices()
-            .nth(col.checked_sub(1)?)
-            .map_or(rest.len(), |(i, _)| i);
-        out.push(start + at);
-    }
-    out.push(sql.len());
-    out.windows(2).all(|w| w[0] <= w[1]).then_some(out)
-}
-
 /// Scan `sql`'s tokens; `None` when it does not tokenize (SQLite's parser then names the fault).
 fn scan(sql: &str) -> Option<Scan> {
-    use sqlparser::keywords::Keyword;
-    let toks = tokens(sql)?;
-    let off = offsets(sql, &toks)?;
+    let toks = lex::tokens(sql)?;
+    let keyword = |k: &Kind, kw: &[&str]| matches!(k, Kind::Word { value, quoted: false } if kw.iter().any(|w| value.eq_ignore_ascii_case(w)));
     let mut out = Scan::default();
     let mut cursor = 0;
-    let mut prev: Option<&Token> = None;
+    let mut prev: Option<&Kind> = None;
     let mut t = 0;
     while t < toks.len() {
-        let tok = &toks[t].token;
+        let tok = &toks[t].kind;
         match tok {
-            Token::Word(w) => {
-                out.words.insert(w.value.to_lowercase());
-                if w.quote_style.is_none() && matches!(w.keyword, Keyword::AND | Keyword::OR) {
+            Kind::Word { value, .. } => {
+                out.words.insert(value.to_lowercase());
+                if keyword(tok, &["AND", "OR"]) {
                     out.boolean_operators += 1;
                 }
             }
-            Token::LParen => {
-                if let Some(Token::Word(w)) = prev {
-                    out.called.insert(w.value.to_lowercase());
+            Kind::Punct(b'(') => {
+                if let Some(Kind::Word { value, .. }) = prev {
+                    out.called.insert(value.to_lowercase());
                 }
             }
-            Token::Mul => {
+            Kind::Punct(b'*') => {
                 out.wildcard |= match prev {
-                    None | Some(Token::Comma | Token::Period) => true,
-                    Some(Token::Word(w)) => {
-                        w.quote_style.is_none()
-                            && matches!(
-                                w.keyword,
-                                Keyword::SELECT | Keyword::DISTINCT | Keyword::ALL
-                            )
-                    }
-                    _ => false,
+                    None | Some(Kind::Punct(b',' | b'.')) => true,
+                    Some(k) => keyword(k, &["SELECT", "DISTINCT", "ALL"]),
                 };
             }
-            // `v[i]`: a (dotted) name right before the bracket
-            Token::LBracket if t > 0 && matches!(toks[t - 1].token, Token::Word(_)) => {
+            // `v[i]`: a (dotted) name right before the bracket (the lexer reads `[` as a subscript only there)
+            Kind::Punct(b'[') if t > 0 => {
                 let mut first = t - 1;
                 while first >= 2
-                    && matches!(toks[first - 1].token, Token::Period)
-                    && matches!(toks[first - 2].token, Token::Word(_))
+                    && matches!(toks[first - 1].kind, Kind::Punct(b'.'))
+                    && matches!(toks[first - 2].kind, Kind::Word { .. })
                 {
                     first -= 2;
                 }
                 let mut depth = 0usize;
                 let close = (t..toks.len()).find(|&k| {
-                    match toks[k].token {
-                        Token::LBracket => depth += 1,
-                        Token::RBracket => depth -= 1,
+                    match toks[k].kind {
+                        Kind::Punct(b'[') => depth += 1,
+                        Kind::Punct(b']') => depth -= 1,
                         _ => {}
                     }
                     depth == 0
                 });
                 if let Some(close) = close {
-                    let inner = scan(&sql[off[t + 1]..off[close]])?;
+                    let inner = scan(&sql[toks[t].end..toks[close].start])?;
                     out.words.extend(inner.words);
                     out.called.extend(inner.called);
                     out.wildcard |= inner.wildcard;
                     out.boolean_operators += inner.boolean_operators;
-                    out.sql.push_str(&sql[cursor..off[first]]);
+                    out.sql.push_str(&sql[cursor..toks[first].start]);
                     let _ = write!(
                         out.sql,
                         "element({}, {})",
-                        &sql[off[first]..off[t]],
+                        &sql[toks[first].start..toks[t].start],
                         inner.sql
                     );
-                    cursor = off[close + 1];
-                    prev = Some(&toks[close].token);
+                    cursor = toks[close].end;
+                    prev = Some(&toks[close].kind);
                     t = close + 1;
                     continue;
                 }
             }
             _ => {}
         }
-        if !matches!(tok, Token::Whitespace(_)) {
+        if !matches!(tok, Kind::Space) {
             prev = Some(tok);
         }
         t += 1;
