@@ -29,5 +29,6 @@ pub mod pipeline;
 pub mod policy;
 pub mod report;
 pub mod settings;
+pub mod sweep;
 pub mod tdr;
 pub mod training;

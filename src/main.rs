@@ -7,7 +7,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
-use cli::{env, runs, tables, train};
+use cli::{env, runs, sweep, tables, train};
 
 #[derive(Parser)]
 #[command(
@@ -23,6 +23,7 @@ struct Cli {
 #[derive(Subcommand)]
 enum Cmd {
     Run(runs::Run),
+    Sweep(sweep::Sweep),
     Defaults(tables::Defaults),
     Ingest(tables::Ingest),
     TeFilter(tables::TeFilter),
@@ -50,6 +51,7 @@ impl Cmd {
     fn exec(self) -> anyhow::Result<()> {
         match self {
             Cmd::Run(a) => a.exec(),
+            Cmd::Sweep(a) => a.exec(),
             Cmd::Defaults(a) => a.exec(),
             Cmd::Ingest(a) => a.exec(),
             Cmd::TeFilter(a) => a.exec(),

@@ -86,4 +86,5 @@ fn every_table_matches_its_json_schema() {
     same("trajectories.v4", &schema::trajectories(), &w);
     same("tdr_metrics.v2", &schema::tdr_metrics(), &w);
     same("policy_metrics.v1", &schema::policy_metrics(), &w);
+    same("sweep_results.v1", &schema::sweep_results(&[]), &w);
 }

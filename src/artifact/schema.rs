@@ -16,6 +16,7 @@ pub const EVAL: &str = "eval.v2";
 pub const TRAJECTORIES: &str = "trajectories.v4";
 pub const TDR_METRICS: &str = "tdr_metrics.v2";
 pub const POLICY_METRICS: &str = "policy_metrics.v1";
+pub const SWEEP_RESULTS: &str = "sweep_results.v1";
 
 /// FixedSizeList<child, n> with a non-nullable `item` child.
 pub fn fixed_list(child: DataType, n: usize) -> DataType {
@@ -105,6 +106,31 @@ pub fn te() -> SchemaRef {
         Field::new("te", DataType::Float64, true),
         Field::new("kept", DataType::Boolean, false),
     ]))
+}
+
+/// sweep_results.v1: one row per run of a sweep and evaluation task, then one column per axis of the sweep
+/// (`axes`: its setting and type, in the sweep's order).
+pub fn sweep_results(axes: &[(String, DataType)]) -> SchemaRef {
+    let mut fields = vec![
+        Field::new("run", DataType::Utf8, false),
+        Field::new("dataset", DataType::Utf8, false),
+        Field::new("file", DataType::Utf8, false),
+        Field::new("seed", DataType::UInt64, false),
+        Field::new("settings", DataType::Utf8, false),
+        Field::new("task", DataType::UInt32, false),
+        Field::new("success", DataType::Float64, true),
+        Field::new("episodes", DataType::UInt32, false),
+        Field::new("tdr", DataType::Utf8, false),
+        Field::new("graph", DataType::Utf8, false),
+        Field::new("policy", DataType::Utf8, false),
+        Field::new("eval", DataType::Utf8, false),
+        Field::new("tdr_s", DataType::Float64, false),
+        Field::new("policy_s", DataType::Float64, false),
+        Field::new("eval_s", DataType::Float64, false),
+        Field::new("total_s", DataType::Float64, false),
+    ];
+    fields.extend(axes.iter().map(|(k, t)| Field::new(k, t.clone(), false)));
+    Arc::new(Schema::new(fields))
 }
 
 /// nodes.v2: graph nodes (cluster means), with where they lie when the transitions were given: the mean

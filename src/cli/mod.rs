@@ -6,6 +6,7 @@
 pub mod env;
 pub mod runs;
 pub mod show;
+pub mod sweep;
 pub mod tables;
 pub mod train;
 

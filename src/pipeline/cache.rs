@@ -40,20 +40,31 @@ pub(super) fn input_sha256(file: &Path, cache: &Path) -> Result<String, Pipeline
     Ok(sha)
 }
 
-/// `ARTIFACTS/<file>/run.lock`: one run at a time per tree, held as an exclusive `flock` on the file (which
-/// names the holder's pid, for the message). The kernel releases the lock when its holder exits, however it
-/// ends, so a lock file a killed run left behind is no lock, and two runs cannot both take one over.
-pub(super) struct RunLock {
+/// `ARTIFACTS/<file>/.locks/<stage>-<hash>.lock`: one builder per stage instance, however many runs and sweeps
+/// work on the tree (on this host or, through the shared filesystem's locks, another), held as an exclusive
+/// `flock` on the file, which names the holder (host and pid) for the message. The kernel (or the file server,
+/// once the holder's host is gone) releases the lock when its holder ends, however it ends, so a lock file a
+/// killed job left behind is no lock and the next builder takes it over.
+pub(super) struct StageLock {
     path: PathBuf,
     /// Holds the lock while open.
     _file: std::fs::File,
 }
 
-impl RunLock {
-    pub(super) fn take(root: &Path) -> Result<Self, PipelineError> {
+impl StageLock {
+    /// Take the lock of `stage`'s instance `hash` under `root`, waiting while another process holds it
+    /// (`waiting` is told who, once).
+    pub(super) fn take(
+        root: &Path,
+        stage: &str,
+        hash: &str,
+        waiting: &dyn Fn(&str),
+    ) -> Result<Self, PipelineError> {
         use std::io::Write;
         use std::os::unix::fs::MetadataExt;
-        let path = root.join("run.lock");
+        let dir = root.join(".locks");
+        std::fs::create_dir_all(&dir).map_err(io_err(&dir))?;
+        let path = dir.join(format!("{stage}-{hash}.lock"));
         loop {
             let mut f = std::fs::OpenOptions::new()
                 .read(true)
@@ -65,18 +76,17 @@ impl RunLock {
             match f.try_lock() {
                 Ok(()) => {}
                 Err(std::fs::TryLockError::WouldBlock) => {
-                    let holder = std::fs::read_to_string(&path)
-                        .ok()
-                        .and_then(|t| t.trim().parse::<u32>().ok())
-                        .map(|p| format!(" (pid {p})"))
-                        .unwrap_or_default();
-                    return Err(PipelineError::Config {
-                        path: path.clone(),
-                        msg: format!(
-                            "another `gas-etl run`{holder} is working on this artifact tree"
-                        ),
-                        fix: "wait for it to finish, or use another --artifacts directory".into(),
-                    });
+                    let holder = std::fs::read_to_string(&path).unwrap_or_default();
+                    let holder = holder.trim();
+                    waiting(&format!(
+                        "{stage} {hash} is being built by {}; waiting for it",
+                        if holder.is_empty() {
+                            "another process"
+                        } else {
+                            holder
+                        }
+                    ));
+                    f.lock().map_err(io_err(&path))?;
                 }
                 Err(std::fs::TryLockError::Error(e)) => return Err(io_err(&path)(e)),
             }
@@ -88,17 +98,18 @@ impl RunLock {
             if !same {
                 continue;
             }
+            let host = std::fs::read_to_string("/proc/sys/kernel/hostname").unwrap_or_default();
             f.set_len(0)
-                .and_then(|_| writeln!(f, "{}", std::process::id()))
+                .and_then(|_| writeln!(f, "pid {} on {}", std::process::id(), host.trim()))
                 .map_err(io_err(&path))?;
             return Ok(Self { path, _file: f });
         }
     }
 }
 
-impl Drop for RunLock {
+impl Drop for StageLock {
     fn drop(&mut self) {
-        // removed while still held, so that no other run can lock this file once it is gone
+        // removed while still held, so that no other builder can lock this file once it is gone
         let _ = std::fs::remove_file(&self.path);
     }
 }

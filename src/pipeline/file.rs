@@ -87,6 +87,48 @@ fn config_err(path: &Path, msg: String, fix: &str) -> PipelineError {
 
 /// Take the file's `[profile.*]` tables out of `doc` and apply `profile`: the shared profile of that name first,
 /// then the file's own on top.
+/// Set `key` (`section.name` or a top-level name) to `value` in `doc`; which keys exist is checked later,
+/// with the file's own.
+fn set_key(
+    doc: &mut toml::Table,
+    key: &str,
+    value: toml::Value,
+    path: &Path,
+) -> Result<(), PipelineError> {
+    match key.split_once('.') {
+        None if TOP_KEYS.contains(&key) => {
+            doc.insert(key.to_string(), value);
+            Ok(())
+        }
+        Some((section, name)) if SECTIONS.contains(&section) && !name.contains('.') => {
+            match doc
+                .entry(section)
+                .or_insert_with(|| toml::Value::Table(toml::Table::new()))
+            {
+                toml::Value::Table(t) => {
+                    t.insert(name.to_string(), value);
+                    Ok(())
+                }
+                _ => Err(config_err(
+                    path,
+                    format!("`{section}` is not a table"),
+                    "write it as a [section] table",
+                )),
+            }
+        }
+        _ => Err(config_err(
+            path,
+            format!("`{key}` is no setting"),
+            &format!(
+                "name a setting as SECTION.KEY with SECTION one of {} (`gas-etl defaults DATASET` lists them), \
+                 or one of the top-level keys {}",
+                SECTIONS.join(", "),
+                TOP_KEYS.join(", ")
+            ),
+        )),
+    }
+}
+
 fn apply_profile(
     doc: &mut toml::Table,
     profile: Option<&str>,
@@ -377,8 +419,27 @@ impl Pipeline {
         data_dir: Option<&Path>,
         file: Option<&str>,
     ) -> Result<Self, PipelineError> {
-        let doc = read_doc(path)?;
-        Self::from_doc(doc, path, profile, data_dir, file)
+        Self::load_with(path, profile, data_dir, file, &[])
+    }
+
+    /// [`Pipeline::load`], then each `(key, value)` of `sets` set over the profile (`te.thresh` for a section's
+    /// key, `way_steps` for a top-level one) and validated with the rest: a sweep's seeds and axis values.
+    pub fn load_with(
+        path: &Path,
+        profile: Option<&str>,
+        data_dir: Option<&Path>,
+        file: Option<&str>,
+        sets: &[(String, toml::Value)],
+    ) -> Result<Self, PipelineError> {
+        let mut doc = read_doc(path)?;
+        apply_profile(&mut doc, profile, path)?;
+        for (key, value) in sets {
+            set_key(&mut doc, key, value.clone(), path)?;
+        }
+        Self::from_doc(doc, path, None, data_dir, file).map(|mut p| {
+            p.profile = profile.map(String::from);
+            p
+        })
     }
 
     /// Every setting of a pipeline for `dataset` with nothing but the defaults (and `profile`).

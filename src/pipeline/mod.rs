@@ -157,7 +157,7 @@ mod cache;
 mod file;
 mod stages;
 
-use cache::{RunLock, input_sha256, read_record, set_latest};
+use cache::{StageLock, input_sha256, read_record, set_latest};
 use stages::run_stage;
 
 pub use file::Pipeline;
@@ -385,39 +385,23 @@ pub fn run(p: &Pipeline, opts: &RunOptions, rep: &dyn Reporter) -> Result<Summar
             });
         }
     }
-    std::fs::create_dir_all(&root).map_err(io_err(&root))?;
-    let _lock = RunLock::take(&root)?;
+    let instances = instances_of(p, &root, &train_npz, val_npz.as_deref())?;
     let cache_path = root.join("verified.json");
     let mut verified = artifact::VerifyCache::load(&cache_path);
     let wanted = |s: Stage| opts.until.is_none_or(|u| u == s || u.depends_on(s));
     let forced =
         |s: Stage| opts.force.contains(&s) || opts.from.is_some_and(|f| f == s || s.depends_on(f));
-    let mut hashes: BTreeMap<Stage, String> = BTreeMap::new();
-    let mut dirs: BTreeMap<Stage, PathBuf> = BTreeMap::new();
+    let dirs: BTreeMap<Stage, PathBuf> =
+        instances.iter().map(|i| (i.stage, i.dir.clone())).collect();
     let mut reports = Vec::new();
-    for stage in Stage::ALL {
-        let mut inputs = BTreeMap::new();
-        if stage == Stage::Ingest {
-            let cache = root.join("input-hashes.json");
-            inputs.insert("npz".to_string(), input_sha256(&train_npz, &cache)?);
-            if let Some(v) = &val_npz {
-                inputs.insert("val_npz".to_string(), input_sha256(v, &cache)?);
-            }
-        }
-        for d in stage.deps() {
-            inputs.insert(d.name().to_string(), hashes[d].clone());
-        }
-        let config = p.stage_config(stage);
-        let key = canonical_json(&json!({
-            "stage": stage.name(),
-            "tool": env!("CARGO_PKG_VERSION"),
-            "config": config,
-            "inputs": inputs,
-        }));
-        let hash = sha256_hex(key.as_bytes())[..16].to_string();
-        let dir = root.join(stage.name()).join(&hash);
-        hashes.insert(stage, hash.clone());
-        dirs.insert(stage, dir.clone());
+    for inst in instances {
+        let StageInstance {
+            stage,
+            hash,
+            dir,
+            config,
+            inputs,
+        } = inst;
         let report = if !wanted(stage) {
             let rec = read_record(&dir);
             StageReport {
@@ -433,23 +417,97 @@ pub fn run(p: &Pipeline, opts: &RunOptions, rep: &dyn Reporter) -> Result<Summar
             rep.done(&r);
             r
         } else {
-            let record = StageRecord {
-                stage: stage.name().into(),
-                hash,
-                tool: artifact::tool_version(),
-                config,
-                inputs,
-                wall_s: 0.0,
-                figures: BTreeMap::new(),
-            };
-            let r = build(p, opts, stage, record, &dirs, forced(stage), rep)?;
-            rep.done(&r);
-            r
+            // one builder per instance: another run or sweep job may be building it, and have built it
+            // by the time the lock is ours
+            let _lock = StageLock::take(&root, stage.name(), &hash, &|m| rep.say(m))?;
+            if let Some(r) = up_to_date(stage, &hash, &dir, forced(stage), &mut verified)? {
+                rep.done(&r);
+                r
+            } else {
+                let record = StageRecord {
+                    stage: stage.name().into(),
+                    hash,
+                    tool: artifact::tool_version(),
+                    config,
+                    inputs,
+                    wall_s: 0.0,
+                    figures: BTreeMap::new(),
+                };
+                let r = build(p, opts, stage, record, &dirs, forced(stage), rep)?;
+                rep.done(&r);
+                r
+            }
         };
         reports.push(report);
     }
     verified.save(&cache_path)?;
     write_summary(p, &root, started, reports)
+}
+
+/// The record of a finished stage directory (`stage.json`), if it is one.
+pub fn stage_record(dir: &Path) -> Option<StageRecord> {
+    read_record(dir)
+}
+
+/// One stage of a run as the cache knows it: its content hash (of its settings, the tool's version and its
+/// inputs: the data files' sha256 or the hashes of the stages it reads) and its directory.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StageInstance {
+    pub stage: Stage,
+    pub hash: String,
+    /// `ARTIFACTS/<file>/<stage>/<hash>`.
+    pub dir: PathBuf,
+    pub config: Value,
+    pub inputs: BTreeMap<String, String>,
+}
+
+/// Every stage's instance for `p` under `artifacts`, in DAG order, without building anything: what `run`
+/// would build or find. The data files are checked as `run` checks them (missing, or of another dataset).
+pub fn instances(p: &Pipeline, artifacts: &Path) -> Result<Vec<StageInstance>, PipelineError> {
+    let root = artifacts.join(&p.file);
+    let (train_npz, val_npz) = check_data_files(p, &Quiet)?;
+    instances_of(p, &root, &train_npz, val_npz.as_deref())
+}
+
+fn instances_of(
+    p: &Pipeline,
+    root: &Path,
+    train_npz: &Path,
+    val_npz: Option<&Path>,
+) -> Result<Vec<StageInstance>, PipelineError> {
+    std::fs::create_dir_all(root).map_err(io_err(root))?;
+    let mut hashes: BTreeMap<Stage, String> = BTreeMap::new();
+    let mut out = Vec::new();
+    for stage in Stage::ALL {
+        let mut inputs = BTreeMap::new();
+        if stage == Stage::Ingest {
+            let cache = root.join("input-hashes.json");
+            inputs.insert("npz".to_string(), input_sha256(train_npz, &cache)?);
+            if let Some(v) = val_npz {
+                inputs.insert("val_npz".to_string(), input_sha256(v, &cache)?);
+            }
+        }
+        for d in stage.deps() {
+            inputs.insert(d.name().to_string(), hashes[d].clone());
+        }
+        let config = p.stage_config(stage);
+        let key = canonical_json(&json!({
+            "stage": stage.name(),
+            "tool": env!("CARGO_PKG_VERSION"),
+            "config": config,
+            "inputs": inputs,
+        }));
+        let hash = sha256_hex(key.as_bytes())[..16].to_string();
+        hashes.insert(stage, hash.clone());
+        out.push(StageInstance {
+            stage,
+            dir: root.join(stage.name()).join(&hash),
+            hash,
+            config,
+            inputs,
+        });
+    }
+    Ok(out)
 }
 
 /// The data files of `p`, refused before any work when missing or of another dataset (an AntMaze file under

@@ -82,8 +82,13 @@ pub enum QueryError {
     Artifact(#[from] ArtifactError),
 }
 
-/// The tables of the last run under `root` that exist, by name.
+/// The tables of the last run under `root` that exist, by name; a sweep's directory
+/// (`ARTIFACTS/sweeps/<name>`) has one, `results`.
 pub fn run_tables(root: &Path) -> Result<Vec<(&'static str, PathBuf)>, QueryError> {
+    let results = root.join("results.parquet");
+    if results.is_file() && !root.join("summary.json").exists() {
+        return Ok(vec![("results", results)]);
+    }
     let summary = pipeline::read_summary(root)?;
     Ok(TABLES
         .iter()
