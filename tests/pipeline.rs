@@ -55,6 +55,11 @@ seed = 3
     p
 }
 
+/// No stage lock file under the artifact directory `root`.
+fn no_locks(root: &Path) -> bool {
+    std::fs::read_dir(root.join(".locks")).map_or(true, |mut d| d.next().is_none())
+}
+
 fn statuses(sum: &pipeline::Summary) -> Vec<(Stage, Status)> {
     sum.stages
         .iter()
@@ -219,32 +224,50 @@ fn cached_reproducible_and_dag_aware() {
     .unwrap();
     assert_eq!(status_of(&forced, TeFilter), Status::Ran);
     assert_eq!(status_of(&forced, Cluster), Status::UpToDate);
-    // One run at a time per tree: a live holder of the lock (this test, through its own open file) is
-    // refused; a lock file no live process holds (a killed run's, whatever pid it names) is taken over.
+    // One builder per stage instance: while a live process holds an instance's lock (this test, through its
+    // own open file), a run that must build it waits; a lock file no live process holds (a killed run's,
+    // whatever it names) is taken over at once; the lock file goes when the build is done.
     let ingest_only = || {
         pipeline::run(
             &p2,
             &RunOptions {
                 until: Some(Ingest),
+                force: vec![Ingest],
                 ..opts("a")
             },
             &pipeline::Quiet,
         )
     };
-    let lock = root.join("run.lock");
-    std::fs::write(&lock, "4242\n").unwrap();
+    let ingest = &pipeline::instances(&p2, &tmp.path().join("a")).unwrap()[0];
+    assert_eq!(ingest.stage, Ingest);
+    let lock = root
+        .join(".locks")
+        .join(format!("ingest-{}.lock", ingest.hash));
+    std::fs::create_dir_all(lock.parent().unwrap()).unwrap();
+    std::fs::write(&lock, "pid 4242 on elsewhere\n").unwrap();
     let held = std::fs::File::open(&lock).unwrap();
     held.lock().unwrap();
-    let e = ingest_only().unwrap_err().to_string();
-    assert!(e.contains("another `gas-etl run` (pid 4242)"), "{e}");
-    drop(held);
+    let released = std::thread::spawn(move || {
+        std::thread::sleep(Duration::from_millis(1500));
+        drop(held);
+    });
+    let t0 = Instant::now();
+    ingest_only().unwrap();
+    assert!(
+        t0.elapsed() >= Duration::from_millis(1400),
+        "the run waited for the holder"
+    );
+    released.join().unwrap();
+    assert!(!lock.exists(), "the lock is released");
     for stale in [
-        format!("{}\n", std::process::id()),
-        "999999999\n".into(),
+        format!("pid {} on here\n", std::process::id()),
+        "pid 999999999 on elsewhere\n".into(),
         String::new(),
     ] {
         std::fs::write(&lock, &stale).unwrap();
+        let t0 = Instant::now();
         ingest_only().unwrap();
+        assert!(t0.elapsed() < Duration::from_secs(60));
         assert!(!lock.exists(), "the lock is released");
     }
     // a profile changes the hashes of the stages it touches and of everything downstream
@@ -274,7 +297,7 @@ fn run_owned(args: &[String]) -> (i32, String, String) {
 
 /// A training stage stopped part-way resumes exactly. Killed outright (SIGKILL) it resumes from its last
 /// periodic checkpoint (between two logged steps); stopped by SIGTERM (what `scancel` and Slurm's preemption
-/// send) it writes a checkpoint at the step it is on, says so, exits with 143 and leaves no `run.lock`. Either
+/// send) it writes a checkpoint at the step it is on, says so, exits with 143 and leaves no stage lock. Either
 /// way the rerun ends with the weights and the metrics of an uninterrupted run.
 /// Wait (at most 5 minutes) until `ready`, while `child` still runs.
 fn wait_for(child: &mut std::process::Child, what: &str, ready: impl Fn() -> bool) {
@@ -354,7 +377,7 @@ fn an_interrupted_training_stage_resumes_exactly() {
                 last.contains("stopped by SIGTERM") && last.contains("resume"),
                 "{err}"
             );
-            assert!(!root.join("run.lock").exists(), "run.lock left behind");
+            assert!(no_locks(&root), "a lock file left behind");
         }
         let (code, out, err) = run_owned(&args(&cut));
         assert_eq!(code, 0, "{signal}: {err}");
@@ -398,7 +421,7 @@ fn marked(mark: &str) -> Vec<String> {
 }
 
 /// SIGTERM during the evaluation: no new episode starts, the bridges close, and gas-etl says so and exits with
-/// 143, leaving no `run.lock`, no `.partial` evaluation and no bridge process behind.
+/// 143, leaving no stage lock, no `.partial` evaluation and no bridge process behind.
 #[test]
 fn sigterm_during_evaluation_stops_it_cleanly() {
     let Some(python) = python_with_ogbench() else {
@@ -451,7 +474,7 @@ fn sigterm_during_evaluation_stops_it_cleanly() {
         last.contains("stopped by SIGTERM after") && last.contains("episodes"),
         "{err}"
     );
-    assert!(!root.join("run.lock").exists(), "run.lock left behind");
+    assert!(no_locks(&root), "a lock file left behind");
     assert!(!evaluating(), "an evaluation .partial left behind");
     let left = marked(&mark);
     assert!(
@@ -485,7 +508,7 @@ fn a_zip_without_the_arrays_leaves_nothing_behind() {
         "the ingest stage left {:?}",
         common::files_in(&root)
     );
-    assert!(!root.join("run.lock").exists());
+    assert!(no_locks(&root));
 }
 
 /// Paths that are not UTF-8 are refused before any work: the run's JSON records (summary.json, stage.json)
@@ -513,7 +536,7 @@ fn non_utf8_paths_are_refused_before_any_work() {
 }
 
 /// A bridge that dies (here one that exits at once) ends the run with one clear error and exit 2, not a silent
-/// SIGPIPE death: no `.partial` evaluation directory and no `run.lock` are left behind. A closed standard
+/// SIGPIPE death: no `.partial` evaluation directory and no stage lock are left behind. A closed standard
 /// output still ends a command quietly.
 #[test]
 fn a_dead_bridge_is_reported_and_leaves_nothing_behind() {
@@ -535,7 +558,7 @@ fn a_dead_bridge_is_reported_and_leaves_nothing_behind() {
         "{err}"
     );
     let root = arts.join("pointmaze-medium-stitch-100ep");
-    assert!(!root.join("run.lock").exists(), "run.lock left behind");
+    assert!(no_locks(&root), "a lock file left behind");
     if let Ok(entries) = std::fs::read_dir(root.join("eval")) {
         for e in entries.flatten() {
             assert!(

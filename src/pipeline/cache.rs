@@ -1,4 +1,4 @@
-//! The content-hash cache around a run: the data files' cached sha256, the run lock, `<stage>/latest` and
+//! The content-hash cache around a run: the data files' cached sha256, the stage locks, `<stage>/latest` and
 //! finished stages' records.
 
 use std::collections::BTreeMap;
