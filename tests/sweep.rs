@@ -218,6 +218,21 @@ fn a_sweep_builds_each_instance_once_and_matches_plain_runs() {
             .unwrap_or_else(|| panic!("no row for {th} in\n{md}"));
         assert!(row.contains(&cell), "{row} lacks {cell}");
     }
+    // the report page: success against θ_TE with error bars over the seeds, and the tables
+    let page = std::fs::read_to_string(dir.join("report/index.html")).unwrap();
+    assert!(
+        page.contains("<img src=\"axis-0.png\"") && page.contains("te.thresh"),
+        "{page}"
+    );
+    let png = std::fs::read(dir.join("report/axis-0.png")).unwrap();
+    assert_eq!(&png[1..4], b"PNG");
+    let lines = gas_etl::sweep::results::axis_lines(&plan, &results);
+    assert_eq!(lines.len(), 1);
+    assert_eq!(lines[0].2.len(), 1, "one line (no other axis)");
+    assert_eq!(
+        lines[0].2[0].1.iter().map(|p| p.0).collect::<Vec<_>>(),
+        [0.9, 0.99]
+    );
     // a second run finds every instance built, in seconds
     let t0 = Instant::now();
     let (code, out, err) = run(&[
@@ -280,14 +295,12 @@ fn bad_sweeps_are_refused_before_any_work() {
         !arts.join("sweeps").exists(),
         "nothing written for a refused sweep"
     );
-    // no Slurm controller: one line naming what is missing
-    if std::process::Command::new("sbatch")
-        .arg("--version")
-        .output()
-        .is_err()
-    {
-        let ok = sweep_file(tmp.path(), "ok", &pipe, "[0]", "");
-        let (code, _, err) = run(&[
+    // Slurm's commands not installed (a PATH without them): one line naming what is missing, nothing submitted
+    let ok = sweep_file(tmp.path(), "ok", &pipe, "[0]", "");
+    let empty = tmp.path().join("empty-path");
+    std::fs::create_dir_all(&empty).unwrap();
+    let out = bin()
+        .args([
             "sweep",
             "run",
             &s(&ok),
@@ -295,13 +308,20 @@ fn bad_sweeps_are_refused_before_any_work() {
             &s(&arts),
             "--executor",
             "slurm",
-        ]);
-        assert_eq!(code, 2, "{err}");
-        assert!(
-            err.contains("not installed") && err.contains("fix:"),
-            "{err}"
-        );
-    }
+        ])
+        .env("PATH", &empty)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("scontrol: not installed") && err.contains("fix:"),
+        "{err}"
+    );
+    assert!(
+        !arts.join("sweeps/ok/jobs.json").exists(),
+        "nothing submitted"
+    );
 }
 
 #[test]

@@ -810,7 +810,7 @@ fn stages_section(page: &mut Page, summary: &Summary) {
     page.section("stages", "Stages", html);
 }
 
-fn esc(s: &str) -> String {
+pub(crate) fn esc(s: &str) -> String {
     s.replace('&', "&amp;")
         .replace('<', "&lt;")
         .replace('>', "&gt;")

@@ -407,6 +407,49 @@ pub fn curves(path: &Path, caption: &str, panels: &[Panel]) -> Res<(u32, u32)> {
     Ok(size)
 }
 
+/// Success against one setting of a sweep: per line (the other settings' values), each value's mean over the
+/// seeds with a bar of ± one standard deviation.
+pub fn errorbars(
+    path: &Path,
+    caption: &str,
+    xdesc: &str,
+    lines: &[(String, Vec<(f64, f64, f64)>)],
+) -> Res<(u32, u32)> {
+    let size = (720, 420);
+    let area = canvas(path, size)?;
+    let pts = lines.iter().flat_map(|(_, l)| {
+        l.iter()
+            .flat_map(|&(x, m, s)| [(x, (m - s).max(0.0)), (x, (m + s).min(100.0))])
+    });
+    let mut view = View::covering(pts, &[]);
+    view.y = (0.0, 100.0);
+    let mut c = chart(&area, &view, caption, xdesc, "success (%)")?;
+    for (i, (name, l)) in lines.iter().enumerate() {
+        let colour = CURVE_COLOURS[i % CURVE_COLOURS.len()];
+        c.draw_series(LineSeries::new(
+            l.iter().map(|&(x, m, _)| (x, m)),
+            colour.stroke_width(2),
+        ))
+        .map_err(err)?
+        .label(name.as_str())
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2)));
+        c.draw_series(l.iter().map(|&(x, m, s)| {
+            ErrorBar::new_vertical(
+                x,
+                (m - s).max(0.0),
+                m,
+                (m + s).min(100.0),
+                colour.filled(),
+                8,
+            )
+        }))
+        .map_err(err)?;
+    }
+    legend(&mut c)?;
+    area.present().map_err(err)?;
+    Ok(size)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

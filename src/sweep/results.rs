@@ -192,7 +192,116 @@ pub fn write(plan: &Plan) -> Result<(PathBuf, PathBuf, String), SweepError> {
     let md = markdown(plan, &results);
     let md_path = dir.join("results.md");
     artifact::write_atomic(&md_path, md.as_bytes())?;
+    write_report(plan, &results, &md)?;
     Ok((table, md_path, md))
+}
+
+/// Per dataset file and numeric axis: one line per combination of the other axes' values, each point the
+/// axis value with the seeds' mean and standard deviation (0 for one seed) of the overall success.
+pub fn axis_lines(
+    plan: &Plan,
+    results: &[RunResult],
+) -> Vec<(String, String, Vec<(String, Vec<(f64, f64, f64)>)>)> {
+    let number = |v: &toml::Value| v.as_float().or(v.as_integer().map(|i| i as f64));
+    let mut out = Vec::new();
+    let mut files: Vec<&str> = plan.runs.iter().map(|r| r.pipeline.file.as_str()).collect();
+    files.dedup();
+    for file in files {
+        for (a, (key, values)) in plan.sweep.axes.iter().enumerate() {
+            if !values.iter().all(|v| number(v).is_some()) {
+                continue;
+            }
+            let mut lines: BTreeMap<String, BTreeMap<String, (f64, Vec<f64>)>> = BTreeMap::new();
+            for r in results
+                .iter()
+                .filter(|r| plan.runs[r.run].pipeline.file == file)
+            {
+                let settings = &plan.runs[r.run].settings;
+                let others: Vec<String> = settings
+                    .iter()
+                    .enumerate()
+                    .filter(|(b, _)| *b != a)
+                    .map(|(_, (k, v))| format!("{k} = {}", value_text(v)))
+                    .collect();
+                let name = if others.is_empty() {
+                    "mean ± std over seeds".to_string()
+                } else {
+                    others.join(", ")
+                };
+                let x = number(&settings[a].1).expect("a numeric axis");
+                let point = lines
+                    .entry(name)
+                    .or_default()
+                    .entry(value_text(&settings[a].1))
+                    .or_insert((x, Vec::new()));
+                point.1.extend(r.success);
+            }
+            let lines: Vec<(String, Vec<(f64, f64, f64)>)> = lines
+                .into_iter()
+                .map(|(name, pts)| {
+                    let mut v: Vec<(f64, f64, f64)> = pts
+                        .into_values()
+                        .filter_map(|(x, ys)| {
+                            mean_std(&ys).map(|(m, s, _)| (x, m, s.unwrap_or(0.0)))
+                        })
+                        .collect();
+                    v.sort_by(|p, q| p.0.total_cmp(&q.0));
+                    (name, v)
+                })
+                .filter(|(_, v)| !v.is_empty())
+                .collect();
+            if !lines.is_empty() {
+                out.push((file.to_string(), key.clone(), lines));
+            }
+        }
+    }
+    out
+}
+
+/// `ARTIFACTS/sweeps/<name>/report/index.html`: success against each numeric axis (error bars over seeds) and
+/// the tables of `results.md`, written whole into `report.partial/` and renamed into place.
+fn write_report(plan: &Plan, results: &[RunResult], md: &str) -> Result<(), SweepError> {
+    let dir = plan.sweep.dir(&plan.artifacts);
+    let work = dir.join("report.partial");
+    let io = |p: &std::path::Path| {
+        let p = p.to_path_buf();
+        move |e: std::io::Error| SweepError::from(artifact::ArtifactError::io(p, e))
+    };
+    let _ = std::fs::remove_dir_all(&work);
+    std::fs::create_dir_all(&work).map_err(io(&work))?;
+    let esc = crate::report::esc;
+    let mut html = format!(
+        "<!doctype html>\n<html><head><meta charset=\"utf-8\"><title>sweep {0}</title></head><body>\n<h1>Sweep {0}</h1>\n<p>{1}: {2} runs, {3} evaluated.</p>\n",
+        esc(&plan.sweep.name),
+        esc(&plan.sweep.path.display().to_string()),
+        plan.runs.len(),
+        results.len()
+    );
+    for (k, (file, key, lines)) in axis_lines(plan, results).into_iter().enumerate() {
+        let name = format!("axis-{k}.png");
+        let path = work.join(&name);
+        crate::report::plot::errorbars(
+            &path,
+            &format!("{file}: success against {key}"),
+            &key,
+            &lines,
+        )
+        .map_err(|e| SweepError::Executor {
+            what: path.display().to_string(),
+            msg: format!("drawing failed: {}", e.0),
+            fix: "report this as a bug".into(),
+        })?;
+        html.push_str(&format!("<h2>{} against <code>{}</code></h2>\n<img src=\"{name}\" alt=\"success against {}\">\n", esc(&file), esc(&key), esc(&key)));
+    }
+    html.push_str(&format!(
+        "<h2>Tables</h2>\n<pre>{}</pre>\n</body></html>\n",
+        esc(md)
+    ));
+    artifact::write_atomic(&work.join("index.html"), html.as_bytes())?;
+    let out = dir.join("report");
+    let _ = std::fs::remove_dir_all(&out);
+    std::fs::rename(&work, &out).map_err(io(&out))?;
+    Ok(())
 }
 
 /// Mean and sample standard deviation (n − 1; `None` for one value) of the finite values.
