@@ -407,14 +407,12 @@ pub fn curves(path: &Path, caption: &str, panels: &[Panel]) -> Res<(u32, u32)> {
     Ok(size)
 }
 
+/// One line of [`errorbars`]: its name and its points (x, mean, standard deviation).
+pub type ErrorLine = (String, Vec<(f64, f64, f64)>);
+
 /// Success against one setting of a sweep: per line (the other settings' values), each value's mean over the
 /// seeds with a bar of ± one standard deviation.
-pub fn errorbars(
-    path: &Path,
-    caption: &str,
-    xdesc: &str,
-    lines: &[(String, Vec<(f64, f64, f64)>)],
-) -> Res<(u32, u32)> {
+pub fn errorbars(path: &Path, caption: &str, xdesc: &str, lines: &[ErrorLine]) -> Res<(u32, u32)> {
     let size = (720, 420);
     let area = canvas(path, size)?;
     let pts = lines.iter().flat_map(|(_, l)| {

@@ -16,6 +16,7 @@ use serde_json::{Value, json};
 use super::{Plan, SweepError, value_text};
 use crate::artifact::{self, Provenance, schema};
 use crate::pipeline::{self, Stage};
+use crate::report::plot::ErrorLine;
 
 /// One evaluated run, as the tables show it.
 #[derive(Debug, Clone, PartialEq)]
@@ -196,12 +197,12 @@ pub fn write(plan: &Plan) -> Result<(PathBuf, PathBuf, String), SweepError> {
     Ok((table, md_path, md))
 }
 
+/// A figure of the sweep report: the dataset file, the axis, and its lines.
+pub type AxisFigure = (String, String, Vec<ErrorLine>);
+
 /// Per dataset file and numeric axis: one line per combination of the other axes' values, each point the
 /// axis value with the seeds' mean and standard deviation (0 for one seed) of the overall success.
-pub fn axis_lines(
-    plan: &Plan,
-    results: &[RunResult],
-) -> Vec<(String, String, Vec<(String, Vec<(f64, f64, f64)>)>)> {
+pub fn axis_lines(plan: &Plan, results: &[RunResult]) -> Vec<AxisFigure> {
     let number = |v: &toml::Value| v.as_float().or(v.as_integer().map(|i| i as f64));
     let mut out = Vec::new();
     let mut files: Vec<&str> = plan.runs.iter().map(|r| r.pipeline.file.as_str()).collect();
@@ -236,7 +237,7 @@ pub fn axis_lines(
                     .or_insert((x, Vec::new()));
                 point.1.extend(r.success);
             }
-            let lines: Vec<(String, Vec<(f64, f64, f64)>)> = lines
+            let lines: Vec<ErrorLine> = lines
                 .into_iter()
                 .map(|(name, pts)| {
                     let mut v: Vec<(f64, f64, f64)> = pts
