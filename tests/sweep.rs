@@ -66,6 +66,19 @@ fn sweep_file(dir: &Path, name: &str, pipeline: &Path, seeds: &str, axes: &str) 
     p
 }
 
+/// The tiny pipeline and a sweep over it of 2 seeds × 2 θ_TE values (`grid.toml`).
+fn grid(dir: &Path) -> (PathBuf, PathBuf) {
+    let pipe = tiny_pipeline(dir, "tiny.toml", 100, "");
+    let file = sweep_file(
+        dir,
+        "grid",
+        &pipe,
+        "[1, 2]",
+        "[axes]\n\"te.thresh\" = [0.9, 0.99]",
+    );
+    (pipe, file)
+}
+
 /// Every finished instance directory of `stage` under `root`.
 fn built(root: &Path, stage: Stage) -> Vec<PathBuf> {
     let mut v: Vec<PathBuf> = std::fs::read_dir(root.join(stage.name()))
@@ -112,14 +125,7 @@ fn a_sweep_builds_each_instance_once_and_matches_plain_runs() {
         return;
     };
     let tmp = tempfile::tempdir().unwrap();
-    let pipe = tiny_pipeline(tmp.path(), "tiny.toml", 100, "");
-    let file = sweep_file(
-        tmp.path(),
-        "grid",
-        &pipe,
-        "[1, 2]",
-        "[axes]\n\"te.thresh\" = [0.9, 0.99]",
-    );
+    let (_, file) = grid(tmp.path());
     let arts = tmp.path().join("a");
     // the plan: 2 seeds × 2 θ_TE share one ingest, and ψ and the policy per seed
     let plan = sweep::plan(&sweep::Sweep::load(&file).unwrap(), &arts).unwrap();
@@ -436,14 +442,7 @@ fn slurm_sweep_matches_local_and_resumes_a_cancelled_job() {
         return;
     };
     let tmp = tempfile::tempdir().unwrap();
-    let pipe = tiny_pipeline(tmp.path(), "tiny.toml", 100, "");
-    let file = sweep_file(
-        tmp.path(),
-        "grid",
-        &pipe,
-        "[1, 2]",
-        "[axes]\n\"te.thresh\" = [0.9, 0.99]",
-    );
+    let (_, file) = grid(tmp.path());
     let (slurm_arts, local_arts) = (tmp.path().join("slurm"), tmp.path().join("local"));
     let (code, out, err) = run(&[
         "sweep",

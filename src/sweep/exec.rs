@@ -467,28 +467,9 @@ pub fn submit_slurm(
         let log = log_path(plan, inst);
         let dir = log.parent().expect("a log directory");
         std::fs::create_dir_all(dir).map_err(|e| artifact::ArtifactError::io(dir, e))?;
-        let mut args = vec![
-            "--parsable".to_string(),
-            format!(
-                "--job-name=gas:{}:{}:{}",
-                plan.sweep.name,
-                inst.stage,
-                &inst.hash[..8]
-            ),
-            format!("--chdir={}", cwd.display()),
-            format!("--output={}", log.display()),
-            "--open-mode=append".to_string(),
-        ];
+        let name = format!("{}:{}", inst.stage, &inst.hash[..8]);
+        let mut args = sbatch_args(plan, &name, &log, &cwd, o);
         args.extend(resources(plan, inst.stage));
-        for (flag, v) in [
-            ("partition", &o.partition),
-            ("account", &o.account),
-            ("qos", &o.qos),
-        ] {
-            if let Some(v) = v {
-                args.push(format!("--{flag}={v}"));
-            }
-        }
         if matches!(inst.stage, Stage::TrainTdr | Stage::TrainPolicy) {
             // preempted or requeued: the job starts again and the trainer continues from its checkpoint
             args.push("--requeue".to_string());
@@ -547,30 +528,37 @@ pub fn submit_slurm(
             "--artifacts".into(),
             shell_word(&plan.artifacts.display().to_string()),
         ];
-        let mut args = vec![
-            "--parsable".to_string(),
-            format!("--job-name=gas:{}:results", plan.sweep.name),
-            format!("--chdir={}", cwd.display()),
-            format!("--output={}", log.display()),
-            "--open-mode=append".to_string(),
-            format!("--dependency=afterok:{}", eval_jobs.join(":")),
-            "--kill-on-invalid-dep=yes".to_string(),
-        ];
-        for (flag, v) in [
-            ("partition", &o.partition),
-            ("account", &o.account),
-            ("qos", &o.qos),
-        ] {
-            if let Some(v) = v {
-                args.push(format!("--{flag}={v}"));
-            }
-        }
+        let mut args = sbatch_args(plan, "results", &log, &cwd, o);
+        args.push(format!("--dependency=afterok:{}", eval_jobs.join(":")));
+        args.push("--kill-on-invalid-dep=yes".to_string());
         args.push(format!("--wrap=exec {}", cmd.join(" ")));
         let out = slurm("sbatch", &args)?;
         list.results = Some(out.trim().split(';').next().unwrap_or("").to_string());
         write_jobs(plan, &list)?;
     }
     Ok(list)
+}
+
+/// The sbatch options of every job of the sweep: its name (`gas:<sweep>:<what>`), working directory, log
+/// (appended to, so that a requeued job's runs stay in one file) and the pass-through options.
+fn sbatch_args(plan: &Plan, what: &str, log: &Path, cwd: &Path, o: &SlurmOptions) -> Vec<String> {
+    let mut args = vec![
+        "--parsable".to_string(),
+        format!("--job-name=gas:{}:{what}", plan.sweep.name),
+        format!("--chdir={}", cwd.display()),
+        format!("--output={}", log.display()),
+        "--open-mode=append".to_string(),
+    ];
+    for (flag, v) in [
+        ("partition", &o.partition),
+        ("account", &o.account),
+        ("qos", &o.qos),
+    ] {
+        if let Some(v) = v {
+            args.push(format!("--{flag}={v}"));
+        }
+    }
+    args
 }
 
 /// sbatch's resource options for `stage`: the sweep file's `[slurm]`, then `[slurm.<stage>]`.
