@@ -269,7 +269,10 @@ fn bad_sweeps_are_refused_before_any_work() {
             "[axes]\n\"tee.thresh\" = [0.9]",
             "`tee.thresh` is no setting",
         ),
-        ("[axes]\n\"te.thresh\" = [\"high\"]", "te"),
+        (
+            "[axes]\n\"te.thresh\" = [\"high\"]",
+            "[te] thresh = \"high\": invalid type",
+        ),
     ] {
         let file = sweep_file(tmp.path(), "bad", &pipe, "[0]", axes);
         let (code, out, err) = run(&["sweep", "plan", &s(&file), "--artifacts", &s(&arts)]);

@@ -122,7 +122,8 @@ impl Sweep {
             }
             SweepCmd::Results(a) => results(&a.sweep.plan()?),
             SweepCmd::Exec(a) => {
-                let plan = a.sweep.plan()?;
+                let s = sweep::Sweep::load(&a.sweep.file)?;
+                let plan = sweep::plan_runs(&s, &a.sweep.artifacts, Some(&a.run))?;
                 let stage = a.stage.parse::<Stage>().map_err(anyhow::Error::msg)?;
                 let opts = pipeline::RunOptions {
                     python: a.python,

@@ -85,8 +85,6 @@ fn config_err(path: &Path, msg: String, fix: &str) -> PipelineError {
     }
 }
 
-/// Take the file's `[profile.*]` tables out of `doc` and apply `profile`: the shared profile of that name first,
-/// then the file's own on top.
 /// Set `key` (`section.name` or a top-level name) to `value` in `doc`; which keys exist is checked later,
 /// with the file's own.
 fn set_key(
@@ -129,6 +127,8 @@ fn set_key(
     }
 }
 
+/// Take the file's `[profile.*]` tables out of `doc` and apply `profile`: the shared profile of that name first,
+/// then the file's own on top.
 fn apply_profile(
     doc: &mut toml::Table,
     profile: Option<&str>,

@@ -334,6 +334,12 @@ pub fn value_text(v: &toml::Value) -> String {
 /// Resolve every run of `sweep` (each pipeline loaded and checked with its seed and axis values) and
 /// deduplicate their stage instances under `artifacts`.
 pub fn plan(sweep: &Sweep, artifacts: &Path) -> Result<Plan, SweepError> {
+    plan_runs(sweep, artifacts, None)
+}
+
+/// [`plan`] with only the run `only` resolved to its instances (the others are skipped once their id is
+/// known): what one instance's job needs, without checking every data file of the sweep again.
+pub fn plan_runs(sweep: &Sweep, artifacts: &Path, only: Option<&str>) -> Result<Plan, SweepError> {
     let mut combos: Vec<Vec<(String, toml::Value)>> = vec![Vec::new()];
     for (k, values) in &sweep.axes {
         combos = combos
@@ -379,6 +385,9 @@ pub fn plan(sweep: &Sweep, artifacts: &Path) -> Result<Plan, SweepError> {
                     other => SweepError::Pipeline(other),
                 })?;
                 let id = format!("{}/seed={seed}{}", p.file, combo_text(combo, ","));
+                if only.is_some_and(|o| o != id) {
+                    continue;
+                }
                 let stage_instances =
                     pipeline::instances(&p, artifacts).map_err(|source| SweepError::Run {
                         path: sweep.path.clone(),
