@@ -101,11 +101,27 @@ impl View {
     }
 }
 
-fn canvas(path: &Path, size: (u32, u32)) -> Res<DrawingArea<BitMapBackend<'_>, Shift>> {
+/// A white canvas of `size` pixels drawn into `px` (RGB, row by row); once drawing is done and the area
+/// dropped, `save_png` writes it.
+fn canvas(px: &mut Vec<u8>, size: (u32, u32)) -> Res<DrawingArea<BitMapBackend<'_>, Shift>> {
     font();
-    let area = BitMapBackend::new(path, size).into_drawing_area();
+    px.clear();
+    px.resize(size.0 as usize * size.1 as usize * 3, 255);
+    let area = BitMapBackend::with_buffer(px, size).into_drawing_area();
     area.fill(&WHITE).map_err(err)?;
     Ok(area)
+}
+
+/// Encode an RGB canvas as an 8-bit PNG at `path` (the `png` crate: plotters' own encoder would compile the
+/// whole `image` crate in for this).
+fn save_png(path: &Path, size: (u32, u32), px: &[u8]) -> Res {
+    let file = std::fs::File::create(path).map_err(|e| err(format!("{}: {e}", path.display())))?;
+    let mut enc = png::Encoder::new(std::io::BufWriter::new(file), size.0, size.1);
+    enc.set_color(png::ColorType::Rgb);
+    enc.set_depth(png::BitDepth::Eight);
+    let mut w = enc.write_header().map_err(err)?;
+    w.write_image_data(px).map_err(err)?;
+    w.finish().map_err(err)
 }
 
 /// A planar chart over `view` with a caption and axis descriptions.
@@ -152,7 +168,8 @@ fn node_radius(n: u32, max: u32) -> i32 {
 pub fn graph(path: &Path, width: u32, g: &GraphFigure) -> Res<(u32, u32)> {
     let view = View::covering(g.nodes.iter().copied(), g.walls);
     let size = view.size(width);
-    let area = canvas(path, size)?;
+    let mut px = Vec::new();
+    let area = canvas(&mut px, size)?;
     let mut c = chart(&area, &view, g.caption, g.axes.0, g.axes.1)?;
     c.draw_series(
         g.walls
@@ -194,6 +211,9 @@ pub fn graph(path: &Path, width: u32, g: &GraphFigure) -> Res<(u32, u32)> {
     .legend(|(x, y)| Circle::new((x + 9, y), 4, NODE.filled()));
     legend(&mut c)?;
     area.present().map_err(err)?;
+    drop(c);
+    drop(area);
+    save_png(path, size, &px)?;
     Ok(size)
 }
 
@@ -219,7 +239,8 @@ pub fn kept_xy(
 ) -> Res<(u32, u32)> {
     let view = View::covering(points.iter().map(|p| (p.0, p.1)), walls);
     let size = view.size(width);
-    let area = canvas(path, size)?;
+    let mut px = Vec::new();
+    let area = canvas(&mut px, size)?;
     let mut c = chart(&area, &view, caption, "x", "y")?;
     c.draw_series(
         walls
@@ -241,6 +262,9 @@ pub fn kept_xy(
     }
     legend(&mut c)?;
     area.present().map_err(err)?;
+    drop(c);
+    drop(area);
+    save_png(path, size, &px)?;
     Ok(size)
 }
 
@@ -248,7 +272,8 @@ pub fn kept_xy(
 pub fn kept_raster(path: &Path, caption: &str, rows: &[Vec<bool>]) -> Res<(u32, u32)> {
     let t_max = rows.iter().map(Vec::len).max().unwrap_or(1).max(1);
     let size = (900, (130 + 6 * rows.len() as u32).clamp(300, 1000));
-    let area = canvas(path, size)?;
+    let mut px = Vec::new();
+    let area = canvas(&mut px, size)?;
     let view = View {
         x: (0.0, t_max as f64),
         y: (0.0, rows.len().max(1) as f64),
@@ -276,6 +301,9 @@ pub fn kept_raster(path: &Path, caption: &str, rows: &[Vec<bool>]) -> Res<(u32, 
         .map_err(err)?;
     }
     area.present().map_err(err)?;
+    drop(c);
+    drop(area);
+    save_png(path, size, &px)?;
     Ok(size)
 }
 
@@ -302,7 +330,8 @@ pub fn task(path: &Path, width: u32, f: &TaskFigure) -> Res<(u32, u32)> {
         f.walls,
     );
     let size = view.size(width);
-    let area = canvas(path, size)?;
+    let mut px = Vec::new();
+    let area = canvas(&mut px, size)?;
     let mut c = chart(&area, &view, f.caption, "x", "y")?;
     c.draw_series(
         f.walls
@@ -354,6 +383,9 @@ pub fn task(path: &Path, width: u32, f: &TaskFigure) -> Res<(u32, u32)> {
         .legend(|(x, y)| TriangleMarker::new((x + 9, y), 6, BRIDGE.filled()));
     legend(&mut c)?;
     area.present().map_err(err)?;
+    drop(c);
+    drop(area);
+    save_png(path, size, &px)?;
     Ok(size)
 }
 
@@ -368,8 +400,9 @@ const CURVE_COLOURS: [RGBColor; 4] = [NODE, STITCH, EXECUTED, BRIDGE];
 /// Training curves, one panel per [`Panel`] side by side.
 pub fn curves(path: &Path, caption: &str, panels: &[Panel]) -> Res<(u32, u32)> {
     let size = (380 * panels.len().max(1) as u32 + 40, 360);
-    let area = canvas(path, size)?;
-    let area = area.titled(caption, ("sans-serif", 20)).map_err(err)?;
+    let mut px = Vec::new();
+    let root = canvas(&mut px, size)?;
+    let area = root.titled(caption, ("sans-serif", 20)).map_err(err)?;
     let cells = area.split_evenly((1, panels.len().max(1)));
     for (panel, cell) in panels.iter().zip(&cells) {
         let pts = || panel.curves.iter().flat_map(|c| c.1.iter().copied());
@@ -404,6 +437,10 @@ pub fn curves(path: &Path, caption: &str, panels: &[Panel]) -> Res<(u32, u32)> {
         }
     }
     area.present().map_err(err)?;
+    drop(cells);
+    drop(area);
+    drop(root);
+    save_png(path, size, &px)?;
     Ok(size)
 }
 
@@ -414,7 +451,8 @@ pub type ErrorLine = (String, Vec<(f64, f64, f64)>);
 /// seeds with a bar of ± one standard deviation.
 pub fn errorbars(path: &Path, caption: &str, xdesc: &str, lines: &[ErrorLine]) -> Res<(u32, u32)> {
     let size = (720, 420);
-    let area = canvas(path, size)?;
+    let mut px = Vec::new();
+    let area = canvas(&mut px, size)?;
     let pts = lines.iter().flat_map(|(_, l)| {
         l.iter()
             .flat_map(|&(x, m, s)| [(x, (m - s).max(0.0)), (x, (m + s).min(100.0))])
@@ -445,6 +483,9 @@ pub fn errorbars(path: &Path, caption: &str, xdesc: &str, lines: &[ErrorLine]) -
     }
     legend(&mut c)?;
     area.present().map_err(err)?;
+    drop(c);
+    drop(area);
+    save_png(path, size, &px)?;
     Ok(size)
 }
 
@@ -481,9 +522,13 @@ mod tests {
             },
         )
         .unwrap();
-        let img = image::open(&p).unwrap().to_rgb8();
-        assert_eq!((img.width(), img.height()), size);
-        let distinct: std::collections::BTreeSet<[u8; 3]> = img.pixels().map(|p| p.0).collect();
+        let dec = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&p).unwrap()));
+        let mut reader = dec.read_info().unwrap();
+        let mut px = vec![0; reader.output_buffer_size().unwrap()];
+        let info = reader.next_frame(&mut px).unwrap();
+        assert_eq!((info.width, info.height), size);
+        assert_eq!(info.color_type, png::ColorType::Rgb);
+        let distinct: std::collections::BTreeSet<&[u8]> = px.chunks(3).collect();
         assert!(distinct.len() > 10, "{} colours", distinct.len());
     }
 }
