@@ -18,6 +18,9 @@
 //! - [`settings`]: the per-dataset defaults; [`kernels`]: the hand-written numeric kernels;
 //! - [`interrupt`]: graceful stops on SIGINT and SIGTERM.
 
+// Every `unsafe` block says why it is sound (they all live in `kernels/`).
+#![deny(clippy::undocumented_unsafe_blocks)]
+
 pub mod artifact;
 pub mod eval;
 pub mod graph;

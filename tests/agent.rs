@@ -285,6 +285,10 @@ fn trains_resumes_exactly_and_checks_its_config() {
 fn policy_trains_in_bf16_and_refuses_another_precision() {
     use gas_etl::tdr::linear::Precision;
     let Some(isa) = gas_etl::kernels::bf16::best() else {
+        assert!(
+            !gas_etl::kernels::isa_required("avx512-bf16"),
+            "GAS_REQUIRE_ISA names avx512-bf16, but this CPU has no bf16 kernel"
+        );
         // no bf16 here: the flag is refused with a usage error that names the missing CPU features, and
         // nothing is written
         let w = world();

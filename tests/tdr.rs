@@ -533,6 +533,10 @@ fn bf16_training_learns_resumes_and_refuses_another_precision() {
     use gas_etl::kernels::bf16;
     use gas_etl::tdr::linear::Precision;
     let Some(isa) = bf16::best() else {
+        assert!(
+            !gas_etl::kernels::isa_required("avx512-bf16"),
+            "GAS_REQUIRE_ISA names avx512-bf16, but this CPU has no bf16 kernel"
+        );
         // no bf16 here: asking for it is refused before any work, naming the missing CPU features, and
         // `auto` falls back to f32
         let err = TdrParams {

@@ -274,10 +274,7 @@ fn remove_dead_temps(dir: &Path, name: &str) {
         let Some(pid) = rest.split('.').next().and_then(|p| p.parse::<i32>().ok()) else {
             continue;
         };
-        // SAFETY: kill with signal 0 only checks whether the process exists.
-        let alive = pid as u32 == std::process::id()
-            || unsafe { libc::kill(pid, 0) } == 0
-            || io::Error::last_os_error().raw_os_error() == Some(libc::EPERM);
+        let alive = pid as u32 == std::process::id() || crate::kernels::os::process_exists(pid);
         if !alive {
             let _ = fs::remove_file(e.path());
         }
@@ -955,6 +952,7 @@ mod tests {
         // SAFETY: umask only changes the mode of files created while it is set.
         let old = unsafe { libc::umask(0o022) };
         let r = write_atomic(&path, b"{}");
+        // SAFETY: as above, restoring the previous mask.
         unsafe { libc::umask(old) };
         r.unwrap();
         let mode = fs::metadata(&path).unwrap().permissions().mode() & 0o777;

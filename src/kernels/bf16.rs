@@ -434,7 +434,7 @@ mod arch {
     /// Transposes 16 rows of 16 f32: `out[j][i] = v[i][j]`.
     #[inline(always)]
     fn transpose16(v: [__m512; 16]) -> [__m512; 16] {
-        // SAFETY (whole body): register shuffles only; the caller has AVX-512F.
+        // SAFETY: (the whole body) register shuffles only; the caller has AVX-512F.
         unsafe {
             let mut t = [_mm512_setzero_ps(); 16];
             for i in 0..8 {
@@ -475,7 +475,7 @@ mod arch {
     /// [`round_bf16`] with each bf16 left in the low half of its 32-bit lane (the high half zero).
     #[inline(always)]
     fn round_lanes(x: __m512) -> __m512i {
-        // SAFETY (whole body): register arithmetic only; the caller has AVX-512F.
+        // SAFETY: (the whole body) register arithmetic only; the caller has AVX-512F.
         unsafe {
             let b = _mm512_castps_si512(x);
             let hi = _mm512_srli_epi32::<16>(b);
@@ -906,7 +906,6 @@ mod arch {
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-    use std::io::Write;
 
     /// `n` reproducible values in [−1, 1).
     pub(crate) fn values(n: usize, seed: u64) -> Vec<f32> {
@@ -927,14 +926,7 @@ pub(crate) mod tests {
             if supports(isa) {
                 f(isa);
             } else {
-                // straight to stderr: the harness captures `eprintln!` of a passing test, so the skip
-                // would not show
-                let _ = writeln!(
-                    std::io::stderr(),
-                    "SKIP {}: this CPU lacks {}",
-                    isa.name(),
-                    isa.cpu_feature()
-                );
+                crate::kernels::skip_or_require(isa.name(), isa.cpu_feature());
             }
         }
     }

@@ -7,7 +7,8 @@
 //! the forward is one pass per row and the backward one pass per row plus a fixed-order column reduction for
 //! the LayerNorm's γ and β, so results are the same on every run and thread count.
 //!
-//! The kernels run on burn's `flex` CPU backend (with and without autodiff). On every other backend
+//! The row kernels themselves (one build per instruction set, picked at run time) are
+//! [`crate::kernels::rows`]; this module wires them into burn. They run on burn's `flex` CPU backend (with and without autodiff). On every other backend
 //! [`gelu_layer_norm`] composes the same function from tensor ops (equal to float rounding, which a test
 //! checks), so a checkpoint means the same network whichever backend runs it.
 
@@ -23,38 +24,10 @@ use burn::tensor::{Bytes, DType, Shape, Tensor};
 use burn_flex::{FlexTensor, Layout};
 use rayon::prelude::*;
 
-/// 2 √(2/π): GELU-tanh's 0.5 (1 + tanh z) is sigmoid(2z) with 2z = C2 (x + 0.044715 x³).
-const C2: f32 = 2.0 * 0.797_884_6;
-const CUBIC: f32 = 0.044715;
+use crate::kernels::rows::{Level, backward_rows, forward_rows, gelu_block};
+
 /// Rows per work unit; fixed, so the column sums of the backward pass add up in the same order every time.
 const CHUNK_ROWS: usize = 32;
-
-/// `multiversion!(name = body_fn(args))` defines `name(level, args)`, which runs the `#[inline(always)]` kernel
-/// `body_fn` compiled for the given [`Level`]: the kernel is inlined into one wrapper per instruction set.
-macro_rules! multiversion {
-    ($name:ident = $body:ident($($arg:ident: $ty:ty),* $(,)?)) => {
-        fn $name(level: Level, $($arg: $ty),*) {
-            #[cfg(target_arch = "x86_64")]
-            #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx512bw,avx2,fma")]
-            fn v4($($arg: $ty),*) {
-                $body($($arg),*)
-            }
-            #[cfg(target_arch = "x86_64")]
-            #[target_feature(enable = "avx2,fma")]
-            fn v3($($arg: $ty),*) {
-                $body($($arg),*)
-            }
-            match level {
-                Level::Base => $body($($arg),*),
-                // SAFETY: the level was chosen from the CPU's detected features.
-                #[cfg(target_arch = "x86_64")]
-                Level::V3 => unsafe { v3($($arg),*) },
-                #[cfg(target_arch = "x86_64")]
-                Level::V4 => unsafe { v4($($arg),*) },
-            }
-        }
-    };
-}
 
 /// GELU (tanh approximation) followed by LayerNorm over the last axis: `h` is [N, D], `gamma` and `beta` are
 /// \[D\]; the variance is the biased one, as in burn's and flax's LayerNorm.
@@ -252,7 +225,7 @@ fn forward(h: FlexTensor, gamma: FlexTensor, beta: FlexTensor, epsilon: f64) -> 
             gamma.as_slice::<f32>().unwrap(),
             beta.as_slice::<f32>().unwrap(),
         );
-        let level = simd_level();
+        let level = Level::detected();
         out.par_chunks_mut(CHUNK_ROWS * d)
             .zip(hs.par_chunks(CHUNK_ROWS * d))
             .for_each(|(o, x)| forward_rows(level, x, gs, bs, epsilon as f32, o));
@@ -267,7 +240,7 @@ fn gelu_forward(x: FlexTensor) -> FlexTensor {
     let x = contiguous_f32(x, "x");
     let xs = x.as_slice::<f32>().unwrap();
     let mut out = vec![0f32; xs.len()];
-    let level = simd_level();
+    let level = Level::detected();
     out.par_chunks_mut(BLOCK)
         .zip(xs.par_chunks(BLOCK))
         .for_each(|(o, v)| gelu_block(level, v, None, o));
@@ -287,32 +260,13 @@ fn gelu_backward(x: FlexTensor, grad: FlexTensor) -> FlexTensor {
         "gelu: gradient and input differ in size"
     );
     let mut out = vec![0f32; xs.len()];
-    let level = simd_level();
+    let level = Level::detected();
     out.par_chunks_mut(BLOCK)
         .zip(xs.par_chunks(BLOCK))
         .zip(gs.par_chunks(BLOCK))
         .for_each(|((o, v), g)| gelu_block(level, v, Some(g), o));
     new_tensor(out, x.shape())
 }
-
-/// gelu(x), or with `dy` the gradient dy · gelu'(x).
-#[inline(always)]
-fn gelu_block_impl(x: &[f32], dy: Option<&[f32]>, out: &mut [f32]) {
-    match dy {
-        None => {
-            for (o, &v) in out.iter_mut().zip(x) {
-                *o = gelu_sig(v).0;
-            }
-        }
-        Some(dy) => {
-            for ((o, &v), &g) in out.iter_mut().zip(x).zip(dy) {
-                *o = g * gelu_derivative(v);
-            }
-        }
-    }
-}
-
-multiversion!(gelu_block = gelu_block_impl(x: &[f32], dy: Option<&[f32]>, out: &mut [f32]));
 
 /// (dh, dγ, dβ) for the upstream gradient `grad` of the output.
 fn backward(
@@ -334,7 +288,7 @@ fn backward(
             gamma.as_slice::<f32>().unwrap(),
             grad.as_slice::<f32>().unwrap(),
         );
-        let level = simd_level();
+        let level = Level::detected();
         // per chunk: its rows of dh, and its partial column sums [dγ | dβ]
         let partials: Vec<Vec<f32>> = dh
             .par_chunks_mut(CHUNK_ROWS * d)
@@ -359,188 +313,6 @@ fn backward(
         new_tensor(dbeta, gamma.shape()),
     )
 }
-
-/// Instruction sets the kernels are compiled for; picked once per call from what the CPU has.
-#[derive(Clone, Copy)]
-enum Level {
-    Base,
-    #[cfg(target_arch = "x86_64")]
-    V3,
-    #[cfg(target_arch = "x86_64")]
-    V4,
-}
-
-fn simd_level() -> Level {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            return Level::V4;
-        }
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-        {
-            return Level::V3;
-        }
-    }
-    Level::Base
-}
-
-/// e^x for x in [−87, 87] (clamped), with relative error below 2e-7: 2^n · p(r), r = x − n ln 2, written as plain
-/// arithmetic so that the row loops vectorise.
-#[inline(always)]
-fn exp_approx(x: f32) -> f32 {
-    const LOG2E: f32 = std::f32::consts::LOG2_E;
-    const LN2_HI: f32 = 0.693_145_75;
-    const LN2_LO: f32 = 1.428_606_8e-6;
-    const SHIFT: f32 = 12_582_912.0; // 1.5 · 2^23: adding it rounds to an integer kept in the low bits
-    let x = x.clamp(-87.0, 87.0);
-    let t = x * LOG2E + SHIFT;
-    let n = t - SHIFT;
-    let r = x - n * LN2_HI - n * LN2_LO;
-    let p = 1.0
-        + r * (1.0
-            + r * (0.5
-                + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
-    let k = (t.to_bits() as i32).wrapping_sub(0x4B40_0000);
-    // wrapping: an overflow-checked add (test builds) would keep the row loops from vectorising
-    p * f32::from_bits((k.wrapping_add(127) as u32) << 23)
-}
-
-/// (gelu(x), sigmoid(2z)) where gelu(x) = x · sigmoid(2z).
-#[inline(always)]
-fn gelu_sig(x: f32) -> (f32, f32) {
-    let u = C2 * x * (1.0 + CUBIC * x * x);
-    let s = 1.0 / (1.0 + exp_approx(-u));
-    (x * s, s)
-}
-
-/// d/dx gelu(x) = s + x s (1 − s) · d(2z)/dx, s = sigmoid(2z).
-#[inline(always)]
-fn gelu_derivative(x: f32) -> f32 {
-    gelu_derivative_from(x, gelu_sig(x).1)
-}
-
-/// gelu'(x) given s = sigmoid(2z) of x.
-#[inline(always)]
-fn gelu_derivative_from(x: f32, s: f32) -> f32 {
-    s + x * s * (1.0 - s) * C2 * (1.0 + 3.0 * CUBIC * x * x)
-}
-
-/// Sum of a row with 16 independent accumulators (vectorisable; fixed order).
-#[inline(always)]
-fn row_sum(v: &[f32]) -> f32 {
-    let mut acc = [0f32; 16];
-    let mut chunks = v.chunks_exact(16);
-    for c in &mut chunks {
-        for k in 0..16 {
-            acc[k] += c[k];
-        }
-    }
-    let mut s = 0f32;
-    for r in chunks.remainder() {
-        s += r;
-    }
-    acc.iter().sum::<f32>() + s
-}
-
-/// Dot product of two rows with 16 independent accumulators (vectorisable; fixed order).
-#[inline(always)]
-fn row_dot(a: &[f32], b: &[f32]) -> f32 {
-    let mut acc = [0f32; 16];
-    let mut ca = a.chunks_exact(16);
-    let mut cb = b.chunks_exact(16);
-    for (p, q) in (&mut ca).zip(&mut cb) {
-        for k in 0..16 {
-            acc[k] += p[k] * q[k];
-        }
-    }
-    let tail: f32 = ca
-        .remainder()
-        .iter()
-        .zip(cb.remainder())
-        .map(|(p, q)| p * q)
-        .sum();
-    acc.iter().sum::<f32>() + tail
-}
-
-#[inline(always)]
-fn forward_rows_impl(x: &[f32], gamma: &[f32], beta: &[f32], eps: f32, out: &mut [f32]) {
-    let d = gamma.len();
-    for (xr, or) in x.chunks_exact(d).zip(out.chunks_exact_mut(d)) {
-        for (o, &v) in or.iter_mut().zip(xr) {
-            *o = gelu_sig(v).0;
-        }
-        let mean = row_sum(or) / d as f32;
-        for o in or.iter_mut() {
-            *o -= mean;
-        }
-        let var = row_dot(or, or) / d as f32;
-        let rstd = 1.0 / (var + eps).sqrt();
-        for ((o, &g), &b) in or.iter_mut().zip(gamma).zip(beta) {
-            *o = *o * rstd * g + b;
-        }
-    }
-}
-
-#[inline(always)]
-fn backward_rows_impl(
-    x: &[f32],
-    gamma: &[f32],
-    dy: &[f32],
-    eps: f32,
-    dx: &mut [f32],
-    acc: &mut [f32],
-) {
-    let d = gamma.len();
-    let (acc_gamma, acc_beta) = acc.split_at_mut(d);
-    let mut dgelu = vec![0f32; d];
-    let mut nrm = vec![0f32; d];
-    for ((xr, gr), dxr) in x
-        .chunks_exact(d)
-        .zip(dy.chunks_exact(d))
-        .zip(dx.chunks_exact_mut(d))
-    {
-        // recompute the GELU and its derivative, then the row's statistics
-        for ((n, dg), &v) in nrm.iter_mut().zip(dgelu.iter_mut()).zip(xr) {
-            let (g, s) = gelu_sig(v);
-            *n = g;
-            *dg = gelu_derivative_from(v, s);
-        }
-        let mean = row_sum(&nrm) / d as f32;
-        for n in nrm.iter_mut() {
-            *n -= mean;
-        }
-        let var = row_dot(&nrm, &nrm) / d as f32;
-        let rstd = 1.0 / (var + eps).sqrt();
-        for n in nrm.iter_mut() {
-            *n *= rstd;
-        }
-        // dβ += dy, dγ += dy · n, dn = dy · γ (kept in dx for now)
-        for j in 0..d {
-            acc_beta[j] += gr[j];
-            acc_gamma[j] += gr[j] * nrm[j];
-            dxr[j] = gr[j] * gamma[j];
-        }
-        let a = row_sum(dxr) / d as f32;
-        let b = row_dot(dxr, &nrm) / d as f32;
-        for j in 0..d {
-            dxr[j] = rstd * (dxr[j] - a - nrm[j] * b) * dgelu[j];
-        }
-    }
-}
-
-multiversion!(
-    forward_rows = forward_rows_impl(x: &[f32], gamma: &[f32], beta: &[f32], eps: f32, out: &mut [f32])
-);
-multiversion!(
-    backward_rows = backward_rows_impl(
-        x: &[f32],
-        gamma: &[f32],
-        dy: &[f32],
-        eps: f32,
-        dx: &mut [f32],
-        acc: &mut [f32]
-    )
-);
 
 #[cfg(test)]
 mod tests {
@@ -569,15 +341,6 @@ mod tests {
                 (p - q).abs() <= tol * (1.0 + q.abs()),
                 "{what}[{i}]: fused {p} vs composed {q}"
             );
-        }
-    }
-
-    #[test]
-    fn exp_approx_is_accurate() {
-        for i in -870..=870 {
-            let x = i as f32 / 10.0;
-            let (a, b) = (exp_approx(x), x.exp());
-            assert!((a - b).abs() <= 3e-7 * b, "exp({x}): {a} vs {b}");
         }
     }
 
