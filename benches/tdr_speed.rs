@@ -14,9 +14,9 @@ use support::size;
 
 use burn::tensor::{Device, Tensor, TensorData};
 use gas_etl::kernels::bf16::{self, MatRef};
+use gas_etl::nn::linear::{Matmul, Precision};
 use gas_etl::policy::{self, PolicyConfig, PolicyParams};
-use gas_etl::tdr::linear::{Matmul, Precision};
-use gas_etl::tdr::{self, TdrParams, model};
+use gas_etl::tdr::{self, TdrParams};
 use gas_etl::training::transitions::TransitionData;
 use gas_etl::training::{default_train_threads, on_threads};
 use rand_chacha::ChaCha8Rng;
@@ -184,9 +184,11 @@ fn pieces(batch: usize, width: usize) -> f64 {
         t.elapsed().as_secs_f64() / reps as f64 * 1e3
     };
     let mm = time(&|| x.clone().matmul(w.clone()));
-    let ge = time(&|| model::gelu_tanh(x.clone()));
-    let composed = time(&|| tdr::fused::composed(x.clone(), gamma.clone(), beta.clone(), 1e-6));
-    let fused = time(&|| tdr::fused::gelu_layer_norm(x.clone(), gamma.clone(), beta.clone(), 1e-6));
+    let ge = time(&|| gas_etl::nn::mlp::gelu_tanh(x.clone()));
+    let composed =
+        time(&|| gas_etl::nn::fused::composed(x.clone(), gamma.clone(), beta.clone(), 1e-6));
+    let fused =
+        time(&|| gas_etl::nn::fused::gelu_layer_norm(x.clone(), gamma.clone(), beta.clone(), 1e-6));
     let add = time(&|| x.clone() + x.clone());
     println!(
         "  pieces at [{batch}×{width}]: matmul {mm:.2} ms, gelu (composed) {ge:.2} ms, gelu→layernorm composed {composed:.2} ms / fused {fused:.2} ms, add {add:.3} ms"
@@ -212,14 +214,14 @@ fn pattern_input(batch: usize, width: usize, device: &Device) -> Tensor<2> {
 }
 
 /// Milliseconds for one dense layer's forward and backward under autodiff, through burn's `Linear` and through
-/// gas-etl's f32 layer (`tdr::linear`), in alternating rounds.
+/// gas-etl's f32 layer (`nn::linear`), in alternating rounds.
 fn layer_times(batch: usize, width: usize) -> [f64; 2] {
     let device = Device::default().autodiff();
     let lin = burn::nn::LinearConfig::new(width, width).init(&device);
     let x = pattern_input(batch, width, &device).require_grad();
     let step = |ours: bool| {
         let y = if ours {
-            tdr::linear::forward(&lin, x.clone(), Matmul::F32)
+            gas_etl::nn::linear::forward(&lin, x.clone(), Matmul::F32)
         } else {
             lin.forward(x.clone())
         };

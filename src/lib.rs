@@ -27,6 +27,7 @@ pub mod graph;
 pub mod ingest;
 pub mod interrupt;
 pub mod kernels;
+pub mod nn;
 pub mod params;
 pub mod pipeline;
 pub mod policy;

@@ -237,7 +237,7 @@ fn trains_resumes_exactly_and_checks_its_config() {
     assert_eq!(code, 0, "{err}");
     let loaded = policy::Policy::load(&wide).unwrap();
     assert_eq!(loaded.config.params.actor_hidden, Some(vec![24, 8]));
-    let widths = |m: &gas_etl::tdr::model::Mlp| -> Vec<usize> {
+    let widths = |m: &gas_etl::nn::mlp::Mlp| -> Vec<usize> {
         m.hidden.iter().map(|l| l.weight.dims()[1]).collect()
     };
     assert_eq!(widths(&loaded.agent.actor), [24, 8]);
@@ -283,7 +283,7 @@ fn trains_resumes_exactly_and_checks_its_config() {
 /// records the products, resuming is exact, and resuming with f32 is refused by name.
 #[test]
 fn policy_trains_in_bf16_and_refuses_another_precision() {
-    use gas_etl::tdr::linear::Precision;
+    use gas_etl::nn::linear::Precision;
     let Some(isa) = gas_etl::kernels::bf16::best() else {
         assert!(
             !gas_etl::kernels::isa_required("avx512-bf16"),

@@ -531,7 +531,7 @@ fn plan_follows_the_graph_and_refuses_another_psi() {
 #[test]
 fn bf16_training_learns_resumes_and_refuses_another_precision() {
     use gas_etl::kernels::bf16;
-    use gas_etl::tdr::linear::Precision;
+    use gas_etl::nn::linear::Precision;
     let Some(isa) = bf16::best() else {
         assert!(
             !gas_etl::kernels::isa_required("avx512-bf16"),
@@ -553,8 +553,8 @@ fn bf16_training_learns_resumes_and_refuses_another_precision() {
             "{err}"
         );
         assert_eq!(
-            gas_etl::tdr::linear::Matmul::resolve(Precision::Auto, "flex").unwrap(),
-            gas_etl::tdr::linear::Matmul::F32
+            gas_etl::nn::linear::Matmul::resolve(Precision::Auto, "flex").unwrap(),
+            gas_etl::nn::linear::Matmul::F32
         );
         skip(
             "bf16 training: this CPU has neither amx_bf16 nor avx512_bf16 (checked that bf16 is refused)",

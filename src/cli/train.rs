@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Result;
-use gas_etl::tdr::linear::Precision;
+use gas_etl::nn::linear::Precision;
 use gas_etl::{policy, tdr};
 use serde::de::DeserializeOwned;
 

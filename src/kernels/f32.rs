@@ -5,7 +5,7 @@
 //! zeroed byte vector and then copies it once more to align it (`FlexTensor::empty`), a memset and a memcpy
 //! of every output; [`matmul_bias`] writes a fresh vector once. The transposed operands of the backward
 //! products are read in place.
-//! The arithmetic is gemm's, so the products are the bits burn's matmul gives (tested in `tdr::linear`).
+//! The arithmetic is gemm's, so the products are the bits burn's matmul gives (tested in `nn::linear`).
 
 use super::MatRef;
 

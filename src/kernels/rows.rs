@@ -5,7 +5,7 @@
 //! compiled for the baseline x86-64, for AVX2 + FMA (x86-64-v3) or for AVX-512 (x86-64-v4). Reductions use a
 //! fixed order (16 independent accumulators), and Rust never contracts a multiply and an add into an FMA on its
 //! own, so every level gives the same bits: the tests hold each level the CPU has to the baseline, bit for bit,
-//! and the baseline to an f64 reference. The burn integration (autodiff, tensors) is `tdr::fused`.
+//! and the baseline to an f64 reference. The burn integration (autodiff, tensors) is `nn::fused`.
 
 use std::sync::OnceLock;
 

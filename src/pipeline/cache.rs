@@ -174,10 +174,10 @@ pub(super) fn continue_shorter_run(
     let want = without_steps(&rec.config);
     // a checkpoint the trainer would refuse to resume (another backend, other matrix products) is no start
     let Some(matmul) =
-        serde_json::from_value::<crate::tdr::linear::Precision>(rec.config["precision"].clone())
+        serde_json::from_value::<crate::nn::linear::Precision>(rec.config["precision"].clone())
             .ok()
             .and_then(|p| {
-                crate::tdr::linear::Matmul::resolve(p, crate::training::backend_name()).ok()
+                crate::nn::linear::Matmul::resolve(p, crate::training::backend_name()).ok()
             })
     else {
         return Ok(None);

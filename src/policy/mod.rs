@@ -15,9 +15,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::artifact;
 use crate::artifact::table;
+use crate::nn::linear::{Matmul, Precision};
+use crate::nn::mlp::{Mlp, SequentialIds};
 use crate::params::{self, ParamError};
-use crate::tdr::linear::{Matmul, Precision};
-use crate::tdr::model::{Mlp, SequentialIds};
 use crate::tdr::{TdrError, TdrModel};
 use crate::training::transitions::{TransitionsError, read_transitions};
 use crate::training::{

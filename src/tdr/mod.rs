@@ -4,8 +4,6 @@
 //! shape is [`PsiNet`] (`init`), and [`RunConfig`] is saved as JSON beside every checkpoint (the burn Config /
 //! Record split), the weights as burnpack records.
 
-pub mod fused;
-pub mod linear;
 pub mod model;
 pub mod quality;
 
@@ -26,6 +24,8 @@ use serde::{Deserialize, Serialize};
 use crate::artifact::schema;
 use crate::artifact::{self, ArtifactError, Provenance, TableSummary};
 use crate::graph::embeddings::Embeddings;
+use crate::nn::linear;
+use crate::nn::mlp::Mlp;
 use crate::params::{self, ParamError};
 use crate::training::AdamParams;
 use crate::training::transitions::{TransitionData, TransitionsError, read_transitions, read_xy};
@@ -378,7 +378,7 @@ pub struct MetricRow {
 /// A trained ψ, ready to embed: member 0 and its config.
 pub struct TdrModel {
     pub config: RunConfig,
-    pub net: model::Mlp,
+    pub net: Mlp,
     pub device: Device,
     /// sha256 of model.bpk (what downstream artifacts record as their ψ).
     pub weights_sha256: String,

@@ -17,7 +17,7 @@ use burn::tensor::{DType, Device, Tensor};
 use burn_flex::FlexTensor;
 use rayon::prelude::*;
 
-use crate::tdr::fused::new_tensor;
+use crate::nn::tensor::new_tensor;
 
 /// Elements per work unit of the one-pass kernels. Elements are independent, so any split gives the same bits.
 const BLOCK: usize = 32 * 1024;

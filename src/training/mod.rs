@@ -15,8 +15,8 @@ use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
 use crate::artifact::{self, ArtifactError};
+use crate::nn::linear::Matmul;
 use crate::params::{self, ParamError};
-use crate::tdr::linear::Matmul;
 
 /// Errors of checkpointing.
 #[derive(Debug, thiserror::Error)]

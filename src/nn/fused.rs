@@ -17,13 +17,12 @@ use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
 use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::tensor::FloatTensor;
-use burn::backend::{
-    Autodiff, Backend, Dispatch, DispatchTensorKind, Flex, TensorMetadata, backend_extension,
-};
-use burn::tensor::{Bytes, DType, Shape, Tensor};
-use burn_flex::{FlexTensor, Layout};
+use burn::backend::{Autodiff, Backend, Dispatch, Flex, TensorMetadata, backend_extension};
+use burn::tensor::Tensor;
+use burn_flex::FlexTensor;
 use rayon::prelude::*;
 
+use super::tensor::{contiguous_f32, is_flex, new_tensor};
 use crate::kernels::rows::{Level, backward_rows, forward_rows, gelu_block};
 
 /// Rows per work unit; fixed, so the column sums of the backward pass add up in the same order every time.
@@ -51,24 +50,14 @@ pub fn gelu(x: Tensor<2>) -> Tensor<2> {
     if is_flex(&x.kind) {
         Tensor::from_dispatch(<Dispatch as GeluLayerNorm>::gelu(x))
     } else {
-        super::model::gelu_tanh(Tensor::from_dispatch(x))
+        super::mlp::gelu_tanh(Tensor::from_dispatch(x))
     }
 }
 
 /// The same function from burn's tensor ops (every backend; the reference the kernels are tested against).
 pub fn composed(h: Tensor<2>, gamma: Tensor<1>, beta: Tensor<1>, epsilon: f64) -> Tensor<2> {
-    let g = super::model::gelu_tanh(h);
+    let g = super::mlp::gelu_tanh(h);
     burn::tensor::module::layer_norm(g, gamma, Some(beta), epsilon)
-}
-
-/// Whether a tensor lives on the flex backend, directly or under autodiff.
-pub(crate) fn is_flex(kind: &DispatchTensorKind) -> bool {
-    match kind {
-        DispatchTensorKind::Flex(_) => true,
-        DispatchTensorKind::Autodiff(inner) => is_flex(inner),
-        #[allow(unreachable_patterns)]
-        _ => false,
-    }
 }
 
 /// The extension: routed by burn's dispatch to the flex kernels, with or without autodiff.
@@ -175,30 +164,6 @@ impl<C: CheckpointStrategy> GeluLayerNorm for Autodiff<Flex, C> {
             OpsKind::UnTracked(prep) => prep.finish(out),
         }
     }
-}
-
-/// `t` as a contiguous f32 tensor (panics on another dtype: the crate's networks are f32).
-pub(crate) fn contiguous_f32(t: FlexTensor, what: &str) -> FlexTensor {
-    assert_eq!(
-        t.dtype(),
-        DType::F32,
-        "flex kernel: {what} must be f32, got {:?}",
-        t.dtype()
-    );
-    if t.is_contiguous() {
-        t
-    } else {
-        t.to_contiguous()
-    }
-}
-
-/// A contiguous f32 flex tensor of `values`.
-pub(crate) fn new_tensor(values: Vec<f32>, shape: Shape) -> FlexTensor {
-    FlexTensor::new(
-        Bytes::from_elems(values),
-        Layout::contiguous(shape),
-        DType::F32,
-    )
 }
 
 fn dims(h: &FlexTensor, gamma: &FlexTensor) -> (usize, usize) {
@@ -399,7 +364,7 @@ mod tests {
             let y = if fused {
                 gelu(x.clone())
             } else {
-                super::super::model::gelu_tanh(x.clone())
+                super::super::mlp::gelu_tanh(x.clone())
             };
             let grads = (y.clone() * w).sum().backward();
             (vals(y), vals(x.grad(&grads).unwrap()))

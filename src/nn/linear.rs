@@ -21,7 +21,7 @@ use burn::tensor::{Shape, Tensor};
 use burn_flex::FlexTensor;
 use serde::{Deserialize, Serialize};
 
-use super::fused::{contiguous_f32, new_tensor};
+use super::tensor::{contiguous_f32, is_flex, new_tensor};
 use crate::kernels::bf16::{self, Isa};
 use crate::kernels::{MatRef, f32 as f32k};
 use crate::params::ParamError;
@@ -115,7 +115,7 @@ impl Matmul {
 /// of this crate has; burn's `Linear` otherwise, which settings allow for f32 only).
 pub fn forward(lin: &Linear, x: Tensor<2>, matmul: Matmul) -> Tensor<2> {
     let x = x.into_dispatch();
-    let (Some(bias), true) = (lin.bias.as_ref(), super::fused::is_flex(&x.kind)) else {
+    let (Some(bias), true) = (lin.bias.as_ref(), is_flex(&x.kind)) else {
         assert_eq!(
             matmul,
             Matmul::F32,
