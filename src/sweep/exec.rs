@@ -168,20 +168,7 @@ pub fn run_local(
     let mut running: Vec<(usize, Child, Instant)> = Vec::new();
     loop {
         if let Some(sig) = crate::interrupt::requested() {
-            for (_, c, _) in &mut running {
-                terminate(c);
-            }
-            for (_, c, _) in &mut running {
-                let _ = c.wait();
-            }
-            return Err(executor_err(
-                "sweep",
-                format!(
-                    "stopped by {}; the interrupted instances keep their checkpoints",
-                    crate::interrupt::name(sig)
-                ),
-                "run the sweep again to continue",
-            ));
+            return Err(stop_all(&mut running, sig));
         }
         // start what can start
         for i in 0..n {
@@ -200,32 +187,8 @@ pub fn run_local(
             if !deps.iter().all(|&d| state[d] == St::Built) {
                 continue;
             }
-            let inst = &plan.instances[i];
-            let log = log_path(plan, inst);
-            let dir = log.parent().expect("a log directory");
-            std::fs::create_dir_all(dir).map_err(|e| artifact::ArtifactError::io(dir, e))?;
-            let file = std::fs::OpenOptions::new()
-                .create(true)
-                .append(true)
-                .open(&log)
-                .map_err(|e| artifact::ArtifactError::io(&log, e))?;
-            let err = file
-                .try_clone()
-                .map_err(|e| artifact::ArtifactError::io(&log, e))?;
-            let child = Command::new(exe)
-                .args(exec_args(plan, i, passthrough))
-                .stdin(Stdio::null())
-                .stdout(file)
-                .stderr(err)
-                .spawn()
-                .map_err(|e| {
-                    executor_err(
-                        &exe.display().to_string(),
-                        format!("cannot start: {e}"),
-                        "check the gas-etl binary",
-                    )
-                })?;
-            on(Event::Started(inst));
+            let child = spawn_job(plan, i, exe, passthrough)?;
+            on(Event::Started(&plan.instances[i]));
             state[i] = St::Running;
             running.push((i, child, Instant::now()));
         }
@@ -249,12 +212,7 @@ pub fn run_local(
                     let inst = &plan.instances[i];
                     if status.success() && inst.done() {
                         state[i] = St::Built;
-                        let log = std::fs::read_to_string(log_path(plan, inst)).unwrap_or_default();
-                        let by_this = !log
-                            .lines()
-                            .rev()
-                            .find(|l| l.starts_with(BUILT_LINE) || l.starts_with(FOUND_LINE))
-                            .is_some_and(|l| l.starts_with(FOUND_LINE));
+                        let by_this = built_by_this_job(plan, inst);
                         if by_this {
                             out.built += 1;
                         } else {
@@ -273,6 +231,66 @@ pub fn run_local(
         }
     }
     Ok(out)
+}
+
+/// SIGTERM to every running job, wait for them, and the error the sweep stops with.
+fn stop_all(running: &mut [(usize, Child, Instant)], sig: i32) -> SweepError {
+    for (_, c, _) in running.iter_mut() {
+        terminate(c);
+    }
+    for (_, c, _) in running.iter_mut() {
+        let _ = c.wait();
+    }
+    executor_err(
+        "sweep",
+        format!(
+            "stopped by {}; the interrupted instances keep their checkpoints",
+            crate::interrupt::name(sig)
+        ),
+        "run the sweep again to continue",
+    )
+}
+
+/// Start instance `i` as `exe sweep exec ...`, its output appended to its log.
+fn spawn_job(
+    plan: &Plan,
+    i: usize,
+    exe: &Path,
+    passthrough: &[String],
+) -> Result<Child, SweepError> {
+    let log = log_path(plan, &plan.instances[i]);
+    let dir = log.parent().expect("a log directory");
+    std::fs::create_dir_all(dir).map_err(|e| artifact::ArtifactError::io(dir, e))?;
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&log)
+        .map_err(|e| artifact::ArtifactError::io(&log, e))?;
+    let err = file
+        .try_clone()
+        .map_err(|e| artifact::ArtifactError::io(&log, e))?;
+    Command::new(exe)
+        .args(exec_args(plan, i, passthrough))
+        .stdin(Stdio::null())
+        .stdout(file)
+        .stderr(err)
+        .spawn()
+        .map_err(|e| {
+            executor_err(
+                &exe.display().to_string(),
+                format!("cannot start: {e}"),
+                "check the gas-etl binary",
+            )
+        })
+}
+
+/// Whether the job's last word in its log is that it built the instance (not that it found it built).
+fn built_by_this_job(plan: &Plan, inst: &Instance) -> bool {
+    let log = std::fs::read_to_string(log_path(plan, inst)).unwrap_or_default();
+    !log.lines()
+        .rev()
+        .find(|l| l.starts_with(BUILT_LINE) || l.starts_with(FOUND_LINE))
+        .is_some_and(|l| l.starts_with(FOUND_LINE))
 }
 
 /// Ask a child to stop with SIGTERM (through kill(1): sending a signal from Rust needs `unsafe`), as Ctrl-C
@@ -465,41 +483,12 @@ pub fn submit_slurm(
             continue;
         }
         let log = log_path(plan, inst);
-        let dir = log.parent().expect("a log directory");
-        std::fs::create_dir_all(dir).map_err(|e| artifact::ArtifactError::io(dir, e))?;
-        let name = format!("{}:{}", inst.stage, &inst.hash[..8]);
-        let mut args = sbatch_args(plan, &name, &log, &cwd, o);
-        args.extend(resources(plan, inst.stage));
-        if matches!(inst.stage, Stage::TrainTdr | Stage::TrainPolicy) {
-            // preempted or requeued: the job starts again and the trainer continues from its checkpoint
-            args.push("--requeue".to_string());
-        }
         let deps: Vec<&str> = inst
             .deps
             .iter()
             .filter_map(|&d| job_of[d].as_deref())
             .collect();
-        if !deps.is_empty() {
-            args.push(format!("--dependency=afterok:{}", deps.join(":")));
-            args.push("--kill-on-invalid-dep=yes".to_string());
-        }
-        args.extend(o.extra.iter().cloned());
-        let mut cmd = vec![shell_word(&exe.display().to_string())];
-        cmd.extend(
-            exec_args(plan, i, passthrough)
-                .iter()
-                .map(|a| shell_word(a)),
-        );
-        args.push(format!("--wrap=exec {}", cmd.join(" ")));
-        let out = slurm("sbatch", &args)?;
-        let id = out.trim().split(';').next().unwrap_or("").to_string();
-        if id.is_empty() || !id.chars().all(|c| c.is_ascii_digit() || c == '_') {
-            return Err(executor_err(
-                "sbatch",
-                format!("answered {out:?}, not a job id"),
-                "check the Slurm installation",
-            ));
-        }
+        let id = submit_instance(plan, i, &deps, &log, (exe, passthrough, &cwd), o)?;
         if inst.stage == Stage::Eval {
             eval_jobs.push(id.clone());
         }
@@ -515,28 +504,83 @@ pub fn submit_slurm(
         write_jobs(plan, &list)?;
     }
     if !eval_jobs.is_empty() {
-        let log = plan
-            .sweep
-            .dir(&plan.artifacts)
-            .join("logs")
-            .join("results.log");
-        let cmd = [
-            shell_word(&exe.display().to_string()),
-            "sweep".into(),
-            "results".into(),
-            shell_word(&plan.sweep.path.display().to_string()),
-            "--artifacts".into(),
-            shell_word(&plan.artifacts.display().to_string()),
-        ];
-        let mut args = sbatch_args(plan, "results", &log, &cwd, o);
-        args.push(format!("--dependency=afterok:{}", eval_jobs.join(":")));
-        args.push("--kill-on-invalid-dep=yes".to_string());
-        args.push(format!("--wrap=exec {}", cmd.join(" ")));
-        let out = slurm("sbatch", &args)?;
-        list.results = Some(out.trim().split(';').next().unwrap_or("").to_string());
+        list.results = Some(submit_results(plan, &eval_jobs, exe, &cwd, o)?);
         write_jobs(plan, &list)?;
     }
     Ok(list)
+}
+
+/// sbatch one instance's job (after the jobs `deps`, with the stage's resources; training jobs requeue and
+/// resume from their checkpoints) and return its id.
+fn submit_instance(
+    plan: &Plan,
+    i: usize,
+    deps: &[&str],
+    log: &Path,
+    (exe, passthrough, cwd): (&Path, &[String], &Path),
+    o: &SlurmOptions,
+) -> Result<String, SweepError> {
+    let inst = &plan.instances[i];
+    let dir = log.parent().expect("a log directory");
+    std::fs::create_dir_all(dir).map_err(|e| artifact::ArtifactError::io(dir, e))?;
+    let name = format!("{}:{}", inst.stage, &inst.hash[..8]);
+    let mut args = sbatch_args(plan, &name, log, cwd, o);
+    args.extend(resources(plan, inst.stage));
+    if matches!(inst.stage, Stage::TrainTdr | Stage::TrainPolicy) {
+        // preempted or requeued: the job starts again and the trainer continues from its checkpoint
+        args.push("--requeue".to_string());
+    }
+    if !deps.is_empty() {
+        args.push(format!("--dependency=afterok:{}", deps.join(":")));
+        args.push("--kill-on-invalid-dep=yes".to_string());
+    }
+    args.extend(o.extra.iter().cloned());
+    let mut cmd = vec![shell_word(&exe.display().to_string())];
+    cmd.extend(
+        exec_args(plan, i, passthrough)
+            .iter()
+            .map(|a| shell_word(a)),
+    );
+    args.push(format!("--wrap=exec {}", cmd.join(" ")));
+    let out = slurm("sbatch", &args)?;
+    let id = out.trim().split(';').next().unwrap_or("").to_string();
+    if id.is_empty() || !id.chars().all(|c| c.is_ascii_digit() || c == '_') {
+        return Err(executor_err(
+            "sbatch",
+            format!("answered {out:?}, not a job id"),
+            "check the Slurm installation",
+        ));
+    }
+    Ok(id)
+}
+
+/// sbatch the job that writes the sweep's results once every evaluation job has succeeded; its id.
+fn submit_results(
+    plan: &Plan,
+    eval_jobs: &[String],
+    exe: &Path,
+    cwd: &Path,
+    o: &SlurmOptions,
+) -> Result<String, SweepError> {
+    let log = plan
+        .sweep
+        .dir(&plan.artifacts)
+        .join("logs")
+        .join("results.log");
+    let cmd = [
+        shell_word(&exe.display().to_string()),
+        "sweep".into(),
+        "results".into(),
+        shell_word(&plan.sweep.path.display().to_string()),
+        "--artifacts".into(),
+        shell_word(&plan.artifacts.display().to_string()),
+    ];
+    let mut args = sbatch_args(plan, "results", &log, cwd, o);
+    args.push(format!("--dependency=afterok:{}", eval_jobs.join(":")));
+    args.push("--kill-on-invalid-dep=yes".to_string());
+    args.push(format!("--wrap=exec {}", cmd.join(" ")));
+    let out = slurm("sbatch", &args)?;
+    Ok(out.trim().split(';').next().unwrap_or("").to_string())
 }
 
 /// The sbatch options of every job of the sweep: its name (`gas:<sweep>:<what>`), working directory, log

@@ -86,23 +86,172 @@ pub struct Sweep {
     pub slurm: BTreeMap<String, toml::Table>,
 }
 
+/// The sweep file as a TOML table.
+fn read_doc(path: &Path) -> Result<toml::Table, SweepError> {
+    let text = std::fs::read_to_string(path).map_err(|e| {
+        config_err(
+            path,
+            format!("cannot read the sweep file: {e}"),
+            "pass the path of a sweeps/<name>.toml file",
+        )
+    })?;
+    toml::from_str(&text).map_err(|e| {
+        config_err(
+            path,
+            format!("not valid TOML: {}", e.to_string().trim()),
+            "correct the line named",
+        )
+    })
+}
+
+/// `key` as a non-empty list of strings, if present.
+fn strings(path: &Path, doc: &toml::Table, key: &str) -> Result<Option<Vec<String>>, SweepError> {
+    match doc.get(key) {
+        None => Ok(None),
+        Some(toml::Value::Array(a)) if !a.is_empty() => a
+            .iter()
+            .map(|v| {
+                v.as_str().map(String::from).ok_or_else(|| {
+                    config_err(path, format!("`{key}` holds {v}, not a string"), "quote it")
+                })
+            })
+            .collect::<Result<Vec<_>, _>>()
+            .map(Some),
+        Some(_) => Err(config_err(
+            path,
+            format!("`{key}` is not a non-empty list of strings"),
+            format!("write {key} = [\"...\", ...]"),
+        )),
+    }
+}
+
+/// `key` as a string, if present.
+fn string(path: &Path, doc: &toml::Table, key: &str) -> Result<Option<String>, SweepError> {
+    match doc.get(key) {
+        None => Ok(None),
+        Some(toml::Value::String(s)) => Ok(Some(s.clone())),
+        Some(v) => Err(config_err(
+            path,
+            format!("`{key}` is {v}, not a string"),
+            "quote it",
+        )),
+    }
+}
+
+/// `seeds`: distinct non-negative integers (default `[0]`).
+fn seeds(path: &Path, doc: &toml::Table) -> Result<Vec<u64>, SweepError> {
+    let seeds = match doc.get("seeds") {
+        None => vec![0],
+        Some(toml::Value::Array(a)) if !a.is_empty() => a
+            .iter()
+            .map(|v| v.as_integer().and_then(|i| u64::try_from(i).ok()))
+            .collect::<Option<Vec<u64>>>()
+            .ok_or_else(|| {
+                config_err(
+                    path,
+                    "`seeds` holds a value that is not a non-negative integer",
+                    "write seeds = [0, 1, 2, ...]",
+                )
+            })?,
+        Some(_) => {
+            return Err(config_err(
+                path,
+                "`seeds` is not a non-empty list",
+                "write seeds = [0, 1, 2, ...]",
+            ));
+        }
+    };
+    let mut sorted = seeds.clone();
+    sorted.sort_unstable();
+    sorted.dedup();
+    if sorted.len() != seeds.len() {
+        return Err(config_err(
+            path,
+            "`seeds` names a seed twice",
+            "list each seed once",
+        ));
+    }
+    Ok(seeds)
+}
+
+/// `[axes]`: each a non-empty list of values, in the file's order.
+fn axes(path: &Path, doc: &toml::Table) -> Result<Vec<(String, Vec<toml::Value>)>, SweepError> {
+    let mut axes = Vec::new();
+    match doc.get("axes") {
+        None => {}
+        Some(toml::Value::Table(t)) => {
+            for (k, v) in t {
+                match v {
+                    toml::Value::Array(a) if !a.is_empty() => axes.push((k.clone(), a.clone())),
+                    _ => {
+                        return Err(config_err(
+                            path,
+                            format!("axis `{k}` is not a non-empty list of values"),
+                            format!("write \"{k}\" = [value, value, ...] under [axes]"),
+                        ));
+                    }
+                }
+            }
+        }
+        Some(_) => {
+            return Err(config_err(
+                path,
+                "`axes` is not a table",
+                "write [axes] with \"section.key\" = [values] lines",
+            ));
+        }
+    }
+    Ok(axes)
+}
+
+/// `[slurm]` and `[slurm.<stage>]`: the sbatch resources, by `default` and stage name.
+fn slurm(path: &Path, doc: &toml::Table) -> Result<BTreeMap<String, toml::Table>, SweepError> {
+    let mut slurm = BTreeMap::new();
+    if let Some(v) = doc.get("slurm") {
+        let Some(t) = v.as_table() else {
+            return Err(config_err(
+                path,
+                "`slurm` is not a table",
+                "write [slurm] with cpus_per_task, mem, time",
+            ));
+        };
+        let (stages, default): (toml::Table, toml::Table) =
+            t.clone().into_iter().partition(|(_, v)| v.is_table());
+        slurm.insert("default".to_string(), default);
+        for (k, v) in stages {
+            if k.parse::<Stage>().is_err() {
+                return Err(config_err(
+                    path,
+                    format!("[slurm.{k}] names no stage"),
+                    format!("name one of {}", Stage::ALL.map(|s| s.name()).join(", ")),
+                ));
+            }
+            slurm.insert(k, v.as_table().cloned().unwrap_or_default());
+        }
+        for (k, t) in &slurm {
+            if let Some(bad) = t.keys().find(|x| !exec::SLURM_KEYS.contains(&x.as_str())) {
+                return Err(config_err(
+                    path,
+                    format!(
+                        "[slurm{}] has the unknown key `{bad}`",
+                        if k == "default" {
+                            String::new()
+                        } else {
+                            format!(".{k}")
+                        }
+                    ),
+                    format!("its keys are {}", exec::SLURM_KEYS.join(", ")),
+                ));
+            }
+        }
+    }
+    Ok(slurm)
+}
+
 impl Sweep {
     /// Read and check `path` (unknown keys, empty lists, axes of no setting are refused here, before any work).
     pub fn load(path: &Path) -> Result<Self, SweepError> {
-        let text = std::fs::read_to_string(path).map_err(|e| {
-            config_err(
-                path,
-                format!("cannot read the sweep file: {e}"),
-                "pass the path of a sweeps/<name>.toml file",
-            )
-        })?;
-        let doc: toml::Table = toml::from_str(&text).map_err(|e| {
-            config_err(
-                path,
-                format!("not valid TOML: {}", e.to_string().trim()),
-                "correct the line named",
-            )
-        })?;
+        let doc = read_doc(path)?;
         if let Some(k) = doc.keys().find(|k| !KEYS.contains(&k.as_str())) {
             return Err(config_err(
                 path,
@@ -110,100 +259,16 @@ impl Sweep {
                 format!("the keys of a sweep file are {}", KEYS.join(", ")),
             ));
         }
-        let strings = |key: &str| -> Result<Option<Vec<String>>, SweepError> {
-            match doc.get(key) {
-                None => Ok(None),
-                Some(toml::Value::Array(a)) if !a.is_empty() => a
-                    .iter()
-                    .map(|v| {
-                        v.as_str().map(String::from).ok_or_else(|| {
-                            config_err(path, format!("`{key}` holds {v}, not a string"), "quote it")
-                        })
-                    })
-                    .collect::<Result<Vec<_>, _>>()
-                    .map(Some),
-                Some(_) => Err(config_err(
-                    path,
-                    format!("`{key}` is not a non-empty list of strings"),
-                    format!("write {key} = [\"...\", ...]"),
-                )),
-            }
-        };
-        let string = |key: &str| -> Result<Option<String>, SweepError> {
-            match doc.get(key) {
-                None => Ok(None),
-                Some(toml::Value::String(s)) => Ok(Some(s.clone())),
-                Some(v) => Err(config_err(
-                    path,
-                    format!("`{key}` is {v}, not a string"),
-                    "quote it",
-                )),
-            }
-        };
-        let pipelines = strings("pipelines")?.ok_or_else(|| {
+        let pipelines = strings(path, &doc, "pipelines")?.ok_or_else(|| {
             config_err(
                 path,
                 "`pipelines` is missing",
                 "add pipelines = [\"pipelines/<dataset>.toml\", ...]",
             )
         })?;
-        let seeds = match doc.get("seeds") {
-            None => vec![0],
-            Some(toml::Value::Array(a)) if !a.is_empty() => a
-                .iter()
-                .map(|v| v.as_integer().and_then(|i| u64::try_from(i).ok()))
-                .collect::<Option<Vec<u64>>>()
-                .ok_or_else(|| {
-                    config_err(
-                        path,
-                        "`seeds` holds a value that is not a non-negative integer",
-                        "write seeds = [0, 1, 2, ...]",
-                    )
-                })?,
-            Some(_) => {
-                return Err(config_err(
-                    path,
-                    "`seeds` is not a non-empty list",
-                    "write seeds = [0, 1, 2, ...]",
-                ));
-            }
-        };
-        let mut sorted = seeds.clone();
-        sorted.sort_unstable();
-        sorted.dedup();
-        if sorted.len() != seeds.len() {
-            return Err(config_err(
-                path,
-                "`seeds` names a seed twice",
-                "list each seed once",
-            ));
-        }
-        let mut axes = Vec::new();
-        match doc.get("axes") {
-            None => {}
-            Some(toml::Value::Table(t)) => {
-                for (k, v) in t {
-                    match v {
-                        toml::Value::Array(a) if !a.is_empty() => axes.push((k.clone(), a.clone())),
-                        _ => {
-                            return Err(config_err(
-                                path,
-                                format!("axis `{k}` is not a non-empty list of values"),
-                                format!("write \"{k}\" = [value, value, ...] under [axes]"),
-                            ));
-                        }
-                    }
-                }
-            }
-            Some(_) => {
-                return Err(config_err(
-                    path,
-                    "`axes` is not a table",
-                    "write [axes] with \"section.key\" = [values] lines",
-                ));
-            }
-        }
-        let seed_keys = strings("seed_keys")?
+        let seeds = seeds(path, &doc)?;
+        let axes = axes(path, &doc)?;
+        let seed_keys = strings(path, &doc, "seed_keys")?
             .unwrap_or_else(|| SEED_KEYS.iter().map(|s| s.to_string()).collect());
         if let Some((k, _)) = axes.iter().find(|(k, _)| seed_keys.contains(k)) {
             return Err(config_err(
@@ -212,45 +277,7 @@ impl Sweep {
                 "list its values under seeds (or name other seed_keys)",
             ));
         }
-        let mut slurm = BTreeMap::new();
-        if let Some(v) = doc.get("slurm") {
-            let Some(t) = v.as_table() else {
-                return Err(config_err(
-                    path,
-                    "`slurm` is not a table",
-                    "write [slurm] with cpus_per_task, mem, time",
-                ));
-            };
-            let (stages, default): (toml::Table, toml::Table) =
-                t.clone().into_iter().partition(|(_, v)| v.is_table());
-            slurm.insert("default".to_string(), default);
-            for (k, v) in stages {
-                if k.parse::<Stage>().is_err() {
-                    return Err(config_err(
-                        path,
-                        format!("[slurm.{k}] names no stage"),
-                        format!("name one of {}", Stage::ALL.map(|s| s.name()).join(", ")),
-                    ));
-                }
-                slurm.insert(k, v.as_table().cloned().unwrap_or_default());
-            }
-            for (k, t) in &slurm {
-                if let Some(bad) = t.keys().find(|x| !exec::SLURM_KEYS.contains(&x.as_str())) {
-                    return Err(config_err(
-                        path,
-                        format!(
-                            "[slurm{}] has the unknown key `{bad}`",
-                            if k == "default" {
-                                String::new()
-                            } else {
-                                format!(".{k}")
-                            }
-                        ),
-                        format!("its keys are {}", exec::SLURM_KEYS.join(", ")),
-                    ));
-                }
-            }
-        }
+        let slurm = slurm(path, &doc)?;
         let name = path
             .file_stem()
             .and_then(|s| s.to_str())
@@ -261,8 +288,8 @@ impl Sweep {
             path: path.to_path_buf(),
             name,
             pipelines: pipelines.into_iter().map(PathBuf::from).collect(),
-            profile: string("profile")?,
-            data_dir: string("data_dir")?.map(PathBuf::from),
+            profile: string(path, &doc, "profile")?,
+            data_dir: string(path, &doc, "data_dir")?.map(PathBuf::from),
             seeds,
             seed_keys,
             axes,

@@ -145,29 +145,7 @@ pub fn write(plan: &Plan) -> Result<(PathBuf, PathBuf, String), SweepError> {
         float(&|r| r.seconds[2]),
         float(&|r| r.seconds[3]),
     ];
-    for (a, (_, ty)) in axes.iter().enumerate() {
-        let value = |r: &RunResult| run(r).settings[a].1.clone();
-        columns.push(match ty {
-            DataType::Int64 => Arc::new(Int64Array::from_iter_values(
-                rows.iter()
-                    .map(|(r, _, _)| value(r).as_integer().unwrap_or(0)),
-            )),
-            DataType::Float64 => Arc::new(Float64Array::from_iter_values(rows.iter().map(
-                |(r, _, _)| {
-                    let v = value(r);
-                    v.as_float()
-                        .or(v.as_integer().map(|i| i as f64))
-                        .unwrap_or(f64::NAN)
-                },
-            ))),
-            DataType::Boolean => Arc::new(BooleanArray::from_iter(
-                rows.iter().map(|(r, _, _)| value(r).as_bool()),
-            )),
-            _ => Arc::new(StringArray::from_iter_values(
-                rows.iter().map(|(r, _, _)| value_text(&value(r))),
-            )),
-        });
-    }
+    columns.extend(axis_columns(plan, &axes, &rows));
     let schema_ref = schema::sweep_results(&axes);
     let batch =
         RecordBatch::try_new(schema_ref.clone(), columns).expect("the columns follow the schema");
@@ -195,6 +173,40 @@ pub fn write(plan: &Plan) -> Result<(PathBuf, PathBuf, String), SweepError> {
     artifact::write_atomic(&md_path, md.as_bytes())?;
     write_report(plan, &results, &md)?;
     Ok((table, md_path, md))
+}
+
+/// One column per axis of the sweep, typed as the axis' values (see [`axis_type`]), over `rows`.
+fn axis_columns(
+    plan: &Plan,
+    axes: &[(String, DataType)],
+    rows: &[(&RunResult, u32, Option<f64>)],
+) -> Vec<ArrayRef> {
+    let run = |res: &RunResult| &plan.runs[res.run];
+    let mut columns: Vec<ArrayRef> = Vec::new();
+    for (a, (_, ty)) in axes.iter().enumerate() {
+        let value = |r: &RunResult| run(r).settings[a].1.clone();
+        columns.push(match ty {
+            DataType::Int64 => Arc::new(Int64Array::from_iter_values(
+                rows.iter()
+                    .map(|(r, _, _)| value(r).as_integer().unwrap_or(0)),
+            )),
+            DataType::Float64 => Arc::new(Float64Array::from_iter_values(rows.iter().map(
+                |(r, _, _)| {
+                    let v = value(r);
+                    v.as_float()
+                        .or(v.as_integer().map(|i| i as f64))
+                        .unwrap_or(f64::NAN)
+                },
+            ))),
+            DataType::Boolean => Arc::new(BooleanArray::from_iter(
+                rows.iter().map(|(r, _, _)| value(r).as_bool()),
+            )),
+            _ => Arc::new(StringArray::from_iter_values(
+                rows.iter().map(|(r, _, _)| value_text(&value(r))),
+            )),
+        });
+    }
+    columns
 }
 
 /// A figure of the sweep report: the dataset file, the axis, and its lines.
