@@ -2,7 +2,7 @@
 //! xy positions, median one-step distance 1, H = 8, θ = 0.99), with and without the TE filter, the scaling in
 //! rows (100k / 1M / 5M) and in graph size (≈500 / 5k / 20k nodes), and peak memory.
 //!
-//! `cargo bench --bench graph_etl` (needs ../shared/data). Each case runs in a fresh child process so that its
+//! `cargo bench --bench graph_etl` (reads the whole dataset from `GAS_DATASETS` or `datasets/`). Each case runs in a fresh child process so that its
 //! peak RSS (VmHWM) is its own. Prints one line per case.
 
 mod support;

@@ -1,6 +1,6 @@
 //! Planner decision latency (the execution rules of docs/method.md, Planner) at ≈5k graph nodes: the graph of 1M real
 //! pointmaze-giant-stitch states under the synthetic 32-d ψ with H = 3, queried along real trajectories.
-//! `cargo bench --bench plan_latency` (needs ../shared/data).
+//! `cargo bench --bench plan_latency` (reads the whole dataset from `GAS_DATASETS` or `datasets/`).
 
 mod support;
 

@@ -100,7 +100,7 @@ fn exact_on_the_bundled_pointmaze_sample() {
 
 #[test]
 fn exact_on_pointmaze_giant_stitch() {
-    let Some(input) = shared("pointmaze-giant-stitch-v0.npz") else {
+    let Some(input) = dataset("pointmaze-giant-stitch-v0.npz") else {
         return;
     };
     let dir = tempfile::tempdir().unwrap();

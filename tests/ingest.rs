@@ -158,7 +158,7 @@ fn equals_ogbench_load_dataset() {
         sample("scene-play-2ep.npz"),
         sample("pointmaze-medium-stitch-100ep.npz"),
     ];
-    inputs.extend(shared("pointmaze-giant-stitch-v0.npz"));
+    inputs.extend(dataset("pointmaze-giant-stitch-v0.npz"));
     for input in inputs {
         let dir = tempfile::tempdir().unwrap();
         let (code, _, err) = ingest(&input, dir.path(), &[]);
@@ -182,7 +182,7 @@ fn equals_ogbench_load_dataset() {
 
 #[test]
 fn giant_stitch_gives_a_million_transitions_in_5000_trajectories() {
-    let Some(input) = shared("pointmaze-giant-stitch-v0.npz") else {
+    let Some(input) = dataset("pointmaze-giant-stitch-v0.npz") else {
         return;
     };
     let dir = tempfile::tempdir().unwrap();

@@ -23,14 +23,18 @@ pub fn size<T>(full: T, tiny: T) -> T {
     if smoke() { tiny } else { full }
 }
 
-/// The dataset a bench reads: `../shared/data/<full>` normally, the repository's `data/<sample>` in a smoke run.
+/// The dataset a bench reads: `<GAS_DATASETS or datasets/>/<full>` normally (whole datasets from
+/// `scripts/ogbench-generate.sh`), the repository's `data/<sample>` in a smoke run.
 /// A missing file is an error in a smoke run (the samples are committed) and a loud notice otherwise.
 pub fn dataset(full: &str, sample: &str) -> Option<std::path::PathBuf> {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
     let p = if smoke() {
         root.join("data").join(sample)
     } else {
-        root.join("../shared/data").join(full)
+        std::env::var_os("GAS_DATASETS")
+            .map(std::path::PathBuf::from)
+            .unwrap_or_else(|| root.join("datasets"))
+            .join(full)
     };
     if p.exists() {
         return Some(p);

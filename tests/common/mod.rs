@@ -39,14 +39,23 @@ pub fn sample(name: &str) -> PathBuf {
     repo().join("data").join(name)
 }
 
-/// A file in ../shared/data, or None (with the reason printed) when it is absent.
-pub fn shared(name: &str) -> Option<PathBuf> {
-    let p = repo().join("../shared/data").join(name);
+/// The folder of whole OGBench datasets the extra tests read: `GAS_DATASETS`, else the repository's
+/// `datasets/` (where `scripts/ogbench-generate.sh` writes them).
+pub fn datasets_dir() -> PathBuf {
+    std::env::var_os("GAS_DATASETS")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| repo().join("datasets"))
+}
+
+/// A whole dataset file of [`datasets_dir`], or None (with the reason printed) when it is absent.
+pub fn dataset(name: &str) -> Option<PathBuf> {
+    let p = datasets_dir().join(name);
     if p.exists() {
         Some(p)
     } else {
         println!(
-            "SKIP: {} is not present (../shared/data is only on the project's machines)",
+            "SKIP: {} is not present (generate it with scripts/ogbench-generate.sh, or set GAS_DATASETS to a \
+             folder holding it)",
             p.display()
         );
         None
