@@ -6,7 +6,6 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use burn::module::Module;
-use burn::optim::GradientsParams;
 use burn::tensor::{Device, Tensor};
 use indicatif::ProgressBar;
 use rand_chacha::ChaCha8Rng;
@@ -19,10 +18,11 @@ use crate::nn::linear::{Matmul, Precision};
 use crate::nn::mlp::{Mlp, SequentialIds};
 use crate::params::{self, ParamError};
 use crate::tdr::{TdrError, TdrModel};
+use crate::training::fit::{Objective, RunInputs, Schedule, fit};
 use crate::training::transitions::{TransitionsError, read_transitions};
 use crate::training::{
-    AdamParams, LossWindow, ScalarF64, TrainError, backend_name, export_latest, io,
-    load_checkpoint, polyak, rec_err, save_checkpoint, tensor2, uniform,
+    AdamParams, LossWindow, ScalarF64, TrainError, backend_name, export_latest, io, rec_err,
+    tensor2, uniform,
 };
 
 /// Errors of the policy stage.
@@ -712,6 +712,54 @@ pub fn init_nets(
     (agent, target, cfg.adam.init())
 }
 
+/// The policy's part of the shared training loop ([`fit`]): batches with their subgoals, the value, critic
+/// and actor losses, and their metrics rows.
+struct AgentObjective<'a> {
+    data: &'a PolicyData,
+    cfg: &'a PolicyConfig,
+    net: &'a AgentNet,
+    device: &'a Device,
+}
+
+impl Objective<4> for AgentObjective<'_> {
+    type Online = Agent;
+    type Target = Critics;
+    type Batch = PolicyBatch;
+    type Parts = [Tensor<1>; 3];
+    type Row = PolicyMetricRow;
+    type Error = PolicyError;
+
+    fn sample(&self, rng: &mut ChaCha8Rng) -> PolicyBatch {
+        sample_batch(self.data, self.cfg, rng)
+    }
+
+    fn loss(
+        &self,
+        agent: &Agent,
+        target: &Critics,
+        b: &PolicyBatch,
+    ) -> (Tensor<1>, [Tensor<1>; 3]) {
+        losses(agent, target, b, self.cfg, self.net, self.device)
+    }
+
+    fn window_entries(&self, total: f64, parts: [Tensor<1>; 3]) -> [f64; 4] {
+        let [v, q, pi] = parts.map(|p| p.into_scalar_f64());
+        [total, v, q, pi]
+    }
+
+    fn row(
+        &self,
+        step: u64,
+        window: &LossWindow<4>,
+        _: &Agent,
+        _: &Critics,
+    ) -> (PolicyMetricRow, String) {
+        let row = PolicyMetricRow::of(step, window);
+        let message = format!("{row} {:.1} steps/s", window.steps_per_s());
+        (row, message)
+    }
+}
+
 /// `gas-etl train-policy`.
 pub fn train(
     transitions: &Path,
@@ -734,70 +782,33 @@ pub fn train(
     };
     let net = run.net();
     let device = Device::default().autodiff();
-    let (mut agent, mut target, mut optim) = init_nets(cfg, &net, &device);
-    let mut batch_rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x5851_f42d_4c95_7f2d);
-    let mut step = 0;
-    let mut metrics = Vec::new();
-    let mut resumed_from = None;
-    let mut window = LossWindow::<4>::new();
-    let (found, mut last_ckpt) = crate::training::starting_checkpoint(out);
-    if resume && let Some(ck) = found {
-        let st = resume_state(&ck, &run, cfg, &transitions_sha256, &model.weights_sha256)?;
-        (agent, target, optim) = load_checkpoint(&ck, agent, target, optim)?;
-        batch_rng.set_word_pos(st.rng_word_pos);
-        step = st.step;
-        window = st.window();
-        metrics = st.metrics;
-        resumed_from = Some(step);
-    }
-    progress.set_length(cfg.steps);
-    progress.set_position(step);
-    // small updates train faster on one thread: see training::default_train_threads
-    crate::training::on_threads(cfg.threads(), || -> Result<(), PolicyError> {
-        while step < cfg.steps {
-            let b = sample_batch(&data, cfg, &mut batch_rng);
-            let (total, parts) = losses(&agent, &target, &b, cfg, &net, &device);
-            let lv = total.clone().into_scalar_f64();
-            if !lv.is_finite() {
-                return Err(TrainError::NonFiniteLoss {
-                    step: step + 1,
-                    last: last_ckpt,
-                }
-                .into());
-            }
-            let grads = GradientsParams::from_grads(total.backward(), &agent);
-            agent = optim.step(cfg.lr, agent, grads);
-            target = polyak(&agent, target, cfg.polyak);
-            step += 1;
-            let [v, q, pi] = parts.map(|p| p.into_scalar_f64());
-            window.add([lv, v, q, pi]);
-            if step % cfg.log_every == 0 || step == cfg.steps {
-                let row = PolicyMetricRow::of(step, &window);
-                progress.set_message(format!("{row} {:.1} steps/s", window.steps_per_s()));
-                metrics.push(row);
-                window = LossWindow::new();
-            }
-            // a stop asked for by a signal: a checkpoint at this step, the metrics window with it
-            let stop = crate::interrupt::requested();
-            if step % cfg.checkpoint_every == 0 || step == cfg.steps || stop.is_some() {
-                let st = PolicyState::now(
-                    step,
-                    &batch_rng,
-                    cfg.matmul(),
-                    &transitions_sha256,
-                    Some(&model.weights_sha256),
-                    &metrics,
-                )
-                .with_window(&window);
-                last_ckpt = save_checkpoint(out, &run, &agent, &target, &optim, &st, step)?
-                    .display()
-                    .to_string();
-            }
-            crate::training::interrupted(stop, step, &last_ckpt)?;
-            progress.set_position(step);
-        }
-        Ok(())
-    })??;
+    let nets = init_nets(cfg, &net, &device);
+    let batch_rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x5851_f42d_4c95_7f2d);
+    let objective = AgentObjective {
+        data: &data,
+        cfg,
+        net: &net,
+        device: &device,
+    };
+    let schedule = Schedule {
+        steps: cfg.steps,
+        lr: cfg.lr,
+        polyak: cfg.polyak,
+        log_every: cfg.log_every,
+        checkpoint_every: cfg.checkpoint_every,
+        threads: cfg.threads(),
+        matmul: cfg.matmul(),
+    };
+    let inputs = RunInputs {
+        config: &run,
+        transitions_sha256: &transitions_sha256,
+        tdr_sha256: Some(&model.weights_sha256),
+    };
+    let check = |ck: &Path| resume_state(ck, &run, cfg, &transitions_sha256, &model.weights_sha256);
+    let fitted = fit(
+        &objective, &schedule, out, &inputs, nets, batch_rng, resume, check, progress,
+    )?;
+    let (step, resumed_from, metrics) = (fitted.steps, fitted.resumed_from, fitted.metrics);
     export_latest(out)?;
     let inputs = [
         ("transitions".to_string(), transitions_sha256),

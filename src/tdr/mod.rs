@@ -14,7 +14,6 @@ use std::time::Instant;
 
 use arrow_array::{ArrayRef, Float64Array, RecordBatch, UInt64Array};
 use burn::module::Module;
-use burn::optim::GradientsParams;
 use burn::tensor::{Device, Tensor};
 use indicatif::ProgressBar;
 use rand_chacha::ChaCha8Rng;
@@ -28,10 +27,10 @@ use crate::nn::linear;
 use crate::nn::mlp::Mlp;
 use crate::params::{self, ParamError};
 use crate::training::AdamParams;
+use crate::training::fit::{Objective, RunInputs, Schedule, fit};
 use crate::training::transitions::{TransitionData, TransitionsError, read_transitions, read_xy};
 use crate::training::{
-    LossWindow, ScalarF64, TrainError, backend_name, export_latest, load_checkpoint, polyak,
-    rec_err, save_checkpoint, tensor2, uniform,
+    LossWindow, ScalarF64, TrainError, backend_name, export_latest, rec_err, tensor2, uniform,
 };
 use model::{PsiNet, Tdr, value};
 
@@ -603,6 +602,58 @@ impl MetricRow {
     }
 }
 
+/// ψ's part of the shared training loop ([`fit`]): batches, the expectile loss, and metrics rows with the
+/// validation loss every `val_every` steps.
+struct PsiObjective<'a> {
+    data: &'a TransitionData,
+    val: Option<&'a TransitionData>,
+    cfg: &'a TdrConfig,
+    device: &'a Device,
+}
+
+impl Objective<2> for PsiObjective<'_> {
+    type Online = Tdr;
+    type Target = Tdr;
+    type Batch = Batch;
+    type Parts = Tensor<1>;
+    type Row = MetricRow;
+    type Error = TdrError;
+
+    fn sample(&self, rng: &mut ChaCha8Rng) -> Batch {
+        sample_batch(self.data, self.cfg, rng)
+    }
+
+    fn loss(&self, online: &Tdr, target: &Tdr, batch: &Batch) -> (Tensor<1>, Tensor<1>) {
+        loss(online, target, batch, self.cfg, self.device)
+    }
+
+    fn window_entries(&self, total: f64, dist: Tensor<1>) -> [f64; 2] {
+        [total, dist.into_scalar_f64()]
+    }
+
+    fn row(
+        &self,
+        step: u64,
+        window: &LossWindow<2>,
+        online: &Tdr,
+        target: &Tdr,
+    ) -> (MetricRow, String) {
+        let cfg = self.cfg;
+        let val_loss = match (self.val, cfg.val_every) {
+            (Some(v), e) if e > 0 && (step.is_multiple_of(e) || step == cfg.steps) => {
+                Some(validation_loss(online, target, v, cfg, step, self.device))
+            }
+            _ => None,
+        };
+        let row = MetricRow::of(step, window, val_loss);
+        let message = format!(
+            "loss {:.4} dist {:.2} {:.1} steps/s",
+            row.loss, row.mean_distance, row.steps_per_s
+        );
+        (row, message)
+    }
+}
+
 /// `gas-etl train-tdr`: train ψ on a transitions table, checkpointing into `out`; `resume` continues from the
 /// latest checkpoint exactly (same weights, optimiser state and batch RNG as an uninterrupted run).
 pub fn train(
@@ -621,78 +672,33 @@ pub fn train(
     };
     let transitions_sha256 = artifact::file_sha256(transitions)?;
     let device = Device::default().autodiff();
-    let (mut online, mut target, mut optim) = init_nets(cfg, data.dim, &device);
-    let mut batch_rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x9e37_79b9_7f4a_7c15);
-    let mut step = 0u64;
-    let mut metrics: Vec<MetricRow> = Vec::new();
-    let mut resumed_from = None;
-    let mut window = LossWindow::<2>::new();
-    let (found, mut last_ckpt) = crate::training::starting_checkpoint(out);
-    if resume && let Some(ck) = found {
-        let state = resume_state(&ck, &run, cfg, &transitions_sha256)?;
-        (online, target, optim) = load_checkpoint(&ck, online, target, optim)?;
-        batch_rng.set_word_pos(state.rng_word_pos);
-        step = state.step;
-        window = state.window();
-        metrics = state.metrics;
-        resumed_from = Some(step);
-        tracing::info!(step, "resumed from {}", ck.display());
-    }
-    progress.set_length(cfg.steps);
-    progress.set_position(step);
-    // small updates train faster on one thread: see training::default_train_threads
-    crate::training::on_threads(cfg.threads(), || -> Result<(), TdrError> {
-        while step < cfg.steps {
-            let batch = sample_batch(&data, cfg, &mut batch_rng);
-            let (l, dist) = loss(&online, &target, &batch, cfg, &device);
-            let lv: f64 = l.clone().into_scalar_f64();
-            if !lv.is_finite() {
-                return Err(TrainError::NonFiniteLoss {
-                    step: step + 1,
-                    last: last_ckpt,
-                }
-                .into());
-            }
-            let grads = GradientsParams::from_grads(l.backward(), &online);
-            online = optim.step(cfg.lr, online, grads);
-            target = polyak(&online, target, cfg.polyak);
-            step += 1;
-            window.add([lv, dist.into_scalar_f64()]);
-            if step.is_multiple_of(cfg.log_every) || step == cfg.steps {
-                let val_loss = match (&val_data, cfg.val_every) {
-                    (Some(v), e) if e > 0 && (step.is_multiple_of(e) || step == cfg.steps) => {
-                        Some(validation_loss(&online, &target, v, cfg, step, &device))
-                    }
-                    _ => None,
-                };
-                let row = MetricRow::of(step, &window, val_loss);
-                progress.set_message(format!(
-                    "loss {:.4} dist {:.2} {:.1} steps/s",
-                    row.loss, row.mean_distance, row.steps_per_s
-                ));
-                metrics.push(row);
-                window = LossWindow::new();
-            }
-            // a stop asked for by a signal: a checkpoint at this step, the metrics window with it
-            let stop = crate::interrupt::requested();
-            if step.is_multiple_of(cfg.checkpoint_every) || step == cfg.steps || stop.is_some() {
-                let state = TrainState::now(
-                    step,
-                    &batch_rng,
-                    cfg.matmul(),
-                    &transitions_sha256,
-                    None,
-                    &metrics,
-                )
-                .with_window(&window);
-                let ck = save_checkpoint(out, &run, &online, &target, &optim, &state, step)?;
-                last_ckpt = ck.display().to_string();
-            }
-            crate::training::interrupted(stop, step, &last_ckpt)?;
-            progress.set_position(step);
-        }
-        Ok(())
-    })??;
+    let nets = init_nets(cfg, data.dim, &device);
+    let batch_rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x9e37_79b9_7f4a_7c15);
+    let objective = PsiObjective {
+        data: &data,
+        val: val_data.as_ref(),
+        cfg,
+        device: &device,
+    };
+    let schedule = Schedule {
+        steps: cfg.steps,
+        lr: cfg.lr,
+        polyak: cfg.polyak,
+        log_every: cfg.log_every,
+        checkpoint_every: cfg.checkpoint_every,
+        threads: cfg.threads(),
+        matmul: cfg.matmul(),
+    };
+    let inputs = RunInputs {
+        config: &run,
+        transitions_sha256: &transitions_sha256,
+        tdr_sha256: None,
+    };
+    let check = |ck: &Path| resume_state(ck, &run, cfg, &transitions_sha256);
+    let fitted = fit(
+        &objective, &schedule, out, &inputs, nets, batch_rng, resume, check, progress,
+    )?;
+    let (step, resumed_from, metrics) = (fitted.steps, fitted.resumed_from, fitted.metrics);
     export_latest(out)?;
     let mut inputs = BTreeMap::new();
     inputs.insert("transitions".into(), transitions_sha256);

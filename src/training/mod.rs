@@ -3,6 +3,7 @@
 //! slices, and the name of the backend a run trains on. It knows nothing of either model.
 
 pub mod adam;
+pub mod fit;
 pub mod transitions;
 
 use std::path::{Path, PathBuf};
