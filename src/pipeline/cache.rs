@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 
 use super::{PipelineError, StageRecord, io_err};
 use crate::artifact;
+use crate::training::CheckpointState;
 
 /// sha256 of a data file, cached by (path, size, mtime) in `cache` so that a rerun does not reread it.
 pub(super) fn input_sha256(file: &Path, cache: &Path) -> Result<String, PipelineError> {
@@ -182,8 +183,6 @@ pub(super) fn continue_shorter_run(
     else {
         return Ok(None);
     };
-    let resumable =
-        |s: &Value| s["backend"] == crate::training::backend_name() && s["matmul"] == matmul.name();
     let aligned = |step: u64| {
         ["log_every", "val_every"].iter().all(|k| {
             let every = rec.config.get(*k).and_then(Value::as_u64).unwrap_or(0);
@@ -217,13 +216,14 @@ pub(super) fn continue_shorter_run(
             if crate::training::checkpoint_intact(&ck.path()).is_err() {
                 continue;
             }
-            let state: Option<Value> = std::fs::read(ck.path().join("state.json"))
-                .ok()
-                .and_then(|b| serde_json::from_slice(&b).ok());
+            // the trainer's own answer: the same backend and matrix products
+            let state: Option<CheckpointState<serde::de::IgnoredAny>> =
+                std::fs::read(ck.path().join("state.json"))
+                    .ok()
+                    .and_then(|b| serde_json::from_slice(&b).ok());
             let Some(step) = state
-                .as_ref()
-                .filter(|s| resumable(s))
-                .and_then(|s| s["step"].as_u64())
+                .filter(|s| s.resumable_with(&ck.path(), matmul).is_ok())
+                .map(|s| s.step)
             else {
                 continue;
             };

@@ -19,10 +19,10 @@ use crate::nn::mlp::{Mlp, SequentialIds};
 use crate::params::{self, ParamError};
 use crate::tdr::{TdrError, TdrModel};
 use crate::training::fit::{Objective, RunInputs, Schedule, fit};
+use crate::training::run_dir::{load_weights, read_run};
 use crate::training::transitions::{TransitionsError, read_transitions};
 use crate::training::{
-    AdamParams, LossWindow, ScalarF64, TrainError, backend_name, export_latest, io, rec_err,
-    tensor2, uniform,
+    AdamParams, LossWindow, ScalarF64, TrainError, backend_name, export_latest, tensor2, uniform,
 };
 
 /// Errors of the policy stage.
@@ -873,41 +873,18 @@ pub struct Policy {
 
 impl Policy {
     pub fn load(dir: &Path) -> Result<Self, PolicyError> {
-        let cfg_path = dir.join("config.json");
         let fix = "point --policy at a directory written by `gas-etl train-policy`";
-        let config: RunConfig =
-            serde_json::from_str(&std::fs::read_to_string(&cfg_path).map_err(|e| {
-                TrainError::Checkpoint {
-                    path: cfg_path.clone(),
-                    msg: e.to_string(),
-                    fix: fix.into(),
-                }
-            })?)
-            .map_err(|e| TrainError::Checkpoint {
-                path: cfg_path.clone(),
-                msg: format!("not a policy config ({e})"),
+        let (config, state): (RunConfig, Option<PolicyState>) = read_run(dir, "policy", fix)?;
+        let tdr_sha256 = state
+            .and_then(|st| st.tdr_sha256)
+            .ok_or_else(|| TrainError::Checkpoint {
+                path: dir.join("state.json"),
+                msg: "no state.json with the ψ it was trained on (tdr_sha256): not a policy directory".into(),
                 fix: fix.into(),
             })?;
-        let st: PolicyState = serde_json::from_str(
-            &std::fs::read_to_string(dir.join("state.json")).map_err(io(dir))?,
-        )
-        .map_err(|e| TrainError::Checkpoint {
-            path: dir.to_path_buf(),
-            msg: e.to_string(),
-            fix: fix.into(),
-        })?;
-        let tdr_sha256 = st.tdr_sha256.ok_or_else(|| TrainError::Checkpoint {
-            path: dir.join("state.json"),
-            msg: "no tdr_sha256: not a policy checkpoint".into(),
-            fix: fix.into(),
-        })?;
         let device = Device::default();
         let mut rng = ChaCha8Rng::seed_from_u64(config.params.seed);
-        let agent = config.net().init(&mut rng, &device);
-        let w = dir.join("model.bpk");
-        let agent = agent
-            .try_load_record(burn::store::ModuleRecord::load(&w).map_err(rec_err(&w, fix))?)
-            .map_err(rec_err(&w, fix))?;
+        let agent = load_weights(config.net().init(&mut rng, &device), dir)?;
         Ok(Self {
             config,
             agent,

@@ -28,9 +28,10 @@ use crate::nn::mlp::Mlp;
 use crate::params::{self, ParamError};
 use crate::training::AdamParams;
 use crate::training::fit::{Objective, RunInputs, Schedule, fit};
+use crate::training::run_dir::{load_weights, read_run};
 use crate::training::transitions::{TransitionData, TransitionsError, read_transitions, read_xy};
 use crate::training::{
-    LossWindow, ScalarF64, TrainError, backend_name, export_latest, rec_err, tensor2, uniform,
+    LossWindow, ScalarF64, TrainError, backend_name, export_latest, tensor2, uniform,
 };
 use model::{PsiNet, Tdr, value};
 
@@ -401,43 +402,15 @@ impl TdrModel {
 
     /// Load the exported model of a run directory (`DIR/model.bpk` + `DIR/config.json`), or a checkpoint dir.
     pub fn load(dir: &Path) -> Result<Self, TdrError> {
-        let cfg_path = dir.join("config.json");
-        let text = std::fs::read_to_string(&cfg_path).map_err(|e| TrainError::Checkpoint {
-            path: cfg_path.clone(),
-            msg: e.to_string(),
-            fix: "point --tdr at a directory written by `gas-etl train-tdr`".into(),
-        })?;
-        let config: RunConfig =
-            serde_json::from_str(&text).map_err(|e| TrainError::Checkpoint {
-                path: cfg_path.clone(),
-                msg: format!("not a TDR config ({e})"),
-                fix: "point --tdr at a directory written by `gas-etl train-tdr`".into(),
-            })?;
-        let state_path = dir.join("state.json");
-        let state = std::fs::read_to_string(&state_path)
-            .ok()
-            .and_then(|s| serde_json::from_str::<TrainState>(&s).ok());
-        if let Some(st) = &state
-            && st.backend != backend_name()
-        {
-            return Err(TrainError::Checkpoint {
-                path: state_path,
-                msg: format!(
-                    "written by the `{}` backend, this build runs `{}`",
-                    st.backend,
-                    backend_name()
-                ),
-                fix: "use a build with that backend feature, or retrain".into(),
-            }
-            .into());
-        }
+        let (config, state): (RunConfig, Option<TrainState>) = read_run(
+            dir,
+            "TDR",
+            "point --tdr at a directory written by `gas-etl train-tdr`",
+        )?;
         let device = Device::default();
         let mut rng = ChaCha8Rng::seed_from_u64(config.params.seed);
-        let net = config.net().init(&mut rng, &device);
+        let net = load_weights(config.net().init(&mut rng, &device), dir)?;
         let wpath = dir.join("model.bpk");
-        let fix = "the checkpoint does not match its config.json (another config?); retrain or restore the directory";
-        let record = burn::store::ModuleRecord::load(&wpath).map_err(rec_err(&wpath, fix))?;
-        let net = net.try_load_record(record).map_err(rec_err(&wpath, fix))?;
         let weights_sha256 = artifact::file_sha256(&wpath)?;
         let net = net.members.into_iter().next().expect("ensemble ≥ 1");
         Ok(Self {

@@ -4,6 +4,7 @@
 
 pub mod adam;
 pub mod fit;
+pub mod run_dir;
 pub mod transitions;
 
 use std::path::{Path, PathBuf};
@@ -612,6 +613,42 @@ impl<M: Clone> CheckpointState<M> {
     }
 }
 
+impl<M> CheckpointState<M> {
+    /// Whether this build can continue the state (checkpoint `ck`) with `matmul` products: the same backend
+    /// and the same products, or the trainer's error saying which differs and what to do.
+    pub fn resumable_with(&self, ck: &Path, matmul: Matmul) -> Result<(), TrainError> {
+        let bad = |msg: String, fix: String| TrainError::Checkpoint {
+            path: ck.to_path_buf(),
+            msg,
+            fix,
+        };
+        if self.backend != backend_name() {
+            return Err(bad(
+                format!(
+                    "written by the `{}` backend, this build runs `{}`",
+                    self.backend,
+                    backend_name()
+                ),
+                "resume with a build of that backend".into(),
+            ));
+        }
+        if self.matmul != matmul.name() {
+            let was = if self.matmul == "f32" { "f32" } else { "bf16" };
+            return Err(bad(
+                format!(
+                    "trained with {} matrix products, this run would use {}",
+                    self.matmul,
+                    matmul.name()
+                ),
+                format!(
+                    "resume with the precision it was trained with (precision \"{was}\"), or train into a new directory"
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// Read checkpoint `ck` for an exact resume and return its state. Refused unless its `config.json` equals `cfg`
 /// once `relax` has copied over what may change between runs (more steps, the precision setting), and unless it
 /// was written by this backend, with the products `matmul` and on the table whose sha256 is `transitions`.
@@ -648,31 +685,7 @@ where
     let state: CheckpointState<M> =
         serde_json::from_str(&std::fs::read_to_string(&state_path).map_err(io(&state_path))?)
             .map_err(|e| bad(ck, e.to_string(), DAMAGED_CHECKPOINT_FIX))?;
-    if state.backend != backend_name() {
-        return Err(bad(
-            ck,
-            format!(
-                "written by the `{}` backend, this build runs `{}`",
-                state.backend,
-                backend_name()
-            ),
-            "resume with a build of that backend",
-        ));
-    }
-    if state.matmul != matmul.name() {
-        let was = if state.matmul == "f32" { "f32" } else { "bf16" };
-        return Err(bad(
-            ck,
-            format!(
-                "trained with {} matrix products, this run would use {}",
-                state.matmul,
-                matmul.name()
-            ),
-            &format!(
-                "resume with the precision it was trained with (precision \"{was}\"), or train into a new directory"
-            ),
-        ));
-    }
+    state.resumable_with(ck, matmul)?;
     if state.transitions_sha256 != transitions {
         return Err(bad(
             ck,
