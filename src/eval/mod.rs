@@ -318,6 +318,29 @@ fn load_checked(
     Ok((model, policy, graph))
 }
 
+/// Refuse an environment whose observation or action width is not the policy's.
+fn check_env_widths(
+    bridge: &Bridge,
+    policy: &Policy,
+    policy_dir: &Path,
+    env: &str,
+) -> Result<(), EvalError> {
+    if bridge.info.obs_dim != policy.config.obs_dim
+        || bridge.info.action_dim != policy.config.action_dim
+    {
+        return Err(EvalError::Refused(format!(
+            "{}: the policy takes observations of width {} and actions of width {}, {} has {} and {}; fix: evaluate on the environment of the training dataset",
+            policy_dir.display(),
+            policy.config.obs_dim,
+            policy.config.action_dim,
+            env,
+            bridge.info.obs_dim,
+            bridge.info.action_dim
+        )));
+    }
+    Ok(())
+}
+
 /// Run every episode, spread over `run.knobs.workers` bridge processes; results come back ordered by task (in
 /// `cfg.tasks` order) then episode, whatever the number of workers.
 pub fn evaluate(
@@ -332,19 +355,7 @@ pub fn evaluate(
     let planner = Planner::new(&graph, cfg.planner());
     let first = Bridge::start(&run.python, &run.script, &cfg.env, run.knobs.timeout)
         .map_err(EvalError::StartEnv)?;
-    if first.info.obs_dim != policy.config.obs_dim
-        || first.info.action_dim != policy.config.action_dim
-    {
-        return Err(EvalError::Refused(format!(
-            "{}: the policy takes observations of width {} and actions of width {}, {} has {} and {}; fix: evaluate on the environment of the training dataset",
-            policy_dir.display(),
-            policy.config.obs_dim,
-            policy.config.action_dim,
-            cfg.env,
-            first.info.obs_dim,
-            first.info.action_dim
-        )));
-    }
+    check_env_widths(&first, &policy, policy_dir, &cfg.env)?;
     let limit = if cfg.max_steps > 0 {
         cfg.max_steps
     } else {
@@ -396,18 +407,7 @@ pub fn evaluate(
             .map(|h| h.join().expect("evaluation worker panicked"))
             .collect()
     });
-    let mut done = Vec::with_capacity(jobs.len());
-    let mut failure: Option<(usize, EvalError)> = None;
-    for o in outcomes {
-        match o {
-            Ok(v) => done.extend(v),
-            Err((j, e)) => {
-                if failure.as_ref().is_none_or(|(k, _)| j < *k) {
-                    failure = Some((j, e));
-                }
-            }
-        }
-    }
+    let (mut done, failure) = gather(outcomes, jobs.len());
     // first: a terminal's Ctrl-C also reaches the bridges, whose episodes then fail
     if let Some(signal) = crate::interrupt::requested() {
         return Err(EvalError::Interrupted {
@@ -421,6 +421,29 @@ pub fn evaluate(
     }
     done.sort_by_key(|(j, _)| *j);
     Ok(done.into_iter().map(|(_, r)| r).collect())
+}
+
+/// A failed job's index and its error.
+type JobFailure = (usize, EvalError);
+
+/// The workers' finished episodes, and the failure of the earliest job that failed (if any).
+fn gather(
+    outcomes: Vec<WorkerOutcome>,
+    n_jobs: usize,
+) -> (Vec<(usize, EpisodeResult)>, Option<JobFailure>) {
+    let mut done = Vec::with_capacity(n_jobs);
+    let mut failure: Option<JobFailure> = None;
+    for o in outcomes {
+        match o {
+            Ok(v) => done.extend(v),
+            Err((j, e)) => {
+                if failure.as_ref().is_none_or(|(k, _)| j < *k) {
+                    failure = Some((j, e));
+                }
+            }
+        }
+    }
+    (done, failure)
 }
 
 /// A worker's finished episodes (with their job index), or its failure and the job that failed.

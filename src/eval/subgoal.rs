@@ -15,10 +15,12 @@ use rand_core::SeedableRng;
 use serde::Serialize;
 
 use crate::artifact::{self, table};
-use crate::eval::env::Bridge;
+use crate::eval::env::{Bridge, EnvError};
 use crate::eval::{EvalError, EvalRun};
 use crate::graph::embeddings::dist;
-use crate::training::transitions::read_transitions;
+use crate::policy::Policy;
+use crate::tdr::TdrModel;
+use crate::training::transitions::{TransitionData, read_transitions};
 use crate::training::uniform;
 
 /// When a state matches a subgoal, by observation.
@@ -179,6 +181,83 @@ pub struct SubgoalConfig {
     pub seed: u64,
 }
 
+/// One trial of [`subgoal_eval`]: whether the goal was reached (and already at the start), whether it was an
+/// object trial (the objects differ at the start) and the objects came to match, and the ψ-distance to the goal
+/// at the start and the least on the way.
+struct Trial {
+    ok: bool,
+    at_start: bool,
+    object_trial: bool,
+    objects_done: bool,
+    start: f64,
+    least: f64,
+}
+
+/// Walk the policy from `obs` (a restored state) towards `goal_obs` for at most `cfg.budget` steps.
+fn walk(
+    bridge: &mut Bridge,
+    policy: &Policy,
+    model: &TdrModel,
+    cfg: &SubgoalConfig,
+    mut obs: Vec<f32>,
+    goal_obs: &[f32],
+) -> Result<Trial, EnvError> {
+    let embed = |obs: &[f32]| model.embed_rows(obs, &ProgressBar::hidden());
+    let goal = embed(goal_obs);
+    let mut h = embed(&obs);
+    let start = dist(&h, &goal);
+    let at_start = cfg.criterion.matches(&obs, goal_obs);
+    let object_trial = cfg.criterion.objects_match(&obs, goal_obs) == Some(false);
+    let mut objects_done = false;
+    let (mut ok, mut least) = (at_start, start);
+    for _ in 0..cfg.budget {
+        if ok {
+            break;
+        }
+        let s = bridge.step(&policy.action(&obs, &h, &goal))?;
+        obs = s.obs;
+        h = embed(&obs); // ψ of the new state: the distance now, and the next action's input
+        least = least.min(dist(&h, &goal));
+        ok = cfg.criterion.matches(&obs, goal_obs);
+        objects_done |= cfg.criterion.objects_match(&obs, goal_obs) == Some(true);
+        if s.terminated || s.truncated {
+            break;
+        }
+    }
+    Ok(Trial {
+        ok,
+        at_start,
+        object_trial,
+        objects_done,
+        start,
+        least,
+    })
+}
+
+/// The trials' start rows, drawn from `cfg.seed` among the rows whose subgoal `cfg.ahead` steps on lies in the
+/// same trajectory.
+fn pick_starts(
+    data: &TransitionData,
+    cfg: &SubgoalConfig,
+    transitions: &Path,
+) -> Result<Vec<usize>, EvalError> {
+    // start rows whose subgoal lies in the same trajectory
+    let starts: Vec<usize> = (0..data.len())
+        .filter(|&i| i + cfg.ahead as usize <= data.traj_end[i] as usize)
+        .collect();
+    if starts.is_empty() {
+        return Err(EvalError::Refused(format!(
+            "{}: no trajectory is longer than {} steps; fix: a smaller --ahead",
+            transitions.display(),
+            cfg.ahead
+        )));
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+    Ok((0..cfg.trials)
+        .map(|_| starts[(uniform(&mut rng) * starts.len() as f64) as usize % starts.len()])
+        .collect())
+}
+
 /// Run the trials on the states of `transitions` (best the held-back `-val` table).
 pub fn subgoal_eval(
     policy_dir: &Path,
@@ -195,21 +274,7 @@ pub fn subgoal_eval(
         data.row(0),
     )?;
     let states = read_states(transitions)?;
-    // start rows whose subgoal lies in the same trajectory
-    let starts: Vec<usize> = (0..data.len())
-        .filter(|&i| i + cfg.ahead as usize <= data.traj_end[i] as usize)
-        .collect();
-    if starts.is_empty() {
-        return Err(EvalError::Refused(format!(
-            "{}: no trajectory is longer than {} steps; fix: a smaller --ahead",
-            transitions.display(),
-            cfg.ahead
-        )));
-    }
-    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
-    let picks: Vec<usize> = (0..cfg.trials)
-        .map(|_| starts[(uniform(&mut rng) * starts.len() as f64) as usize % starts.len()])
-        .collect();
+    let picks = pick_starts(&data, cfg, transitions)?;
     let mut bridge = Bridge::start(&run.python, &run.script, &cfg.env, run.knobs.timeout)
         .map_err(EvalError::StartEnv)?;
     if bridge.info.obs_dim != data.dim {
@@ -223,7 +288,6 @@ pub fn subgoal_eval(
     }
     progress.set_length(picks.len() as u64);
     let (wp, wv, wb) = states.widths;
-    let embed = |obs: &[f32]| model.embed_rows(obs, &ProgressBar::hidden());
     let (mut won, mut trivial, mut won_nontrivial) = (0usize, 0usize, 0usize);
     let (mut left, mut restore) = (Vec::new(), 0f64);
     let mut objects = (0usize, 0usize);
@@ -235,7 +299,7 @@ pub fn subgoal_eval(
         };
         bridge.reset(1, cfg.seed + k as u64).map_err(env_err)?;
         let buttons = (wb > 0).then(|| &states.buttons[i * wb..(i + 1) * wb]);
-        let mut obs = bridge
+        let obs = bridge
             .set_state(
                 &states.qpos[i * wp..(i + 1) * wp],
                 &states.qvel[i * wv..(i + 1) * wv],
@@ -248,29 +312,14 @@ pub fn subgoal_eval(
             }
         }
         let goal_obs = data.row(i + cfg.ahead as usize);
-        let goal = embed(goal_obs);
-        let mut h = embed(&obs);
-        let start = dist(&h, &goal);
-        let at_start = cfg.criterion.matches(&obs, goal_obs);
-        let object_trial = cfg.criterion.objects_match(&obs, goal_obs) == Some(false);
-        let mut objects_done = false;
-        let (mut ok, mut least) = (at_start, start);
-        for _ in 0..cfg.budget {
-            if ok {
-                break;
-            }
-            let s = bridge
-                .step(&policy.action(&obs, &h, &goal))
-                .map_err(env_err)?;
-            obs = s.obs;
-            h = embed(&obs); // ψ of the new state: the distance now, and the next action's input
-            least = least.min(dist(&h, &goal));
-            ok = cfg.criterion.matches(&obs, goal_obs);
-            objects_done |= cfg.criterion.objects_match(&obs, goal_obs) == Some(true);
-            if s.terminated || s.truncated {
-                break;
-            }
-        }
+        let Trial {
+            ok,
+            at_start,
+            object_trial,
+            objects_done,
+            start,
+            least,
+        } = walk(&mut bridge, &policy, &model, cfg, obs, goal_obs).map_err(env_err)?;
         objects.0 += object_trial as usize;
         objects.1 += (object_trial && objects_done) as usize;
         won += ok as usize;

@@ -265,6 +265,59 @@ fn scan(sql: &str) -> Option<Scan> {
     Some(out)
 }
 
+/// Load the tables the query names (all when it could not be scanned), each with only the columns it names.
+fn load_tables(
+    conn: &Connection,
+    tables: &[(&str, PathBuf)],
+    scanned: Option<&Scan>,
+) -> Result<(), LoadError> {
+    for (name, path) in tables {
+        let (named, wanted) = match scanned {
+            Some(s) => (
+                s.words.contains(&name.to_lowercase()),
+                Some((&s.words, s.wildcard)),
+            ),
+            None => (true, None),
+        };
+        if !named {
+            continue;
+        }
+        let wants = |col: &str| match wanted {
+            Some((words, wildcard)) => wildcard || words.contains(&col.to_lowercase()),
+            None => true,
+        };
+        sql::load(conn, name, path, wants)?;
+    }
+    Ok(())
+}
+
+/// Let the connection's statements only read (SELECT, the tables' columns, functions but `load_extension`); a
+/// refused action is named in `seen` for the error.
+fn read_only(conn: &mut Connection, seen: Arc<Mutex<Option<String>>>) -> rusqlite::Result<()> {
+    conn.authorizer(Some(move |ctx: AuthContext<'_>| {
+        let what = match ctx.action {
+            AuthAction::Select | AuthAction::Read { .. } | AuthAction::Recursive => {
+                return Authorization::Allow;
+            }
+            AuthAction::Function { function_name }
+                if !function_name.eq_ignore_ascii_case("load_extension") =>
+            {
+                return Authorization::Allow;
+            }
+            AuthAction::Function { function_name } => format!("the function {function_name}"),
+            AuthAction::Pragma { pragma_name, .. } => format!("PRAGMA {pragma_name}"),
+            AuthAction::Attach { .. } => "ATTACH".to_string(),
+            other => format!("{other:?}")
+                .split([' ', '{'])
+                .next()
+                .unwrap_or("it")
+                .to_uppercase(),
+        };
+        *seen.lock().expect("authorizer lock") = Some(what);
+        Authorization::Deny
+    }))
+}
+
 /// Run `sql` over the given named Parquet tables.
 pub fn query_tables(tables: &[(&str, PathBuf)], sql: &str) -> Result<Answer, QueryError> {
     let known = tables
@@ -291,51 +344,12 @@ pub fn query_tables(tables: &[(&str, PathBuf)], sql: &str) -> Result<Answer, Que
     conn.set_limit(Limit::SQLITE_LIMIT_ATTACHED, 0)
         .map_err(sqlite)?;
     sql::register_functions(&conn).map_err(sqlite)?;
-    for (name, path) in tables {
-        let (named, wanted) = match &scanned {
-            Some(s) => (
-                s.words.contains(&name.to_lowercase()),
-                Some((&s.words, s.wildcard)),
-            ),
-            None => (true, None),
-        };
-        if !named {
-            continue;
-        }
-        let wants = |col: &str| match wanted {
-            Some((words, wildcard)) => wildcard || words.contains(&col.to_lowercase()),
-            None => true,
-        };
-        sql::load(&conn, name, path, wants).map_err(|e| match e {
-            LoadError::Artifact(e) => QueryError::Artifact(e),
-            LoadError::Sqlite(e) => sqlite(e),
-        })?;
-    }
+    load_tables(&conn, tables, scanned.as_ref()).map_err(|e| match e {
+        LoadError::Artifact(e) => QueryError::Artifact(e),
+        LoadError::Sqlite(e) => sqlite(e),
+    })?;
     let refused: Arc<Mutex<Option<String>>> = Arc::default();
-    let seen = refused.clone();
-    conn.authorizer(Some(move |ctx: AuthContext<'_>| {
-        let what = match ctx.action {
-            AuthAction::Select | AuthAction::Read { .. } | AuthAction::Recursive => {
-                return Authorization::Allow;
-            }
-            AuthAction::Function { function_name }
-                if !function_name.eq_ignore_ascii_case("load_extension") =>
-            {
-                return Authorization::Allow;
-            }
-            AuthAction::Function { function_name } => format!("the function {function_name}"),
-            AuthAction::Pragma { pragma_name, .. } => format!("PRAGMA {pragma_name}"),
-            AuthAction::Attach { .. } => "ATTACH".to_string(),
-            other => format!("{other:?}")
-                .split([' ', '{'])
-                .next()
-                .unwrap_or("it")
-                .to_uppercase(),
-        };
-        *seen.lock().expect("authorizer lock") = Some(what);
-        Authorization::Deny
-    }))
-    .map_err(sqlite)?;
+    read_only(&mut conn, refused.clone()).map_err(sqlite)?;
     let interrupted = || {
         crate::interrupt::requested().map(|s| QueryError::Interrupted {
             signal: crate::interrupt::name(s),

@@ -796,6 +796,57 @@ pub fn evaluate_quality(
     Ok(quality::figures(&md, &ld, &pd))
 }
 
+/// A source state, an object factor and the donor state whose values of that factor its twin takes.
+type Twin = (usize, usize, usize);
+
+/// `tdr-eval`'s random pairs: per source state, `goals` partners in its own trajectory (half within `h` steps,
+/// half farther), and per object factor one donor state for its twin; drawn from `seed`.
+fn sample_pairs(
+    data: &TransitionData,
+    h: u32,
+    sources: usize,
+    goals: usize,
+    n_factors: usize,
+    seed: u64,
+) -> (Vec<(usize, usize)>, Vec<Twin>) {
+    let n = data.len();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut pick = |lo: usize, hi: usize| {
+        lo + (uniform(&mut rng) * (hi - lo + 1) as f64) as usize % (hi - lo + 1)
+    };
+    // (source, partner) pairs, then (source, factor, donor) twins
+    let mut pairs: Vec<(usize, usize)> = Vec::new();
+    let mut twins: Vec<Twin> = Vec::new();
+    for _ in 0..sources {
+        let s = pick(0, n - 1);
+        // a trajectory's rows are contiguous and count t = 0, 1, 2, … (ingest checks it)
+        let (lo, hi) = (s - data.t[s] as usize, data.traj_end[s] as usize);
+        for k in 0..goals {
+            if k < goals / 2 {
+                let g = pick(1, h as usize);
+                if s + g <= hi {
+                    pairs.push((s, s + g));
+                } else if s >= lo + g {
+                    pairs.push((s, s - g));
+                }
+            } else if hi - lo > h as usize {
+                // a partner more than h steps away: a few tries, then none
+                for _ in 0..8 {
+                    let j = pick(lo, hi);
+                    if j.abs_diff(s) > h as usize {
+                        pairs.push((s, j));
+                        break;
+                    }
+                }
+            }
+        }
+        for f in 0..n_factors {
+            twins.push((s, f, pick(0, n - 1)));
+        }
+    }
+    (pairs, twins)
+}
+
 /// `gas-etl tdr-eval` without a maze: ψ against time on `sources` random states of `transitions` (best the
 /// held-back validation trajectories), each paired with `goals` states of its own trajectory (half within `h`
 /// steps, half farther), plus, where [`quality::factors_of_dataset`] knows the layout of `dataset`, each
@@ -826,41 +877,7 @@ pub fn evaluate_trajectories(
         }
         None => Vec::new(),
     };
-    let n = data.len();
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut pick = |lo: usize, hi: usize| {
-        lo + (uniform(&mut rng) * (hi - lo + 1) as f64) as usize % (hi - lo + 1)
-    };
-    // (source, partner) pairs, then (source, factor, donor) twins
-    let mut pairs: Vec<(usize, usize)> = Vec::new();
-    let mut twins: Vec<(usize, usize, usize)> = Vec::new();
-    for _ in 0..sources {
-        let s = pick(0, n - 1);
-        // a trajectory's rows are contiguous and count t = 0, 1, 2, … (ingest checks it)
-        let (lo, hi) = (s - data.t[s] as usize, data.traj_end[s] as usize);
-        for k in 0..goals {
-            if k < goals / 2 {
-                let g = pick(1, h as usize);
-                if s + g <= hi {
-                    pairs.push((s, s + g));
-                } else if s >= lo + g {
-                    pairs.push((s, s - g));
-                }
-            } else if hi - lo > h as usize {
-                // a partner more than h steps away: a few tries, then none
-                for _ in 0..8 {
-                    let j = pick(lo, hi);
-                    if j.abs_diff(s) > h as usize {
-                        pairs.push((s, j));
-                        break;
-                    }
-                }
-            }
-        }
-        for (f, _) in factors.iter().enumerate() {
-            twins.push((s, f, pick(0, n - 1)));
-        }
-    }
+    let (pairs, twins) = sample_pairs(&data, h, sources, goals, factors.len(), seed);
     let mut obs: Vec<f32> = Vec::with_capacity((2 * pairs.len() + 2 * twins.len()) * data.dim);
     for &(a, b) in &pairs {
         obs.extend_from_slice(data.row(a));
