@@ -15,7 +15,8 @@
 //! - [`policy`]: the low-level agent (paper §4.3); [`training`]: what both trainers share;
 //! - [`eval`]: the planner and the real environment (paper §5);
 //! - [`pipeline`]: whole runs with a content-hash cache; [`report`]: the report page and SQL;
-//! - [`settings`]: the per-dataset defaults; [`kernels`]: the hand-written numeric kernels;
+//! - [`settings`]: the per-dataset defaults; [`ogbench`]: OGBench's observation layouts;
+//! - [`nn`]: the network layer under both trainers; [`kernels`]: the hand-written numeric kernels;
 //! - [`interrupt`]: graceful stops on SIGINT and SIGTERM.
 
 // Every `unsafe` block says why it is sound (they all live in `kernels/`).
@@ -28,6 +29,7 @@ pub mod ingest;
 pub mod interrupt;
 pub mod kernels;
 pub mod nn;
+pub mod ogbench;
 pub mod params;
 pub mod pipeline;
 pub mod policy;

@@ -165,7 +165,7 @@ fn tdr_eval_without_a_maze_measures_time_and_object_twins() {
         .iter()
         .map(|f| f["factor"].as_str().unwrap())
         .collect();
-    assert_eq!(names, ["cube", "button 1", "button 2", "drawer", "window"]);
+    assert_eq!(names, ["cube", "button_0", "button_1", "drawer", "window"]);
     // a button can always be toggled: every source has its twin
     assert_eq!(tr["factors"][1]["states"], 30, "{tr}");
     assert!(

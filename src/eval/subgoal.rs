@@ -18,6 +18,7 @@ use crate::artifact::{self, table};
 use crate::eval::env::{Bridge, EnvError};
 use crate::eval::{EvalError, EvalRun};
 use crate::graph::embeddings::dist;
+use crate::ogbench::{SCENE_EFFECTOR, SCENE_OBJECTS, SCENE_OBS_WIDTH, within};
 use crate::policy::Policy;
 use crate::tdr::TdrModel;
 use crate::training::transitions::{TransitionData, read_transitions};
@@ -62,7 +63,8 @@ impl Match {
                 ((obs[0] - goal[0]).powi(2) + (obs[1] - goal[1]).powi(2)).sqrt() <= radius
             }
             Match::Scene => {
-                within(obs, goal, 12..15, 10.0) && self.objects_match(obs, goal) == Some(true)
+                within(obs, goal, SCENE_EFFECTOR, 10.0)
+                    && self.objects_match(obs, goal) == Some(true)
             }
         }
     }
@@ -78,33 +80,16 @@ impl Match {
     pub fn missed(&self, obs: &[f32], goal: &[f32]) -> Option<Vec<&'static str>> {
         match *self {
             Match::Xy { .. } => None,
-            Match::Scene if obs.len() < 40 || goal.len() < 40 => None,
-            Match::Scene => {
-                // cube positions are scaled ×10, drawer ×18, window ×15 (scene_env.py); a button's state is
-                // its one-hot pair
-                let button = |i: usize| (obs[i] > obs[i + 1]) == (goal[i] > goal[i + 1]);
-                let parts = [
-                    ("cube", within(obs, goal, 19..22, 10.0)),
-                    ("button_0", button(28)),
-                    ("button_1", button(32)),
-                    ("drawer", within(obs, goal, 36..37, 18.0)),
-                    ("window", within(obs, goal, 38..39, 15.0)),
-                ];
-                Some(
-                    parts
-                        .iter()
-                        .filter(|(_, ok)| !ok)
-                        .map(|(name, _)| *name)
-                        .collect(),
-                )
-            }
+            Match::Scene if obs.len() < SCENE_OBS_WIDTH || goal.len() < SCENE_OBS_WIDTH => None,
+            Match::Scene => Some(
+                SCENE_OBJECTS
+                    .iter()
+                    .filter(|o| !o.matches(obs, goal))
+                    .map(|o| o.name)
+                    .collect(),
+            ),
         }
     }
-}
-
-/// Are the dims `r` of `obs` and `goal` within 0.04 m, with the observation's `scale` (units per metre)?
-fn within(obs: &[f32], goal: &[f32], r: std::ops::Range<usize>, scale: f32) -> bool {
-    r.map(|i| (obs[i] - goal[i]).powi(2)).sum::<f32>().sqrt() / scale <= 0.04
 }
 
 /// The figures of `subgoal-eval`.

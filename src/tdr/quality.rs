@@ -8,6 +8,8 @@
 
 use serde::Serialize;
 
+use crate::ogbench::{ObjectKind, SCENE_OBJECTS, SCENE_OBS_WIDTH, SCENE_TOLERANCE_M};
+
 /// OGBench maze maps (1 = wall), from ogbench 1.2.2 `locomaze/maze.py`.
 pub fn maze_map(name: &str) -> Option<Vec<Vec<u8>>> {
     let rows: &[&str] = match name {
@@ -365,48 +367,27 @@ pub enum Twin {
 
 /// The objects of a dataset's observation, with its width, for the datasets whose layout gas-etl knows.
 ///
-/// scene (ogbench 1.2.2 `manipspace/envs/scene_env.py`, `compute_observation`): 19 proprioceptive values, then
-/// the cube (position ×10 about (0.425, 0, 0), quaternion, cos/sin yaw), two buttons (one-hot state, position,
-/// velocity each), drawer (position ×18, velocity) and window (position ×15, velocity): 40 values. The minimum
-/// changes are the environment's own success tolerance, 0.04 m, in observation units.
+/// scene: its objects ([`crate::ogbench::SCENE_OBJECTS`]); a pose's minimum change is the environment's own
+/// success tolerance, 0.04 m, in observation units.
 pub fn factors_of_dataset(name: &str) -> Option<(usize, Vec<Factor>)> {
     if !name.starts_with("scene-") {
         return None;
     }
-    let pose = |measured, min_change| Twin::Replace {
-        measured,
-        min_change,
-    };
-    Some((
-        40,
-        vec![
-            Factor {
-                name: "cube",
-                dims: 19..28,
-                twin: pose(3, 0.4),
+    let factors = SCENE_OBJECTS
+        .iter()
+        .map(|o| Factor {
+            name: o.name,
+            dims: o.dims.clone(),
+            twin: match o.kind {
+                ObjectKind::Button => Twin::Toggle,
+                ObjectKind::Pose { measured, scale } => Twin::Replace {
+                    measured,
+                    min_change: SCENE_TOLERANCE_M * scale,
+                },
             },
-            Factor {
-                name: "button 1",
-                dims: 28..30,
-                twin: Twin::Toggle,
-            },
-            Factor {
-                name: "button 2",
-                dims: 32..34,
-                twin: Twin::Toggle,
-            },
-            Factor {
-                name: "drawer",
-                dims: 36..37,
-                twin: pose(1, 0.04 * 18.0),
-            },
-            Factor {
-                name: "window",
-                dims: 38..39,
-                twin: pose(1, 0.04 * 15.0),
-            },
-        ],
-    ))
+        })
+        .collect();
+    Some((SCENE_OBS_WIDTH, factors))
 }
 
 /// Make the twin of `obs` for `factor` in place; `other` is the donor state for [`Twin::Replace`]. Returns
@@ -592,7 +573,7 @@ mod tests {
         let (width, factors) = factors_of_dataset("scene-play-v0").unwrap();
         assert_eq!(width, 40);
         assert!(factors_of_dataset("pointmaze-medium-stitch-v0").is_none());
-        let button = factors.iter().find(|f| f.name == "button 1").unwrap();
+        let button = factors.iter().find(|f| f.name == "button_0").unwrap();
         let mut s: Vec<f32> = (0..40).map(|i| i as f32).collect();
         assert!(make_twin(&mut s, button, &[]));
         assert_eq!((s[28], s[29]), (29.0, 28.0));
