@@ -1,8 +1,131 @@
-//! What gas-etl knows of OGBench's observation layouts, written once: scene's objects (ogbench 1.2.2
+//! What gas-etl knows of OGBench's datasets, written once: a dataset name parsed into its family, size and
+//! kind ([`DatasetId`], in place of matching name prefixes), the maze maps, and scene's objects (ogbench 1.2.2
 //! `manipspace/envs/scene_env.py`, `compute_observation` and `compute_success`), which the evaluation's success
 //! check, the subgoal test and ψ's object-twin figures all read.
 
 use std::ops::Range;
+
+/// A dataset's family: the environment it comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Family {
+    PointMaze,
+    AntMaze,
+    HumanoidMaze,
+    AntSoccer,
+    Cube,
+    Puzzle,
+    Scene,
+    /// D4RL's kitchen.
+    Kitchen,
+    /// A name of no family gas-etl knows.
+    Other,
+}
+
+/// An OGBench (or D4RL kitchen) dataset name, parsed once: `[visual-]<family>[-<size>]-<kind>[-v0]`, with a file
+/// name's `.npz` and `-val` ignored.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct DatasetId {
+    /// Pixel observations (`visual-…`).
+    pub visual: bool,
+    pub family: Family,
+    /// The name without `visual-`, `-v0`, `-val` and `.npz`, e.g. `antmaze-large-navigate`.
+    pub base: String,
+}
+
+impl DatasetId {
+    pub fn parse(name: &str) -> DatasetId {
+        let n = name.trim_end_matches(".npz").trim_end_matches("-val");
+        let n = n.trim_end_matches("-v0");
+        let visual = n.starts_with("visual-");
+        let base = n.trim_start_matches("visual-").to_string();
+        let family = match base.split('-').next().unwrap_or("") {
+            "pointmaze" => Family::PointMaze,
+            "antmaze" => Family::AntMaze,
+            "humanoidmaze" => Family::HumanoidMaze,
+            "antsoccer" => Family::AntSoccer,
+            "cube" => Family::Cube,
+            "puzzle" => Family::Puzzle,
+            "scene" => Family::Scene,
+            "kitchen" => Family::Kitchen,
+            _ => Family::Other,
+        };
+        DatasetId {
+            visual,
+            family,
+            base,
+        }
+    }
+
+    /// A maze of the locomotion suite (point mass, ant or humanoid), where the agent's xy says where it is.
+    pub fn is_maze(&self) -> bool {
+        matches!(
+            self.family,
+            Family::PointMaze | Family::AntMaze | Family::HumanoidMaze
+        )
+    }
+
+    /// The maze (`medium`, `large`, `giant`, `teleport`, `arena`) or the object count (`single`, `3x3`, …):
+    /// the part between family and kind, where the name has one.
+    pub fn size(&self) -> Option<&str> {
+        let parts: Vec<&str> = self.base.split('-').collect();
+        (parts.len() >= 3).then(|| parts[1])
+    }
+
+    /// How the data was collected: `navigate`, `stitch`, `explore`, `play`, `noisy`, or kitchen's `partial`, ….
+    pub fn kind(&self) -> &str {
+        self.base.rsplit('-').next().unwrap_or("")
+    }
+}
+
+/// OGBench maze maps (1 = wall), from ogbench 1.2.2 `locomaze/maze.py`.
+pub fn maze_map(name: &str) -> Option<Vec<Vec<u8>>> {
+    let rows: &[&str] = match name {
+        "medium" => &[
+            "11111111", "10011001", "10010001", "11000111", "10010001", "10100101", "10001001",
+            "11111111",
+        ],
+        "large" => &[
+            "111111111111",
+            "100001000001",
+            "101101010101",
+            "100000010001",
+            "101111011101",
+            "100101000001",
+            "110101010111",
+            "100100010001",
+            "111111111111",
+        ],
+        "giant" => &[
+            "1111111111111111",
+            "1010000001100001",
+            "1010110101001101",
+            "1000100100010001",
+            "1011101111110101",
+            "1000100010000101",
+            "1110101001010111",
+            "1000100100010001",
+            "1010101111110101",
+            "1011100010001101",
+            "1000001000100001",
+            "1111111111111111",
+        ],
+        _ => return None,
+    };
+    Some(
+        rows.iter()
+            .map(|r| r.bytes().map(|b| b - b'0').collect())
+            .collect(),
+    )
+}
+
+/// The maze of a maze dataset whose map gas-etl has (`pointmaze-giant-stitch-v0` → `giant`).
+pub fn maze_of_dataset(name: &str) -> Option<&'static str> {
+    let id = DatasetId::parse(name);
+    let size = id.size().filter(|_| id.is_maze())?;
+    ["medium", "large", "giant"]
+        .into_iter()
+        .find(|m| *m == size)
+}
 
 /// Width of scene's observation: 19 proprioceptive values, then the objects.
 pub const SCENE_OBS_WIDTH: usize = 40;
@@ -93,6 +216,37 @@ pub fn within(obs: &[f32], goal: &[f32], r: Range<usize>, scale: f32) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn names_parse_into_family_size_and_kind() {
+        let id = DatasetId::parse("visual-antmaze-giant-stitch-v0-val.npz");
+        assert!(id.visual && id.is_maze());
+        assert_eq!(
+            (id.family, id.size(), id.kind(), id.base.as_str()),
+            (
+                Family::AntMaze,
+                Some("giant"),
+                "stitch",
+                "antmaze-giant-stitch"
+            )
+        );
+        let id = DatasetId::parse("scene-play-v0");
+        assert_eq!(
+            (id.family, id.size(), id.kind()),
+            (Family::Scene, None, "play")
+        );
+        assert!(!id.visual && !id.is_maze());
+        let id = DatasetId::parse("puzzle-4x5-noisy");
+        assert_eq!(
+            (id.family, id.size(), id.kind()),
+            (Family::Puzzle, Some("4x5"), "noisy")
+        );
+        assert_eq!(
+            DatasetId::parse("kitchen-partial-v0").family,
+            Family::Kitchen
+        );
+        assert_eq!(DatasetId::parse("my-own-data").family, Family::Other);
+    }
 
     #[test]
     fn the_objects_tile_the_observation_after_the_arm_in_order() {

@@ -1,6 +1,8 @@
 //! Per-dataset defaults (docs/method.md, Per-dataset settings): what `--dataset NAME` fills in when a flag is
 //! not given.
 
+use crate::ogbench::{DatasetId, Family};
+
 use serde::Serialize;
 
 /// The paper's settings for one dataset family.
@@ -29,34 +31,27 @@ pub struct DatasetSettings {
 /// The planner's final-goal switch (path length in nodes) wherever a dataset does not set its own.
 pub const FINAL_GOAL_NODES: usize = 2;
 
-const fn s(
-    gamma: f64,
-    tau: f64,
-    alpha: f64,
-    h: u32,
-    theta: f64,
-    steps: u64,
-    batch: usize,
-) -> DatasetSettings {
-    DatasetSettings {
-        gamma,
-        tdr_expectile: tau,
-        alpha,
-        way_steps: h,
-        te_thresh: theta,
-        tdr_steps: steps,
-        policy_steps: steps,
-        batch,
-        final_goal_nodes: FINAL_GOAL_NODES,
-    }
-}
+/// The paper's settings (App. D) of the manipulation datasets (scene, cube, puzzle); the other families state
+/// how they differ.
+const MANIPULATION: DatasetSettings = DatasetSettings {
+    gamma: 0.99,
+    tdr_expectile: 0.999,
+    alpha: 1.0,
+    way_steps: 48,
+    te_thresh: 0.99,
+    tdr_steps: 1_000_000,
+    policy_steps: 1_000_000,
+    batch: 1024,
+    final_goal_nodes: FINAL_GOAL_NODES,
+};
 
 /// The transitions column whose first two values are the agent's xy, for maze datasets (`observation` for
 /// state-based mazes, `qpos` for pixel mazes); none elsewhere.
 pub fn xy_column(dataset: &str) -> Option<&'static str> {
-    if !dataset.contains("maze") {
+    let id = DatasetId::parse(dataset);
+    if !id.is_maze() {
         None
-    } else if dataset.starts_with("visual-") {
+    } else if id.visual {
         Some("qpos")
     } else {
         Some("observation")
@@ -163,34 +158,37 @@ pub fn for_dataset(name: &str) -> Option<DatasetSettings> {
     if !known_datasets().contains(&full) {
         return None;
     }
-    let visual = n.starts_with("visual-");
-    let base = n.trim_start_matches("visual-");
-    let giant = base.contains("giant");
-    let maze = base.starts_with("antmaze")
-        || base.starts_with("pointmaze")
-        || base.starts_with("humanoidmaze");
-    let mut out = if maze {
-        let gamma = if giant { 0.995 } else { 0.99 };
-        let alpha = if base.contains("explore") { 0.01 } else { 1.0 };
-        s(gamma, 0.999, alpha, 8, 0.99, 1_000_000, 1024)
-    } else if base.starts_with("scene") {
-        s(0.99, 0.999, 1.0, 48, 0.99, 1_000_000, 1024)
-    } else if base.starts_with("kitchen") {
-        let mut k = s(0.99, 0.95, 10.0, 48, 0.9, 500_000, 1024);
-        k.final_goal_nodes = 1;
-        k
-    } else if base.starts_with("cube") || base.starts_with("puzzle") {
-        s(0.99, 0.999, 1.0, 48, 0.99, 1_000_000, 1024)
-    } else {
-        return None;
+    let id = DatasetId::parse(n);
+    let mut out = match id.family {
+        _ if id.is_maze() => DatasetSettings {
+            gamma: if id.size() == Some("giant") {
+                0.995
+            } else {
+                0.99
+            },
+            alpha: if id.kind() == "explore" { 0.01 } else { 1.0 },
+            way_steps: 8,
+            ..MANIPULATION
+        },
+        Family::Scene | Family::Cube | Family::Puzzle => MANIPULATION,
+        Family::Kitchen => DatasetSettings {
+            tdr_expectile: 0.95,
+            alpha: 10.0,
+            te_thresh: 0.9,
+            tdr_steps: 500_000,
+            policy_steps: 500_000,
+            final_goal_nodes: 1,
+            ..MANIPULATION
+        },
+        _ => return None,
     };
-    if visual {
+    if id.visual {
         out.tdr_expectile = 0.95;
         out.te_thresh = 0.9;
         out.tdr_steps = 500_000;
         out.policy_steps = 500_000;
         out.batch = 256;
-        if base.starts_with("scene") {
+        if id.family == Family::Scene {
             out.way_steps = 24;
         }
     }
@@ -230,20 +228,16 @@ const FAMILY_SHAPES: [(&str, &[usize], usize); 13] = [
 /// The environment shapes of a known dataset family (OGBench 1.2.2, read from `gymnasium.make(...)`'s
 /// observation and action spaces); none where gas-etl does not know them (kitchen).
 pub fn env_shapes(dataset: &str) -> Option<EnvShapes> {
-    let base = dataset.trim_start_matches("visual-");
+    let id = DatasetId::parse(dataset);
+    let base = format!("{}-", id.base);
     let (_, obs, action) = FAMILY_SHAPES
         .into_iter()
         .find(|(p, _, _)| base.starts_with(p))?;
-    let observation: &'static [usize] = if dataset.starts_with("visual-") {
-        &[64, 64, 3]
-    } else {
-        obs
-    };
+    let observation: &'static [usize] = if id.visual { &[64, 64, 3] } else { obs };
     Some(EnvShapes {
         observation,
         action,
-        button_states: !dataset.starts_with("visual-")
-            && (base.starts_with("scene-") || base.starts_with("puzzle-")),
+        button_states: !id.visual && matches!(id.family, Family::Scene | Family::Puzzle),
     })
 }
 

@@ -3,7 +3,7 @@
 //! file, the import and both layers.
 //!
 //! The layers, lowest first (modules of one layer do not import each other):
-//! kernels → artifact → params, settings, interrupt, ogbench → nn → training → ingest, graph → tdr → policy → eval →
+//! kernels → artifact → ogbench → params, settings, interrupt → nn → training → ingest, graph → tdr → policy → eval →
 //! pipeline → report → sweep; the binary's `cli/` sits on top and reaches the library as `gas_etl::…`.
 
 use std::collections::BTreeSet;
@@ -12,7 +12,8 @@ use std::path::Path;
 const LAYERS: &[&[&str]] = &[
     &["kernels"],
     &["artifact"],
-    &["params", "settings", "interrupt", "ogbench"],
+    &["ogbench"],
+    &["params", "settings", "interrupt"],
     &["nn"],
     &["training"],
     &["ingest", "graph"],

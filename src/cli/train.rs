@@ -287,7 +287,7 @@ impl TdrEval {
         let maze = self
             .maze
             .clone()
-            .or_else(|| tdr::quality::maze_of_dataset(dataset.as_deref()?).map(String::from));
+            .or_else(|| gas_etl::ogbench::maze_of_dataset(dataset.as_deref()?).map(String::from));
         let h = self.horizon.way_steps().ok();
         if maze.is_none() && h.is_none() {
             return Err(need("--maze or --way-steps"));

@@ -18,7 +18,7 @@ use crate::artifact::{self, table};
 use crate::eval::env::{Bridge, EnvError};
 use crate::eval::{EvalError, EvalRun};
 use crate::graph::embeddings::dist;
-use crate::ogbench::{SCENE_EFFECTOR, SCENE_OBJECTS, SCENE_OBS_WIDTH, within};
+use crate::ogbench::{DatasetId, Family, SCENE_EFFECTOR, SCENE_OBJECTS, SCENE_OBS_WIDTH, within};
 use crate::policy::Policy;
 use crate::tdr::TdrModel;
 use crate::training::transitions::{TransitionData, read_transitions};
@@ -36,14 +36,13 @@ pub enum Match {
 impl Match {
     /// The criterion for a dataset (None when gas-etl knows no tolerance for it).
     pub fn for_dataset(name: &str) -> Option<Self> {
-        if name.starts_with("pointmaze-") {
-            Some(Match::Xy { radius: 1.0 })
-        } else if name.starts_with("antmaze-") || name.starts_with("humanoidmaze-") {
-            Some(Match::Xy { radius: 0.5 })
-        } else if name.starts_with("scene-") {
-            Some(Match::Scene)
-        } else {
-            None
+        let id = DatasetId::parse(name);
+        match id.family {
+            _ if id.visual => None,
+            Family::PointMaze => Some(Match::Xy { radius: 1.0 }),
+            Family::AntMaze | Family::HumanoidMaze => Some(Match::Xy { radius: 0.5 }),
+            Family::Scene => Some(Match::Scene),
+            _ => None,
         }
     }
 

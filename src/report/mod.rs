@@ -131,8 +131,8 @@ pub fn build(root: &Path, progress: &ProgressBar) -> Result<ReportOutcome, Repor
     };
     progress.set_length(5);
     progress.set_message("graph");
-    let maze = crate::tdr::quality::maze_of_dataset(&summary.dataset)
-        .and_then(crate::tdr::quality::maze_map)
+    let maze = crate::ogbench::maze_of_dataset(&summary.dataset)
+        .and_then(crate::ogbench::maze_map)
         .map(|m| walls(&m));
     let places = graph_section(&mut page, &summary, maze.as_deref())?;
     progress.inc(1);

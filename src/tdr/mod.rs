@@ -748,7 +748,7 @@ pub fn evaluate_quality(
     goals: usize,
     seed: u64,
 ) -> Result<quality::Report, TdrError> {
-    let map = quality::maze_map(maze).ok_or_else(|| {
+    let map = crate::ogbench::maze_map(maze).ok_or_else(|| {
         ParamError::new(
             "maze",
             format!("`{maze}` is not a maze gas-etl knows"),

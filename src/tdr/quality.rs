@@ -2,61 +2,15 @@
 //! free-space distance through an OGBench maze, against the straight-line xy baseline.
 //!
 //! Ground truth is exact for the point agent: free space is the union of the maze's free cells (cell (i, j) of
-//! side 4 centred at (4j − 4, 4i − 4), maps from `ogbench/locomaze/maze.py`), and a shortest path between two
+//! side 4 centred at (4j − 4, 4i − 4), maps in [`crate::ogbench::maze_map`]), and a shortest path between two
 //! points bends only at wall corners, so distances come from the visibility graph of the wall corners
 //! (Floyd–Warshall once) plus each point's visible corners.
 
 use serde::Serialize;
 
-use crate::ogbench::{ObjectKind, SCENE_OBJECTS, SCENE_OBS_WIDTH, SCENE_TOLERANCE_M};
-
-/// OGBench maze maps (1 = wall), from ogbench 1.2.2 `locomaze/maze.py`.
-pub fn maze_map(name: &str) -> Option<Vec<Vec<u8>>> {
-    let rows: &[&str] = match name {
-        "medium" => &[
-            "11111111", "10011001", "10010001", "11000111", "10010001", "10100101", "10001001",
-            "11111111",
-        ],
-        "large" => &[
-            "111111111111",
-            "100001000001",
-            "101101010101",
-            "100000010001",
-            "101111011101",
-            "100101000001",
-            "110101010111",
-            "100100010001",
-            "111111111111",
-        ],
-        "giant" => &[
-            "1111111111111111",
-            "1010000001100001",
-            "1010110101001101",
-            "1000100100010001",
-            "1011101111110101",
-            "1000100010000101",
-            "1110101001010111",
-            "1000100100010001",
-            "1010101111110101",
-            "1011100010001101",
-            "1000001000100001",
-            "1111111111111111",
-        ],
-        _ => return None,
-    };
-    Some(
-        rows.iter()
-            .map(|r| r.bytes().map(|b| b - b'0').collect())
-            .collect(),
-    )
-}
-
-/// The maze name inside a dataset name (`pointmaze-giant-stitch-v0` → `giant`).
-pub fn maze_of_dataset(name: &str) -> Option<&'static str> {
-    ["medium", "large", "giant"]
-        .into_iter()
-        .find(|m| name.contains(&format!("maze-{m}")))
-}
+use crate::ogbench::{
+    DatasetId, Family, ObjectKind, SCENE_OBJECTS, SCENE_OBS_WIDTH, SCENE_TOLERANCE_M,
+};
 
 /// Exact shortest paths through a maze.
 pub struct Maze {
@@ -370,7 +324,8 @@ pub enum Twin {
 /// scene: its objects ([`crate::ogbench::SCENE_OBJECTS`]); a pose's minimum change is the environment's own
 /// success tolerance, 0.04 m, in observation units.
 pub fn factors_of_dataset(name: &str) -> Option<(usize, Vec<Factor>)> {
-    if !name.starts_with("scene-") {
+    let id = DatasetId::parse(name);
+    if id.visual || id.family != Family::Scene {
         return None;
     }
     let factors = SCENE_OBJECTS
@@ -499,6 +454,7 @@ pub fn factor_figures(factor: &str, psi: &[f64], h: f64) -> FactorFigures {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::ogbench::{maze_map, maze_of_dataset};
 
     #[test]
     fn maze_distance_goes_around_walls() {
