@@ -283,8 +283,23 @@ mod tests {
         w
     }
 
+    /// A linear layer n → 3 with fixed weights (burn would draw them at random, and the tests' claims must
+    /// hold for the one layer they run on, every time).
     fn layer(n: usize) -> Linear {
-        LinearConfig::new(n, 3).init(&Device::default().autodiff())
+        let device = Device::default().autodiff();
+        let mut lin = LinearConfig::new(n, 3).init(&device);
+        let w: Vec<f32> = (0..n * 3)
+            .map(|i| ((i * 7 % 13) as f32 - 6.0) / 10.0)
+            .collect();
+        lin.weight = burn::module::Param::from_tensor(Tensor::from_data(
+            TensorData::new(w, [n, 3]),
+            &device,
+        ));
+        lin.bias = Some(burn::module::Param::from_tensor(Tensor::from_data(
+            TensorData::new(vec![0.1f32, -0.2, 0.05], [3]),
+            &device,
+        )));
+        lin
     }
 
     /// Steps `from..to` of Adam on a linear layer with a fixed quadratic loss, with the given optimiser.
