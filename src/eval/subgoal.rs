@@ -296,21 +296,14 @@ pub fn subgoal_eval(
             }
         }
         let goal_obs = data.row(i + cfg.ahead as usize);
-        let Trial {
-            ok,
-            at_start,
-            object_trial,
-            objects_done,
-            start,
-            least,
-        } = walk(&mut bridge, &policy, &model, cfg, obs, goal_obs).map_err(env_err)?;
-        objects.0 += object_trial as usize;
-        objects.1 += (object_trial && objects_done) as usize;
-        won += ok as usize;
-        trivial += at_start as usize;
-        won_nontrivial += (ok && !at_start) as usize;
-        if start > 0.0 {
-            left.push(least / start);
+        let t = walk(&mut bridge, &policy, &model, cfg, obs, goal_obs).map_err(env_err)?;
+        objects.0 += t.object_trial as usize;
+        objects.1 += (t.object_trial && t.objects_done) as usize;
+        won += t.ok as usize;
+        trivial += t.at_start as usize;
+        won_nontrivial += (t.ok && !t.at_start) as usize;
+        if t.start > 0.0 {
+            left.push(t.least / t.start);
         }
         progress.inc(1);
     }
