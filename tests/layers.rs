@@ -1,4 +1,5 @@
-//! The library's modules import one way: each top-level module of `src/` may use (through `crate::…`) only
+//! The shape of `src/`, checked: no function outside tests over 100 lines, and the library's modules import one
+//! way: each top-level module of `src/` may use (through `crate::…`) only
 //! modules of a lower layer than its own. Run it alone with `cargo test --test layers`; a failure names the
 //! file, the import and both layers.
 //!
@@ -160,5 +161,164 @@ fn modules_import_only_lower_layers() {
     assert_eq!(
         declared, seen,
         "LAYERS in tests/layers.rs against the modules of src/"
+    );
+}
+
+/// `text` with comments, string and char literals blanked (each replaced by spaces, newlines kept), so that
+/// braces are code braces.
+fn blank_literals(text: &str) -> String {
+    let c: Vec<char> = text.chars().collect();
+    let mut out = String::with_capacity(text.len());
+    let mut i = 0;
+    let keep = |ch: char| if ch == '\n' { '\n' } else { ' ' };
+    let at = |c: &[char], k: usize| c.get(k).copied().unwrap_or('\0');
+    while i < c.len() {
+        if c[i] == '/' && at(&c, i + 1) == '/' {
+            while i < c.len() && c[i] != '\n' {
+                out.push(' ');
+                i += 1;
+            }
+        } else if c[i] == '/' && at(&c, i + 1) == '*' {
+            while i < c.len() && !(c[i] == '*' && at(&c, i + 1) == '/') {
+                out.push(keep(c[i]));
+                i += 1;
+            }
+            out.push_str("  ");
+            i += 2;
+        } else if c[i] == 'r'
+            && (at(&c, i + 1) == '"'
+                || (at(&c, i + 1) == '#' && (at(&c, i + 2) == '"' || at(&c, i + 2) == '#')))
+            && (i == 0 || !(c[i - 1].is_alphanumeric() || c[i - 1] == '_'))
+        {
+            // r"…" or r#"…"#: ends at a quote followed by as many #
+            let mut hashes = 0;
+            let mut j = i + 1;
+            while c.get(j) == Some(&'#') {
+                hashes += 1;
+                j += 1;
+            }
+            j += 1;
+            while j < c.len() && !(c[j] == '"' && (1..=hashes).all(|h| c.get(j + h) == Some(&'#')))
+            {
+                j += 1;
+            }
+            for &ch in &c[i..(j + 1 + hashes).min(c.len())] {
+                out.push(keep(ch));
+            }
+            i = j + 1 + hashes;
+        } else if c[i] == '"' {
+            out.push(' ');
+            i += 1;
+            while i < c.len() && c[i] != '"' {
+                if c[i] == '\\' {
+                    out.push(' ');
+                    i += 1;
+                }
+                if i < c.len() {
+                    out.push(keep(c[i]));
+                    i += 1;
+                }
+            }
+            out.push(' ');
+            i += 1;
+        } else if c[i] == '\'' && (at(&c, i + 1) == '\\' || at(&c, i + 2) == '\'') {
+            // a char literal ('x', '\n', '\u{..}'); a lifetime ('a) has no closing quote after one char
+            let mut j = i + 1;
+            if c[j] == '\\' {
+                j += 1;
+            }
+            j += 1;
+            while j < c.len() && c[j] != '\'' {
+                j += 1;
+            }
+            for _ in i..=j.min(c.len() - 1) {
+                out.push(' ');
+            }
+            i = j + 1;
+        } else {
+            out.push(c[i]);
+            i += 1;
+        }
+    }
+    out
+}
+
+/// Each `fn` with a body in `code` (literals blanked): its name, first line (1-based) and line count.
+fn functions(code: &str) -> Vec<(String, usize, usize)> {
+    let lines: Vec<&str> = code.lines().collect();
+    let mut out = Vec::new();
+    for (n, line) in lines.iter().enumerate() {
+        let Some(at) = line
+            .find("fn ")
+            .filter(|&k| k == 0 || !line.as_bytes()[k - 1].is_ascii_alphanumeric())
+        else {
+            continue;
+        };
+        let name: String = line[at + 3..]
+            .chars()
+            .take_while(|c| c.is_alphanumeric() || *c == '_')
+            .collect();
+        if name.is_empty() {
+            continue;
+        }
+        // the body: from the first `{` after the name (a `;` first means no body) to its matching `}`
+        let (mut depth, mut opened) = (0i64, false);
+        'scan: for (m, l) in lines.iter().enumerate().skip(n) {
+            let from = if m == n { at } else { 0 };
+            for ch in l[from..].chars() {
+                match ch {
+                    ';' if !opened => break 'scan,
+                    '{' => {
+                        depth += 1;
+                        opened = true;
+                    }
+                    '}' => {
+                        depth -= 1;
+                        if opened && depth == 0 {
+                            out.push((name.clone(), n + 1, m - n + 1));
+                            break 'scan;
+                        }
+                    }
+                    _ => {}
+                }
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn the_function_counter_skips_literals_and_nested_functions_count_once() {
+    let text = "fn a() {\n    let s = \"}}\";\n    let c = '{';\n    // }\n    let r = r#\"{\"#;\n}\nfn b<'x>(v: &'x str) -> &'x str {\n    v\n}\ntrait T {\n    fn c(&self);\n}\n";
+    let got = functions(&blank_literals(text));
+    assert_eq!(got, [("a".to_string(), 1, 6), ("b".to_string(), 7, 3)]);
+}
+
+#[test]
+fn no_function_outside_tests_is_over_100_lines() {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let mut files = Vec::new();
+    rust_files(&src, &mut files);
+    files.sort();
+    let mut long = Vec::new();
+    for f in &files {
+        let text = std::fs::read_to_string(f).unwrap();
+        let text = match text.find("#[cfg(test)]\nmod tests") {
+            Some(i) => &text[..i],
+            None => &text[..],
+        };
+        for (name, line, n) in functions(&blank_literals(text)) {
+            if n > 100 {
+                long.push(format!(
+                    "{}:{line} {name}: {n} lines",
+                    f.strip_prefix(&src).unwrap().display()
+                ));
+            }
+        }
+    }
+    assert!(
+        long.is_empty(),
+        "functions over 100 lines (split them):\n{}",
+        long.join("\n")
     );
 }
