@@ -19,7 +19,7 @@
 //! - [`nn`]: the network layer under both trainers; [`kernels`]: the hand-written numeric kernels;
 //! - [`interrupt`]: graceful stops on SIGINT and SIGTERM.
 
-// Every `unsafe` block says why it is sound (they all live in `kernels/`).
+// Every `unsafe` block says why it is sound (outside tests they all live in `kernels/`).
 #![deny(clippy::undocumented_unsafe_blocks)]
 
 pub mod artifact;

@@ -30,16 +30,29 @@ fn layer(module: &str) -> Option<usize> {
     LAYERS.iter().position(|l| l.contains(&module))
 }
 
-/// The code of a source file without its `#[cfg(test)] mod tests` and with comments blanked.
+/// The code of a source file without its `#[cfg(test)] mod tests`, with comments and literals blanked
+/// ([`blank_literals`]).
 fn code(text: &str) -> String {
     let text = match text.find("#[cfg(test)]\nmod tests") {
         Some(i) => &text[..i],
         None => text,
     };
-    text.lines()
-        .map(|l| l.split("//").next().unwrap_or(""))
-        .collect::<Vec<_>>()
-        .join("\n")
+    blank_literals(text)
+}
+
+/// Every `.rs` file under `src/`, sorted: its path relative to `src/` and its [`code`].
+fn sources() -> Vec<(std::path::PathBuf, String)> {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let mut files = Vec::new();
+    rust_files(&src, &mut files);
+    files.sort();
+    files
+        .iter()
+        .map(|f| {
+            let text = std::fs::read_to_string(f).unwrap();
+            (f.strip_prefix(&src).unwrap().to_path_buf(), code(&text))
+        })
+        .collect()
 }
 
 /// The top-level modules `crate::…` paths in `code` name: `crate::a::b`, and each `x` of `crate::{x, y::z}`.
@@ -106,14 +119,9 @@ fn the_parser_finds_plain_and_grouped_imports() {
 
 #[test]
 fn modules_import_only_lower_layers() {
-    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
-    let mut files = Vec::new();
-    rust_files(&src, &mut files);
-    files.sort();
     let mut wrong = Vec::new();
     let mut seen = BTreeSet::new();
-    for f in &files {
-        let rel = f.strip_prefix(&src).unwrap();
+    for (rel, code) in &sources() {
         let first = rel
             .components()
             .next()
@@ -131,7 +139,7 @@ fn modules_import_only_lower_layers() {
             continue;
         };
         seen.insert(top.clone());
-        for dep in imports(&code(&std::fs::read_to_string(f).unwrap())) {
+        for dep in imports(code) {
             if dep == top {
                 continue;
             }
@@ -288,31 +296,19 @@ fn functions(code: &str) -> Vec<(String, usize, usize)> {
 }
 
 #[test]
-fn the_function_counter_skips_literals_and_nested_functions_count_once() {
+fn the_function_counter_skips_literals_and_bodiless_declarations() {
     let text = "fn a() {\n    let s = \"}}\";\n    let c = '{';\n    // }\n    let r = r#\"{\"#;\n}\nfn b<'x>(v: &'x str) -> &'x str {\n    v\n}\ntrait T {\n    fn c(&self);\n}\n";
-    let got = functions(&blank_literals(text));
+    let got = functions(&code(text));
     assert_eq!(got, [("a".to_string(), 1, 6), ("b".to_string(), 7, 3)]);
 }
 
 #[test]
 fn no_function_outside_tests_is_over_100_lines() {
-    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
-    let mut files = Vec::new();
-    rust_files(&src, &mut files);
-    files.sort();
     let mut long = Vec::new();
-    for f in &files {
-        let text = std::fs::read_to_string(f).unwrap();
-        let text = match text.find("#[cfg(test)]\nmod tests") {
-            Some(i) => &text[..i],
-            None => &text[..],
-        };
-        for (name, line, n) in functions(&blank_literals(text)) {
+    for (rel, code) in &sources() {
+        for (name, line, n) in functions(code) {
             if n > 100 {
-                long.push(format!(
-                    "{}:{line} {name}: {n} lines",
-                    f.strip_prefix(&src).unwrap().display()
-                ));
+                long.push(format!("{}:{line} {name}: {n} lines", rel.display()));
             }
         }
     }
