@@ -13,7 +13,7 @@ use super::show;
 pub struct Run {
     /// The pipeline file.
     file: PathBuf,
-    /// Apply profile NAME: pipelines/profiles.toml's (cpu, paper), then the file's own [profile.NAME] (e.g. demo).
+    /// Apply profile NAME: pipelines/profiles.toml's (cpu, paper) with its family layers, then the file's own [profile.NAME] (e.g. demo).
     #[arg(long)]
     profile: Option<String>,
     /// Rerun this stage and every stage that depends on it.

@@ -127,8 +127,43 @@ fn set_key(
     }
 }
 
+/// The names of `dataset`'s family tables in `pipelines/profiles.toml`'s `[family]`, in the order they apply:
+/// the family (`antmaze`), then the family with the kind of data (`antmaze-stitch`).
+fn family_keys(dataset: &str) -> [String; 2] {
+    let id = crate::ogbench::DatasetId::parse(dataset);
+    let visual = if id.visual { "visual-" } else { "" };
+    let family = format!("{visual}{}", id.base.split('-').next().unwrap_or(""));
+    let with_kind = format!("{family}-{}", id.kind());
+    [family, with_kind]
+}
+
+/// The tables of `shared` that apply under `profile` to `dataset`, in order: `[NAME]`, then
+/// `[family.FAMILY.NAME]` and `[family.FAMILY-KIND.NAME]` (what was measured on one dataset of a family and
+/// carries to its siblings).
+fn shared_layers<'a>(
+    shared: &'a toml::Table,
+    name: &str,
+    dataset: Option<&str>,
+) -> Vec<&'a toml::Value> {
+    if name == FAMILY_KEY {
+        return Vec::new();
+    }
+    let mut layers: Vec<&toml::Value> = shared.get(name).into_iter().collect();
+    if let (Some(dataset), Some(toml::Value::Table(families))) = (dataset, shared.get(FAMILY_KEY)) {
+        for key in family_keys(dataset) {
+            if let Some(p) = families.get(&key).and_then(|f| f.get(name)) {
+                layers.push(p);
+            }
+        }
+    }
+    layers
+}
+
+/// `pipelines/profiles.toml`'s table of per-family profile layers (not itself a profile).
+const FAMILY_KEY: &str = "family";
+
 /// Take the file's `[profile.*]` tables out of `doc` and apply `profile`: the shared profile of that name first,
-/// then the file's own on top.
+/// then its family layers for the file's dataset, then the file's own on top.
 fn apply_profile(
     doc: &mut toml::Table,
     profile: Option<&str>,
@@ -149,26 +184,29 @@ fn apply_profile(
         return Ok(());
     };
     let shared = shared_profiles();
-    let mut found = false;
-    for table in [&shared, &own] {
-        match table.get(name) {
-            Some(toml::Value::Table(p)) => {
-                merge(doc, p);
-                found = true;
-            }
-            Some(_) => {
+    let dataset = doc
+        .get("dataset")
+        .and_then(toml::Value::as_str)
+        .map(String::from);
+    let mut layers = shared_layers(&shared, name, dataset.as_deref());
+    let found_shared = !layers.is_empty();
+    layers.extend(own.get(name));
+    for layer in &layers {
+        match layer {
+            toml::Value::Table(p) => merge(doc, p),
+            _ => {
                 return Err(config_err(
                     path,
                     format!("[profile.{name}] is not a table"),
                     "write it as [profile.NAME] with [profile.NAME.SECTION] tables",
                 ));
             }
-            None => {}
         }
     }
-    if !found {
+    if !found_shared && !own.contains_key(name) {
         let mut known: Vec<&str> = shared
             .keys()
+            .filter(|k| *k != FAMILY_KEY)
             .chain(own.keys())
             .map(String::as_str)
             .collect();
@@ -401,7 +439,11 @@ impl Pipeline {
     /// The profiles `path` can be run with (`--profile NAME`): the shared ones and the file's own, sorted.
     pub fn profile_names(path: &Path) -> Result<Vec<String>, PipelineError> {
         let doc = read_doc(path)?;
-        let mut names: Vec<String> = shared_profiles().keys().cloned().collect();
+        let mut names: Vec<String> = shared_profiles()
+            .keys()
+            .filter(|k| *k != FAMILY_KEY)
+            .cloned()
+            .collect();
         if let Some(toml::Value::Table(t)) = doc.get("profile") {
             names.extend(t.keys().cloned());
         }
@@ -904,6 +946,62 @@ mod tests {
                 assert_eq!(again.stage_config(s), p.stage_config(s), "{dataset} {s}");
             }
         }
+    }
+
+    #[test]
+    fn a_family_layer_reaches_the_unmeasured_files_of_its_family_and_a_file_overrides_it() {
+        let cpu = |f: &str| Pipeline::load(Path::new(f), Some("cpu"), None, None).unwrap();
+        let tdr = |p: &Pipeline, k: &str| p.stage_config(Stage::TrainTdr)[k].clone();
+        let policy = |p: &Pipeline, k: &str| p.stage_config(Stage::TrainPolicy)[k].clone();
+        let shared = Pipeline::defaults("antmaze-large-navigate-v0", Some("cpu")).unwrap();
+        // No measured profile of its own: the stitch layer's ψ and the antmaze layer's stall handling.
+        let large_stitch = cpu("pipelines/antmaze-large-stitch.toml");
+        assert_eq!(tdr(&large_stitch, "steps"), json!(50000));
+        assert_eq!(tdr(&large_stitch, "gamma"), json!(0.995));
+        assert_eq!(large_stitch.eval.stall_decisions, 8);
+        let medium_explore = cpu("pipelines/antmaze-medium-explore.toml");
+        assert_eq!(policy(&medium_explore, "alpha"), json!(1.0));
+        assert_eq!(policy(&medium_explore, "steps"), json!(200000));
+        let medium_navigate = cpu("pipelines/antmaze-medium-navigate.toml");
+        assert_eq!(medium_navigate.eval.stall_decisions, 8);
+        assert_eq!(tdr(&medium_navigate, "steps"), tdr(&shared, "steps"));
+        // The file's own [profile.cpu] goes on top of its layers.
+        let giant_stitch = cpu("pipelines/antmaze-giant-stitch.toml");
+        assert_eq!(tdr(&giant_stitch, "steps"), json!(25000));
+        assert_eq!(policy(&giant_stitch, "steps"), json!(100000));
+        // Layers belong to their profile and family: not under `paper`, not for the visual family or PointMaze.
+        let paper = Pipeline::load(
+            Path::new("pipelines/antmaze-large-stitch.toml"),
+            Some("paper"),
+            None,
+            None,
+        )
+        .unwrap();
+        assert_eq!(paper.eval.stall_decisions, 0);
+        let visual = cpu("pipelines/visual-antmaze-medium-navigate.toml");
+        assert_eq!(visual.eval.stall_decisions, 0);
+        assert_eq!(
+            cpu("pipelines/pointmaze-large-stitch.toml")
+                .eval
+                .stall_decisions,
+            0
+        );
+        // `family` holds layers; it is no profile.
+        let names =
+            Pipeline::profile_names(Path::new("pipelines/antmaze-large-stitch.toml")).unwrap();
+        assert!(!names.iter().any(|n| n == FAMILY_KEY), "{names:?}");
+        let err = Pipeline::load(
+            Path::new("pipelines/antmaze-large-stitch.toml"),
+            Some(FAMILY_KEY),
+            None,
+            None,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            err.contains("no [profile.family]") && err.contains("cpu"),
+            "{err}"
+        );
     }
 
     #[test]
