@@ -17,10 +17,16 @@ pub struct Sweep {
 
 #[derive(clap::Subcommand)]
 enum SweepCmd {
+    /// Print the sweep's runs and its distinct stage instances (built or to build).
     Plan(PlanArgs),
+    /// Build every stage instance of the sweep not yet built, then write its results.
     Run(RunArgs),
+    /// Each stage instance's state: done, queued or running (its Slurm job), failed (its log's last line), or not
+    /// submitted.
     Status(PlanArgs),
+    /// Cancel the sweep's jobs Slurm still holds and wait until they have ended.
     Cancel(PlanArgs),
+    /// Write the sweep's results table and results.md (mean ± std over seeds) from the runs built so far.
     Results(PlanArgs),
     #[command(hide = true)]
     Exec(ExecArgs),
@@ -43,7 +49,7 @@ impl SweepFile {
     }
 }
 
-/// Print the sweep's runs and its distinct stage instances (built or to build).
+/// The sweep file of `plan`, `status`, `cancel` and `results`.
 #[derive(clap::Args)]
 struct PlanArgs {
     #[command(flatten)]
@@ -56,7 +62,7 @@ enum Executor {
     Slurm,
 }
 
-/// Build every stage instance of the sweep not yet built, then write its results.
+/// `sweep run`'s executor and its options.
 #[derive(clap::Args)]
 struct RunArgs {
     #[command(flatten)]
