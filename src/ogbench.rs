@@ -118,13 +118,44 @@ pub fn maze_map(name: &str) -> Option<Vec<Vec<u8>>> {
     )
 }
 
+/// The mazes whose maps gas-etl has ([`maze_map`]).
+pub const MAZES: [&str; 3] = ["medium", "large", "giant"];
+
+/// The cell (row i, column j) of a maze that holds the point `xy`: cells are squares of side 4 centred at
+/// (4j − 4, 4i − 4) (ogbench 1.2.2 `locomaze/maze.py`, `xy_to_ij`); None left of or below the map.
+pub fn maze_cell(xy: [f32; 2]) -> Option<(usize, usize)> {
+    let index = |v: f32| {
+        let k = ((v + 4.0 + 2.0) / 4.0).floor();
+        (k >= 0.0 && k.is_finite()).then_some(k as usize)
+    };
+    Some((index(xy[1])?, index(xy[0])?))
+}
+
+/// Whether `xy` lies in a free cell of `map` (not in a wall, not outside the map).
+pub fn in_free_cell(map: &[Vec<u8>], xy: [f32; 2]) -> bool {
+    maze_cell(xy)
+        .and_then(|(i, j)| map.get(i)?.get(j).copied())
+        .is_some_and(|c| c == 0)
+}
+
+/// Steps per episode (observations, the terminal row included) of OGBench's locomotion data by kind and maze
+/// (ogbench 1.2.2 `data_gen_scripts/commands.sh`, `--max_episode_steps`): navigate 1001 (2001 in the giant
+/// maze), stitch 201, explore 501.
+pub fn maze_episode_steps(kind: &str, maze: &str) -> Option<usize> {
+    match (kind, maze) {
+        ("navigate", "giant") => Some(2001),
+        ("navigate", _) => Some(1001),
+        ("stitch", _) => Some(201),
+        ("explore", _) => Some(501),
+        _ => None,
+    }
+}
+
 /// The maze of a maze dataset whose map gas-etl has (`pointmaze-giant-stitch-v0` → `giant`).
 pub fn maze_of_dataset(name: &str) -> Option<&'static str> {
     let id = DatasetId::parse(name);
     let size = id.size().filter(|_| id.is_maze())?;
-    ["medium", "large", "giant"]
-        .into_iter()
-        .find(|m| *m == size)
+    MAZES.into_iter().find(|m| *m == size)
 }
 
 /// Width of scene's observation: 19 proprioceptive values, then the objects.

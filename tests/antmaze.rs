@@ -143,6 +143,62 @@ fn an_antmaze_file_under_a_pointmaze_pipeline_is_refused_before_any_work() {
     assert!(!dir.path().join("t/transitions.parquet").exists());
 }
 
+#[test]
+fn an_antmaze_file_of_another_maze_or_kind_of_data_is_refused_at_ingest() {
+    // the large maze's navigate data under the medium maze's pipeline: same widths, other positions
+    let dir = tempfile::tempdir().unwrap();
+    let artifacts = dir.path().join("artifacts");
+    let (code, _, err) = run(&[
+        "run",
+        repo()
+            .join("pipelines/antmaze-medium-navigate.toml")
+            .to_str()
+            .unwrap(),
+        "--data-dir",
+        repo().join("data").to_str().unwrap(),
+        "--file-stem",
+        "antmaze-large-navigate-4ep",
+        "--artifacts",
+        artifacts.to_str().unwrap(),
+    ]);
+    assert_ne!(code, 0);
+    for needle in [
+        "antmaze-large-navigate-4ep.npz",
+        "outside the medium maze",
+        "data of the large maze",
+        "not a antmaze-medium-navigate-v0 dataset",
+        "fix:",
+    ] {
+        assert!(err.contains(needle), "no `{needle}` in: {err}");
+    }
+    let ingest = artifacts.join("antmaze-large-navigate-4ep/ingest");
+    assert!(
+        files_in(&ingest).is_empty(),
+        "no ingest output may stay: {:?}",
+        files_in(&ingest)
+    );
+
+    // explore data (episodes of 501 steps) named as navigate data of its own maze (1001)
+    let (code, _, err) = run(&[
+        "ingest",
+        "--input",
+        sample("antmaze-large-explore-4ep.npz").to_str().unwrap(),
+        "--dataset",
+        "antmaze-large-navigate-v0",
+        "--out",
+        dir.path().join("t").to_str().unwrap(),
+    ]);
+    assert_ne!(code, 0);
+    for needle in [
+        "antmaze-large-explore-4ep.npz",
+        "100% of its 4 episodes are 501 steps long, as OGBench's explore data of the large maze",
+        "navigate episodes are 1001",
+    ] {
+        assert!(err.contains(needle), "no `{needle}` in: {err}");
+    }
+    assert!(!dir.path().join("t/transitions.parquet").exists());
+}
+
 /// A tiny budget cannot walk the ant to a goal; what is checked is that every stage takes the 29-d states and
 /// the real ant environment answers through the bridge: one row per episode, the environment's own success
 /// flag, per-step trajectories in the maze's xy range.

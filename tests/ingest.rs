@@ -452,3 +452,50 @@ fn terminals_other_than_0_or_1_are_refused() {
         assert_eq!(code, 0, "{err}");
     }
 }
+
+/// Whole datasets (where present) pass the maze-content check under their own names and are refused under
+/// another maze's or another kind of data's: the thresholds hold on a million real positions.
+#[test]
+fn whole_maze_datasets_fit_their_own_maze_and_kind_only() {
+    use gas_etl::ingest::check_maze_content;
+    for (file, own, others) in [
+        (
+            "pointmaze-giant-stitch-v0.npz",
+            "pointmaze-giant-stitch-v0",
+            &["pointmaze-medium-stitch-v0", "pointmaze-giant-navigate-v0"][..],
+        ),
+        (
+            "pointmaze-medium-navigate-v0.npz",
+            "pointmaze-medium-navigate-v0",
+            &["pointmaze-medium-stitch-v0", "pointmaze-large-navigate-v0"][..],
+        ),
+        (
+            "pointmaze-medium-stitch-v0.npz",
+            "pointmaze-medium-stitch-v0",
+            &["pointmaze-medium-navigate-v0", "pointmaze-giant-stitch-v0"][..],
+        ),
+        (
+            "antmaze-large-navigate-v0.npz",
+            "antmaze-large-navigate-v0",
+            &["antmaze-medium-navigate-v0", "antmaze-large-stitch-v0"][..],
+        ),
+        (
+            "antmaze-medium-navigate-v0.npz",
+            "antmaze-medium-navigate-v0",
+            &["antmaze-large-navigate-v0", "antmaze-medium-explore-v0"][..],
+        ),
+    ] {
+        let Some(path) = dataset(file) else {
+            continue;
+        };
+        if let Err(e) = check_maze_content(&path, own) {
+            panic!("{file} under its own name: {e}");
+        }
+        for other in others {
+            let err = check_maze_content(&path, other)
+                .expect_err(&format!("{file} passed as {other}"))
+                .to_string();
+            assert!(err.contains(file) && err.contains("fix:"), "{err}");
+        }
+    }
+}

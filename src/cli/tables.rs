@@ -60,6 +60,7 @@ impl Ingest {
         if let Some(d) = &self.dataset {
             resolve_dataset(Some(d))?; // an unknown name is refused with a suggestion
             ingest::check_env_shapes(&self.input, d)?;
+            ingest::check_maze_content(&self.input, d)?;
         }
         let pb = show::rows_bar("ingest");
         let outcome = ingest::ingest(&self.input, &self.out.out, &cfg, self.out.force, &pb)?;

@@ -10,6 +10,7 @@
 //! The archive is streamed: one thread per array decompresses its member in row chunks, so memory stays
 //! bounded by a few chunks plus one Parquet row group whatever the file size.
 
+mod identity;
 pub mod npz;
 
 use std::collections::BTreeMap;
@@ -28,6 +29,7 @@ use crate::artifact::schema::{self, Elem, ExtraColumn};
 use crate::artifact::{self, ArtifactError, Provenance, TableSummary, TableWriter};
 use crate::params::ParamError;
 use crate::settings;
+pub use identity::{check_env_shapes, check_maze_content};
 use npz::{ArrayHeader, NpyDtype, NpzError};
 
 /// Output file name inside the output directory.
@@ -678,63 +680,6 @@ fn first_nonfinite(bytes: &[u8]) -> Option<(usize, f32)> {
 }
 
 /// Ingest `input` into `out_dir/transitions.parquet`.
-/// Refuse a file whose observation or action shape is not that of `dataset`'s environment (for example an
-/// AntMaze file under a PointMaze pipeline), from the archive's headers alone, before any work. Datasets whose
-/// shapes gas-etl does not know (see [`settings::env_shapes`]) pass.
-pub fn check_env_shapes(input: &Path, dataset: &str) -> Result<(), IngestError> {
-    let Some(want) = settings::env_shapes(dataset) else {
-        return Ok(());
-    };
-    let headers = npz::list_arrays(input).map_err(|e| IngestError::Archive {
-        file: input.to_path_buf(),
-        source: e,
-    })?;
-    if want.button_states && !headers.iter().any(|h| h.key == "button_states") {
-        return Err(IngestError::NotThisDataset {
-            file: input.to_path_buf(),
-            dataset: dataset.to_string(),
-            detail: format!(
-                "it has no `button_states`, which every {dataset} file carries beside its observations (the \
-                 buttons' states are part of the state; regenerate it with scripts/ogbench-generate.sh {dataset})"
-            ),
-        });
-    }
-    for (key, expected) in [
-        ("observations", want.observation.to_vec()),
-        ("actions", vec![want.action]),
-    ] {
-        let Some(h) = headers.iter().find(|h| h.key == key) else {
-            continue; // the ingest itself names a missing key
-        };
-        let found: Vec<u64> = h.shape.iter().skip(1).copied().collect();
-        if found
-            .iter()
-            .map(|&d| d as usize)
-            .ne(expected.iter().copied())
-        {
-            let families = match found.as_slice() {
-                [w] if key == "observations" => {
-                    settings::families_with_observation_width(*w as usize)
-                }
-                _ => Vec::new(),
-            };
-            let hint = if families.is_empty() {
-                String::new()
-            } else {
-                format!(" (that is the width of {})", families.join(", "))
-            };
-            return Err(IngestError::NotThisDataset {
-                file: input.to_path_buf(),
-                dataset: dataset.to_string(),
-                detail: format!(
-                    "`{key}` rows have shape {found:?} but {dataset} has {expected:?}{hint}"
-                ),
-            });
-        }
-    }
-    Ok(())
-}
-
 pub fn ingest(
     input: &Path,
     out_dir: &Path,

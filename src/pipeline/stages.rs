@@ -83,6 +83,10 @@ fn ingest_stage(c: &Ctx) -> Result<Built, PipelineError> {
     let mut b = Built::default();
     let cfg = &c.p.ingest;
     let (train, val) = c.p.data_files();
+    // a file of another maze or kind of data has the dataset's widths: its content says what it is
+    for f in std::iter::once(&train).chain(&val) {
+        ingest::check_maze_content(f, &c.p.dataset).map_err(c.err())?;
+    }
     let rows = match ingest::ingest(&train, c.out, cfg, true, &c.bar).map_err(c.err())? {
         ingest::Outcome::Written(s) => s.rows,
         ingest::Outcome::UpToDate(path, _) => artifact::table_info(&path).map_err(c.err())?.rows,
