@@ -1,4 +1,5 @@
-//! The shape of `src/`, checked: no function outside tests over 100 lines, and the library's modules import one
+//! The shape of `src/`, checked: no function outside tests over 100 lines, no file outside `kernels/` over 800,
+//! and the library's modules import one
 //! way: each top-level module of `src/` may use (through `crate::…`) only
 //! modules of a lower layer than its own. Run it alone with `cargo test --test layers`; a failure names the
 //! file, the import and both layers.
@@ -315,6 +316,29 @@ fn no_function_outside_tests_is_over_100_lines() {
     assert!(
         long.is_empty(),
         "functions over 100 lines (split them):\n{}",
+        long.join("\n")
+    );
+}
+
+/// No source file outside `kernels/` over 800 lines, its tests included (a module that grows past it is doing
+/// more than one job: split it by job, as `artifact/` is).
+#[test]
+fn no_file_outside_the_kernels_is_over_800_lines() {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let mut files = Vec::new();
+    rust_files(&src, &mut files);
+    let mut long: Vec<String> = files
+        .iter()
+        .filter(|f| !f.starts_with(src.join("kernels")))
+        .filter_map(|f| {
+            let n = std::fs::read_to_string(f).unwrap().lines().count();
+            (n > 800).then(|| format!("{}: {n} lines", f.strip_prefix(&src).unwrap().display()))
+        })
+        .collect();
+    long.sort();
+    assert!(
+        long.is_empty(),
+        "files over 800 lines:\n{}",
         long.join("\n")
     );
 }
