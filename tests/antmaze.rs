@@ -88,23 +88,28 @@ fn ant_samples_ingest_with_the_ant_widths_and_their_layouts() {
     }
 }
 
-#[test]
-fn an_antmaze_file_under_a_pointmaze_pipeline_is_refused_before_any_work() {
-    let dir = tempfile::tempdir().unwrap();
-    let artifacts = dir.path().join("artifacts");
+/// `gas-etl run pipelines/PIPELINE.toml` over the antmaze-large-navigate sample in `data/`: exit code, stderr.
+fn run_on_navigate_sample(pipeline: &str, artifacts: &Path) -> (i32, String) {
+    let file = repo().join(format!("pipelines/{pipeline}.toml"));
+    let data = repo().join("data");
     let (code, _, err) = run(&[
         "run",
-        repo()
-            .join("pipelines/pointmaze-medium-stitch.toml")
-            .to_str()
-            .unwrap(),
+        file.to_str().unwrap(),
         "--data-dir",
-        repo().join("data").to_str().unwrap(),
+        data.to_str().unwrap(),
         "--file-stem",
         "antmaze-large-navigate-4ep",
         "--artifacts",
         artifacts.to_str().unwrap(),
     ]);
+    (code, err)
+}
+
+#[test]
+fn an_antmaze_file_under_a_pointmaze_pipeline_is_refused_before_any_work() {
+    let dir = tempfile::tempdir().unwrap();
+    let artifacts = dir.path().join("artifacts");
+    let (code, err) = run_on_navigate_sample("pointmaze-medium-stitch", &artifacts);
     assert_ne!(code, 0);
     for needle in [
         "antmaze-large-navigate-4ep.npz",
@@ -148,19 +153,7 @@ fn an_antmaze_file_of_another_maze_or_kind_of_data_is_refused_at_ingest() {
     // the large maze's navigate data under the medium maze's pipeline: same widths, other positions
     let dir = tempfile::tempdir().unwrap();
     let artifacts = dir.path().join("artifacts");
-    let (code, _, err) = run(&[
-        "run",
-        repo()
-            .join("pipelines/antmaze-medium-navigate.toml")
-            .to_str()
-            .unwrap(),
-        "--data-dir",
-        repo().join("data").to_str().unwrap(),
-        "--file-stem",
-        "antmaze-large-navigate-4ep",
-        "--artifacts",
-        artifacts.to_str().unwrap(),
-    ]);
+    let (code, err) = run_on_navigate_sample("antmaze-medium-navigate", &artifacts);
     assert_ne!(code, 0);
     for needle in [
         "antmaze-large-navigate-4ep.npz",
