@@ -123,7 +123,7 @@ pub const MAZES: [&str; 3] = ["medium", "large", "giant"];
 
 /// The cell (row i, column j) of a maze that holds the point `xy`: cells are squares of side 4 centred at
 /// (4j − 4, 4i − 4) (ogbench 1.2.2 `locomaze/maze.py`, `xy_to_ij`); None left of or below the map.
-pub fn maze_cell(xy: [f32; 2]) -> Option<(usize, usize)> {
+fn maze_cell(xy: [f32; 2]) -> Option<(usize, usize)> {
     let index = |v: f32| {
         let k = ((v + 4.0 + 2.0) / 4.0).floor();
         (k >= 0.0 && k.is_finite()).then_some(k as usize)
