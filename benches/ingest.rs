@@ -37,7 +37,7 @@ fn case(path: &Path, layout: &str) {
     let secs = t0.elapsed().as_secs_f64();
     let rows = match r {
         ingest::Outcome::Written(s) => s.rows,
-        ingest::Outcome::UpToDate(..) => 0,
+        ingest::Outcome::UpToDate { .. } => 0,
     };
     println!(
         "{:<40} {layout:<8} {rows:>8} rows  {secs:>6.3} s  {:>7.1} MB/s file  {:>7.1} MB/s array data  peak RSS {:.0} MiB",

@@ -15,6 +15,7 @@
 //! - [`policy`]: the low-level agent (paper §4.3); [`training`]: what both trainers share;
 //! - [`eval`]: the planner and the real environment (paper §5);
 //! - [`pipeline`]: whole runs with a content-hash cache; [`report`]: the report page and SQL;
+//! - [`sweep`]: seeds × settings on this machine or Slurm; [`results`]: `docs/results.md` from measurements;
 //! - [`settings`]: the per-dataset defaults; [`ogbench`]: OGBench's observation layouts;
 //! - [`nn`]: the network layer under both trainers; [`kernels`]: the hand-written numeric kernels;
 //! - [`interrupt`]: graceful stops on SIGINT and SIGTERM.
@@ -34,6 +35,7 @@ pub mod params;
 pub mod pipeline;
 pub mod policy;
 pub mod report;
+pub mod results;
 pub mod settings;
 pub mod sweep;
 pub mod tdr;

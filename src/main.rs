@@ -116,3 +116,33 @@ fn main() -> ExitCode {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::Cli;
+    use clap::CommandFactory;
+
+    /// Every subcommand says what it does and every flag and argument what it means (settings' flags read
+    /// their text from the setting's field, see `gas_etl::params::doc`); building the help also checks that
+    /// every such field exists.
+    #[test]
+    fn every_verb_flag_and_argument_has_a_description() {
+        let mut missing = Vec::new();
+        let mut stack = vec![(String::from("gas-etl"), Cli::command())];
+        while let Some((path, cmd)) = stack.pop() {
+            if path != "gas-etl" && cmd.get_about().is_none() {
+                missing.push(path.clone());
+            }
+            for arg in cmd.get_arguments() {
+                let id = arg.get_id().as_str();
+                if !["help", "version"].contains(&id) && arg.get_help().is_none() {
+                    missing.push(format!("{path} --{id}"));
+                }
+            }
+            for sub in cmd.get_subcommands() {
+                stack.push((format!("{path} {}", sub.get_name()), sub.clone()));
+            }
+        }
+        assert!(missing.is_empty(), "no description: {missing:#?}");
+    }
+}

@@ -26,6 +26,22 @@ impl ParamError {
     }
 }
 
+/// A doc comment as one line (its lines joined by spaces): how `gas-etl defaults` and the flags show a setting's
+/// description.
+pub fn one_line(doc: &str) -> String {
+    doc.split_whitespace().collect::<Vec<_>>().join(" ")
+}
+
+/// The description of setting `field` of the settings type `T` (its doc comment, one line, without the final
+/// full stop, as clap shows doc comments): the help text of a flag that sets it, so that the setting is described
+/// once. Panics if `T` has no such field (the CLI's help test builds every flag).
+pub fn doc<T: documented::DocumentedFields>(field: &str) -> String {
+    match T::get_field_docs(field) {
+        Ok(d) => one_line(d).trim_end_matches('.').to_string(),
+        Err(e) => panic!("{}: {e}", std::any::type_name::<T>()),
+    }
+}
+
 /// `v` is a whole number ≥ 1.
 pub fn at_least_one(field: &'static str, v: u64, example: &str) -> Result<(), ParamError> {
     if v == 0 {

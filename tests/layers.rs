@@ -6,7 +6,7 @@
 //!
 //! The layers, lowest first (modules of one layer do not import each other):
 //! kernels → artifact → ogbench → params, settings, interrupt → nn → training → ingest, graph → tdr → policy → eval →
-//! pipeline → report → sweep; the binary's `cli/` sits on top and reaches the library as `gas_etl::…`.
+//! pipeline → report → sweep → results; the binary's `cli/` sits on top and reaches the library as `gas_etl::…`.
 
 use std::collections::BTreeSet;
 use std::path::Path;
@@ -25,6 +25,7 @@ const LAYERS: &[&[&str]] = &[
     &["pipeline"],
     &["report"],
     &["sweep"],
+    &["results"],
 ];
 
 fn layer(module: &str) -> Option<usize> {

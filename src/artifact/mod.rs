@@ -1,6 +1,6 @@
 //! The shared artifact layer, one job per module: content hashing and provenance ([`provenance`]), atomic
 //! files ([`atomic`]), Parquet writing ([`writer`]), manifests and damage checks ([`manifest`]), reading
-//! ([`read`]); with the column checksums ([`checksum`]), schemas ([`schema`]), column access ([`table`]) and
+//! ([`read`]), the stages' shared write skeleton and outcome ([`stage`]); with the column checksums ([`checksum`]), schemas ([`schema`]), column access ([`table`]) and
 //! `gas-etl validate` ([`validate`]). Every item is re-exported here (`artifact::TableWriter`, …).
 //!
 //! Every table gas-etl writes carries these Parquet key-value entries:
@@ -18,6 +18,7 @@ pub mod manifest;
 pub mod provenance;
 pub mod read;
 pub mod schema;
+pub mod stage;
 pub mod table;
 pub mod validate;
 pub mod writer;
@@ -26,6 +27,7 @@ pub use atomic::*;
 pub use manifest::*;
 pub use provenance::*;
 pub use read::*;
+pub use stage::{Outcome, current};
 pub use writer::*;
 
 use std::fs::{self, File};

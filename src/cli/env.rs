@@ -4,8 +4,9 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Result;
 use gas_etl::eval::plan::{Planner, PlannerConfig, Target};
-use gas_etl::eval::{self, env};
+use gas_etl::eval::{self, EvalParams, env};
 use gas_etl::graph::{edges, embeddings};
+use gas_etl::params::doc;
 use gas_etl::{settings, tdr};
 use indicatif::ProgressBar;
 
@@ -23,8 +24,10 @@ fn eval_run(python: Option<&Path>, params: &eval::EvalParams) -> Result<eval::Ev
 /// Evaluate GAS in the real OGBench environment (paper §5) and write eval.parquet.
 #[derive(clap::Args)]
 pub struct Eval {
+    /// Directory written by train-policy.
     #[arg(long)]
     policy: PathBuf,
+    /// TDR directory (the ψ the graph was built with).
     #[arg(long)]
     tdr: PathBuf,
     /// Directory holding nodes.parquet and edges.parquet.
@@ -33,46 +36,32 @@ pub struct Eval {
     /// OGBench environment, e.g. pointmaze-medium-navigate-v0 (also the dataset for defaults).
     #[arg(long)]
     env: String,
-    /// Task ids, comma separated (default 1,2,3,4,5).
-    #[arg(long, value_delimiter = ',')]
+    #[arg(long, value_delimiter = ',', help = doc::<EvalParams>("tasks"))]
     tasks: Option<Vec<usize>>,
-    /// Episodes per task (default 50).
-    #[arg(long)]
+    #[arg(long, help = doc::<EvalParams>("episodes"))]
     episodes: Option<usize>,
-    /// Seed of episode 0 (default 0).
-    #[arg(long)]
+    #[arg(long, help = doc::<EvalParams>("seed_offset"))]
     seed_offset: Option<u64>,
-    /// H_TD of the planner, a whole number of steps; default from --dataset.
-    #[arg(long)]
+    #[arg(long, help = doc::<EvalParams>("way_steps"))]
     way_steps: Option<u32>,
     #[command(flatten)]
     dataset: DatasetArg,
-    /// Step limit per episode (default: the environment's).
-    #[arg(long)]
+    #[arg(long, help = doc::<EvalParams>("max_steps"))]
     max_steps: Option<usize>,
-    /// Aim at the true goal once the chosen path has at most this many nodes (default from the dataset: 2,
-    /// kitchen 1).
-    #[arg(long)]
+    #[arg(long, help = doc::<EvalParams>("final_goal_nodes"))]
     final_goal_nodes: Option<usize>,
-    /// Take a node out of the graph for the episode once it has been the subgoal for more than this many
-    /// decisions in a row (default 0: off, the paper's planner).
-    #[arg(long)]
+    #[arg(long, help = doc::<EvalParams>("stall_decisions"))]
     stall_decisions: Option<usize>,
-    /// When the stalled node is the path's last, aim at the true goal for this many decisions before it is
-    /// taken out (default 0: off; needs --stall-decisions).
-    #[arg(long)]
+    #[arg(long, help = doc::<EvalParams>("goal_attempt_decisions"))]
     goal_attempt_decisions: Option<usize>,
     /// Python with ogbench==1.2.2 (default: gas-etl's own venv, created on first use).
     #[arg(long)]
     python: Option<PathBuf>,
-    /// Seconds to wait for any reply of the environment bridge (default 120).
-    #[arg(long)]
+    #[arg(long, help = doc::<EvalParams>("timeout_s"))]
     timeout_s: Option<u64>,
-    /// Environment processes to run in parallel (default: one per core).
-    #[arg(long)]
+    #[arg(long, help = doc::<EvalParams>("workers"))]
     workers: Option<usize>,
-    /// Also write trajectories.parquet: per-step positions and subgoals.
-    #[arg(long)]
+    #[arg(long, help = doc::<EvalParams>("save_trajectories"))]
     save_trajectories: bool,
     /// The transitions the graph was built from (gives subgoal positions in the trajectories).
     #[arg(long)]
@@ -229,8 +218,7 @@ pub struct Reach {
     /// OGBench environment, e.g. scene-play-v0 (also the dataset for defaults).
     #[arg(long)]
     env: String,
-    /// Task ids, comma separated (default 1,2,3,4,5).
-    #[arg(long, value_delimiter = ',')]
+    #[arg(long, value_delimiter = ',', help = doc::<EvalParams>("tasks"))]
     tasks: Option<Vec<usize>>,
     /// Episode seed of the resets (default 0, the first evaluation episode).
     #[arg(long, default_value_t = 0)]
@@ -372,8 +360,10 @@ impl PlanStats {
 /// steps later in the same trajectory (the environment's tolerances decide), apart from graph and planner.
 #[derive(clap::Args)]
 pub struct SubgoalEval {
+    /// Directory written by train-policy.
     #[arg(long)]
     policy: PathBuf,
+    /// TDR directory (the policy's ψ).
     #[arg(long)]
     tdr: PathBuf,
     /// Transitions with qpos and qvel to draw start states from (best the held-back -val table).
@@ -391,6 +381,7 @@ pub struct SubgoalEval {
     /// Steps the policy may take (default: twice --ahead).
     #[arg(long)]
     budget: Option<u32>,
+    /// Seed of the start states and the resets.
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Python with ogbench==1.2.2 (default: gas-etl's own venv, created on first use).

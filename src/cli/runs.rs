@@ -3,8 +3,8 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
-use gas_etl::pipeline;
 use gas_etl::report::query;
+use gas_etl::{pipeline, results};
 
 use super::show;
 
@@ -112,16 +112,58 @@ impl Query {
     }
 }
 
-/// A Markdown table of the last run of each artifact directory (from its summary.json), for docs/results.md.
+/// Results as tables: the runs of artifact directories (from their summary.json); with --record, the same runs
+/// (or a sweep's seeds) as measurements to append to docs/results/measurements.toml; with --render, the whole
+/// docs/results.md from such a directory.
 #[derive(clap::Args)]
 pub struct Results {
     /// Artifact directories of pipelines, e.g. artifacts/antmaze-large-navigate-v0.
-    #[arg(required = true)]
+    #[arg(required_unless_present_any = ["render", "sweep"])]
     dirs: Vec<PathBuf>,
+    /// Print the runs (and --sweep's seeds) as [[measurement]] entries of a measurements file.
+    #[arg(long)]
+    record: bool,
+    /// With --record: a sweep file whose evaluated seeds make one measurement per dataset and setting.
+    #[arg(long, requires = "record")]
+    sweep: Option<PathBuf>,
+    /// With --sweep: the root of its artifact tree.
+    #[arg(long, default_value = "artifacts")]
+    artifacts: PathBuf,
+    /// With --record: the CPU kind to name (default: this machine's model, family, model and SIMD flags).
+    #[arg(long)]
+    cpu: Option<String>,
+    /// With --record: the day of the measurement, YYYY-MM-DD (default: today, UTC).
+    #[arg(long)]
+    date: Option<String>,
+    /// Print docs/results.md as rendered from this results directory (measurements.toml and its *.md parts).
+    #[arg(long, conflicts_with_all = ["record", "dirs"])]
+    render: Option<PathBuf>,
 }
 
 impl Results {
     pub fn exec(self) -> Result<()> {
+        if let Some(dir) = &self.render {
+            print!("{}", results::render(dir)?);
+            return Ok(());
+        }
+        if self.record {
+            let ctx = results::RecordContext {
+                cpu: self.cpu.clone().unwrap_or_else(results::this_cpu),
+                date: self.date.clone().unwrap_or_else(today),
+            };
+            let mut ms = self
+                .dirs
+                .iter()
+                .map(|d| results::record_run(d, &ctx))
+                .collect::<Result<Vec<_>, _>>()?;
+            if let Some(f) = &self.sweep {
+                let sweep = gas_etl::sweep::Sweep::load(f)?;
+                let plan = gas_etl::sweep::plan(&sweep, &self.artifacts)?;
+                ms.extend(results::record_sweep(&plan, &ctx));
+            }
+            print!("{}", results::to_toml(&ms));
+            return Ok(());
+        }
         let summaries = self
             .dirs
             .iter()
@@ -130,4 +172,9 @@ impl Results {
         print!("{}", pipeline::results_table(&summaries));
         Ok(())
     }
+}
+
+/// Today's date in UTC, YYYY-MM-DD.
+fn today() -> String {
+    chrono::Utc::now().format("%Y-%m-%d").to_string()
 }

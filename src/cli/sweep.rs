@@ -100,14 +100,19 @@ struct RunArgs {
 struct ExecArgs {
     #[command(flatten)]
     sweep: SweepFile,
+    /// The run of the sweep (its name in the sweep's plan).
     #[arg(long)]
     run: String,
+    /// The stage to build.
     #[arg(long)]
     stage: String,
+    /// The stage instance's content hash, as the plan gave it (refused if the files now give another).
     #[arg(long)]
     hash: String,
+    /// Python with ogbench==1.2.2 for an evaluation (default: gas-etl's venv).
     #[arg(long)]
     python: Option<PathBuf>,
+    /// Threads of a training stage (default: as `gas-etl run`).
     #[arg(long)]
     train_threads: Option<usize>,
 }

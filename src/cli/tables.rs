@@ -5,7 +5,11 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 use gas_etl::artifact::validate;
+use gas_etl::graph::cluster::ClusterParams;
+use gas_etl::graph::te::TeParams;
 use gas_etl::graph::{cluster, edges, synth, te};
+use gas_etl::ingest::IngestParams;
+use gas_etl::params::doc;
 use gas_etl::{ingest, pipeline};
 
 use super::{HorizonArgs, OutArgs, need, resolve_dataset, show};
@@ -34,11 +38,9 @@ pub struct Ingest {
     /// The dataset file, e.g. pointmaze-medium-stitch-v0.npz (or its -val file).
     #[arg(long)]
     input: PathBuf,
-    /// `regular` (drop each episode's last row, as GAS and ogbench.load_dataset do) or `compact`.
-    #[arg(long)]
+    #[arg(long, help = doc::<IngestParams>("layout"))]
     layout: Option<ingest::Layout>,
-    /// Keep NaN / inf values instead of refusing the file.
-    #[arg(long)]
+    #[arg(long, help = doc::<IngestParams>("allow_nonfinite"))]
     allow_nonfinite: bool,
     /// OGBench name of the file's dataset: its observation and action shapes are checked against the
     /// environment's before anything is written.
@@ -72,10 +74,10 @@ impl Ingest {
                 s.rows,
                 &s.provenance.content_hash[..16]
             ),
-            ingest::Outcome::UpToDate(p, prov) => println!(
+            ingest::Outcome::UpToDate { path, provenance } => println!(
                 "{} is up to date (content hash {}); use --force to rewrite it",
-                p.display(),
-                &prov.content_hash[..16]
+                path.display(),
+                &provenance.content_hash[..16]
             ),
         }
         Ok(())
@@ -85,12 +87,12 @@ impl Ingest {
 /// Temporal Efficiency scores and keep mask of an embeddings table (paper §4.2).
 #[derive(clap::Args)]
 pub struct TeFilter {
+    /// embeddings.parquet from embed.
     #[arg(long)]
     embeddings: PathBuf,
     #[command(flatten)]
     horizon: HorizonArgs,
-    /// θ_TE: states with TE < θ are dropped; default from --dataset.
-    #[arg(long)]
+    #[arg(long, help = format!("{} Default from --dataset.", doc::<TeParams>("thresh")))]
     thresh: Option<f64>,
     #[command(flatten)]
     out: OutArgs,
@@ -109,14 +111,14 @@ impl TeFilter {
         .check()
         .map_err(super::flag_error)?;
         match te::run(&self.embeddings, &self.out.out, &cfg, self.out.force)? {
-            te::Outcome::Written(s, kept) => println!(
+            te::Outcome::Written((s, kept)) => println!(
                 "wrote {} ({} states, {} kept = {:.1} %)",
                 s.path.display(),
                 s.rows,
                 kept,
                 100.0 * kept as f64 / s.rows as f64
             ),
-            te::Outcome::UpToDate(p) => show::up_to_date(&p),
+            te::Outcome::UpToDate { path, .. } => show::up_to_date(&path),
         }
         Ok(())
     }
@@ -125,6 +127,7 @@ impl TeFilter {
 /// TD-aware clustering of the kept states into graph nodes (paper §4.1).
 #[derive(clap::Args)]
 pub struct Cluster {
+    /// embeddings.parquet from embed.
     #[arg(long)]
     embeddings: PathBuf,
     /// TE table from te-filter (not needed with --all-states).
@@ -132,27 +135,20 @@ pub struct Cluster {
     te: Option<PathBuf>,
     #[command(flatten)]
     horizon: HorizonArgs,
-    /// Cluster every state (ablation: no TE filter).
-    #[arg(long)]
+    #[arg(long, help = doc::<ClusterParams>("all_states"))]
     all_states: bool,
-    /// leader (GAS, the default), fps or kmeans++ (ablations).
-    #[arg(long)]
+    #[arg(long, help = doc::<ClusterParams>("selector"))]
     selector: Option<cluster::Selector>,
-    /// Node count for fps / kmeans++.
-    #[arg(long)]
+    #[arg(long, help = doc::<ClusterParams>("nodes"))]
     nodes: Option<usize>,
-    /// RNG seed (kmeans++; default 0).
-    #[arg(long)]
+    #[arg(long, help = doc::<ClusterParams>("seed"))]
     seed: Option<u64>,
-    /// Lloyd iterations after k-means++ seeding (default 10).
-    #[arg(long)]
+    #[arg(long, help = doc::<ClusterParams>("kmeans_iters"))]
     kmeans_iters: Option<usize>,
     /// The transitions table the embeddings came from: nodes gain their members' mean observation.
     #[arg(long)]
     transitions: Option<PathBuf>,
-    /// Column whose first two values are the agent's xy (`observation`, `qpos` or `none`); nodes gain
-    /// their members' mean x and y. Default from --dataset (mazes), else none. Needs --transitions.
-    #[arg(long)]
+    #[arg(long, help = format!("{} Default from --dataset (mazes), else none; needs --transitions.", doc::<ClusterParams>("xy")))]
     xy: Option<String>,
     /// Output directory (nodes.parquet, members.parquet).
     #[command(flatten)]
@@ -194,14 +190,14 @@ impl Cluster {
             &cfg,
             o.force,
         )? {
-            cluster::Outcome::Written { nodes, members } => println!(
+            cluster::Outcome::Written(w) => println!(
                 "wrote {} ({} nodes) and {} ({} states)",
-                nodes.path.display(),
-                nodes.rows,
-                members.path.display(),
-                members.rows
+                w.nodes.path.display(),
+                w.nodes.rows,
+                w.members.path.display(),
+                w.members.rows
             ),
-            cluster::Outcome::UpToDate(p) => show::up_to_date(&p),
+            cluster::Outcome::UpToDate { path, .. } => show::up_to_date(&path),
         }
         Ok(())
     }
@@ -228,12 +224,12 @@ impl Graph {
         .check()
         .map_err(super::flag_error)?;
         match edges::run(&self.nodes, &self.out.out, &cfg, self.out.force)? {
-            edges::Outcome::Written {
+            edges::Outcome::Written(edges::Written {
                 summary,
                 bridges,
                 stitches,
                 nodes,
-            } => println!(
+            }) => println!(
                 "wrote {} ({} nodes, {} edges: {} bridges, {} stitch links)",
                 summary.path.display(),
                 nodes,
@@ -241,7 +237,7 @@ impl Graph {
                 bridges,
                 stitches
             ),
-            edges::Outcome::UpToDate(p) => show::up_to_date(&p),
+            edges::Outcome::UpToDate { path, .. } => show::up_to_date(&path),
         }
         Ok(())
     }
@@ -258,6 +254,7 @@ pub struct Paths {
     goal_psi: PathBuf,
     #[command(flatten)]
     horizon: HorizonArgs,
+    /// Output table of the shortest paths.
     #[arg(long)]
     out: PathBuf,
 }
@@ -309,12 +306,16 @@ fn read_vector(path: &std::path::Path) -> Result<Vec<f32>> {
 /// A fixed smooth random map of xy positions to ψ (a stand-in embedding for benchmarks and tests).
 #[derive(clap::Args)]
 pub struct SynthEmbed {
+    /// transitions.parquet whose xy to map.
     #[arg(long)]
     transitions: PathBuf,
+    /// Width of the stand-in ψ.
     #[arg(long, default_value_t = synth::SynthConfig::default().dim)]
     dim: usize,
+    /// Seed of the random map.
     #[arg(long, default_value_t = synth::SynthConfig::default().seed)]
     seed: u64,
+    /// Output embeddings table.
     #[arg(long)]
     out: PathBuf,
 }
@@ -340,6 +341,7 @@ impl SynthEmbed {
 /// Print a table's schema, row count and gas metadata.
 #[derive(clap::Args)]
 pub struct Inspect {
+    /// A Parquet table gas-etl wrote.
     path: PathBuf,
 }
 
@@ -353,6 +355,7 @@ impl Inspect {
 /// Check a table's invariants; exits non-zero naming the first violation.
 #[derive(clap::Args)]
 pub struct Validate {
+    /// A Parquet table gas-etl wrote (its manifest is used when it lies beside it).
     path: PathBuf,
 }
 

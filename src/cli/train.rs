@@ -4,7 +4,10 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Result;
 use gas_etl::nn::linear::Precision;
-use gas_etl::{policy, tdr};
+use gas_etl::params::doc;
+use gas_etl::policy::PolicyParams;
+use gas_etl::tdr::TdrParams;
+use gas_etl::{artifact, policy, tdr};
 use serde::de::DeserializeOwned;
 
 use super::{DatasetArg, HorizonArgs, OutArgs, need, show};
@@ -26,21 +29,20 @@ struct TrainingFlags {
     /// JSON file with any fields of the trainer's config (see a run's config.json; the flags override it).
     #[arg(long)]
     config: Option<PathBuf>,
-    #[arg(long)]
+    #[arg(long, help = doc::<TdrParams>("steps"))]
     steps: Option<u64>,
-    #[arg(long)]
+    #[arg(long, help = doc::<TdrParams>("batch"))]
     batch: Option<usize>,
-    /// Hidden widths, e.g. 512,512,512.
+    /// Hidden widths, e.g. 512,512,512 (for ψ, `hidden` of [tdr]; for the policy, of [policy]).
     #[arg(long, value_delimiter = ',')]
     hidden: Option<Vec<usize>>,
-    #[arg(long)]
+    #[arg(long, help = doc::<TdrParams>("seed"))]
     seed: Option<u64>,
-    #[arg(long)]
+    #[arg(long, help = doc::<TdrParams>("lr"))]
     lr: Option<f64>,
-    #[arg(long)]
+    #[arg(long, help = doc::<TdrParams>("checkpoint_every"))]
     checkpoint_every: Option<u64>,
-    /// Matrix products: auto (bf16 where the CPU has AMX or AVX-512 BF16), bf16 or f32.
-    #[arg(long)]
+    #[arg(long, help = doc::<TdrParams>("precision"))]
     precision: Option<Precision>,
     /// Continue from the latest checkpoint in --out.
     #[arg(long)]
@@ -99,9 +101,9 @@ pub struct TrainTdr {
     out: PathBuf,
     #[command(flatten)]
     common: TrainingFlags,
-    #[arg(long)]
+    #[arg(long, help = doc::<TdrParams>("gamma"))]
     gamma: Option<f64>,
-    #[arg(long)]
+    #[arg(long, help = doc::<TdrParams>("expectile"))]
     expectile: Option<f64>,
 }
 
@@ -156,6 +158,7 @@ pub struct Embed {
     /// Directory written by train-tdr.
     #[arg(long)]
     tdr: PathBuf,
+    /// transitions.parquet whose observations to embed.
     #[arg(long)]
     transitions: PathBuf,
     #[command(flatten)]
@@ -174,8 +177,10 @@ impl Embed {
         )?;
         pb.finish_and_clear();
         match r {
-            Some(s) => println!("wrote {} ({} states)", s.path.display(), s.rows),
-            None => show::up_to_date(&self.out.out),
+            artifact::Outcome::Written(s) => {
+                println!("wrote {} ({} states)", s.path.display(), s.rows)
+            }
+            artifact::Outcome::UpToDate { path, .. } => show::up_to_date(&path),
         }
         Ok(())
     }
@@ -184,25 +189,24 @@ impl Embed {
 /// Train the low-level policy (value, critics, DDPG+BC actor) on a frozen ψ (paper §4.3).
 #[derive(clap::Args)]
 pub struct TrainPolicy {
+    /// transitions.parquet of the training set.
     #[arg(long)]
     transitions: PathBuf,
     /// TDR directory (frozen ψ).
     #[arg(long)]
     tdr: PathBuf,
+    /// Output directory.
     #[arg(long)]
     out: PathBuf,
     #[command(flatten)]
     common: TrainingFlags,
-    /// ref (default), paper, step:C or random.
-    #[arg(long)]
+    #[arg(long, help = doc::<PolicyParams>("subgoal"))]
     subgoal: Option<String>,
-    #[arg(long)]
+    #[arg(long, help = doc::<PolicyParams>("alpha"))]
     alpha: Option<f64>,
-    /// H_TD, a whole number of steps; default from --dataset.
-    #[arg(long)]
+    #[arg(long, help = doc::<PolicyParams>("way_steps"))]
     way_steps: Option<u32>,
-    /// Hidden widths of the actor alone, e.g. 512,512,512 (default: --hidden).
-    #[arg(long, value_delimiter = ',')]
+    #[arg(long, value_delimiter = ',', help = doc::<PolicyParams>("actor_hidden"))]
     actor_hidden: Option<Vec<usize>>,
 }
 
@@ -252,6 +256,7 @@ impl TrainPolicy {
 /// object twins of a manipulation dataset whose layout is known).
 #[derive(clap::Args)]
 pub struct TdrEval {
+    /// Directory written by train-tdr.
     #[arg(long)]
     tdr: PathBuf,
     /// Transitions to sample: the held-back validation table is best for the trajectory figures.
@@ -265,8 +270,10 @@ pub struct TdrEval {
     /// Random source states; each is paired with --goals goal states.
     #[arg(long, default_value_t = 200)]
     sources: usize,
+    /// Goal states paired with each source state.
     #[arg(long, default_value_t = 20)]
     goals: usize,
+    /// Seed of the state sampling.
     #[arg(long, default_value_t = 0)]
     seed: u64,
 }

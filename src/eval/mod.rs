@@ -72,31 +72,32 @@ pub const OGBENCH_TASKS: usize = 5;
 
 /// How the evaluation is run (paper §5), unchecked; `[eval]` in a pipeline file. [`EvalParams::check`] gives
 /// the [`EvalConfig`] the episodes run with, [`EvalParams::knobs`] how they are run.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, documented::DocumentedFields)]
 #[serde(deny_unknown_fields)]
 pub struct EvalParams {
     /// OGBench task ids (1-based).
     pub tasks: Vec<usize>,
-    /// Episodes per task; episode e uses seed `seed_offset + e`.
+    /// Episodes per task; episode e has seed `seed_offset + e`.
     pub episodes: usize,
+    /// Seed of episode 0.
     pub seed_offset: u64,
-    /// H_TD of the planner (default: the graph's).
+    /// H_TD of the planner (default: [graph] way_steps).
     pub way_steps: Option<u32>,
-    /// Final-goal switch: path length (nodes) at or below which the true goal is used.
+    /// Switch to the true goal when the path has at most this many nodes.
     pub final_goal_nodes: usize,
-    /// Stall handling: take a node out of the graph for the episode once it has been the subgoal for more than
-    /// this many decisions in a row (0: off, the paper's planner).
+    /// Take a node out of the graph for the episode once it has been the subgoal for more than this many decisions
+    /// in a row (0: off, the paper's planner).
     #[serde(default)]
     pub stall_decisions: usize,
-    /// Goal attempts: when the node that stalls is the path's last, aim at the true goal for this many
-    /// decisions before it is taken out (0: off; needs `stall_decisions`).
+    /// When the stalled node is the path's last, aim at the true goal for this many decisions before it is taken
+    /// out (0: off; needs `stall_decisions`).
     #[serde(default)]
     pub goal_attempt_decisions: usize,
     /// Step limit per episode (0: the environment's own).
     pub max_steps: usize,
-    /// Also write trajectories.parquet (per-step positions and subgoals).
+    /// Also write trajectories.parquet (per-step xy and subgoals, for plots).
     pub save_trajectories: bool,
-    /// Environment processes in parallel (0: one per core). Does not change the results.
+    /// Environment processes in parallel (0: one per core); does not change the results.
     pub workers: usize,
     /// Seconds to wait for any reply of the environment bridge.
     pub timeout_s: u64,

@@ -102,24 +102,26 @@ impl std::str::FromStr for Selector {
 }
 
 /// Unchecked parameters.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize, documented::DocumentedFields,
+)]
 #[serde(deny_unknown_fields)]
 pub struct ClusterParams {
-    /// H_TD: states join a seed within H/2.
+    /// H_TD: a state joins a node within H/2.
     #[serde(deserialize_with = "crate::params::whole_u32")]
     pub way_steps: u32,
-    /// Cluster every state (the "no TE filter" ablation).
+    /// true: cluster every state (the "no TE filter" ablation).
     pub all_states: bool,
-    /// `leader`, `fps` or `kmeans++`.
+    /// leader (GAS); fps or kmeans++ are the ablations (then set `nodes`).
     pub selector: Selector,
-    /// Node count for fps / kmeans++.
+    /// Node count for fps / kmeans++ (default: none, leader decides).
     pub nodes: Option<usize>,
-    /// RNG seed (kmeans++).
+    /// RNG seed of k-means++.
     pub seed: u64,
     /// Lloyd iterations after k-means++ seeding.
     pub kmeans_iters: usize,
-    /// Where the agent's xy lies in the transitions table: `observation` or `qpos` (its first two values),
-    /// or none (`"none"` or left out: no `x`, `y` node columns). Only used when the transitions are given.
+    /// Transitions column whose first two values place each node on the maze: observation, qpos, or none (left out
+    /// or "none": no `x`, `y` node columns; outside mazes); used only when the transitions are given.
     #[serde(default, deserialize_with = "xy_or_none")]
     pub xy: Option<XyColumn>,
 }
@@ -278,15 +280,15 @@ pub fn read_kept(
     Ok(kept)
 }
 
-/// What `cluster` did.
+/// What `cluster` wrote.
 #[derive(Debug)]
-pub enum Outcome {
-    Written {
-        nodes: Box<TableSummary>,
-        members: Box<TableSummary>,
-    },
-    UpToDate(PathBuf),
+pub struct Written {
+    pub nodes: TableSummary,
+    pub members: TableSummary,
 }
+
+/// What `cluster` did.
+pub type Outcome = artifact::Outcome<Box<Written>>;
 
 /// Where each node lies in the environment: the mean observation of its members and, where the dataset has
 /// one, their mean xy.
@@ -477,12 +479,9 @@ pub fn run(
     let mut sources = vec![emb_path];
     sources.extend(te_path);
     sources.extend(transitions);
-    artifact::check_not_inputs(&[&nodes_path, &members_path], &sources)?;
-    if !force
-        && artifact::up_to_date(&nodes_path, &nodes_prov.content_hash).is_some()
-        && artifact::up_to_date(&members_path, &members_prov.content_hash).is_some()
-    {
-        return Ok(Outcome::UpToDate(out_dir.to_path_buf()));
+    let outputs = [(&*nodes_path, &nodes_prov), (&*members_path, &members_prov)];
+    if let Some(done) = artifact::current(&outputs, &sources, force, out_dir)? {
+        return Ok(done);
     }
     let emb = embeddings::read(emb_path)?;
     let rows: Vec<usize> = match te_path {
@@ -516,10 +515,7 @@ pub fn run(
         &[members_batch],
         members_prov,
     )?;
-    Ok(Outcome::Written {
-        nodes: Box::new(nodes),
-        members: Box::new(members),
-    })
+    Ok(Outcome::Written(Box::new(Written { nodes, members })))
 }
 
 /// Run the configured selector.

@@ -90,7 +90,9 @@ pub fn table_hashes(graph_dir: &Path) -> Result<BTreeMap<String, String>, GraphE
 }
 
 /// Unchecked parameters.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize, documented::DocumentedFields,
+)]
 #[serde(deny_unknown_fields)]
 pub struct GraphParams {
     /// H_TD: nodes within ψ-distance H are linked.
@@ -427,17 +429,17 @@ pub fn build_edges(nodes: &Nodes, h: f64) -> Vec<Edge> {
     edges
 }
 
-/// What `graph` did.
+/// What `graph` wrote: the edges table, its bridge and stitch edge counts, and the node count.
 #[derive(Debug)]
-pub enum Outcome {
-    Written {
-        summary: TableSummary,
-        bridges: usize,
-        stitches: usize,
-        nodes: usize,
-    },
-    UpToDate(PathBuf),
+pub struct Written {
+    pub summary: TableSummary,
+    pub bridges: usize,
+    pub stitches: usize,
+    pub nodes: usize,
 }
+
+/// What `graph` did.
+pub type Outcome = artifact::Outcome<Written>;
 
 /// `gas-etl graph`: nodes (+ members beside them) → DIR/edges.parquet.
 pub fn run(
@@ -447,15 +449,19 @@ pub fn run(
     force: bool,
 ) -> Result<Outcome, GraphError> {
     let members_path = nodes_path.with_file_name(crate::graph::cluster::MEMBERS);
-    artifact::check_not_inputs(&[&out_dir.join(EDGES)], &[nodes_path, &members_path])?;
     same_clustering(nodes_path, &members_path)?;
     let mut inputs = BTreeMap::new();
     inputs.insert("nodes".to_string(), artifact::file_sha256(nodes_path)?);
     inputs.insert("members".to_string(), artifact::file_sha256(&members_path)?);
     let prov = Provenance::new(schema::EDGES, cfg, inputs);
     let dest = out_dir.join(EDGES);
-    if !force && artifact::up_to_date(&dest, &prov.content_hash).is_some() {
-        return Ok(Outcome::UpToDate(dest));
+    if let Some(done) = artifact::current(
+        &[(&dest, &prov)],
+        &[nodes_path, &members_path],
+        force,
+        &dest,
+    )? {
+        return Ok(done);
     }
     let nodes = read_nodes(nodes_path)?;
     let eps = read_member_episodes(&members_path, nodes.len())?;
@@ -481,12 +487,12 @@ pub fn run(
     ];
     let batch = RecordBatch::try_new(schema::edges(), cols).map_err(arrow_err(&dest))?;
     let summary = artifact::write_table(&dest, schema::edges(), &[batch], prov)?;
-    Ok(Outcome::Written {
+    Ok(Outcome::Written(Written {
         summary,
         bridges: edges.iter().filter(|e| e.bridge).count(),
         stitches: stitch.iter().filter(|s| **s).count(),
         nodes: nodes.len(),
-    })
+    }))
 }
 
 /// Refuse a members table that another clustering wrote: `cluster` gives nodes and members the same

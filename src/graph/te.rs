@@ -35,7 +35,9 @@ pub enum TeError {
 }
 
 /// Unchecked parameters.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize, documented::DocumentedFields,
+)]
 #[serde(deny_unknown_fields)]
 pub struct TeParams {
     /// H_TD ("way steps"): a step count for `reached` and a ψ-distance for `opt`.
@@ -189,12 +191,8 @@ pub fn scores(emb: &Embeddings, cfg: &TeConfig) -> TeScores {
     TeScores { te, kept }
 }
 
-/// What `te-filter` did.
-#[derive(Debug)]
-pub enum Outcome {
-    Written(TableSummary, usize),
-    UpToDate(PathBuf),
-}
+/// What `te-filter` did: the table written and how many states it keeps.
+pub type Outcome = artifact::Outcome<(TableSummary, usize)>;
 
 /// `gas-etl te-filter`: embeddings table → TE table.
 pub fn run(
@@ -203,15 +201,14 @@ pub fn run(
     cfg: &TeConfig,
     force: bool,
 ) -> Result<Outcome, TeError> {
-    artifact::check_not_inputs(&[out], &[embeddings_path])?;
     let mut inputs = BTreeMap::new();
     inputs.insert(
         "embeddings".to_string(),
         artifact::file_sha256(embeddings_path)?,
     );
     let prov = Provenance::new(schema::TE, cfg, inputs);
-    if !force && artifact::up_to_date(out, &prov.content_hash).is_some() {
-        return Ok(Outcome::UpToDate(out.to_path_buf()));
+    if let Some(done) = artifact::current(&[(out, &prov)], &[embeddings_path], force, out)? {
+        return Ok(done);
     }
     let emb = embeddings::read(embeddings_path)?;
     let s = scores(&emb, cfg);
@@ -224,7 +221,7 @@ pub fn run(
     }
     let batch = to_batch(&emb, &s, out)?;
     let summary = artifact::write_table(out, schema::te(), &[batch], prov)?;
-    Ok(Outcome::Written(summary, kept))
+    Ok(Outcome::Written((summary, kept)))
 }
 
 fn to_batch(emb: &Embeddings, s: &TeScores, out: &Path) -> Result<RecordBatch, ArtifactError> {

@@ -144,10 +144,13 @@ impl std::str::FromStr for Layout {
 }
 
 /// Unchecked parameters, as typed on the command line or in a pipeline file.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize, documented::DocumentedFields,
+)]
 #[serde(deny_unknown_fields)]
 pub struct IngestParams {
-    /// `regular` (GAS) or `compact` (keep every row, add `valid`).
+    /// `regular`: drop each episode's last row (as `ogbench.load_dataset`, GAS); `compact`: keep every row and add
+    /// `valid`.
     pub layout: Layout,
     /// Keep NaN / ±inf values instead of refusing the file.
     pub allow_nonfinite: bool,
@@ -179,12 +182,7 @@ impl IngestParams {
 }
 
 /// What `ingest` did.
-#[derive(Debug)]
-pub enum Outcome {
-    Written(TableSummary),
-    /// The output exists with the same content hash; nothing was done.
-    UpToDate(PathBuf, Provenance),
-}
+pub type Outcome = artifact::Outcome<TableSummary>;
 
 /// One input array and how it maps to the output.
 #[derive(Debug, Clone)]
@@ -699,8 +697,8 @@ pub fn ingest(
     inputs.insert("npz".to_string(), artifact::file_sha256(input)?);
     let prov = Provenance::new(schema::TRANSITIONS, cfg, inputs);
     let dest = out_dir.join(TABLE);
-    if !force && let Some(p) = artifact::up_to_date(&dest, &prov.content_hash) {
-        return Ok(Outcome::UpToDate(dest, p));
+    if let Some(done) = artifact::current(&[(&dest, &prov)], &[input], force, &dest)? {
+        return Ok(done);
     }
 
     let compact = cfg.layout == Layout::Compact;

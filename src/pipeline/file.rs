@@ -18,8 +18,7 @@ use crate::params::ParamError;
 use crate::policy::{PolicyConfig, PolicyParams, Subgoal};
 use crate::settings;
 use crate::tdr::{TdrConfig, TdrParams};
-#[cfg(test)]
-use keys::KEY_DOCS;
+use keys::{sections as section_names, top_keys};
 
 /// A pipeline file, read and validated: every stage's checked settings (the linfa pattern: validated once, at
 /// load, before any work). Only these are run with and hashed.
@@ -46,11 +45,6 @@ pub struct Pipeline {
     /// The sections' keys as resolved before checking, for `gas-etl defaults` (see [`Pipeline::reference`]).
     sections: Vec<(&'static str, Value)>,
 }
-
-const SECTIONS: [&str; 8] = [
-    "ingest", "tdr", "embed", "te", "cluster", "graph", "policy", "eval",
-];
-const TOP_KEYS: [&str; 4] = ["dataset", "file", "data_dir", "way_steps"];
 
 /// Merge `over` into `base`: tables key by key (recursively), anything else replaced.
 pub(super) fn merge(base: &mut toml::Table, over: &toml::Table) {
@@ -98,11 +92,11 @@ fn set_key(
     path: &Path,
 ) -> Result<(), PipelineError> {
     match key.split_once('.') {
-        None if TOP_KEYS.contains(&key) => {
+        None if top_keys().contains(&key) => {
             doc.insert(key.to_string(), value);
             Ok(())
         }
-        Some((section, name)) if SECTIONS.contains(&section) && !name.contains('.') => {
+        Some((section, name)) if section_names().contains(&section) && !name.contains('.') => {
             match doc
                 .entry(section)
                 .or_insert_with(|| toml::Value::Table(toml::Table::new()))
@@ -124,8 +118,8 @@ fn set_key(
             &format!(
                 "name a setting as SECTION.KEY with SECTION one of {} (`gas-etl defaults DATASET` lists them), \
                  or one of the top-level keys {}",
-                SECTIONS.join(", "),
-                TOP_KEYS.join(", ")
+                section_names().join(", "),
+                top_keys().join(", ")
             ),
         )),
     }
@@ -324,7 +318,7 @@ impl Doc<'_> {
         match self
             .doc
             .keys()
-            .find(|k| !TOP_KEYS.contains(&k.as_str()) && !SECTIONS.contains(&k.as_str()))
+            .find(|k| !top_keys().contains(&k.as_str()) && !section_names().contains(&k.as_str()))
         {
             None => Ok(()),
             Some(k) => Err(config_err(
@@ -332,8 +326,8 @@ impl Doc<'_> {
                 format!("unknown key `{k}`"),
                 &format!(
                     "the top-level keys are {} and the sections [{}]",
-                    TOP_KEYS.join(", "),
-                    SECTIONS.join("], [")
+                    top_keys().join(", "),
+                    section_names().join("], [")
                 ),
             )),
         }
@@ -623,6 +617,7 @@ fn check_err(path: &Path, section: &str, e: ParamError) -> PipelineError {
 
 #[cfg(test)]
 mod tests {
+    use super::keys::section_keys;
     use super::*;
 
     #[test]
@@ -640,11 +635,8 @@ mod tests {
                     .keys()
                     .map(String::as_str)
                     .collect();
-                let mut documented: Vec<&str> = KEY_DOCS
-                    .iter()
-                    .filter(|(s, k, _)| s == section && !k.is_empty())
-                    .map(|d| d.1)
-                    .collect();
+                let mut documented: Vec<&str> =
+                    section_keys(section).into_iter().map(|(k, _)| k).collect();
                 // keys that settings leave out when unset, so that the stages' hashes stay as they were
                 // before the key existed
                 let omitted_when_unset = [("policy", "actor_hidden")];

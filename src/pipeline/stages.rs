@@ -89,14 +89,17 @@ fn ingest_stage(c: &Ctx) -> Result<Built, PipelineError> {
     }
     let rows = match ingest::ingest(&train, c.out, cfg, true, &c.bar).map_err(c.err())? {
         ingest::Outcome::Written(s) => s.rows,
-        ingest::Outcome::UpToDate(path, _) => artifact::table_info(&path).map_err(c.err())?.rows,
+        ingest::Outcome::UpToDate { path, .. } => {
+            artifact::table_info(&path).map_err(c.err())?.rows
+        }
     };
     b.put("rows", json!(rows));
     if let Some(v) = val {
         c.bar.reset();
         let vdir = c.out.join("val");
-        if let ingest::Outcome::Written(s) =
-            ingest::ingest(&v, &vdir, cfg, true, &c.bar).map_err(c.err())?
+        if let Some(s) = ingest::ingest(&v, &vdir, cfg, true, &c.bar)
+            .map_err(c.err())?
+            .written()
         {
             b.put("val_rows", json!(s.rows));
         }
@@ -140,7 +143,7 @@ fn embed(c: &Ctx) -> Result<Built, PipelineError> {
         &c.bar,
     )
     .map_err(c.err())?;
-    if let Some(s) = s {
+    if let Some(s) = s.written() {
         b.put("rows", json!(s.rows));
     }
     Ok(b)
@@ -150,7 +153,10 @@ fn te_filter(c: &Ctx) -> Result<Built, PipelineError> {
     let mut b = Built::default();
     let emb = c.dirs[&Stage::Embed].join("embeddings.parquet");
     let out = c.out.join("te.parquet");
-    if let te::Outcome::Written(s, kept) = te::run(&emb, &out, &c.p.te, true).map_err(c.err())? {
+    if let Some((s, kept)) = te::run(&emb, &out, &c.p.te, true)
+        .map_err(c.err())?
+        .written()
+    {
         b.put("rows", json!(s.rows));
         b.put("kept", json!(kept));
         b.put("kept_fraction", finite(kept as f64 / s.rows.max(1) as f64));
@@ -165,9 +171,11 @@ fn cluster_stage(c: &Ctx) -> Result<Built, PipelineError> {
     let te_arg = (!c.p.cluster.all_states).then_some(te_path.as_path());
     let t = c.transitions();
     let cfg = &c.p.cluster;
-    if let cluster::Outcome::Written { nodes, members } =
-        cluster::run(&emb, te_arg, Some(&t), c.out, cfg, true).map_err(c.err())?
+    if let Some(w) = cluster::run(&emb, te_arg, Some(&t), c.out, cfg, true)
+        .map_err(c.err())?
+        .written()
     {
+        let cluster::Written { nodes, members } = *w;
         b.put("nodes", json!(nodes.rows));
         b.put("members", json!(members.rows));
     }
@@ -185,12 +193,14 @@ fn graph_stage(c: &Ctx) -> Result<Built, PipelineError> {
     let manifest = cdir.join("manifest.json");
     std::fs::copy(&manifest, c.out.join("manifest.json")).map_err(io_err(&manifest))?;
     let nodes_path = c.out.join(cluster::NODES);
-    if let edges::Outcome::Written {
+    if let Some(edges::Written {
         summary,
         bridges,
         stitches,
         nodes,
-    } = edges::run(&nodes_path, c.out, &c.p.graph, true).map_err(c.err())?
+    }) = edges::run(&nodes_path, c.out, &c.p.graph, true)
+        .map_err(c.err())?
+        .written()
     {
         b.put("nodes", json!(nodes));
         b.put("edges", json!(summary.rows));

@@ -79,14 +79,13 @@ impl std::str::FromStr for Subgoal {
 
 /// Every setting of the low-level agent, unchecked, with the paper's defaults (paper App. D); `[policy]` in a
 /// pipeline file. [`PolicyParams::check`] gives the [`PolicyConfig`] the trainer takes.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, documented::DocumentedFields)]
 #[serde(deny_unknown_fields)]
 pub struct PolicyParams {
     /// Hidden widths of value, critics and (unless `actor_hidden` is set) actor (paper: 512, 512, 512).
     pub hidden: Vec<usize>,
-    /// Hidden widths of the actor alone; unset, the actor has `hidden`. The critics' products are most of an
-    /// update, so a wide actor beside narrower value and critics trains at a fraction of a wide agent's cost
-    /// (and, on scene, learns less per step: measured when this option was added).
+    /// Hidden widths of the actor alone (unset: `hidden`); the critics' products are most of an update, so a wide
+    /// actor beside narrower value and critics trains at a fraction of a wide agent's cost.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub actor_hidden: Option<Vec<usize>>,
     /// Discount γ.
@@ -95,31 +94,30 @@ pub struct PolicyParams {
     pub value_expectile: f64,
     /// BC weight α.
     pub alpha: f64,
-    /// H_TD (F_sub threshold).
+    /// H_TD (the F_sub threshold).
     #[serde(deserialize_with = "crate::params::whole_u32")]
     pub way_steps: u32,
-    /// Subgoal rule.
+    /// Subgoal rule: ref = min(i + Geom(1 − γ), F_sub(i)) (paper); step:C and random are the ablations.
     pub subgoal: Subgoal,
     /// Adam learning rate.
     pub lr: f64,
-    /// Adam's betas and epsilon. ε is 1e-5 (burn's default, which every policy so far was trained with);
-    /// the authors' optax uses 1e-8.
+    /// Adam's beta_1, beta_2 and epsilon (ε 1e-5, burn's default, as every policy so far; the authors' optax uses
+    /// 1e-8).
     #[serde(default = "policy_adam")]
     pub adam: AdamParams,
-    /// Polyak rate of the target critic.
+    /// Target-critic Polyak rate.
     pub polyak: f64,
     /// Batch size.
     pub batch: usize,
     /// Training steps.
     pub steps: u64,
-    /// RNG seed.
+    /// RNG seed of the initialisation and the batches.
     pub seed: u64,
-    /// Steps between checkpoints.
+    /// Steps between checkpoints (an interrupted run resumes from the last one).
     pub checkpoint_every: u64,
     /// Steps between metric rows.
     pub log_every: u64,
-    /// Matrix products of the dense layers in training: "f32", "bf16" or "auto" (as for the TDR); acting
-    /// always runs f32.
+    /// Matrix products of training: f32, bf16 or auto (as for ψ); acting always runs f32.
     #[serde(default)]
     pub precision: Precision,
 }

@@ -9,8 +9,7 @@ pub fn embed(
     out: &Path,
     force: bool,
     progress: &ProgressBar,
-) -> Result<Option<TableSummary>, TdrError> {
-    artifact::check_not_inputs(&[out], &[transitions])?;
+) -> Result<artifact::Outcome<TableSummary>, TdrError> {
     let model = TdrModel::load(tdr_dir)?;
     let mut inputs = BTreeMap::new();
     inputs.insert("tdr".to_string(), model.weights_sha256.clone());
@@ -31,8 +30,8 @@ pub fn embed(
         },
         inputs,
     );
-    if !force && artifact::up_to_date(out, &prov.content_hash).is_some() {
-        return Ok(None);
+    if let Some(done) = artifact::current(&[(out, &prov)], &[transitions], force, out)? {
+        return Ok(done);
     }
     let data = read_transitions(transitions)?;
     if data.dim != model.config.obs_dim {
@@ -52,5 +51,7 @@ pub fn embed(
         psi,
         dim: model.config.params.out_dim,
     };
-    Ok(Some(crate::graph::embeddings::write(&emb, out, prov)?))
+    Ok(artifact::Outcome::Written(crate::graph::embeddings::write(
+        &emb, out, prov,
+    )?))
 }

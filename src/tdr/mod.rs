@@ -64,10 +64,10 @@ pub enum TdrError {
 
 /// Every setting of ψ and its training, unchecked, with the paper's defaults (paper App. D); `[tdr]` in a
 /// pipeline file. [`TdrParams::check`] gives the [`TdrConfig`] the trainer takes.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, documented::DocumentedFields)]
 #[serde(deny_unknown_fields)]
 pub struct TdrParams {
-    /// Hidden layer widths (paper: 512, 512, 512).
+    /// Hidden widths, each Linear → GELU → LayerNorm (paper: 512, 512, 512).
     pub hidden: Vec<usize>,
     /// ψ width (paper: 32).
     pub out_dim: usize,
@@ -75,35 +75,35 @@ pub struct TdrParams {
     pub ensemble: usize,
     /// LayerNorm epsilon.
     pub ln_eps: f64,
-    /// Discount γ.
+    /// Discount γ (also the goal offset Geom(1 − γ)).
     pub gamma: f64,
     /// Expectile τ of the value loss.
     pub expectile: f64,
     /// Adam learning rate.
     pub lr: f64,
-    /// Adam's betas and epsilon (the authors' optax defaults).
+    /// Adam's beta_1, beta_2 and epsilon (the authors' optax defaults).
     #[serde(default)]
     pub adam: AdamParams,
-    /// Polyak rate of the target network, applied after every step.
+    /// Target-network Polyak rate, applied after every step.
     pub polyak: f64,
     /// Batch size.
     pub batch: usize,
     /// Training steps.
     pub steps: u64,
-    /// Probability of a future goal of the same trajectory (offset Geom(1 − γ)).
+    /// Probability of a goal that is a future state of the same trajectory (offset Geom(1 − γ)) …
     pub p_traj_goal: f64,
-    /// Probability of a uniformly random dataset goal.
+    /// … else, with this probability, a uniformly random dataset state.
     pub p_random_goal: f64,
-    /// RNG seed (initialisation and batches).
+    /// RNG seed of the initialisation and the batches.
     pub seed: u64,
-    /// Steps between checkpoints.
+    /// Steps between checkpoints (an interrupted run resumes from the last one).
     pub checkpoint_every: u64,
-    /// Steps between validation losses (0: never).
+    /// Steps between validation losses on FILE-val (0: never).
     pub val_every: u64,
     /// Steps between metric rows.
     pub log_every: u64,
-    /// Matrix products of the dense layers: "f32", "bf16" (AMX or AVX-512 BF16, f32 accumulation, f32
-    /// weights) or "auto" (bf16 where the CPU has it). Inference (`embed`) always runs f32.
+    /// Matrix products of the dense layers: f32, bf16 (AMX or AVX-512 BF16, f32 accumulation, f32 weights) or auto
+    /// (bf16 where the CPU has it); inference (`embed`) always runs f32.
     #[serde(default)]
     pub precision: linear::Precision,
 }
