@@ -27,9 +27,8 @@ pub struct Pipeline {
     /// The file it was read from.
     pub path: PathBuf,
     pub profile: Option<String>,
-    /// OGBench name: the evaluation environment and the per-dataset defaults (docs/method.md, Per-dataset settings).
+    /// The top-level keys `dataset`, `file` and `data_dir` (described once, in `FileKeys` of `file/keys.rs`).
     pub dataset: String,
-    /// Stem of the data files: `data_dir/<file>.npz` and `data_dir/<file>-val.npz` (optional).
     pub file: String,
     pub data_dir: PathBuf,
     pub ingest: IngestConfig,
