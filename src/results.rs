@@ -420,7 +420,9 @@ pub fn record_sweep(plan: &Plan, ctx: &RecordContext) -> Vec<Measurement> {
                     format!("`--profile {profile}`, {setting}")
                 },
                 wall: format!("{mean_wall:.0} s mean per run (the stages' build times)"),
-                commit: crate::artifact::tool_version(),
+                // the version that built the evaluation, not this binary's
+                commit: pipeline::stage_record(&plan.instance(runs[0].run, Stage::Eval).dir)
+                    .map_or_else(crate::artifact::tool_version, |r| r.tool),
                 date: ctx.date.clone(),
                 source: format!("sweep {}", plan.sweep.path.display()),
                 note: String::new(),
