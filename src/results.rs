@@ -13,7 +13,7 @@ use serde_json::Value;
 
 use crate::pipeline::{self, Stage, Summary};
 use crate::sweep::Plan;
-use crate::sweep::results::{RunResult, collect, mean_std};
+use crate::sweep::results::{RunResult, cell, collect, mean_std};
 
 /// The measurements file of a results directory.
 pub const MEASUREMENTS: &str = "measurements.toml";
@@ -167,15 +167,6 @@ impl Measurement {
     }
 }
 
-/// `m ± s` (or `m` for one value) with one decimal.
-fn mean_cell(xs: &[f64]) -> String {
-    match mean_std(xs) {
-        None => "—".into(),
-        Some((m, Some(s), _)) => format!("{m:.1} ± {s:.1}"),
-        Some((m, None, _)) => format!("{m:.1}"),
-    }
-}
-
 /// The per-task means over seeds, `a / b / …`.
 fn per_task_cell(per_task: &[Vec<f64>]) -> String {
     let tasks = per_task.iter().map(Vec::len).max().unwrap_or(0);
@@ -249,7 +240,7 @@ pub fn render(dir: &Path) -> Result<String, ResultsError> {
             let overall = if x.success.is_empty() {
                 x.reported.clone()
             } else {
-                mean_cell(&x.success)
+                cell(&x.success)
             };
             let _ = writeln!(
                 out,
@@ -338,11 +329,13 @@ pub fn record_run(root: &Path, ctx: &RecordContext) -> Result<Measurement, Resul
         dataset: s.dataset.clone(),
         cpu: ctx.cpu.clone(),
         seeds: vec![seed],
-        success: vec![
-            eval.get("success")
-                .and_then(Value::as_f64)
-                .unwrap_or(f64::NAN),
-        ],
+        success: vec![eval.get("success").and_then(Value::as_f64).ok_or_else(|| {
+            invalid(
+                &root.join("summary.json"),
+                "the evaluation gives no overall success".into(),
+                "rerun the pipeline's eval stage",
+            )
+        })?],
         reported: String::new(),
         per_task: vec![per_task],
         episodes: eval

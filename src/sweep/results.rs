@@ -330,7 +330,8 @@ pub fn mean_std(xs: &[f64]) -> Option<(f64, Option<f64>, usize)> {
     Some((mean, std, v.len()))
 }
 
-fn cell(xs: &[f64]) -> String {
+/// `m ± s` over `xs` (`m` for one value, `—` for none), one decimal: a table cell of seeds' figures.
+pub fn cell(xs: &[f64]) -> String {
     match mean_std(xs) {
         None => "—".into(),
         Some((m, Some(s), _)) => format!("{m:.1} ± {s:.1}"),
