@@ -182,6 +182,53 @@ fn per_task_cell(per_task: &[Vec<f64>]) -> String {
         .join(" / ")
 }
 
+/// The measurement a dataset's summary line shows: the most seeds, then the latest date, then the last entry.
+fn headline<'a>(m: &'a Measurements, dataset: &str) -> Option<&'a Measurement> {
+    m.measurement
+        .iter()
+        .filter(|x| x.dataset == dataset)
+        .max_by(|a, b| {
+            (a.seeds.len(), &a.date)
+                .cmp(&(b.seeds.len(), &b.date))
+                .then(std::cmp::Ordering::Less)
+        })
+}
+
+/// One line per dataset of the paper's Table 1: the paper's GAS and best baseline beside gas-etl's
+/// [`headline`] figure (its seeds and CPU kind; the per-dataset tables below hold every measurement).
+fn at_a_glance(m: &Measurements) -> String {
+    let mut out = String::from(
+        "\n## Table 1 at a glance\n\nThe paper's GAS (8 seeds) and best baseline beside gas-etl's figure with the most \
+         seeds (then the latest) for each dataset of its Table 1; the tables below hold every measurement.\n\n\
+         | dataset | paper GAS | paper's best baseline | gas-etl | seeds | CPU |\n|---|---|---|---|---|---|\n",
+    );
+    for p in &m.paper {
+        let base = if p.best_baseline.is_empty() {
+            "—"
+        } else {
+            &p.best_baseline
+        };
+        let (ours, n, cpu) = match headline(m, &p.dataset) {
+            Some(x) => (
+                if x.success.is_empty() {
+                    x.reported.clone()
+                } else {
+                    cell(&x.success)
+                },
+                x.seeds.len().to_string(),
+                x.cpu.split(" (").next().unwrap_or(&x.cpu).to_string(),
+            ),
+            None => ("not measured yet".into(), "—".into(), "—".into()),
+        };
+        let _ = writeln!(
+            out,
+            "| {} | {} | {base} | {ours} | {n} | {cpu} |",
+            p.dataset, p.gas
+        );
+    }
+    out
+}
+
 /// The whole `docs/results.md` from the results directory `dir`: its intro, one table per dataset (the paper's
 /// order, then the rest by name) and the other parts (`*.md`, by name).
 pub fn render(dir: &Path) -> Result<String, ResultsError> {
@@ -191,6 +238,7 @@ pub fn render(dir: &Path) -> Result<String, ResultsError> {
         std::fs::read_to_string(&p).map_err(|source| ResultsError::Io { path: p, source })
     };
     let mut out = part(INTRO)?;
+    out.push_str(&at_a_glance(&m));
     out.push_str("\n## Success per dataset\n");
     let mut datasets: Vec<&str> = m.paper.iter().map(|p| p.dataset.as_str()).collect();
     let mut rest: Vec<&str> = m
@@ -479,18 +527,37 @@ mod tests {
                     best_baseline: String::new(),
                 },
             ],
-            measurement: vec![m(
-                &[0, 1, 2],
-                &[94.0, 96.0, 98.0],
-                vec![vec![90.0, 100.0], vec![92.0, 100.0], vec![94.0, 100.0]],
-            )],
+            measurement: vec![
+                m(
+                    &[0, 1, 2],
+                    &[94.0, 96.0, 98.0],
+                    vec![vec![90.0, 100.0], vec![92.0, 100.0], vec![94.0, 100.0]],
+                ),
+                // a later single seed elsewhere: its own row below, but not the summary line's figure
+                Measurement {
+                    cpu: "Intel Xeon (AMX)".into(),
+                    date: "2026-12-23".into(),
+                    ..m(&[0], &[99.0], vec![])
+                },
+            ],
         };
         let d = dir_with(&ms);
         let md = render(d.path()).unwrap();
         assert!(md.starts_with("# Measured results\n"), "{md}");
         assert!(md.contains("Paper: GAS 96.3 ± 0.4."), "{md}");
         assert!(md.contains("**96.0 ± 2.0** | 3 × 50 × 5"), "{md}");
+        assert!(
+            md.contains("| Intel Xeon (AMX) | **99.0** | 1 × 50 × 5"),
+            "{md}"
+        );
         assert!(md.contains("| 92.0 / 100.0 |"), "{md}");
+        assert!(
+            md.contains(
+                "| antmaze-medium-navigate-v0 | 96.3 ± 0.4 | — | 96.0 ± 2.0 | 3 | AMD EPYC Zen 3 |\n\
+                 | antmaze-giant-navigate-v0 | 77.6 ± 2.9 | — | not measured yet | — | — |\n"
+            ),
+            "{md}"
+        );
         assert!(
             md.contains(
                 "### antmaze-giant-navigate-v0\n\nPaper: GAS 77.6 ± 2.9.\n\nNot measured yet."
