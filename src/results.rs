@@ -165,6 +165,15 @@ impl Measurement {
         }
         Ok(())
     }
+
+    /// The overall figure as a table cell: mean ± std over the seeds' successes, or the `reported` text.
+    fn overall(&self) -> String {
+        if self.success.is_empty() {
+            self.reported.clone()
+        } else {
+            cell(&self.success)
+        }
+    }
 }
 
 /// The per-task means over seeds, `a / b / …`.
@@ -182,16 +191,13 @@ fn per_task_cell(per_task: &[Vec<f64>]) -> String {
         .join(" / ")
 }
 
-/// The measurement a dataset's summary line shows: the most seeds, then the latest date, then the last entry.
+/// The measurement a dataset's summary line shows: the most seeds, then the latest date, then the last entry
+/// (`max_by` keeps the last of equal maxima).
 fn headline<'a>(m: &'a Measurements, dataset: &str) -> Option<&'a Measurement> {
     m.measurement
         .iter()
         .filter(|x| x.dataset == dataset)
-        .max_by(|a, b| {
-            (a.seeds.len(), &a.date)
-                .cmp(&(b.seeds.len(), &b.date))
-                .then(std::cmp::Ordering::Less)
-        })
+        .max_by(|a, b| (a.seeds.len(), &a.date).cmp(&(b.seeds.len(), &b.date)))
 }
 
 /// One line per dataset of the paper's Table 1: the paper's GAS and best baseline beside gas-etl's
@@ -210,13 +216,12 @@ fn at_a_glance(m: &Measurements) -> String {
         };
         let (ours, n, cpu) = match headline(m, &p.dataset) {
             Some(x) => (
-                if x.success.is_empty() {
-                    x.reported.clone()
-                } else {
-                    cell(&x.success)
-                },
+                x.overall(),
                 x.seeds.len().to_string(),
-                x.cpu.split(" (").next().unwrap_or(&x.cpu).to_string(),
+                x.cpu
+                    .split_once(" (")
+                    .map_or(&*x.cpu, |(kind, _)| kind)
+                    .to_string(),
             ),
             None => ("not measured yet".into(), "—".into(), "—".into()),
         };
@@ -285,16 +290,11 @@ pub fn render(dir: &Path) -> Result<String, ResultsError> {
                     .map(|(s, v)| format!("{v:.1} (seed {s})"))
                     .collect()
             };
-            let overall = if x.success.is_empty() {
-                x.reported.clone()
-            } else {
-                cell(&x.success)
-            };
             let _ = writeln!(
                 out,
                 "| {} | **{}** | {} × {} × 5 | {} | {} | {} | {} | {} | {} | {} | {} |",
                 x.cpu,
-                overall,
+                x.overall(),
                 x.seeds.len(),
                 x.episodes,
                 seeds.join(", "),
