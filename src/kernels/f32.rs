@@ -23,7 +23,21 @@ pub fn matmul(a: MatRef, b: MatRef, out: &mut [f32]) {
         out.len()
     );
     // SAFETY: `out` holds m × n values.
-    unsafe { product_into(a, b, out.as_mut_ptr()) }
+    unsafe { product_into(a, b, out.as_mut_ptr(), true) }
+}
+
+/// [`matmul`] on the calling thread only, whatever the size (for callers that already run one product per
+/// core, as the fast trainers run one ensemble member per core). Same bits as [`matmul`].
+pub fn matmul_serial(a: MatRef, b: MatRef, out: &mut [f32]) {
+    let (m, n) = check(a, b, &[]);
+    assert_eq!(
+        out.len(),
+        m * n,
+        "matmul: the output holds {} values for {m}×{n}",
+        out.len()
+    );
+    // SAFETY: `out` holds m × n values.
+    unsafe { product_into(a, b, out.as_mut_ptr(), false) }
 }
 
 /// `a · b` plus `bias` (`b.cols()` values, or none) added to every row after the product (the two roundings
@@ -34,7 +48,7 @@ pub fn matmul_bias(a: MatRef, b: MatRef, bias: &[f32]) -> Vec<f32> {
     // SAFETY: the capacity is m × n values, which `product_into` writes, every one of them, before the length
     // is set.
     unsafe {
-        product_into(a, b, out.as_mut_ptr());
+        product_into(a, b, out.as_mut_ptr(), true);
         out.set_len(m * n);
     }
     if !bias.is_empty() {
@@ -64,11 +78,11 @@ fn check(a: MatRef, b: MatRef, bias: &[f32]) -> (usize, usize) {
 }
 
 /// Writes `a · b` row-major to `out`, every one of its `a.rows() × b.cols()` values (zeros when the inner
-/// dimension is empty).
+/// dimension is empty); split over the current rayon pool from [`PARALLEL_MACS`] on when `parallel`.
 ///
 /// # Safety
 /// `out` must be valid for writes of `a.rows() × b.cols()` f32 values (it need not be initialised).
-unsafe fn product_into(a: MatRef, b: MatRef, out: *mut f32) {
+unsafe fn product_into(a: MatRef, b: MatRef, out: *mut f32, parallel: bool) {
     let (m, k, n) = (a.rows, a.cols, b.cols);
     if m == 0 || n == 0 {
         return;
@@ -78,7 +92,7 @@ unsafe fn product_into(a: MatRef, b: MatRef, out: *mut f32) {
         unsafe { std::ptr::write_bytes(out, 0, m * n) };
         return;
     }
-    let parallelism = if m.saturating_mul(n).saturating_mul(k) >= PARALLEL_MACS {
+    let parallelism = if parallel && m.saturating_mul(n).saturating_mul(k) >= PARALLEL_MACS {
         gemm::Parallelism::Rayon(0)
     } else {
         gemm::Parallelism::None
@@ -198,5 +212,12 @@ mod tests {
         let one = run(1);
         assert_eq!(one, run(2));
         assert_eq!(one, run(3));
+        let mut serial = vec![0f32; 300 * 320];
+        matmul_serial(
+            MatRef::row_major(&a, 300, 256),
+            MatRef::row_major(&b, 256, 320),
+            &mut serial,
+        );
+        assert_eq!(one, serial);
     }
 }

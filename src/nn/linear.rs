@@ -253,7 +253,7 @@ fn linear_forward(x: FlexTensor, w: FlexTensor, b: FlexTensor, matmul: Matmul) -
 }
 
 /// Σ over rows of a row-major [rows, cols] matrix, rows added in order (the same sums on every run).
-fn column_sums(g: &[f32], cols: usize) -> Vec<f32> {
+pub(crate) fn column_sums(g: &[f32], cols: usize) -> Vec<f32> {
     let mut acc = vec![0f32; cols];
     for row in g.chunks_exact(cols.max(1)) {
         for (a, &v) in acc.iter_mut().zip(row) {

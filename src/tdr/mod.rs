@@ -6,6 +6,7 @@
 
 mod embed;
 mod evaluate;
+pub mod fast;
 pub mod model;
 pub mod quality;
 pub use embed::*;

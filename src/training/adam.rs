@@ -32,7 +32,7 @@ pub struct FusedAdam {
 
 /// One step's scalars, computed as burn's `AdaptiveMomentum` computes them.
 #[derive(Clone, Copy)]
-struct Coef {
+pub(crate) struct Coef {
     b1: f32,
     b2: f32,
     f1: f32,
@@ -45,7 +45,8 @@ struct Coef {
 }
 
 impl FusedAdam {
-    fn coef(&self, time: usize, lr: LearningRate) -> Coef {
+    /// The scalars of step `time` (1 for the first) at learning rate `lr`.
+    pub(crate) fn coef(&self, time: usize, lr: LearningRate) -> Coef {
         let t = time as i32;
         let bc2 = (1.0 - self.beta_2.powi(t)).sqrt();
         Coef {
@@ -108,7 +109,15 @@ fn adam_element(p: f32, g: f32, m: f32, v: f32, k: &Coef, first: bool) -> (f32, 
     (p - step * k.lr, m, v)
 }
 
-fn adam_block(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], k: &Coef, first: bool) {
+/// The step over a block of elements, in place (`first`: the moments start from the gradient alone).
+pub(crate) fn adam_block(
+    p: &mut [f32],
+    g: &[f32],
+    m: &mut [f32],
+    v: &mut [f32],
+    k: &Coef,
+    first: bool,
+) {
     for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
         (*p, *m, *v) = adam_element(*p, g, *m, *v, k, first);
     }

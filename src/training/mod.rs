@@ -4,6 +4,7 @@
 
 pub mod adam;
 pub mod fit;
+pub mod flat;
 pub mod run_dir;
 pub mod transitions;
 
@@ -128,11 +129,16 @@ impl AdamParams {
     /// The optimiser: Adam in one pass per parameter ([`adam::FusedAdam`], bit-identical to burn's Adam, whose
     /// f32 settings and checkpoint state it shares).
     pub fn init(&self) -> burn::optim::ModuleOptimizer {
-        burn::optim::ModuleOptimizer::from(adam::FusedAdam {
+        burn::optim::ModuleOptimizer::from(self.fused())
+    }
+
+    /// The one-pass Adam itself (the fast trainers step flat buffers with it).
+    pub fn fused(&self) -> adam::FusedAdam {
+        adam::FusedAdam {
             beta_1: self.beta_1 as f32,
             beta_2: self.beta_2 as f32,
             epsilon: self.epsilon as f32,
-        })
+        }
     }
 }
 

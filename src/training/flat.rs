@@ -1,0 +1,240 @@
+//! Adam's state as flat buffers, in and out of burn's optimiser, so that the fast trainers (which hold their
+//! networks as flat buffers, [`crate::nn::fast`]) read and write the same checkpoints as the burn path.
+//!
+//! burn keeps Adam's state per parameter id: tensors `"{id}.momentum.moment_1"` and `"{id}.momentum.moment_2"`
+//! and the scalar `"{id}.momentum.time"` in the optimiser's burnpack record. [`AdamSlots::of`] reads them in the
+//! module's visiting order; [`AdamSlots::optimizer`] builds the optimiser burn would hold after the same steps:
+//! a fresh one takes one zero-rate step on zero gradients, which gives the record's layout for every
+//! parameter, and then its moments and step count are replaced by these.
+
+use std::collections::{BTreeMap, HashMap};
+
+use burn::module::{Module, ModuleVisitor, Param};
+use burn::optim::{GradientsParams, ModuleOptimizer};
+use burn::store::RecordError;
+use burn::tensor::Tensor;
+
+use super::AdamParams;
+use crate::nn::fast::param_slots;
+
+/// Adam's moments of every parameter of a module, concatenated in its visiting order, and the number of steps
+/// taken (0: none, the moments are then zero).
+#[derive(Clone, Debug, PartialEq)]
+pub struct AdamSlots {
+    pub time: usize,
+    pub moment_1: Vec<f32>,
+    pub moment_2: Vec<f32>,
+}
+
+fn moment_name(id: u64, which: u8) -> String {
+    format!("{id}.momentum.moment_{which}")
+}
+
+fn time_name(id: u64) -> String {
+    format!("{id}.momentum.time")
+}
+
+fn f32_values(bytes: &[u8]) -> Vec<f32> {
+    bytes
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect()
+}
+
+fn record_error(msg: String) -> RecordError {
+    RecordError::Validation(msg)
+}
+
+impl AdamSlots {
+    /// No steps yet, for a module of `n` values.
+    pub fn fresh(n: usize) -> Self {
+        Self {
+            time: 0,
+            moment_1: vec![0.0; n],
+            moment_2: vec![0.0; n],
+        }
+    }
+
+    /// The state `optim` holds for `module`'s parameters (fresh when it holds none). Every parameter must have
+    /// the same step count, as one optimiser stepping the whole module gives.
+    pub fn of<M: Module>(optim: &ModuleOptimizer, module: &M) -> Result<Self, RecordError> {
+        let slots = param_slots(module);
+        let n: usize = slots.iter().map(|(_, k)| k).sum();
+        let reader = burn_pack::Reader::from_bytes(optim.into_bytes()?)?;
+        let scalars = reader.scalars().clone();
+        let mut tensors: HashMap<String, Vec<f32>> = HashMap::new();
+        for t in reader.into_tensors()? {
+            let (name, _, _, _, bytes) = t.into_parts()?;
+            tensors.insert(name, f32_values(&bytes));
+        }
+        if tensors.is_empty() {
+            return Ok(Self::fresh(n));
+        }
+        let mut out = Self::fresh(n);
+        let mut time = None;
+        let mut at = 0;
+        for (id, k) in slots {
+            let id = id.val();
+            for (which, dst) in [(1u8, &mut out.moment_1), (2, &mut out.moment_2)] {
+                let name = moment_name(id, which);
+                let v = tensors
+                    .get(&name)
+                    .ok_or_else(|| record_error(format!("the optimiser state lacks `{name}`")))?;
+                if v.len() != k {
+                    return Err(record_error(format!(
+                        "`{name}` holds {} values for a parameter of {k}",
+                        v.len()
+                    )));
+                }
+                dst[at..at + k].copy_from_slice(v);
+            }
+            let t = scalars
+                .get(&time_name(id))
+                .copied()
+                .and_then(|s| u64::try_from(s).ok())
+                .ok_or_else(|| {
+                    record_error(format!("the optimiser state lacks `{}`", time_name(id)))
+                })? as usize;
+            match time {
+                None => time = Some(t),
+                Some(t0) if t0 != t => {
+                    return Err(record_error(format!(
+                        "parameters of one module at different Adam steps ({t0} and {t})"
+                    )));
+                }
+                _ => {}
+            }
+            at += k;
+        }
+        out.time = time.unwrap_or(0);
+        Ok(out)
+    }
+
+    /// The optimiser (`adam`'s settings) holding this state for `module`'s parameters: what burn's optimiser
+    /// would hold after `time` steps with these moments.
+    pub fn optimizer<M: Module>(
+        &self,
+        module: &M,
+        adam: &AdamParams,
+    ) -> Result<ModuleOptimizer, RecordError> {
+        if self.time == 0 {
+            return Ok(adam.init());
+        }
+        struct Zeros(GradientsParams);
+        impl ModuleVisitor for Zeros {
+            fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+                self.0
+                    .register::<D>(param.id, param.val().detach().zeros_like().inner());
+            }
+        }
+        let mut zeros = Zeros(GradientsParams::new());
+        module.visit(&mut zeros);
+        let mut template = adam.init();
+        let _ = template.step(0.0, module.clone(), zeros.0);
+        let reader = burn_pack::Reader::from_bytes(template.into_bytes()?)?;
+        let mut scalars: BTreeMap<String, burn_pack::Scalar> = reader.scalars().clone();
+        let metadata = reader.metadata().clone();
+        let mut offsets = HashMap::new();
+        let mut at = 0;
+        for (id, k) in param_slots(module) {
+            offsets.insert(id.val(), (at, k));
+            at += k;
+        }
+        let mut tensors = Vec::new();
+        for t in reader.into_tensors()? {
+            let (name, dtype, shape, param_id, bytes) = t.into_parts()?;
+            let src = match name.rsplit_once(".momentum.moment_") {
+                Some((_, "1")) => Some(&self.moment_1),
+                Some((_, "2")) => Some(&self.moment_2),
+                _ => None,
+            };
+            let bytes = match (src, param_id.and_then(|id| offsets.get(&id))) {
+                (Some(src), Some(&(at, k))) => {
+                    if 4 * k != bytes.len() {
+                        return Err(record_error(format!(
+                            "`{name}`: {} bytes in burn's layout for {k} values",
+                            bytes.len()
+                        )));
+                    }
+                    burn_pack::Bytes::from_elems(src[at..at + k].to_vec())
+                }
+                _ => bytes,
+            };
+            tensors.push(burn_pack::Tensor::new(name, dtype, shape, param_id, bytes));
+        }
+        for id in offsets.keys() {
+            let key = time_name(*id);
+            if !scalars.contains_key(&key) {
+                return Err(record_error(format!(
+                    "burn's optimiser record lacks `{key}`"
+                )));
+            }
+            scalars.insert(key, burn_pack::Scalar::from(self.time as u64));
+        }
+        tensors.sort_by(|a, b| a.name.cmp(&b.name));
+        let mut writer = burn_pack::Writer::new(tensors);
+        for (key, value) in &scalars {
+            writer = writer.with_scalar(key, *value);
+        }
+        for (key, value) in &metadata {
+            writer = writer.with_metadata(key, value);
+        }
+        adam.init().from_bytes(writer.into_bytes()?)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nn::fast::flat_params;
+    use crate::nn::mlp::{Mlp, SequentialIds};
+    use burn::tensor::Device;
+    use rand_chacha::ChaCha8Rng;
+    use rand_core::SeedableRng;
+
+    fn mlp() -> Mlp {
+        let device = Device::default().autodiff();
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        Mlp::new(6, &[8], 2, 1e-6, &mut rng, &device).map(&mut SequentialIds(1))
+    }
+
+    /// Three burn Adam steps on a module, then its state out as slots and back into an optimiser: the next step
+    /// from the rebuilt optimiser gives the weights of the next step from burn's own, bit for bit.
+    #[test]
+    fn slots_round_trip_through_burns_optimiser() {
+        let adam = AdamParams::default();
+        let device = Device::default().autodiff();
+        let x: Tensor<2> = Tensor::from_data(
+            burn::tensor::TensorData::new(
+                (0..24).map(|i| (i as f32 * 0.37).sin()).collect(),
+                [4, 6],
+            ),
+            &device,
+        );
+        let mut m = mlp();
+        let mut optim = adam.init();
+        let step = |m: Mlp, optim: &mut ModuleOptimizer| {
+            let loss = m.forward(x.clone()).powi_scalar(2).sum();
+            let grads = GradientsParams::from_grads(loss.backward(), &m);
+            optim.step(1e-2, m, grads)
+        };
+        assert_eq!(
+            AdamSlots::of(&optim, &m).unwrap(),
+            AdamSlots::fresh(flat_params(&m).len())
+        );
+        for _ in 0..3 {
+            m = step(m, &mut optim);
+        }
+        let slots = AdamSlots::of(&optim, &m).unwrap();
+        assert_eq!(slots.time, 3);
+        assert!(slots.moment_2.iter().all(|v| *v > 0.0));
+        let mut rebuilt = slots.optimizer(&m, &adam).unwrap();
+        assert_eq!(AdamSlots::of(&rebuilt, &m).unwrap(), slots);
+        let a = flat_params(&step(m.clone(), &mut optim));
+        let b = flat_params(&step(m, &mut rebuilt));
+        assert_eq!(
+            a.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+            b.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+        );
+    }
+}
