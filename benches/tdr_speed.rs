@@ -18,7 +18,7 @@ use gas_etl::nn::linear::{Matmul, Precision};
 use gas_etl::policy::{self, PolicyConfig, PolicyParams};
 use gas_etl::tdr::{self, TdrParams};
 use gas_etl::training::transitions::TransitionData;
-use gas_etl::training::{default_train_threads, on_threads};
+use gas_etl::training::{Trainer, default_train_threads, on_threads};
 use rand_chacha::ChaCha8Rng;
 use rand_core::SeedableRng;
 
@@ -604,6 +604,21 @@ fn main() {
             println!(
                 "  TDR {name:<30} {mm:<12} {sps:>7.2} steps/s   ({tail}{:.1} GFLOP per update)",
                 flops / 1e9
+            );
+            // the same update through the fast trainer (tdr::fast), on one thread and on every core
+            let fast_cfg = TdrParams {
+                trainer: Trainer::Fast,
+                ..cfg.clone()
+            };
+            let fast_steps = size(if *batch >= 1024 { 10 } else { 40 }, 3);
+            let (one, all) = (
+                time_steps(&fast_cfg, fast_steps, 1),
+                time_steps(&fast_cfg, fast_steps, 0),
+            );
+            println!(
+                "  TDR {name:<30} {mm:<12} fast trainer: {one:>7.2} steps/s on 1 thread, {all:.2} on {} ({:.2}× the autodiff line at its best)",
+                rayon::current_num_threads(),
+                one.max(all) / sps
             );
             let b = on_threads(default_train_threads(*batch, hidden), || {
                 breakdown(&cfg, size(if *batch >= 1024 { 5 } else { 20 }, 2))

@@ -646,3 +646,99 @@ fn the_thread_count_does_not_change_the_weights() {
         "weights differ between 1 and 3 threads"
     );
 }
+
+fn fast(p: TdrParams) -> TdrParams {
+    TdrParams {
+        trainer: gas_etl::training::Trainer::Fast,
+        ..p
+    }
+}
+
+/// ψ of a few chain states under the model exported in `dir`.
+fn psi_of(dir: &Path) -> Vec<f32> {
+    let obs: Vec<f32> = (0..11).flat_map(|k| [k as f32 / 11.0, 0.5]).collect();
+    tdr::TdrModel::load(dir)
+        .unwrap()
+        .embed_rows(&obs, &ProgressBar::hidden())
+}
+
+fn assert_close(what: &str, a: &[f32], b: &[f32], tol: f32) {
+    assert_eq!(a.len(), b.len());
+    for (i, (x, y)) in a.iter().zip(b).enumerate() {
+        assert!(
+            (x - y).abs() <= tol * (1.0 + y.abs()),
+            "{what}: ψ value {i} is {x} against {y}"
+        );
+    }
+}
+
+/// The fast trainer learns the chain's order as the autodiff one does, ends with its weights to float
+/// rounding, and resumes its own checkpoints bit for bit.
+#[test]
+fn the_fast_trainer_learns_the_chain_and_resumes_exactly() {
+    let dir = tempfile::tempdir().unwrap();
+    let pb = ProgressBar::hidden();
+    let t = chain(dir.path(), 20, 21);
+    let (f, a) = (dir.path().join("fast"), dir.path().join("autodiff"));
+    train(&t, None, &f, &fast(small(800)), false, &pb).unwrap();
+    train(&t, None, &a, &small(800), false, &pb).unwrap();
+    let (pf, pa) = (psi_of(&f), psi_of(&a));
+    assert_close("fast against autodiff after 800 steps", &pf, &pa, 2e-2);
+    let d =
+        |p: &[f32], i: usize| gas_etl::graph::embeddings::dist(&p[0..8], &p[i * 8..(i + 1) * 8]);
+    let ds: Vec<f64> = (1..11).map(|i| d(&pf, i)).collect();
+    assert!(
+        ds.windows(2).filter(|w| w[1] > w[0]).count() >= 8,
+        "fast: distances not increasing along the chain: {ds:?}"
+    );
+    // an interrupted fast run resumed by the fast trainer: the uninterrupted run's bytes
+    let cfg = TdrParams {
+        checkpoint_every: 200,
+        ..fast(small(800))
+    };
+    let b = dir.path().join("fast-cut");
+    train(
+        &t,
+        None,
+        &b,
+        &TdrParams {
+            steps: 200,
+            ..cfg.clone()
+        },
+        false,
+        &pb,
+    )
+    .unwrap();
+    let r = train(&t, None, &b, &cfg, true, &pb).unwrap();
+    assert_eq!(r.resumed_from, Some(200));
+    assert!(
+        std::fs::read(f.join("model.bpk")).unwrap() == std::fs::read(b.join("model.bpk")).unwrap(),
+        "the fast trainer's resumed weights differ from its uninterrupted run's"
+    );
+}
+
+/// A checkpoint written by either trainer resumes in the other (weights, target and Adam's state), and the
+/// run ends where an uninterrupted run ends, to float rounding (which Adam's normalised steps magnify over
+/// the six steps after the switch: hence 2e-3).
+#[test]
+fn checkpoints_pass_between_the_trainers() {
+    let dir = tempfile::tempdir().unwrap();
+    let pb = ProgressBar::hidden();
+    let t = chain(dir.path(), 5, 11);
+    let cfg = TdrParams {
+        checkpoint_every: 6,
+        ..small(12)
+    };
+    let whole = dir.path().join("whole");
+    train(&t, None, &whole, &cfg, false, &pb).unwrap();
+    for (first, then, name) in [
+        (cfg.clone(), fast(cfg.clone()), "autodiff then fast"),
+        (fast(cfg.clone()), cfg.clone(), "fast then autodiff"),
+    ] {
+        let out = dir.path().join(name.replace(' ', "-"));
+        train(&t, None, &out, &TdrParams { steps: 6, ..first }, false, &pb).unwrap();
+        let r = train(&t, None, &out, &then, true, &pb).unwrap();
+        assert_eq!(r.resumed_from, Some(6), "{name}");
+        assert_close(name, &psi_of(&out), &psi_of(&whole), 2e-3);
+    }
+}

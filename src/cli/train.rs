@@ -7,6 +7,7 @@ use gas_etl::nn::linear::Precision;
 use gas_etl::params::doc;
 use gas_etl::policy::PolicyParams;
 use gas_etl::tdr::TdrParams;
+use gas_etl::training::Trainer;
 use gas_etl::{artifact, policy, tdr};
 use serde::de::DeserializeOwned;
 
@@ -105,6 +106,8 @@ pub struct TrainTdr {
     gamma: Option<f64>,
     #[arg(long, help = doc::<TdrParams>("expectile"))]
     expectile: Option<f64>,
+    #[arg(long, help = doc::<TdrParams>("trainer"))]
+    trainer: Option<Trainer>,
 }
 
 impl TrainTdr {
@@ -116,7 +119,7 @@ impl TrainTdr {
         };
         let mut cfg = read_config(base, a.common.config.as_deref())?;
         set_given!(cfg, a.common; steps, batch, hidden, seed, lr, checkpoint_every, precision);
-        set_given!(cfg, a; gamma, expectile);
+        set_given!(cfg, a; gamma, expectile, trainer);
         let cfg = cfg
             .check()
             .map_err(super::flag_error)?

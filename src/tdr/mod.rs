@@ -31,10 +31,10 @@ use crate::graph::embeddings::Embeddings;
 use crate::nn::linear;
 use crate::nn::mlp::Mlp;
 use crate::params::{self, ParamError};
-use crate::training::AdamParams;
-use crate::training::fit::{Objective, RunInputs, Schedule, fit};
+use crate::training::fit::{Autodiff, Objective, RunInputs, Schedule, fit};
 use crate::training::run_dir::{load_weights, read_run};
 use crate::training::transitions::{TransitionData, TransitionsError, read_transitions, read_xy};
+use crate::training::{AdamParams, Trainer};
 use crate::training::{
     LossWindow, ScalarF64, TrainError, backend_name, export_latest, tensor2, uniform,
 };
@@ -107,6 +107,10 @@ pub struct TdrParams {
     /// (bf16 where the CPU has it); inference (`embed`) always runs f32.
     #[serde(default)]
     pub precision: linear::Precision,
+    /// The update: autodiff (burn's, every backend) or fast (written out for ψ's network, one ensemble member
+    /// per core, the same loss to float rounding; CPU only).
+    #[serde(default, skip_serializing_if = "Trainer::is_autodiff")]
+    pub trainer: Trainer,
 }
 
 impl Default for TdrParams {
@@ -130,6 +134,7 @@ impl Default for TdrParams {
             val_every: 1_000,
             log_every: 100,
             precision: linear::Precision::default(),
+            trainer: Trainer::default(),
         }
     }
 }
@@ -192,6 +197,7 @@ impl TdrParams {
         params::at_least_one("checkpoint_every", self.checkpoint_every, "10000")?;
         params::at_least_one("log_every", self.log_every, "100")?;
         let matmul = linear::Matmul::resolve(self.precision, backend_name())?;
+        self.trainer.check("trainer", backend_name())?;
         Ok(TdrConfig {
             params: self.clone(),
             matmul,
@@ -553,6 +559,7 @@ fn resume_state(
         params: TdrParams {
             steps: cfg.steps,
             precision: cfg.precision,
+            trainer: cfg.trainer,
             ..saved.params
         },
         ..saved
@@ -673,9 +680,22 @@ pub fn train(
         tdr_sha256: None,
     };
     let check = |ck: &Path| resume_state(ck, &run, cfg, &transitions_sha256);
-    let fitted = fit(
-        &objective, &schedule, out, &inputs, nets, batch_rng, resume, check, progress,
-    )?;
+    let fitted = match cfg.trainer {
+        Trainer::Autodiff => {
+            let learner = |online, target, optim| Ok(Autodiff::new(online, target, optim));
+            fit(
+                &objective, &schedule, out, &inputs, nets, learner, batch_rng, resume, check,
+                progress,
+            )?
+        }
+        Trainer::Fast => {
+            let learner = |online, target, optim| fast::FastPsi::new(online, target, &optim, cfg);
+            fit(
+                &objective, &schedule, out, &inputs, nets, learner, batch_rng, resume, check,
+                progress,
+            )?
+        }
+    };
     let (step, resumed_from, metrics) = (fitted.steps, fitted.resumed_from, fitted.metrics);
     export_latest(out)?;
     let mut inputs = BTreeMap::new();

@@ -89,16 +89,89 @@ pub struct Fitted<R> {
     pub metrics: Vec<R>,
 }
 
-/// Train `nets` (online, target, optimiser) into `out` to `schedule.steps`, with the batch RNG `rng`. With
-/// `resume`, the newest intact checkpoint of `out` is continued after `check` has accepted its state (same
-/// config, data and products; the trainer says what must match).
+/// The networks a loop trains and how one update runs on them: burn's autodiff ([`Autodiff`]) or a
+/// trainer's update written out by hand (ψ's `tdr::fast`). Rows and checkpoints read burn's modules.
+pub trait Learner<O: Objective<N>, const N: usize> {
+    /// One update on `batch`: the metrics window's entries (the total loss first), or `None`, with nothing
+    /// updated, when the loss is not finite.
+    fn update(&mut self, obj: &O, batch: &O::Batch, schedule: &Schedule) -> Option<[f64; N]>;
+
+    /// The online and target networks as burn's modules.
+    fn modules(&mut self) -> (&O::Online, &O::Target);
+
+    /// The networks and the optimiser, as a checkpoint holds them.
+    fn checkpoint(&mut self) -> Result<(&O::Online, &O::Target, &ModuleOptimizer), TrainError>;
+}
+
+/// The burn path: the objective's loss under autodiff, burn's optimiser (the fused Adam) and Polyak step.
+pub struct Autodiff<O: Objective<N>, const N: usize> {
+    // held in options only so that the optimiser and the Polyak step can take them by value: a tensor no one
+    // else holds is updated in place (see `adam::writable`)
+    online: Option<O::Online>,
+    target: Option<O::Target>,
+    optim: ModuleOptimizer,
+}
+
+impl<O: Objective<N>, const N: usize> Autodiff<O, N> {
+    pub fn new(online: O::Online, target: O::Target, optim: ModuleOptimizer) -> Self {
+        Self {
+            online: Some(online),
+            target: Some(target),
+            optim,
+        }
+    }
+
+    fn nets(&self) -> (&O::Online, &O::Target) {
+        (
+            self.online
+                .as_ref()
+                .expect("the online network is back after each step"),
+            self.target
+                .as_ref()
+                .expect("the target network is back after each step"),
+        )
+    }
+}
+
+impl<O: Objective<N>, const N: usize> Learner<O, N> for Autodiff<O, N> {
+    fn update(&mut self, obj: &O, batch: &O::Batch, schedule: &Schedule) -> Option<[f64; N]> {
+        let (online, target) = self.nets();
+        let (total, parts) = obj.loss(online, target, batch);
+        let lv = total.clone().into_scalar_f64();
+        if !lv.is_finite() {
+            return None;
+        }
+        let grads = GradientsParams::from_grads(total.backward(), online);
+        let online = self.online.take().expect("online network");
+        let online = self.optim.step(schedule.lr, online, grads);
+        let target = self.target.take().expect("target network");
+        self.target = Some(polyak(&online, target, schedule.polyak));
+        self.online = Some(online);
+        Some(obj.window_entries(lv, parts))
+    }
+
+    fn modules(&mut self) -> (&O::Online, &O::Target) {
+        self.nets()
+    }
+
+    fn checkpoint(&mut self) -> Result<(&O::Online, &O::Target, &ModuleOptimizer), TrainError> {
+        let (online, target) = self.nets();
+        Ok((online, target, &self.optim))
+    }
+}
+
+/// Train `nets` (online, target, optimiser) into `out` to `schedule.steps`, with the batch RNG `rng`; `learner`
+/// makes the [`Learner`] that steps them (after the resume, from the networks it loaded). With `resume`, the
+/// newest intact checkpoint of `out` is continued after `check` has accepted its state (same config, data and
+/// products; the trainer says what must match).
 #[allow(clippy::too_many_arguments)]
-pub fn fit<const N: usize, O: Objective<N>, C: Serialize + Sync>(
+pub fn fit<const N: usize, O: Objective<N>, C: Serialize + Sync, L: Learner<O, N> + Send>(
     obj: &O,
     schedule: &Schedule,
     out: &Path,
     run: &RunInputs<'_, C>,
     nets: (O::Online, O::Target, ModuleOptimizer),
+    learner: impl FnOnce(O::Online, O::Target, ModuleOptimizer) -> Result<L, O::Error>,
     mut rng: ChaCha8Rng,
     resume: bool,
     check: impl FnOnce(&Path) -> Result<CheckpointState<O::Row>, O::Error>,
@@ -120,28 +193,25 @@ pub fn fit<const N: usize, O: Objective<N>, C: Serialize + Sync>(
         resumed_from = Some(step);
         tracing::info!(step, "resumed from {}", ck.display());
     }
+    let mut learner = learner(online, target, optim)?;
     progress.set_length(schedule.steps);
     progress.set_position(step);
     // small updates train faster on one thread: see training::default_train_threads
     on_threads(schedule.threads, || -> Result<(), O::Error> {
         while step < schedule.steps {
             let batch = obj.sample(&mut rng);
-            let (total, parts) = obj.loss(&online, &target, &batch);
-            let lv = total.clone().into_scalar_f64();
-            if !lv.is_finite() {
+            let Some(entries) = learner.update(obj, &batch, schedule) else {
                 return Err(TrainError::NonFiniteLoss {
                     step: step + 1,
                     last: last_ckpt,
                 }
                 .into());
-            }
-            let grads = GradientsParams::from_grads(total.backward(), &online);
-            online = optim.step(schedule.lr, online, grads);
-            target = polyak(&online, target, schedule.polyak);
+            };
             step += 1;
-            window.add(obj.window_entries(lv, parts));
+            window.add(entries);
             if step.is_multiple_of(schedule.log_every) || step == schedule.steps {
-                let (row, message) = obj.row(step, &window, &online, &target);
+                let (online, target) = learner.modules();
+                let (row, message) = obj.row(step, &window, online, target);
                 progress.set_message(message);
                 metrics.push(row);
                 window = LossWindow::new();
@@ -161,7 +231,8 @@ pub fn fit<const N: usize, O: Objective<N>, C: Serialize + Sync>(
                     &metrics,
                 )
                 .with_window(&window);
-                let ck = save_checkpoint(out, run.config, &online, &target, &optim, &state, step)?;
+                let (online, target, optim) = learner.checkpoint()?;
+                let ck = save_checkpoint(out, run.config, online, target, optim, &state, step)?;
                 last_ckpt = ck.display().to_string();
             }
             interrupted(stop, step, &last_ckpt)?;

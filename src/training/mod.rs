@@ -90,6 +90,50 @@ pub fn on_threads<R: Send>(threads: usize, f: impl FnOnce() -> R + Send) -> Resu
     Ok(pool.install(f))
 }
 
+/// How a trainer runs its update (`trainer` in the TDR settings).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Trainer {
+    /// burn's autodiff over the networks' modules (every backend).
+    #[default]
+    Autodiff,
+    /// The update written out by hand for these networks over flat buffers, one ensemble member per core
+    /// (`nn::fast`): the same function to float rounding, without autodiff's per-step bookkeeping; the `flex`
+    /// CPU backend only.
+    Fast,
+}
+
+impl Trainer {
+    pub fn is_autodiff(&self) -> bool {
+        *self == Self::Autodiff
+    }
+
+    /// Refuse `fast` on a backend other than `flex` (`field` names the setting).
+    pub fn check(self, field: &'static str, backend: &str) -> Result<Self, ParamError> {
+        if self == Self::Fast && backend != "flex" {
+            return Err(ParamError::new(
+                field,
+                format!(
+                    "the fast trainer runs on the `flex` CPU backend only, this build runs `{backend}`"
+                ),
+                "use trainer \"autodiff\"",
+            ));
+        }
+        Ok(self)
+    }
+}
+
+impl std::str::FromStr for Trainer {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "autodiff" => Ok(Self::Autodiff),
+            "fast" => Ok(Self::Fast),
+            other => Err(format!("`{other}` is not a trainer: use autodiff or fast")),
+        }
+    }
+}
+
 /// Adam's betas and epsilon (Kingma & Ba 2015). The defaults are optax's, which the authors' code uses.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
