@@ -179,6 +179,7 @@ impl FastMlp {
     /// Backward of the last [`FastMlp::forward`] over `x` for the upstream gradient `dout` of its outputs:
     /// the parameters' gradients into `grads` (a buffer of [`FastMlp::len`], overwritten) when given, and the
     /// input's into `dx` when given (a frozen network's input gradient, as the actor's loss needs the critic's).
+    #[allow(clippy::too_many_arguments)]
     pub fn backward(
         &self,
         params: &[f32],

@@ -356,13 +356,12 @@ mod tests {
         };
         let s = v(b * d, 3.0);
         let mut g = v(b * d, 3.0);
-        // a few goals equal to their state: reward 0, mask 0, and d² at the clamp for ψ(s) = ψ(g)
-        g[..d].copy_from_slice(&s[..d]);
         let s_next: Vec<f32> = s.iter().zip(v(b * d, 0.1)).map(|(a, e)| a + e).collect();
+        // a few goals equal to their state: reward 0, mask 0, and d² at the clamp for ψ(s) = ψ(g)
         let hit: Vec<bool> = (0..b).map(|i| i == 0 || i % 7 == 3).collect();
         for (i, &h) in hit.iter().enumerate() {
             if h {
-                g[i * d..(i + 1) * d].copy_from_slice(&s[i * d..(i + 1) * d].to_vec());
+                g[i * d..(i + 1) * d].copy_from_slice(&s[i * d..(i + 1) * d]);
             }
         }
         Batch {
