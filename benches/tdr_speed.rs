@@ -360,12 +360,24 @@ fn policy_cfg(
     steps: u64,
     threads: usize,
 ) -> PolicyConfig {
+    policy_cfg_with(hidden, batch, precision, steps, threads, Trainer::Autodiff)
+}
+
+fn policy_cfg_with(
+    hidden: &[usize],
+    batch: usize,
+    precision: Precision,
+    steps: u64,
+    threads: usize,
+    trainer: Trainer,
+) -> PolicyConfig {
     PolicyParams {
         hidden: hidden.to_vec(),
         batch,
         steps,
         checkpoint_every: 1_000_000,
         precision,
+        trainer,
         ..PolicyParams::default()
     }
     .check()
@@ -383,10 +395,31 @@ fn policy_steps(
     steps: u64,
     threads: usize,
 ) -> f64 {
+    policy_steps_with(
+        fx,
+        hidden,
+        batch,
+        precision,
+        steps,
+        threads,
+        Trainer::Autodiff,
+    )
+}
+
+/// [`policy_steps`] with the given trainer.
+fn policy_steps_with(
+    fx: &PolicyFixture,
+    hidden: &[usize],
+    batch: usize,
+    precision: Precision,
+    steps: u64,
+    threads: usize,
+    trainer: Trainer,
+) -> f64 {
     let pb = indicatif::ProgressBar::hidden();
     let run = |n: u64, out: &str| {
         let t = Instant::now();
-        let cfg = policy_cfg(hidden, batch, precision, n, threads);
+        let cfg = policy_cfg_with(hidden, batch, precision, n, threads, trainer);
         policy::train(
             &fx.transitions,
             &fx.tdr,
@@ -406,6 +439,24 @@ fn policy_steps(
     } else {
         f64::NAN
     }
+}
+
+/// The policy's fast-trainer line beside an autodiff figure `sps`: steps/s on one thread and on every core.
+fn fast_policy_line(
+    fx: &PolicyFixture,
+    hidden: &[usize],
+    batch: usize,
+    precision: Precision,
+    steps: u64,
+    sps: f64,
+) {
+    let one = policy_steps_with(fx, hidden, batch, precision, steps, 1, Trainer::Fast);
+    let all = policy_steps_with(fx, hidden, batch, precision, steps, 0, Trainer::Fast);
+    println!(
+        "      fast trainer: {one:>7.2} steps/s on 1 thread, {all:.2} on {} ({:.2}× the autodiff line at its best)",
+        rayon::current_num_threads(),
+        one.max(all) / sps
+    );
 }
 
 /// Milliseconds per policy update in each part: batch sampling, forward + the three losses, backward, Adam,
@@ -650,6 +701,14 @@ fn main() {
                 println!(
                     "  policy {name:<27} obs {obs:>2}, action {act} {mm:<12} {sps:>7.2} steps/s"
                 );
+                fast_policy_line(
+                    fx,
+                    hidden,
+                    *batch,
+                    precision,
+                    size(if big { 10 } else { 40 }, 3),
+                    sps,
+                );
                 let b = on_threads(default_train_threads(*batch, hidden), || {
                     policy_breakdown(
                         fx,
@@ -688,6 +747,7 @@ fn main() {
             "  policy {:<27} obs 40, action 5 {mm:<12} {sps:>7.2} steps/s",
             format!("wide {}×{}, batch {batch}", hidden[0], hidden.len())
         );
+        fast_policy_line(&scene, &hidden, batch, precision, size(20, 3), sps);
     }
     if std::env::args().any(|a| a == "no-threads") {
         return;

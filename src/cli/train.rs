@@ -45,6 +45,10 @@ struct TrainingFlags {
     checkpoint_every: Option<u64>,
     #[arg(long, help = doc::<TdrParams>("precision"))]
     precision: Option<Precision>,
+    /// The update: autodiff (burn's, every backend) or fast (written out by hand for these networks, the same
+    /// loss to float rounding; CPU only): `trainer` of [tdr] and of [policy].
+    #[arg(long)]
+    trainer: Option<Trainer>,
     /// Continue from the latest checkpoint in --out.
     #[arg(long)]
     resume: bool,
@@ -106,8 +110,6 @@ pub struct TrainTdr {
     gamma: Option<f64>,
     #[arg(long, help = doc::<TdrParams>("expectile"))]
     expectile: Option<f64>,
-    #[arg(long, help = doc::<TdrParams>("trainer"))]
-    trainer: Option<Trainer>,
 }
 
 impl TrainTdr {
@@ -118,8 +120,8 @@ impl TrainTdr {
             None => tdr::TdrParams::default(),
         };
         let mut cfg = read_config(base, a.common.config.as_deref())?;
-        set_given!(cfg, a.common; steps, batch, hidden, seed, lr, checkpoint_every, precision);
-        set_given!(cfg, a; gamma, expectile, trainer);
+        set_given!(cfg, a.common; steps, batch, hidden, seed, lr, checkpoint_every, precision, trainer);
+        set_given!(cfg, a; gamma, expectile);
         let cfg = cfg
             .check()
             .map_err(super::flag_error)?
@@ -224,7 +226,7 @@ impl TrainPolicy {
         if let Some(v) = &a.subgoal {
             cfg.subgoal = v.parse().map_err(anyhow::Error::msg)?;
         }
-        set_given!(cfg, a.common; steps, batch, hidden, seed, lr, checkpoint_every, precision);
+        set_given!(cfg, a.common; steps, batch, hidden, seed, lr, checkpoint_every, precision, trainer);
         set_given!(cfg, a; alpha, way_steps);
         cfg.actor_hidden = a.actor_hidden.take().or(cfg.actor_hidden);
         let cfg = cfg

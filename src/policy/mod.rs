@@ -3,6 +3,7 @@
 //! ψ is the frozen TDR; all three losses share one Adam step; the target critic follows by Polyak averaging.
 
 mod data;
+pub mod fast;
 mod saved;
 pub use data::*;
 pub use saved::*;
@@ -27,7 +28,8 @@ use crate::training::fit::{Autodiff, Objective, RunInputs, Schedule, fit};
 use crate::training::run_dir::{load_weights, read_run};
 use crate::training::transitions::{TransitionsError, read_transitions};
 use crate::training::{
-    AdamParams, LossWindow, ScalarF64, TrainError, backend_name, export_latest, tensor2, uniform,
+    AdamParams, LossWindow, ScalarF64, TrainError, Trainer, backend_name, export_latest, tensor2,
+    uniform,
 };
 
 /// Errors of the policy stage.
@@ -120,6 +122,10 @@ pub struct PolicyParams {
     /// Matrix products of training: f32, bf16 or auto (as for ψ); acting always runs f32.
     #[serde(default)]
     pub precision: Precision,
+    /// The update: autodiff (burn's, every backend) or fast (written out for the agent's networks, the
+    /// independent passes side by side, the same losses to float rounding; CPU only).
+    #[serde(default, skip_serializing_if = "Trainer::is_autodiff")]
+    pub trainer: Trainer,
 }
 
 fn policy_adam() -> AdamParams {
@@ -148,6 +154,7 @@ impl Default for PolicyParams {
             checkpoint_every: 10_000,
             log_every: 100,
             precision: Precision::default(),
+            trainer: Trainer::default(),
         }
     }
 }
@@ -193,6 +200,7 @@ impl PolicyParams {
         params::at_least_one("checkpoint_every", self.checkpoint_every, "10000")?;
         params::at_least_one("log_every", self.log_every, "100")?;
         let matmul = Matmul::resolve(self.precision, backend_name())?;
+        self.trainer.check("trainer", backend_name())?;
         Ok(PolicyConfig {
             params: self.clone(),
             matmul,
@@ -498,6 +506,7 @@ fn resume_state(
         params: PolicyParams {
             steps: cfg.steps,
             precision: cfg.precision,
+            trainer: cfg.trainer,
             ..saved.params
         },
         ..saved
@@ -647,10 +656,22 @@ pub fn train(
         tdr_sha256: Some(&model.weights_sha256),
     };
     let check = |ck: &Path| resume_state(ck, &run, cfg, &transitions_sha256, &model.weights_sha256);
-    let learner = |online, target, optim| Ok(Autodiff::new(online, target, optim));
-    let fitted = fit(
-        &objective, &schedule, out, &inputs, nets, learner, batch_rng, resume, check, progress,
-    )?;
+    let fitted = match cfg.trainer {
+        Trainer::Autodiff => {
+            let learner = |online, target, optim| Ok(Autodiff::new(online, target, optim));
+            fit(
+                &objective, &schedule, out, &inputs, nets, learner, batch_rng, resume, check,
+                progress,
+            )?
+        }
+        Trainer::Fast => {
+            let learner = |online, target, optim| fast::learner(online, target, optim, cfg, &net);
+            fit(
+                &objective, &schedule, out, &inputs, nets, learner, batch_rng, resume, check,
+                progress,
+            )?
+        }
+    };
     let (step, resumed_from, metrics) = (fitted.steps, fitted.resumed_from, fitted.metrics);
     export_latest(out)?;
     let inputs = [

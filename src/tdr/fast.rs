@@ -12,17 +12,14 @@
 //! gradient), and ∂V/∂ψ(g) its negative. The values are the burn path's to float rounding (a test holds a
 //! run of steps to burn's autodiff).
 
-use std::path::PathBuf;
-
 use burn::optim::ModuleOptimizer;
 use rayon::prelude::*;
 
 use super::{Batch, PsiObjective, Tdr, TdrConfig, TdrError};
 use crate::nn::fast::{FastMlp, Tape, flat_params, with_params};
+use crate::training::AdamParams;
 use crate::training::adam::{FusedAdam, adam_block};
-use crate::training::fit::{Learner, Schedule};
-use crate::training::flat::AdamSlots;
-use crate::training::{AdamParams, TrainError};
+use crate::training::flat::{AdamSlots, Cached, FlatLearner};
 
 /// The clamp under the square root of V (as in [`super::model::value`]).
 const MIN_D2: f32 = 1e-6;
@@ -140,7 +137,8 @@ impl PsiLearner {
         x2.extend_from_slice(&batch.s);
         x2.extend_from_slice(&batch.g);
         debug_assert_eq!(x3.len(), 3 * b * d);
-        let serial = members.len() > 1;
+        // one member per thread: each product on its member's thread, unless there are threads to spare
+        let serial = rayon::current_num_threads() <= members.len();
         let (net, x3, x2) = (&*net, &*x3, &*x2);
         members.par_iter_mut().for_each(|m| {
             net.forward(&m.target, x3, &mut m.target_tape, serial);
@@ -267,75 +265,38 @@ impl PsiLearner {
     }
 }
 
-/// The fast path as the training loop's learner: a [`PsiLearner`], and burn's modules and optimiser of its
-/// state, rebuilt only when a metrics row or a checkpoint reads them.
-pub(super) struct FastPsi {
-    learner: PsiLearner,
+impl<'a> FlatLearner<PsiObjective<'a>, 2> for PsiLearner {
+    fn step(&mut self, batch: &Batch) -> Option<[f64; 2]> {
+        PsiLearner::step(self, batch).map(|(loss, dist)| [loss, dist])
+    }
+
+    fn online(&self, online: Tdr) -> Tdr {
+        PsiLearner::online(self, online)
+    }
+
+    fn target(&self, target: Tdr) -> Tdr {
+        PsiLearner::target(self, target)
+    }
+
+    fn slots(&self) -> AdamSlots {
+        PsiLearner::slots(self)
+    }
+
+    fn adam(&self) -> &AdamParams {
+        PsiLearner::adam(self)
+    }
+}
+
+/// ψ's fast trainer for the training loop, continuing `online`, `target` and `optim`.
+pub(super) fn learner<'a>(
     online: Tdr,
     target: Tdr,
     optim: ModuleOptimizer,
-    /// Steps taken since `online` and `target` were rebuilt / since `optim` was.
-    modules_stale: bool,
-    optim_stale: bool,
-}
-
-impl FastPsi {
-    /// The learner continuing `online`, `target` and `optim` (fresh, or as a checkpoint left them).
-    pub(super) fn new(
-        online: Tdr,
-        target: Tdr,
-        optim: &ModuleOptimizer,
-        cfg: &TdrConfig,
-    ) -> Result<Self, TdrError> {
-        let slots = AdamSlots::of(optim, &online).map_err(|e| state_error(e.to_string()))?;
-        Ok(Self {
-            learner: PsiLearner::new(&online, &target, slots, cfg),
-            online,
-            target,
-            optim: optim.clone(),
-            modules_stale: false,
-            optim_stale: false,
-        })
-    }
-}
-
-fn state_error(msg: String) -> TrainError {
-    TrainError::Checkpoint {
-        path: PathBuf::from("(the optimiser state)"),
-        msg: format!("Adam's state does not fit ψ's fast trainer: {msg}"),
-        fix: "resume with trainer \"autodiff\", or train afresh".into(),
-    }
-}
-
-impl<'a> Learner<PsiObjective<'a>, 2> for FastPsi {
-    fn update(&mut self, _: &PsiObjective<'a>, batch: &Batch, _: &Schedule) -> Option<[f64; 2]> {
-        let (loss, dist) = self.learner.step(batch)?;
-        self.modules_stale = true;
-        self.optim_stale = true;
-        Some([loss, dist])
-    }
-
-    fn modules(&mut self) -> (&Tdr, &Tdr) {
-        if self.modules_stale {
-            self.online = self.learner.online(self.online.clone());
-            self.target = self.learner.target(self.target.clone());
-            self.modules_stale = false;
-        }
-        (&self.online, &self.target)
-    }
-
-    fn checkpoint(&mut self) -> Result<(&Tdr, &Tdr, &ModuleOptimizer), TrainError> {
-        self.modules();
-        if self.optim_stale {
-            self.optim = self
-                .learner
-                .slots()
-                .optimizer(&self.online, self.learner.adam())
-                .map_err(|e| state_error(e.to_string()))?;
-            self.optim_stale = false;
-        }
-        Ok((&self.online, &self.target, &self.optim))
-    }
+    cfg: &TdrConfig,
+) -> Result<Cached<PsiLearner, PsiObjective<'a>, 2>, TdrError> {
+    Ok(Cached::new(online, target, optim, |o, t, slots| {
+        PsiLearner::new(o, t, slots, cfg)
+    })?)
 }
 
 #[cfg(test)]

@@ -689,7 +689,7 @@ pub fn train(
             )?
         }
         Trainer::Fast => {
-            let learner = |online, target, optim| fast::FastPsi::new(online, target, &optim, cfg);
+            let learner = |online, target, optim| fast::learner(online, target, optim, cfg);
             fit(
                 &objective, &schedule, out, &inputs, nets, learner, batch_rng, resume, check,
                 progress,

@@ -14,7 +14,8 @@ use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::store::RecordError;
 use burn::tensor::Tensor;
 
-use super::AdamParams;
+use super::fit::{Learner, Objective, Schedule};
+use super::{AdamParams, TrainError};
 use crate::nn::fast::param_slots;
 
 /// Adam's moments of every parameter of a module, concatenated in its visiting order, and the number of steps
@@ -180,6 +181,96 @@ impl AdamSlots {
             writer = writer.with_metadata(key, value);
         }
         adam.init().from_bytes(writer.into_bytes()?)
+    }
+}
+
+/// A trainer's update over flat buffers (ψ's `tdr::fast::PsiLearner`, the agent's `policy::fast::AgentLearner`):
+/// what [`Cached`] needs to run it in the training loop.
+pub trait FlatLearner<O: Objective<N>, const N: usize> {
+    /// One update on `batch`: the metrics window's entries, or `None` (nothing updated) when the loss is not
+    /// finite.
+    fn step(&mut self, batch: &O::Batch) -> Option<[f64; N]>;
+    /// `online` (of the learner's shape and ids) holding the learner's weights.
+    fn online(&self, online: O::Online) -> O::Online;
+    /// The same for the target network.
+    fn target(&self, target: O::Target) -> O::Target;
+    /// Adam's state, in the online network's visiting order.
+    fn slots(&self) -> AdamSlots;
+    /// Adam's settings.
+    fn adam(&self) -> &AdamParams;
+}
+
+/// A [`FlatLearner`] as the training loop's [`Learner`]: burn's modules and optimiser of its state are rebuilt
+/// only when a metrics row or a checkpoint reads them.
+pub struct Cached<L, O: Objective<N>, const N: usize> {
+    learner: L,
+    online: O::Online,
+    target: O::Target,
+    optim: ModuleOptimizer,
+    /// Steps taken since `online` and `target` were rebuilt / since `optim` was.
+    modules_stale: bool,
+    optim_stale: bool,
+}
+
+/// The error of an optimiser state the fast trainer cannot take or give.
+pub fn state_error(msg: String) -> TrainError {
+    TrainError::Checkpoint {
+        path: std::path::PathBuf::from("(the optimiser state)"),
+        msg: format!("Adam's state does not fit the fast trainer: {msg}"),
+        fix: "resume with trainer \"autodiff\", or train afresh".into(),
+    }
+}
+
+impl<L: FlatLearner<O, N>, O: Objective<N>, const N: usize> Cached<L, O, N> {
+    /// `make` builds the learner from the networks and Adam's state read out of `optim`.
+    pub fn new(
+        online: O::Online,
+        target: O::Target,
+        optim: ModuleOptimizer,
+        make: impl FnOnce(&O::Online, &O::Target, AdamSlots) -> L,
+    ) -> Result<Self, TrainError> {
+        let slots = AdamSlots::of(&optim, &online).map_err(|e| state_error(e.to_string()))?;
+        Ok(Self {
+            learner: make(&online, &target, slots),
+            online,
+            target,
+            optim,
+            modules_stale: false,
+            optim_stale: false,
+        })
+    }
+}
+
+impl<L: FlatLearner<O, N> + Send, O: Objective<N>, const N: usize> Learner<O, N>
+    for Cached<L, O, N>
+{
+    fn update(&mut self, _: &O, batch: &O::Batch, _: &Schedule) -> Option<[f64; N]> {
+        let entries = self.learner.step(batch)?;
+        self.modules_stale = true;
+        self.optim_stale = true;
+        Some(entries)
+    }
+
+    fn modules(&mut self) -> (&O::Online, &O::Target) {
+        if self.modules_stale {
+            self.online = self.learner.online(self.online.clone());
+            self.target = self.learner.target(self.target.clone());
+            self.modules_stale = false;
+        }
+        (&self.online, &self.target)
+    }
+
+    fn checkpoint(&mut self) -> Result<(&O::Online, &O::Target, &ModuleOptimizer), TrainError> {
+        self.modules();
+        if self.optim_stale {
+            self.optim = self
+                .learner
+                .slots()
+                .optimizer(&self.online, self.learner.adam())
+                .map_err(|e| state_error(e.to_string()))?;
+            self.optim_stale = false;
+        }
+        Ok((&self.online, &self.target, &self.optim))
     }
 }
 
