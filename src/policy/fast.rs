@@ -5,10 +5,10 @@
 //! With Q̄ the target critics, V the value, Q_j the critics, π the actor (all on rows of n):
 //! - value: d = min_j Q̄_j(s, a, z) − V(s, z), L_V = mean w d², w the expectile weight; ∂L_V/∂V = −2 w d / n.
 //! - critics: y = r + γ V(s′, z) (no gradient), L_Q = Σ_j mean (Q_j − y)²; ∂L_Q/∂Q_j = 2 (Q_j − y) / n.
-//! - actor: μ = π(s, z_a), q = min_j Q_j(s, clip(μ), z_a) with the critics frozen, c = mean |q| (no gradient)
-//!   + 10⁻⁶; L_π = −mean q / c − α mean log N(a; μ, 1). ∂L_π/∂q = −1 / (n c) onto the smaller critic, through
-//!   its input gradient onto clip(μ), through the clip (1 inside [−1, 1], 0 outside) onto μ, plus the BC part
-//!   −α (a − μ) / n.
+//! - actor: μ = π(s, z_a), q = min_j Q_j(s, clip(μ), z_a) with the critics frozen, c = mean |q| plus 10⁻⁶
+//!   (no gradient); L_π = −mean q / c − α mean log N(a; μ, 1). ∂L_π/∂q = −1 / (n c) onto the smaller critic,
+//!   through its input gradient onto clip(μ), through the clip (1 inside [−1, 1], 0 outside) onto μ, plus the
+//!   BC part −α (a − μ) / n.
 //!
 //! The values are the burn path's to float rounding (a test holds a run of steps to burn's autodiff).
 
