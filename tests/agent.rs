@@ -780,3 +780,63 @@ fn the_thread_count_does_not_change_the_policy() {
         "weights differ between 1 and 3 threads"
     );
 }
+
+fn fast(p: PolicyParams) -> PolicyParams {
+    PolicyParams {
+        trainer: gas_etl::training::Trainer::Fast,
+        ..p
+    }
+}
+
+/// The agent's weights as the run in `dir` exported them.
+fn weights_of(dir: &Path) -> Vec<f32> {
+    gas_etl::nn::fast::flat_params(&policy::Policy::load(dir).unwrap().agent)
+}
+
+fn assert_close(what: &str, a: &[f32], b: &[f32], tol: f32) {
+    assert_eq!(a.len(), b.len());
+    let scale = b.iter().fold(0f32, |m, v| m.max(v.abs()));
+    for (i, (x, y)) in a.iter().zip(b).enumerate() {
+        assert!(
+            (x - y).abs() <= tol * scale,
+            "{what}: weight {i} is {x} against {y}"
+        );
+    }
+}
+
+/// The fast trainer resumes its own checkpoints bit for bit, ends near the autodiff trainer's weights, and
+/// checkpoints pass between the two trainers (weights, target critics and Adam's state).
+#[test]
+fn the_fast_trainer_resumes_exactly_and_shares_checkpoints() {
+    let w = world();
+    let pb = ProgressBar::hidden();
+    let cfg = PolicyParams {
+        checkpoint_every: 10,
+        ..small(20)
+    };
+    let (fa, fb, whole) = (w.root.join("fa"), w.root.join("fb"), w.root.join("whole"));
+    train(&w.transitions, &w.tdr, &fa, &fast(cfg.clone()), false, &pb).unwrap();
+    let half = PolicyParams {
+        steps: 10,
+        ..cfg.clone()
+    };
+    train(&w.transitions, &w.tdr, &fb, &fast(half.clone()), false, &pb).unwrap();
+    let r = train(&w.transitions, &w.tdr, &fb, &fast(cfg.clone()), true, &pb).unwrap();
+    assert_eq!(r.resumed_from, Some(10));
+    assert!(
+        std::fs::read(fa.join("model.bpk")).unwrap() == std::fs::read(fb.join("model.bpk")).unwrap(),
+        "the fast trainer's resumed weights differ from its uninterrupted run's"
+    );
+    train(&w.transitions, &w.tdr, &whole, &cfg, false, &pb).unwrap();
+    assert_close("fast against autodiff", &weights_of(&fa), &weights_of(&whole), 2e-3);
+    for (first, then, name) in [
+        (half.clone(), fast(cfg.clone()), "autodiff-then-fast"),
+        (fast(half.clone()), cfg.clone(), "fast-then-autodiff"),
+    ] {
+        let out = w.root.join(name);
+        train(&w.transitions, &w.tdr, &out, &first, false, &pb).unwrap();
+        let r = train(&w.transitions, &w.tdr, &out, &then, true, &pb).unwrap();
+        assert_eq!(r.resumed_from, Some(10), "{name}");
+        assert_close(name, &weights_of(&out), &weights_of(&whole), 2e-3);
+    }
+}
