@@ -88,6 +88,14 @@ fn file_doc(name: &str) -> String {
     one_line(FileKeys::get_field_docs(name).expect("a key of FileKeys"))
 }
 
+/// The value of a key that settings leave out when it holds its default (so that older runs keep their
+/// hashes): `trainer`, whose default is `"autodiff"`.
+fn left_out_default(key: &str) -> Option<Value> {
+    (key == "trainer").then(|| {
+        serde_json::to_value(crate::training::Trainer::default()).expect("a trainer serialises")
+    })
+}
+
 /// One `key = value  # doc` line; a missing (none) value is written commented out.
 fn reference_line(out: &mut String, key: &str, value: Option<&Value>, doc: &str) {
     let shown = match value {
@@ -131,7 +139,8 @@ impl Pipeline {
             let head = file_doc(section);
             out.push_str(&format!("\n{:<28} # {head}\n", format!("[{section}]")));
             for (key, doc) in section_keys(section) {
-                reference_line(&mut out, key, values.get(key), &doc);
+                let value = values.get(key).cloned().or_else(|| left_out_default(key));
+                reference_line(&mut out, key, value.as_ref(), &doc);
             }
         }
         out
