@@ -47,30 +47,30 @@ fn synthetic_data(n: usize, dim: usize) -> TransitionData {
     }
 }
 
-/// Steps/s of `tdr::train` with its loop on `threads` threads.
+/// Steps/s of `tdr::train` with its loop on `threads` threads: the harmonic mean over metrics windows of
+/// [`WINDOW`] steps after a first (warm-up) window. A window per step would time the fast trainer's rebuild of
+/// burn's modules for every row, which a real run does once per `log_every` (100) steps.
 fn time_steps(cfg: &TdrParams, steps: usize, threads: usize) -> f64 {
     let data = synthetic_data(size(100_000, 2_000), OBS_DIM);
-    let device = Device::default().autodiff();
-    let mut rng = ChaCha8Rng::seed_from_u64(0);
     let dir = tempfile::tempdir().unwrap();
-    let _ = (&data, &device, &mut rng);
     let mut c = cfg.clone();
-    c.steps = (steps + 3) as u64;
+    c.steps = (WINDOW + steps.div_ceil(WINDOW) * WINDOW) as u64;
     c.checkpoint_every = 1_000_000;
     c.val_every = 0;
-    c.log_every = 1;
+    c.log_every = WINDOW as u64;
     // Train through the public entry point on a table written to disk.
     let path = dir.path().join("t.parquet");
     write_transitions(&data, 2, &path);
     let pb = indicatif::ProgressBar::hidden();
     let c = c.check().unwrap().with_threads(Some(threads));
-    let r = tdr::train(&path, None, dir.path(), &c, false, &pb).unwrap();
-    let _ = r;
-    // steps/s of each logged step (skip the 3 warm-up steps)
+    tdr::train(&path, None, dir.path(), &c, false, &pb).unwrap();
     let rows = metrics(dir.path());
-    let tail = &rows[3..];
+    let tail = &rows[1..];
     tail.len() as f64 / tail.iter().map(|s| 1.0 / s).sum::<f64>()
 }
+
+/// Steps per metrics window in [`time_steps`].
+const WINDOW: usize = 10;
 
 /// `gas-etl embed` throughput (states/s): a paper-size ψ (briefly trained) over a 100k-row table on disk,
 /// through the public entry point (read, ψ₀ of every row in batches, Parquet write).

@@ -824,11 +824,17 @@ fn the_fast_trainer_resumes_exactly_and_shares_checkpoints() {
     let r = train(&w.transitions, &w.tdr, &fb, &fast(cfg.clone()), true, &pb).unwrap();
     assert_eq!(r.resumed_from, Some(10));
     assert!(
-        std::fs::read(fa.join("model.bpk")).unwrap() == std::fs::read(fb.join("model.bpk")).unwrap(),
+        std::fs::read(fa.join("model.bpk")).unwrap()
+            == std::fs::read(fb.join("model.bpk")).unwrap(),
         "the fast trainer's resumed weights differ from its uninterrupted run's"
     );
     train(&w.transitions, &w.tdr, &whole, &cfg, false, &pb).unwrap();
-    assert_close("fast against autodiff", &weights_of(&fa), &weights_of(&whole), 2e-3);
+    assert_close(
+        "fast against autodiff",
+        &weights_of(&fa),
+        &weights_of(&whole),
+        2e-3,
+    );
     for (first, then, name) in [
         (half.clone(), fast(cfg.clone()), "autodiff-then-fast"),
         (fast(half.clone()), cfg.clone(), "fast-then-autodiff"),
