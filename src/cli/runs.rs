@@ -37,8 +37,9 @@ pub struct Run {
     /// Python with ogbench==1.2.2 for the evaluation (default: gas-etl's venv, created on first use).
     #[arg(long)]
     python: Option<PathBuf>,
-    /// Threads of the two training loops, 0 = every core (default: one for updates up to batch × width² = 256³,
-    /// every core above; the weights are the same at any count; other stages use every core).
+    /// Threads of the two training loops, 0 = every core (default: the fast trainer every core; the autodiff
+    /// one one for updates up to batch × width² = 256³, every core above; the weights are the same at any
+    /// count; other stages use every core).
     #[arg(long)]
     train_threads: Option<usize>,
 }

@@ -52,8 +52,8 @@ struct TrainingFlags {
     /// Continue from the latest checkpoint in --out.
     #[arg(long)]
     resume: bool,
-    /// Threads of the training loop, 0 = every core (default: one for updates up to batch × width² = 256³,
-    /// every core above; the weights are the same at any count).
+    /// Threads of the training loop, 0 = every core (default: the fast trainer every core; the autodiff one
+    /// one for updates up to batch × width² = 256³, every core above; the weights are the same at any count).
     #[arg(long)]
     train_threads: Option<usize>,
 }

@@ -204,7 +204,7 @@ impl PolicyParams {
         Ok(PolicyConfig {
             params: self.clone(),
             matmul,
-            threads: crate::training::default_train_threads(
+            threads: self.trainer.default_threads(
                 self.batch,
                 &[self.hidden.as_slice(), self.actor_widths()].concat(),
             ),

@@ -201,7 +201,7 @@ impl TdrParams {
         Ok(TdrConfig {
             params: self.clone(),
             matmul,
-            threads: crate::training::default_train_threads(self.batch, &self.hidden),
+            threads: self.trainer.default_threads(self.batch, &self.hidden),
         })
     }
 }

@@ -108,6 +108,17 @@ impl Trainer {
         *self == Self::Autodiff
     }
 
+    /// Threads of a training loop with this trainer unless told otherwise: the fast trainer runs its
+    /// independent passes side by side, one per core, so it takes every core at any size (measured on Zen 3: ψ
+    /// at the CPU profile 160 steps/s on two threads against 82 on one); the autodiff trainer splits each
+    /// product, which [`default_train_threads`] decides by size.
+    pub fn default_threads(self, batch: usize, hidden: &[usize]) -> usize {
+        match self {
+            Self::Fast => 0,
+            Self::Autodiff => default_train_threads(batch, hidden),
+        }
+    }
+
     /// Refuse `fast` on a backend other than `flex` (`field` names the setting).
     pub fn check(self, field: &'static str, backend: &str) -> Result<Self, ParamError> {
         if self == Self::Fast && backend != "flex" {
@@ -760,6 +771,8 @@ mod tests {
         // of batch 256 at width 256 but twice the work, batch 1024 at width 128 the same work
         assert_eq!(default_train_threads(128, &[512, 512, 512]), 0);
         assert_eq!(default_train_threads(1024, &[128, 128]), 1);
+        assert_eq!(Trainer::Fast.default_threads(256, &[256, 256]), 0);
+        assert_eq!(Trainer::Autodiff.default_threads(256, &[256, 256]), 1);
     }
 
     #[test]
