@@ -638,7 +638,11 @@ mod tests {
                     section_keys(section).into_iter().map(|(k, _)| k).collect();
                 // keys that settings leave out when unset, so that the stages' hashes stay as they were
                 // before the key existed
-                let omitted_when_unset = [("policy", "actor_hidden")];
+                let omitted_when_unset = [
+                    ("policy", "actor_hidden"),
+                    ("tdr", "trainer"),
+                    ("policy", "trainer"),
+                ];
                 documented
                     .retain(|k| have.contains(k) || !omitted_when_unset.contains(&(*section, *k)));
                 have.sort();
@@ -647,6 +651,7 @@ mod tests {
             }
             let text = p.reference();
             assert!(text.contains("# actor_hidden = (none)"), "{text}");
+            assert!(text.contains("trainer = \"autodiff\""), "{text}");
             let doc: toml::Table = toml::from_str(&text).unwrap();
             let again =
                 Pipeline::from_doc(doc, Path::new("(reference)"), None, None, None).unwrap();
