@@ -83,7 +83,7 @@ fn every_table_matches_its_json_schema() {
     same("edges.v1", &schema::edges(), &w);
     same("paths.v1", &schema::paths(), &w);
     same("eval.v2", &schema::eval(), &w);
-    same("trajectories.v4", &schema::trajectories(), &w);
+    same("trajectories.v5", &schema::trajectories(), &w);
     same("tdr_metrics.v2", &schema::tdr_metrics(), &w);
     same("policy_metrics.v1", &schema::policy_metrics(), &w);
     same("sweep_results.v1", &schema::sweep_results(&[]), &w);

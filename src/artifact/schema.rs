@@ -13,7 +13,7 @@ pub const MEMBERS: &str = "members.v1";
 pub const EDGES: &str = "edges.v1";
 pub const PATHS: &str = "paths.v1";
 pub const EVAL: &str = "eval.v2";
-pub const TRAJECTORIES: &str = "trajectories.v4";
+pub const TRAJECTORIES: &str = "trajectories.v5";
 pub const TDR_METRICS: &str = "tdr_metrics.v2";
 pub const POLICY_METRICS: &str = "policy_metrics.v1";
 pub const SWEEP_RESULTS: &str = "sweep_results.v1";
@@ -200,8 +200,8 @@ pub fn eval() -> SchemaRef {
     ]))
 }
 
-/// trajectories.v4: one row per decision of every evaluation episode, plus its final position, with how the
-/// planner decided (v2 added `lost` and `remaining`, v3 `blocked`, v4 `goal_distance`).
+/// trajectories.v5: one row per decision of every evaluation episode, plus its final position, with how the
+/// planner decided (v2 added `lost` and `remaining`, v3 `blocked`, v4 `goal_distance`, v5 `upright`).
 pub fn trajectories() -> SchemaRef {
     Arc::new(Schema::new(vec![
         Field::new("task", DataType::UInt32, false),
@@ -219,6 +219,7 @@ pub fn trajectories() -> SchemaRef {
         Field::new("remaining", DataType::Float32, true),
         Field::new("blocked", DataType::Boolean, false),
         Field::new("goal_distance", DataType::Float32, false),
+        Field::new("upright", DataType::Float32, true),
     ]))
 }
 

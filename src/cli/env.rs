@@ -314,7 +314,7 @@ impl PlanStats {
         let h = self.horizon.way_steps()?;
         let stats = eval::diagnose::plan_stats(&self.eval, h as f64)?;
         println!(
-            "{:>4} {:>8} {:>8} {:>9} {:>14} {:>8} {:>8} {:>16} {:>10} {:>10} {:>9}",
+            "{:>4} {:>8} {:>8} {:>9} {:>14} {:>8} {:>8} {:>16} {:>10} {:>10} {:>9} {:>9} {:>8}",
             "task",
             "episodes",
             "success",
@@ -325,7 +325,9 @@ impl PlanStats {
             "failed progress",
             "taken out",
             "goal left",
-            "end dist"
+            "end dist",
+            "immobile",
+            "flipped"
         );
         // unknown figures (NaN) print as —
         let shown = |x: f64, f: &dyn Fn(f64) -> String| {
@@ -334,7 +336,7 @@ impl PlanStats {
         let pct = |x: f64| shown(x, &|x| format!("{:.1} %", 100.0 * x));
         for t in &stats {
             println!(
-                "{:>4} {:>8} {:>8} {:>9} {:>14} {:>8} {:>8} {:>16} {:>10.2} {:>10} {:>9}",
+                "{:>4} {:>8} {:>8} {:>9} {:>14} {:>8} {:>8} {:>16} {:>10.2} {:>10} {:>9} {:>9} {:>8}",
                 t.task,
                 t.episodes,
                 pct(t.success),
@@ -345,11 +347,15 @@ impl PlanStats {
                 pct(t.failed_progress),
                 t.taken_out,
                 pct(t.failed_goal_left),
-                shown(t.failed_end_distance, &|x| format!("{x:.1}"))
+                shown(t.failed_end_distance, &|x| format!("{x:.1}")),
+                pct(t.failed_immobile),
+                pct(t.failed_flipped)
             );
         }
         println!(
-            "switched: reached the final-goal switch (or a goal attempt); lost: decisions with no node within H = {h}; stalled: one subgoal for ≥ 2H decisions; failed progress: median share of the planned distance a failed episode covered (100 % once it switched to the goal); taken out: nodes per episode that the stall handling took out of the graph; goal left, end dist: median share of the start's ψ-distance to the goal, and that distance, left at the end of a failed episode (trajectories.v4)"
+            "switched: reached the final-goal switch (or a goal attempt); lost: decisions with no node within H = {h}; stalled: one subgoal for ≥ 2H decisions; failed progress: median share of the planned distance a failed episode covered (100 % once it switched to the goal); taken out: nodes per episode that the stall handling took out of the graph; goal left, end dist: median share of the start's ψ-distance to the goal, and that distance, left at the end of a failed episode (trajectories.v4); immobile, flipped: share of the failed episodes whose agent did not move over its last {} steps (spread < {} along x and y), and whose ant ended upside down (trajectories.v5, ant environments)",
+            eval::diagnose::IMMOBILE_STEPS,
+            eval::diagnose::IMMOBILE_SPREAD
         );
         println!("{}", serde_json::to_string(&stats)?);
         Ok(())

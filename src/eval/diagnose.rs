@@ -3,7 +3,8 @@
 //! its part and the policy the rest), how often it was lost (no node within H), whether a subgoal stalled (the
 //! same node for 2H decisions or more: the policy could not reach it) and how much of the planned distance a
 //! failed episode covered (1 once it switched), how much of the ψ-distance to the goal a failed episode
-//! still had left at its end (trajectories.v4), and how many subgoal nodes the stall handling took out.
+//! still had left at its end (trajectories.v4), how many subgoal nodes the stall handling took out, and which
+//! failed episodes ended with the agent immobile and, in the ant environments, upside down (trajectories.v5).
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -27,7 +28,26 @@ pub struct DecisionRow {
     pub blocked: bool,
     /// d(ψ(s), ψ(goal)) (NaN in trajectories before v4).
     pub goal_distance: f64,
+    /// The agent's position (observation[0..2]).
+    pub xy: [f64; 2],
 }
+
+/// An episode's final position (its `end` row).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EndRow {
+    /// d(ψ(s), ψ(goal)) (NaN before trajectories.v4).
+    pub goal_distance: f64,
+    pub xy: [f64; 2],
+    /// The ant's torso up axis, z component (NaN for other agents and before trajectories.v5).
+    pub upright: f64,
+}
+
+/// An episode is immobile when its last [`IMMOBILE_STEPS`] positions (the end row's included) spread less
+/// than [`IMMOBILE_SPREAD`] along x and along y: the agent stopped for good (in AntMaze a flipped ant, or one
+/// stuck, for the last 30 % of a 1,000-step episode).
+pub const IMMOBILE_STEPS: usize = 300;
+/// See [`IMMOBILE_STEPS`] (maze units; an ant walks about 0.1 per step).
+pub const IMMOBILE_SPREAD: f64 = 0.5;
 
 /// What happened in one episode.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -47,16 +67,38 @@ pub struct EpisodeDiagnosis {
     pub goal_left: f64,
     /// The ψ-distance to the goal at the end (NaN before trajectories.v4).
     pub end_distance: f64,
+    /// The agent did not move over the episode's last [`IMMOBILE_STEPS`] steps.
+    pub immobile: bool,
+    /// The ant's torso up axis at the end, z component (below 0: upside down; NaN when not recorded).
+    pub end_upright: f64,
 }
 
-/// Diagnose one episode's decisions (its end row excluded) at horizon `h`; `end_distance` is the end row's
-/// ψ-distance to the goal (NaN when not recorded).
+/// Whether the last [`IMMOBILE_STEPS`] positions of `xy` spread less than [`IMMOBILE_SPREAD`] along each
+/// axis (false for a shorter episode).
+fn immobile(xy: &[[f64; 2]]) -> bool {
+    if xy.len() < IMMOBILE_STEPS {
+        return false;
+    }
+    let tail = &xy[xy.len() - IMMOBILE_STEPS..];
+    (0..2).all(|k| {
+        let (lo, hi) = tail
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+                (lo.min(p[k]), hi.max(p[k]))
+            });
+        hi - lo < IMMOBILE_SPREAD
+    })
+}
+
+/// Diagnose one episode's decisions (its end row excluded) and its `end` row at horizon `h`.
 pub fn diagnose_episode(
     rows: &[DecisionRow],
-    end_distance: f64,
+    end: EndRow,
     success: bool,
     h: f64,
 ) -> EpisodeDiagnosis {
+    let end_distance = end.goal_distance;
+    let positions: Vec<[f64; 2]> = rows.iter().map(|r| r.xy).chain([end.xy]).collect();
     let switched = rows.iter().any(|r| r.goal);
     let planned = rows.iter().filter(|r| !r.goal).count();
     let lost = rows.iter().filter(|r| r.lost).count();
@@ -97,6 +139,8 @@ pub fn diagnose_episode(
             _ => f64::NAN,
         },
         end_distance,
+        immobile: immobile(&positions),
+        end_upright: end.upright,
     }
 }
 
@@ -123,6 +167,11 @@ pub struct TaskPlanStats {
     pub failed_goal_left: f64,
     /// Median ψ-distance to the goal at the end of the failed episodes (NaN likewise).
     pub failed_end_distance: f64,
+    /// Share of the failed episodes that ended immobile (NaN when none failed).
+    pub failed_immobile: f64,
+    /// Share of the failed episodes that ended with the ant upside down (NaN when none failed, or for agents
+    /// and trajectories without the torso's orientation).
+    pub failed_flipped: f64,
 }
 
 /// Per-task figures from per-episode diagnoses.
@@ -147,6 +196,20 @@ pub fn task_stats(task: u32, eps: &[EpisodeDiagnosis]) -> TaskPlanStats {
         taken_out: eps.iter().map(|e| e.taken_out as f64).sum::<f64>() / n,
         failed_goal_left: failed_median(eps, |e| e.goal_left),
         failed_end_distance: failed_median(eps, |e| e.end_distance),
+        failed_immobile: failed_share(eps, |e| Some(e.immobile)),
+        failed_flipped: failed_share(eps, |e| {
+            (!e.end_upright.is_nan()).then_some(e.end_upright < 0.0)
+        }),
+    }
+}
+
+/// The share of the failed episodes where `f` holds, over those where it is known (NaN when there is none).
+fn failed_share(eps: &[EpisodeDiagnosis], f: impl Fn(&EpisodeDiagnosis) -> Option<bool>) -> f64 {
+    let known: Vec<bool> = eps.iter().filter(|e| !e.success).filter_map(f).collect();
+    if known.is_empty() {
+        f64::NAN
+    } else {
+        known.iter().filter(|&&b| b).count() as f64 / known.len() as f64
     }
 }
 
@@ -161,7 +224,7 @@ fn failed_median(eps: &[EpisodeDiagnosis], f: impl Fn(&EpisodeDiagnosis) -> f64)
     )
 }
 
-/// Read an evaluation directory (`eval.parquet` and `trajectories.parquet` v2 to v4) and diagnose every task.
+/// Read an evaluation directory (`eval.parquet` and `trajectories.parquet` v2 to v5) and diagnose every task.
 pub fn plan_stats(eval_dir: &Path, h: f64) -> Result<Vec<TaskPlanStats>, EvalError> {
     let results = eval_dir.join(EVAL);
     let traj = eval_dir.join(TRAJECTORIES);
@@ -194,8 +257,11 @@ pub fn plan_stats(eval_dir: &Path, h: f64) -> Result<Vec<TaskPlanStats>, EvalErr
         Vec::new(),
         Vec::new(),
     );
-    let mut goal_distance = Vec::new();
+    let (mut goal_distance, mut x, mut y, mut upright) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for b in artifact::read_batches_parallel(&traj, 1 << 16)? {
+        table::extend_number(&b, "x", &mut x).map_err(col(&traj))?;
+        table::extend_number(&b, "y", &mut y).map_err(col(&traj))?;
         table::extend_u32(&b, "task", &mut tt).map_err(col(&traj))?;
         table::extend_u32(&b, "episode", &mut te).map_err(col(&traj))?;
         table::extend_string(&b, "aim", &mut aim).map_err(col(&traj))?;
@@ -214,12 +280,25 @@ pub fn plan_stats(eval_dir: &Path, h: f64) -> Result<Vec<TaskPlanStats>, EvalErr
             // before trajectories.v4
             goal_distance.resize(tt.len(), f64::NAN);
         }
+        if b.schema().column_with_name("upright").is_some() {
+            table::extend_number(&b, "upright", &mut upright).map_err(col(&traj))?;
+        } else {
+            // before trajectories.v5
+            upright.resize(tt.len(), f64::NAN);
+        }
     }
-    let mut end_distance: BTreeMap<(u32, u32), f64> = BTreeMap::new();
+    let mut ends: BTreeMap<(u32, u32), EndRow> = BTreeMap::new();
     let mut episodes: BTreeMap<(u32, u32), Vec<DecisionRow>> = BTreeMap::new();
     for i in 0..tt.len() {
         if aim[i] == "end" {
-            end_distance.insert((tt[i], te[i]), goal_distance[i]);
+            ends.insert(
+                (tt[i], te[i]),
+                EndRow {
+                    goal_distance: goal_distance[i],
+                    xy: [x[i], y[i]],
+                    upright: upright[i],
+                },
+            );
             continue;
         }
         episodes
@@ -232,6 +311,7 @@ pub fn plan_stats(eval_dir: &Path, h: f64) -> Result<Vec<TaskPlanStats>, EvalErr
                 remaining: remaining[i],
                 blocked: blocked[i],
                 goal_distance: goal_distance[i],
+                xy: [x[i], y[i]],
             });
     }
     let mut per_task: BTreeMap<u32, Vec<EpisodeDiagnosis>> = BTreeMap::new();
@@ -247,12 +327,15 @@ pub fn plan_stats(eval_dir: &Path, h: f64) -> Result<Vec<TaskPlanStats>, EvalErr
                 ),
             )
         })?;
-        per_task.entry(key.0).or_default().push(diagnose_episode(
-            rows,
-            end_distance.get(key).copied().unwrap_or(f64::NAN),
-            s,
-            h,
-        ));
+        let end = ends.get(key).copied().unwrap_or(EndRow {
+            goal_distance: f64::NAN,
+            xy: rows.last().map_or([f64::NAN; 2], |r| r.xy),
+            upright: f64::NAN,
+        });
+        per_task
+            .entry(key.0)
+            .or_default()
+            .push(diagnose_episode(rows, end, s, h));
     }
     Ok(per_task
         .iter()
@@ -272,6 +355,16 @@ mod tests {
             remaining,
             blocked: false,
             goal_distance: 2.0 * remaining,
+            xy: [v as f64, 0.0],
+        }
+    }
+
+    /// An end row at `goal_distance`, where the last decision row was, orientation unknown.
+    fn end(goal_distance: f64) -> EndRow {
+        EndRow {
+            goal_distance,
+            xy: [f64::NAN; 2],
+            upright: f64::NAN,
         }
     }
 
@@ -287,8 +380,9 @@ mod tests {
             remaining: f64::NAN,
             blocked: false,
             goal_distance: 60.0,
+            xy: [4.0, 0.0],
         });
-        let d = diagnose_episode(&rows, 60.0, false, 8.0);
+        let d = diagnose_episode(&rows, end(60.0), false, 8.0);
         assert!(d.stalled && !d.switched && !d.success);
         assert!((d.progress - 0.25).abs() < 1e-12, "{d:?}");
         assert!((d.lost_fraction - 1.0 / 20.0).abs() < 1e-12, "{d:?}");
@@ -298,15 +392,15 @@ mod tests {
         assert_eq!(d.end_distance, 60.0);
         // the stall handling took node 3 out at the fourth decision
         rows[3].blocked = true;
-        assert_eq!(diagnose_episode(&rows, 60.0, false, 8.0).taken_out, 1);
+        assert_eq!(diagnose_episode(&rows, end(60.0), false, 8.0).taken_out, 1);
         // 15 decisions on one node is no stall
         let short: Vec<DecisionRow> = (0..15).map(|_| node(4, 30.0)).collect();
-        assert!(!diagnose_episode(&short, 60.0, false, 8.0).stalled);
+        assert!(!diagnose_episode(&short, end(60.0), false, 8.0).stalled);
         // without recorded distances (trajectories before v4) the figures are unknown, not 0
         let mut old = short.clone();
         old.iter_mut().for_each(|r| r.goal_distance = f64::NAN);
         assert!(
-            diagnose_episode(&old, f64::NAN, false, 8.0)
+            diagnose_episode(&old, end(f64::NAN), false, 8.0)
                 .goal_left
                 .is_nan()
         );
@@ -321,12 +415,13 @@ mod tests {
             remaining: f64::NAN,
             blocked: false,
             goal_distance: 5.0,
+            xy: [9.0, 9.0],
         };
-        let a = diagnose_episode(&[node(1, 10.0), goal], 0.0, true, 8.0);
-        let b = diagnose_episode(&[node(1, 10.0), goal, goal], 15.0, false, 8.0);
+        let a = diagnose_episode(&[node(1, 10.0), goal], end(0.0), true, 8.0);
+        let b = diagnose_episode(&[node(1, 10.0), goal, goal], end(15.0), false, 8.0);
         let mut taken = node(2, 5.0);
         taken.blocked = true;
-        let c = diagnose_episode(&[node(1, 10.0), taken], 5.0, false, 8.0);
+        let c = diagnose_episode(&[node(1, 10.0), taken], end(5.0), false, 8.0);
         assert_eq!((a.progress, b.progress, c.progress), (1.0, 1.0, 0.5));
         let t = task_stats(3, &[a, b, c]);
         assert_eq!(t.episodes, 3);
@@ -337,5 +432,73 @@ mod tests {
         // failed b and c: 15 / 20 and 5 / 20 of the start's distance left; the success a is left out
         assert!((t.failed_goal_left - 0.5).abs() < 1e-12, "{t:?}");
         assert!((t.failed_end_distance - 10.0).abs() < 1e-12, "{t:?}");
+    }
+
+    #[test]
+    fn an_agent_that_stops_for_good_is_immobile_and_an_ant_on_its_back_flipped() {
+        // 400 decisions walking along x, then 300 standing at x = 400 (a jitter of 0.1)
+        let mut rows: Vec<DecisionRow> = (0..400).map(|i| node(i, 30.0)).collect();
+        rows.extend((0..300).map(|i| DecisionRow {
+            xy: [400.0 + 0.1 * (i % 2) as f64, 0.0],
+            ..node(7, 30.0)
+        }));
+        let on_back = EndRow {
+            goal_distance: 60.0,
+            xy: [400.0, 0.0],
+            upright: -0.9,
+        };
+        let stopped = diagnose_episode(&rows, on_back, false, 8.0);
+        assert!(stopped.immobile && stopped.end_upright < 0.0, "{stopped:?}");
+        // still walking over the last 300 steps: not immobile; upright at the end
+        let walking: Vec<DecisionRow> = (0..700).map(|i| node(i, 30.0)).collect();
+        let upright = EndRow {
+            upright: 0.95,
+            xy: [700.0, 0.0],
+            ..on_back
+        };
+        let moving = diagnose_episode(&walking, upright, false, 8.0);
+        assert!(!moving.immobile && moving.end_upright > 0.0, "{moving:?}");
+        // a short episode is never immobile
+        assert!(!diagnose_episode(&rows[..200], on_back, false, 8.0).immobile);
+        // of the failed episodes half are immobile and half flipped; the success does not count
+        let won = diagnose_episode(&walking, upright, true, 8.0);
+        let t = task_stats(1, &[stopped, moving, won]);
+        assert!((t.failed_immobile - 0.5).abs() < 1e-12, "{t:?}");
+        assert!((t.failed_flipped - 0.5).abs() < 1e-12, "{t:?}");
+        // without the orientation (PointMaze, trajectories before v5) the flipped share is unknown, not 0
+        let unknown = diagnose_episode(&rows, end(60.0), false, 8.0);
+        assert!(task_stats(1, &[unknown]).failed_flipped.is_nan());
+        assert!(unknown.immobile);
+    }
+
+    #[test]
+    fn the_ant_s_upright_axis_comes_from_its_quaternion() {
+        let mut obs = vec![0.0f32; 29];
+        obs[3] = 1.0; // identity: upright
+        assert_eq!(
+            crate::eval::upright("antmaze-large-navigate-v0", &obs),
+            Some(1.0)
+        );
+        // half a turn about x: upside down
+        obs[3] = 0.0;
+        obs[4] = 1.0;
+        assert_eq!(
+            crate::eval::upright("antmaze-large-navigate-v0", &obs),
+            Some(-1.0)
+        );
+        // a quarter turn about y: on its side
+        let h = std::f32::consts::FRAC_1_SQRT_2;
+        obs[3..7].copy_from_slice(&[h, 0.0, h, 0.0]);
+        let side = crate::eval::upright("antmaze-giant-stitch-v0", &obs).unwrap();
+        assert!(side.abs() < 1e-6, "{side}");
+        // other agents have no torso quaternion there
+        assert_eq!(
+            crate::eval::upright("pointmaze-medium-navigate-v0", &obs),
+            None
+        );
+        assert_eq!(
+            crate::eval::upright("antmaze-medium-navigate-v0", &obs[..5]),
+            None
+        );
     }
 }

@@ -270,6 +270,9 @@ pub struct TrajectoryRow {
     pub decision: Decision,
     /// d(ψ(obs), ψ(goal)) before the action.
     pub goal_distance: f64,
+    /// The z component of the torso's up axis (1 upright, −1 upside down) in the ant environments; `None`
+    /// in the others.
+    pub upright: Option<f32>,
 }
 
 /// The positions and subgoals of one episode (x, y = the first two observation values).
@@ -286,6 +289,17 @@ pub struct EvalRun {
     pub python: PathBuf,
     pub script: PathBuf,
     pub knobs: EvalKnobs,
+}
+
+/// The ant environments' torso orientation as the z component of its up axis, 1 − 2 (q_x² + q_y²) for the
+/// unit quaternion (w, x, y, z) at observation[3..7] (after x, y, z: MuJoCo's free joint, the start of the
+/// ant's qpos); `None` for the environments of other agents.
+pub fn upright(env: &str, obs: &[f32]) -> Option<f32> {
+    let ant = env.starts_with("antmaze-") || env.starts_with("antsoccer-");
+    match obs.get(3..7) {
+        Some(&[_, qx, qy, _]) if ant => Some(1.0 - 2.0 * (qx * qx + qy * qy)),
+        _ => None,
+    }
 }
 
 fn xy(obs: &[f32]) -> [f32; 2] {
@@ -530,6 +544,7 @@ impl Worker<'_, '_> {
                     aim,
                     decision: plan.last_decision(),
                     goal_distance: dist(&h, &goal),
+                    upright: upright(&self.cfg.env, &obs),
                 });
             }
             let action = self.policy.action(&obs, &h, plan.target_psi(&target));
@@ -551,6 +566,7 @@ impl Worker<'_, '_> {
                 aim: Aim::End,
                 decision: Decision::default(),
                 goal_distance: dist(&embed(&obs), &goal),
+                upright: upright(&self.cfg.env, &obs),
             });
         }
         Ok(EpisodeResult {

@@ -98,7 +98,7 @@ pub fn node_seed_xy(graph_dir: &Path, transitions: &Path) -> Result<Vec<[f32; 2]
         .collect()
 }
 
-/// Write `trajectories.parquet` (schema trajectories.v4) from results recorded with trajectories.
+/// Write `trajectories.parquet` (schema trajectories.v5) from results recorded with trajectories.
 pub fn write_trajectories(
     results: &[EpisodeResult],
     node_xy: Option<&[[f32; 2]]>,
@@ -130,6 +130,7 @@ pub fn write_trajectories(
         BooleanBuilder::new(),
         Float32Builder::new(),
     );
+    let mut upright = Float32Builder::new();
     for r in results {
         let Some(t) = &r.trajectory else { continue };
         for (i, row) in t.rows.iter().enumerate() {
@@ -138,6 +139,7 @@ pub fn write_trajectories(
             remaining.append_option(row.decision.remaining.map(|d| d as f32));
             blocked.append_value(row.decision.blocked);
             goal_distance.append_value(row.goal_distance as f32);
+            upright.append_option(row.upright);
             task.append_value(r.task as u32);
             episode.append_value(r.episode as u32);
             step.append_value(i as u32);
@@ -186,6 +188,7 @@ pub fn write_trajectories(
         Arc::new(remaining.finish()),
         Arc::new(blocked.finish()),
         Arc::new(goal_distance.finish()),
+        Arc::new(upright.finish()),
     ];
     write_one_batch(
         out,

@@ -2,10 +2,10 @@
 //! (Linear → GELU → LayerNorm hidden layers, or Linear → GELU for the actor, then a linear head) over one flat
 //! parameter buffer per network, with every activation buffer allocated once per run ([`Tape`]).
 //!
-//! The fast trainers (ψ in [`crate::tdr::fast`]) hold their networks this way between checkpoints; burn's
-//! modules stay the model and checkpoint format: [`flat_params`] reads a module's parameters into a buffer in
-//! burn's visiting order, [`with_params`] writes a buffer back into a module (ids kept), so a checkpoint
-//! written from either path is the same kind of file.
+//! The fast trainers (ψ in [`crate::tdr::fast`], the agent in [`crate::policy::fast`]) hold their networks this
+//! way between checkpoints; burn's modules stay the model and checkpoint format: [`flat_params`] reads a
+//! module's parameters into a buffer in burn's visiting order, [`with_params`] writes a buffer back into a
+//! module (ids kept), so a checkpoint written from either path is the same kind of file.
 //!
 //! The kernels are those the burn path runs: the products of [`crate::kernels::f32`] (or bf16 for the
 //! hidden-to-hidden layers, as [`Mlp::forward`] multiplies them), the row kernels of GELU → LayerNorm with the

@@ -167,6 +167,8 @@ impl AgentLearner {
         concat_rows(&[(&b.s, o), (&b.z, k)], n, &mut self.sz);
         concat_rows(&[(&b.s_next, o), (&b.z, k)], n, &mut self.snz);
         concat_rows(&[(&b.s, o), (&b.z_actor, k)], n, &mut self.sza);
+        // up to four passes side by side (two critics, the value, the actor): each product on its pass's
+        // thread, unless there are threads to spare
         let serial = rayon::current_num_threads() <= 4;
         let Self {
             value,

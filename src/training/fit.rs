@@ -90,7 +90,8 @@ pub struct Fitted<R> {
 }
 
 /// The networks a loop trains and how one update runs on them: burn's autodiff ([`Autodiff`]) or a
-/// trainer's update written out by hand (ψ's `tdr::fast`). Rows and checkpoints read burn's modules.
+/// trainer's update written out by hand ([`super::flat::Cached`] over ψ's or the agent's flat learner, the
+/// `fast` trainer). Rows and checkpoints read burn's modules.
 pub trait Learner<O: Objective<N>, const N: usize> {
     /// One update on `batch`: the metrics window's entries (the total loss first), or `None`, with nothing
     /// updated, when the loss is not finite.
