@@ -224,30 +224,25 @@ fn failed_median(eps: &[EpisodeDiagnosis], f: impl Fn(&EpisodeDiagnosis) -> f64)
     )
 }
 
-/// Read an evaluation directory (`eval.parquet` and `trajectories.parquet` v2 to v5) and diagnose every task.
-pub fn plan_stats(eval_dir: &Path, h: f64) -> Result<Vec<TaskPlanStats>, EvalError> {
-    let results = eval_dir.join(EVAL);
-    let traj = eval_dir.join(TRAJECTORIES);
-    let refused =
-        |path: &Path, msg: String| EvalError::Refused(format!("{}: {msg}", path.display()));
-    let col = |path: &Path| {
-        let p = path.to_path_buf();
-        move |e: table::ColumnError| {
-            EvalError::Refused(format!(
-                "{}: {e}; fix: rerun `gas-etl eval --save-trajectories` (trajectories.v2 and later record the planner's decisions)",
-                p.display()
-            ))
-        }
-    };
-    let (mut task, mut episode, mut success) = (Vec::new(), Vec::new(), Vec::new());
-    for b in artifact::read_batches_parallel(&results, 1 << 16)? {
-        table::extend_u32(&b, "task", &mut task).map_err(col(&results))?;
-        table::extend_u32(&b, "episode", &mut episode).map_err(col(&results))?;
-        table::extend_bool(&b, "success", &mut success).map_err(col(&results))?;
+/// The error of a missing or mistyped column of `path`.
+fn column_error(path: &Path) -> impl Fn(table::ColumnError) -> EvalError + use<> {
+    let p = path.to_path_buf();
+    move |e: table::ColumnError| {
+        EvalError::Refused(format!(
+            "{}: {e}; fix: rerun `gas-etl eval --save-trajectories` (trajectories.v2 and later record the planner's decisions)",
+            p.display()
+        ))
     }
-    let won: BTreeMap<(u32, u32), bool> = (0..task.len())
-        .map(|i| ((task[i], episode[i]), success[i]))
-        .collect();
+}
+
+/// Per (task, episode) of `trajectories.parquet` (v2 to v5): its decision rows and its end row.
+type Episodes = (
+    BTreeMap<(u32, u32), Vec<DecisionRow>>,
+    BTreeMap<(u32, u32), EndRow>,
+);
+
+fn read_trajectories(traj: &Path) -> Result<Episodes, EvalError> {
+    let col = || column_error(traj);
     let (mut tt, mut te, mut aim, mut node, mut lost, mut remaining, mut blocked) = (
         Vec::new(),
         Vec::new(),
@@ -259,61 +254,81 @@ pub fn plan_stats(eval_dir: &Path, h: f64) -> Result<Vec<TaskPlanStats>, EvalErr
     );
     let (mut goal_distance, mut x, mut y, mut upright) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    for b in artifact::read_batches_parallel(&traj, 1 << 16)? {
-        table::extend_number(&b, "x", &mut x).map_err(col(&traj))?;
-        table::extend_number(&b, "y", &mut y).map_err(col(&traj))?;
-        table::extend_u32(&b, "task", &mut tt).map_err(col(&traj))?;
-        table::extend_u32(&b, "episode", &mut te).map_err(col(&traj))?;
-        table::extend_string(&b, "aim", &mut aim).map_err(col(&traj))?;
-        table::extend_number(&b, "subgoal_node", &mut node).map_err(col(&traj))?;
-        table::extend_bool(&b, "lost", &mut lost).map_err(col(&traj))?;
-        table::extend_number(&b, "remaining", &mut remaining).map_err(col(&traj))?;
-        if b.schema().column_with_name("blocked").is_some() {
-            table::extend_bool(&b, "blocked", &mut blocked).map_err(col(&traj))?;
+    for b in artifact::read_batches_parallel(traj, 1 << 16)? {
+        table::extend_number(&b, "x", &mut x).map_err(col())?;
+        table::extend_number(&b, "y", &mut y).map_err(col())?;
+        table::extend_u32(&b, "task", &mut tt).map_err(col())?;
+        table::extend_u32(&b, "episode", &mut te).map_err(col())?;
+        table::extend_string(&b, "aim", &mut aim).map_err(col())?;
+        table::extend_number(&b, "subgoal_node", &mut node).map_err(col())?;
+        table::extend_bool(&b, "lost", &mut lost).map_err(col())?;
+        table::extend_number(&b, "remaining", &mut remaining).map_err(col())?;
+        // columns of later versions, unknown in older files: no stall handling before v3, no distances
+        // before v4, no orientation before v5
+        let has = |c: &str| b.schema().column_with_name(c).is_some();
+        if has("blocked") {
+            table::extend_bool(&b, "blocked", &mut blocked).map_err(col())?;
         } else {
-            // trajectories.v2: written before the stall handling existed
             blocked.resize(tt.len(), false);
         }
-        if b.schema().column_with_name("goal_distance").is_some() {
-            table::extend_number(&b, "goal_distance", &mut goal_distance).map_err(col(&traj))?;
+        if has("goal_distance") {
+            table::extend_number(&b, "goal_distance", &mut goal_distance).map_err(col())?;
         } else {
-            // before trajectories.v4
             goal_distance.resize(tt.len(), f64::NAN);
         }
-        if b.schema().column_with_name("upright").is_some() {
-            table::extend_number(&b, "upright", &mut upright).map_err(col(&traj))?;
+        if has("upright") {
+            table::extend_number(&b, "upright", &mut upright).map_err(col())?;
         } else {
-            // before trajectories.v5
             upright.resize(tt.len(), f64::NAN);
         }
     }
     let mut ends: BTreeMap<(u32, u32), EndRow> = BTreeMap::new();
     let mut episodes: BTreeMap<(u32, u32), Vec<DecisionRow>> = BTreeMap::new();
     for i in 0..tt.len() {
+        let key = (tt[i], te[i]);
+        let (xy, goal_distance) = ([x[i], y[i]], goal_distance[i]);
         if aim[i] == "end" {
+            let upright = upright[i];
             ends.insert(
-                (tt[i], te[i]),
+                key,
                 EndRow {
-                    goal_distance: goal_distance[i],
-                    xy: [x[i], y[i]],
-                    upright: upright[i],
+                    goal_distance,
+                    xy,
+                    upright,
                 },
             );
             continue;
         }
-        episodes
-            .entry((tt[i], te[i]))
-            .or_default()
-            .push(DecisionRow {
-                node: node[i].is_finite().then_some(node[i] as u32),
-                goal: aim[i] == "goal",
-                lost: lost[i],
-                remaining: remaining[i],
-                blocked: blocked[i],
-                goal_distance: goal_distance[i],
-                xy: [x[i], y[i]],
-            });
+        episodes.entry(key).or_default().push(DecisionRow {
+            node: node[i].is_finite().then_some(node[i] as u32),
+            goal: aim[i] == "goal",
+            lost: lost[i],
+            remaining: remaining[i],
+            blocked: blocked[i],
+            goal_distance,
+            xy,
+        });
     }
+    Ok((episodes, ends))
+}
+
+/// Read an evaluation directory (`eval.parquet` and `trajectories.parquet` v2 to v5) and diagnose every task.
+pub fn plan_stats(eval_dir: &Path, h: f64) -> Result<Vec<TaskPlanStats>, EvalError> {
+    let results = eval_dir.join(EVAL);
+    let traj = eval_dir.join(TRAJECTORIES);
+    let refused =
+        |path: &Path, msg: String| EvalError::Refused(format!("{}: {msg}", path.display()));
+    let col = || column_error(&results);
+    let (mut task, mut episode, mut success) = (Vec::new(), Vec::new(), Vec::new());
+    for b in artifact::read_batches_parallel(&results, 1 << 16)? {
+        table::extend_u32(&b, "task", &mut task).map_err(col())?;
+        table::extend_u32(&b, "episode", &mut episode).map_err(col())?;
+        table::extend_bool(&b, "success", &mut success).map_err(col())?;
+    }
+    let won: BTreeMap<(u32, u32), bool> = (0..task.len())
+        .map(|i| ((task[i], episode[i]), success[i]))
+        .collect();
+    let (episodes, ends) = read_trajectories(&traj)?;
     let mut per_task: BTreeMap<u32, Vec<EpisodeDiagnosis>> = BTreeMap::new();
     for (key, rows) in &episodes {
         let s = *won.get(key).ok_or_else(|| {

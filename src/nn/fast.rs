@@ -196,7 +196,6 @@ impl FastMlp {
         if let Some(g) = grads.as_deref() {
             assert_eq!(g.len(), self.len, "FastMlp: gradient buffer size");
         }
-        let level = Level::detected();
         let nh = self.hidden.len();
         let last = self.width_in(nh);
         let h_last: &[f32] = match tape.act.last() {
@@ -205,16 +204,18 @@ impl FastMlp {
         };
         if let Some(g) = grads.as_deref_mut() {
             // dW = hᵀ · dy, db = column sums of dy
+            let (w, b) = (self.head_w, self.head_b);
+            let rows = MatRef::row_major(h_last, n, last).t();
+            let dy = MatRef::row_major(dout, n, self.output);
             product(
                 Matmul::F32,
                 serial,
-                MatRef::row_major(h_last, n, last).t(),
-                MatRef::row_major(dout, n, self.output),
+                rows,
+                dy,
                 &[],
-                &mut g[self.head_w..self.head_w + last * self.output],
+                &mut g[w..w + last * self.output],
             );
-            g[self.head_b..self.head_b + self.output]
-                .copy_from_slice(&column_sums(dout, self.output));
+            g[b..b + self.output].copy_from_slice(&column_sums(dout, self.output));
         }
         let head_wt = MatRef::row_major(
             &params[self.head_w..self.head_w + last * self.output],
@@ -222,59 +223,22 @@ impl FastMlp {
             self.output,
         )
         .t();
-        if nh == 0 {
-            if let Some(dx) = dx {
-                product(
-                    Matmul::F32,
-                    serial,
-                    MatRef::row_major(dout, n, self.output),
-                    head_wt,
-                    &[],
-                    dx,
-                );
-            }
-            return;
-        }
-        // the gradient of the last hidden layer's output
-        tape.dact.resize(n * last, 0.0);
-        product(
-            Matmul::F32,
-            serial,
-            MatRef::row_major(dout, n, self.output),
-            head_wt,
-            &[],
-            &mut tape.dact,
-        );
+        // the gradient of the last hidden layer's output (without hidden layers, of the input)
         let mut dx = dx;
+        let into = if nh == 0 {
+            dx.take()
+        } else {
+            tape.dact.resize(n * last, 0.0);
+            Some(&mut tape.dact[..])
+        };
+        if let Some(d) = into {
+            let dy = MatRef::row_major(dout, n, self.output);
+            product(Matmul::F32, serial, dy, head_wt, &[], d);
+        }
         for i in (0..nh).rev() {
             let (h, din) = (self.hidden[i], self.width_in(i));
             tape.dpre.resize(n * h, 0.0);
-            let pre = &tape.pre[i];
-            match self.layer_norm {
-                Some(eps) => {
-                    let gamma = &params[self.gamma[i]..self.gamma[i] + h];
-                    let (mut dgamma, mut dbeta) = (vec![0f32; h], vec![0f32; h]);
-                    tape.acc.resize(2 * h, 0.0);
-                    for ((dp, x), g) in tape
-                        .dpre
-                        .chunks_mut(CHUNK_ROWS * h)
-                        .zip(pre.chunks(CHUNK_ROWS * h))
-                        .zip(tape.dact.chunks(CHUNK_ROWS * h))
-                    {
-                        tape.acc.fill(0.0);
-                        backward_rows(level, x, gamma, g, eps, dp, &mut tape.acc);
-                        for j in 0..h {
-                            dgamma[j] += tape.acc[j];
-                            dbeta[j] += tape.acc[h + j];
-                        }
-                    }
-                    if let Some(g) = grads.as_deref_mut() {
-                        g[self.gamma[i]..self.gamma[i] + h].copy_from_slice(&dgamma);
-                        g[self.beta[i]..self.beta[i] + h].copy_from_slice(&dbeta);
-                    }
-                }
-                None => gelu_block(level, pre, Some(&tape.dact), &mut tape.dpre),
-            }
+            self.activation_backward(params, i, tape, grads.as_deref_mut());
             let a_in: &[f32] = if i == 0 { x } else { &tape.act[i - 1] };
             if let Some(g) = grads.as_deref_mut() {
                 product(
@@ -288,26 +252,58 @@ impl FastMlp {
                 g[self.b[i]..self.b[i] + h].copy_from_slice(&column_sums(&tape.dpre, h));
             }
             let wt = MatRef::row_major(&params[self.w[i]..self.w[i] + din * h], din, h).t();
-            if i > 0 {
+            // the gradient of the layer's input: the layer below's output, or the network's input
+            let into = if i > 0 {
                 tape.dact.resize(n * din, 0.0);
-                product(
-                    self.layer_matmul(i),
-                    serial,
-                    MatRef::row_major(&tape.dpre, n, h),
-                    wt,
-                    &[],
-                    &mut tape.dact,
-                );
-            } else if let Some(dx) = dx.take() {
-                product(
-                    self.layer_matmul(i),
-                    serial,
-                    MatRef::row_major(&tape.dpre, n, h),
-                    wt,
-                    &[],
-                    dx,
-                );
+                Some(&mut tape.dact[..])
+            } else {
+                dx.take()
+            };
+            if let Some(d) = into {
+                let dpre = MatRef::row_major(&tape.dpre, n, h);
+                product(self.layer_matmul(i), serial, dpre, wt, &[], d);
             }
+        }
+    }
+}
+
+impl FastMlp {
+    /// Hidden layer `i`'s element-wise tail backward: the gradient of its pre-activation into `tape.dpre`
+    /// from that of its output in `tape.dact`, and (with LayerNorm) dγ and dβ into `grads`, summed over fixed
+    /// 32-row chunks as the burn path sums them.
+    fn activation_backward(
+        &self,
+        params: &[f32],
+        i: usize,
+        tape: &mut Tape,
+        grads: Option<&mut [f32]>,
+    ) {
+        let level = Level::detected();
+        let h = self.hidden[i];
+        let pre = &tape.pre[i];
+        let Some(eps) = self.layer_norm else {
+            gelu_block(level, pre, Some(&tape.dact), &mut tape.dpre);
+            return;
+        };
+        let gamma = &params[self.gamma[i]..self.gamma[i] + h];
+        let (mut dgamma, mut dbeta) = (vec![0f32; h], vec![0f32; h]);
+        tape.acc.resize(2 * h, 0.0);
+        for ((dp, x), g) in tape
+            .dpre
+            .chunks_mut(CHUNK_ROWS * h)
+            .zip(pre.chunks(CHUNK_ROWS * h))
+            .zip(tape.dact.chunks(CHUNK_ROWS * h))
+        {
+            tape.acc.fill(0.0);
+            backward_rows(level, x, gamma, g, eps, dp, &mut tape.acc);
+            for j in 0..h {
+                dgamma[j] += tape.acc[j];
+                dbeta[j] += tape.acc[h + j];
+            }
+        }
+        if let Some(g) = grads {
+            g[self.gamma[i]..self.gamma[i] + h].copy_from_slice(&dgamma);
+            g[self.beta[i]..self.beta[i] + h].copy_from_slice(&dbeta);
         }
     }
 }

@@ -70,6 +70,43 @@ fn values(a: &[f32], b: &[f32], d: usize, out: &mut Vec<f32>) {
     }
 }
 
+impl Member {
+    /// The expectile loss of this member's online values against its target's, its mean ψ-distance, and the
+    /// loss's gradient at the online outputs ψ(s) and ψ(g) into `dout`.
+    fn loss_gradient(&mut self, batch: &Batch, weight: &[f32], out: usize, gamma: f32) {
+        let b = batch.reward.len();
+        let m = self;
+        let p = &m.online_tape.out;
+        let (ps, pg) = p.split_at(b * out);
+        m.dout.resize(2 * b * out, 0.0);
+        let (ds, dg) = m.dout.split_at_mut(b * out);
+        let (mut loss, mut dist) = (0f32, 0f32);
+        for i in 0..b {
+            let (rs, rg) = (&ps[i * out..(i + 1) * out], &pg[i * out..(i + 1) * out]);
+            let mut d2 = 0f32;
+            for (x, y) in rs.iter().zip(rg) {
+                let e = x - y;
+                d2 += e * e;
+            }
+            let v = -(d2.max(MIN_D2)).sqrt();
+            let q = batch.reward[i] + batch.mask[i] * m.v_next[i] * gamma;
+            let diff = q - v;
+            loss += weight[i] * diff * diff;
+            dist += -v;
+            // ∂L/∂V, then through V = −√d² onto ψ(s) and ψ(g)
+            let dv = -2.0 * weight[i] * diff / b as f32;
+            let coef = if d2 > MIN_D2 { dv / v } else { 0.0 };
+            for j in 0..out {
+                let g = coef * (rs[j] - rg[j]);
+                ds[i * out + j] = g;
+                dg[i * out + j] = -g;
+            }
+        }
+        m.loss = loss / b as f32;
+        m.dist = dist / b as f32;
+    }
+}
+
 impl PsiLearner {
     /// The learner holding `online`, `target` and the Adam state `slots` (in the ensemble's visiting order).
     pub fn new(online: &Tdr, target: &Tdr, slots: AdamSlots, cfg: &TdrConfig) -> Self {
@@ -166,36 +203,9 @@ impl PsiLearner {
             weight.push(above * (2.0 * tau - 1.0) + (1.0 - tau));
         }
         let weight = &*weight;
-        members.par_iter_mut().for_each(|m| {
-            let p = &m.online_tape.out;
-            let (ps, pg) = p.split_at(b * out);
-            m.dout.resize(2 * b * out, 0.0);
-            let (ds, dg) = m.dout.split_at_mut(b * out);
-            let (mut loss, mut dist) = (0f32, 0f32);
-            for i in 0..b {
-                let (rs, rg) = (&ps[i * out..(i + 1) * out], &pg[i * out..(i + 1) * out]);
-                let mut d2 = 0f32;
-                for (x, y) in rs.iter().zip(rg) {
-                    let e = x - y;
-                    d2 += e * e;
-                }
-                let v = -(d2.max(MIN_D2)).sqrt();
-                let q = batch.reward[i] + batch.mask[i] * m.v_next[i] * gamma;
-                let diff = q - v;
-                loss += weight[i] * diff * diff;
-                dist += -v;
-                // ∂L/∂V, then through V = −√d² onto ψ(s) and ψ(g)
-                let dv = -2.0 * weight[i] * diff / b as f32;
-                let coef = if d2 > MIN_D2 { dv / v } else { 0.0 };
-                for j in 0..out {
-                    let g = coef * (rs[j] - rg[j]);
-                    ds[i * out + j] = g;
-                    dg[i * out + j] = -g;
-                }
-            }
-            m.loss = loss / b as f32;
-            m.dist = dist / b as f32;
-        });
+        members
+            .par_iter_mut()
+            .for_each(|m| m.loss_gradient(batch, weight, out, gamma));
         let total: f32 = members.iter().map(|m| m.loss).sum();
         if !total.is_finite() {
             return None;

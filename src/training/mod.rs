@@ -6,6 +6,7 @@ pub mod adam;
 pub mod fit;
 pub mod flat;
 pub mod run_dir;
+mod trainer;
 pub mod transitions;
 
 use std::path::{Path, PathBuf};
@@ -16,6 +17,8 @@ use rand_chacha::ChaCha8Rng;
 use rand_core::Rng;
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
+
+pub use trainer::Trainer;
 
 use crate::artifact::{self, ArtifactError};
 use crate::nn::linear::Matmul;
@@ -88,61 +91,6 @@ pub fn on_threads<R: Send>(threads: usize, f: impl FnOnce() -> R + Send) -> Resu
             msg: e.to_string(),
         })?;
     Ok(pool.install(f))
-}
-
-/// How a trainer runs its update (`trainer` in the TDR settings).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Trainer {
-    /// burn's autodiff over the networks' modules (every backend).
-    #[default]
-    Autodiff,
-    /// The update written out by hand for these networks over flat buffers, one ensemble member per core
-    /// (`nn::fast`): the same function to float rounding, without autodiff's per-step bookkeeping; the `flex`
-    /// CPU backend only.
-    Fast,
-}
-
-impl Trainer {
-    pub fn is_autodiff(&self) -> bool {
-        *self == Self::Autodiff
-    }
-
-    /// Threads of a training loop with this trainer unless told otherwise: the fast trainer runs its
-    /// independent passes side by side, one per core, so it takes every core at any size (measured on Zen 3: ψ
-    /// at the CPU profile 160 steps/s on two threads against 82 on one); the autodiff trainer splits each
-    /// product, which [`default_train_threads`] decides by size.
-    pub fn default_threads(self, batch: usize, hidden: &[usize]) -> usize {
-        match self {
-            Self::Fast => 0,
-            Self::Autodiff => default_train_threads(batch, hidden),
-        }
-    }
-
-    /// Refuse `fast` on a backend other than `flex` (`field` names the setting).
-    pub fn check(self, field: &'static str, backend: &str) -> Result<Self, ParamError> {
-        if self == Self::Fast && backend != "flex" {
-            return Err(ParamError::new(
-                field,
-                format!(
-                    "the fast trainer runs on the `flex` CPU backend only, this build runs `{backend}`"
-                ),
-                "use trainer \"autodiff\"",
-            ));
-        }
-        Ok(self)
-    }
-}
-
-impl std::str::FromStr for Trainer {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "autodiff" => Ok(Self::Autodiff),
-            "fast" => Ok(Self::Fast),
-            other => Err(format!("`{other}` is not a trainer: use autodiff or fast")),
-        }
-    }
 }
 
 /// Adam's betas and epsilon (Kingma & Ba 2015). The defaults are optax's, which the authors' code uses.
