@@ -15,20 +15,17 @@ const PARALLEL_MACS: usize = 192 * 192 * 192;
 
 /// `out = a · b`, f32; `out` is row-major `a.rows() × b.cols()`. Panics if the shapes disagree.
 pub fn matmul(a: MatRef, b: MatRef, out: &mut [f32]) {
-    let (m, n) = check(a, b, &[]);
-    assert_eq!(
-        out.len(),
-        m * n,
-        "matmul: the output holds {} values for {m}×{n}",
-        out.len()
-    );
-    // SAFETY: `out` holds m × n values.
-    unsafe { product_into(a, b, out.as_mut_ptr(), true) }
+    product_checked(a, b, out, true)
 }
 
 /// [`matmul`] on the calling thread only, whatever the size (for callers that already run one product per
 /// core, as the fast trainers run one ensemble member per core). Same bits as [`matmul`].
 pub fn matmul_serial(a: MatRef, b: MatRef, out: &mut [f32]) {
+    product_checked(a, b, out, false)
+}
+
+/// `out = a · b` after checking the shapes and the output's size.
+fn product_checked(a: MatRef, b: MatRef, out: &mut [f32], parallel: bool) {
     let (m, n) = check(a, b, &[]);
     assert_eq!(
         out.len(),
@@ -37,7 +34,7 @@ pub fn matmul_serial(a: MatRef, b: MatRef, out: &mut [f32]) {
         out.len()
     );
     // SAFETY: `out` holds m × n values.
-    unsafe { product_into(a, b, out.as_mut_ptr(), false) }
+    unsafe { product_into(a, b, out.as_mut_ptr(), parallel) }
 }
 
 /// `a · b` plus `bias` (`b.cols()` values, or none) added to every row after the product (the two roundings

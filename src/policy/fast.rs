@@ -369,9 +369,15 @@ impl AgentLearner {
         self.time += 1;
         Some([total as f64, l_v as f64, l_q as f64, l_pi as f64])
     }
+}
+
+impl<'a> FlatLearner<AgentObjective<'a>, 4> for AgentLearner {
+    fn step(&mut self, batch: &PolicyBatch) -> Option<[f64; 4]> {
+        AgentLearner::step(self, batch)
+    }
 
     /// `agent` (the one the learner was made from, or one of its shape and ids) holding the learner's weights.
-    pub fn agent(&self, agent: Agent) -> Agent {
+    fn online(&self, agent: Agent) -> Agent {
         let mut flat = self.value.params.clone();
         for c in &self.critics {
             flat.extend_from_slice(&c.net.params);
@@ -381,13 +387,13 @@ impl AgentLearner {
     }
 
     /// The same for the target critics.
-    pub fn target(&self, target: Critics) -> Critics {
+    fn target(&self, target: Critics) -> Critics {
         let flat: Vec<f32> = self.critics.iter().flat_map(|c| c.target.clone()).collect();
         with_params(target, &flat)
     }
 
     /// Adam's state, in the agent's visiting order.
-    pub fn slots(&self) -> AdamSlots {
+    fn slots(&self) -> AdamSlots {
         let nets: Vec<&Net> = std::iter::once(&self.value)
             .chain(self.critics.iter().map(|c| &c.net))
             .chain(std::iter::once(&self.actor))
@@ -399,30 +405,8 @@ impl AgentLearner {
         }
     }
 
-    pub fn adam(&self) -> &AdamParams {
-        &self.adam_params
-    }
-}
-
-impl<'a> FlatLearner<AgentObjective<'a>, 4> for AgentLearner {
-    fn step(&mut self, batch: &PolicyBatch) -> Option<[f64; 4]> {
-        AgentLearner::step(self, batch)
-    }
-
-    fn online(&self, agent: Agent) -> Agent {
-        self.agent(agent)
-    }
-
-    fn target(&self, target: Critics) -> Critics {
-        AgentLearner::target(self, target)
-    }
-
-    fn slots(&self) -> AdamSlots {
-        AgentLearner::slots(self)
-    }
-
     fn adam(&self) -> &AdamParams {
-        AgentLearner::adam(self)
+        &self.adam_params
     }
 }
 
@@ -532,7 +516,7 @@ mod tests {
                 }
             }
             let (ab, tb) = (flat_params(&agent), flat_params(&target));
-            let af = flat_params(&fast.agent(agent.clone()));
+            let af = flat_params(&fast.online(agent.clone()));
             let tf = flat_params(&fast.target(target.clone()));
             assert!(max_rel(&af, &ab) < 1e-4, "weights: {}", max_rel(&af, &ab));
             assert!(max_rel(&tf, &tb) < 1e-4, "targets: {}", max_rel(&tf, &tb));
@@ -561,7 +545,7 @@ mod tests {
                     fast.step(&batch(cfg.batch, &net, &mut rng)).unwrap();
                 }
             });
-            flat_params(&fast.agent(agent))
+            flat_params(&fast.online(agent))
                 .iter()
                 .map(|v| v.to_bits())
                 .collect::<Vec<_>>()

@@ -24,7 +24,7 @@ use crate::nn::linear::{Matmul, Precision};
 use crate::nn::mlp::{Mlp, SequentialIds};
 use crate::params::{self, ParamError};
 use crate::tdr::{TdrError, TdrModel};
-use crate::training::fit::{Autodiff, Objective, RunInputs, Schedule, fit};
+use crate::training::fit::{Objective, RunInputs, Schedule, fit_with};
 use crate::training::run_dir::{load_weights, read_run};
 use crate::training::transitions::{TransitionsError, read_transitions};
 use crate::training::{
@@ -656,22 +656,20 @@ pub fn train(
         tdr_sha256: Some(&model.weights_sha256),
     };
     let check = |ck: &Path| resume_state(ck, &run, cfg, &transitions_sha256, &model.weights_sha256);
-    let fitted = match cfg.trainer {
-        Trainer::Autodiff => {
-            let learner = |online, target, optim| Ok(Autodiff::new(online, target, optim));
-            fit(
-                &objective, &schedule, out, &inputs, nets, learner, batch_rng, resume, check,
-                progress,
-            )?
-        }
-        Trainer::Fast => {
-            let learner = |online, target, optim| fast::learner(online, target, optim, cfg, &net);
-            fit(
-                &objective, &schedule, out, &inputs, nets, learner, batch_rng, resume, check,
-                progress,
-            )?
-        }
-    };
+    let fast = |online, target, optim| fast::learner(online, target, optim, cfg, &net);
+    let fitted = fit_with(
+        cfg.trainer,
+        &objective,
+        &schedule,
+        out,
+        &inputs,
+        nets,
+        fast,
+        batch_rng,
+        resume,
+        check,
+        progress,
+    )?;
     let (step, resumed_from, metrics) = (fitted.steps, fitted.resumed_from, fitted.metrics);
     export_latest(out)?;
     let inputs = [

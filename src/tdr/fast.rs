@@ -238,22 +238,28 @@ impl PsiLearner {
         self.time += 1;
         Some((total as f64, self.members[0].dist as f64))
     }
+}
+
+impl<'a> FlatLearner<PsiObjective<'a>, 2> for PsiLearner {
+    fn step(&mut self, batch: &Batch) -> Option<[f64; 2]> {
+        PsiLearner::step(self, batch).map(|(loss, dist)| [loss, dist])
+    }
 
     /// `online` (the ensemble the learner was made from, or one of its shape and ids) holding the learner's
     /// weights.
-    pub fn online(&self, online: Tdr) -> Tdr {
+    fn online(&self, online: Tdr) -> Tdr {
         let flat: Vec<f32> = self.members.iter().flat_map(|m| m.online.clone()).collect();
         with_params(online, &flat)
     }
 
     /// The same for the target network.
-    pub fn target(&self, target: Tdr) -> Tdr {
+    fn target(&self, target: Tdr) -> Tdr {
         let flat: Vec<f32> = self.members.iter().flat_map(|m| m.target.clone()).collect();
         with_params(target, &flat)
     }
 
     /// Adam's state, in the ensemble's visiting order.
-    pub fn slots(&self) -> AdamSlots {
+    fn slots(&self) -> AdamSlots {
         AdamSlots {
             time: self.time,
             moment_1: self
@@ -270,30 +276,8 @@ impl PsiLearner {
     }
 
     /// Adam's settings.
-    pub fn adam(&self) -> &AdamParams {
-        &self.adam_params
-    }
-}
-
-impl<'a> FlatLearner<PsiObjective<'a>, 2> for PsiLearner {
-    fn step(&mut self, batch: &Batch) -> Option<[f64; 2]> {
-        PsiLearner::step(self, batch).map(|(loss, dist)| [loss, dist])
-    }
-
-    fn online(&self, online: Tdr) -> Tdr {
-        PsiLearner::online(self, online)
-    }
-
-    fn target(&self, target: Tdr) -> Tdr {
-        PsiLearner::target(self, target)
-    }
-
-    fn slots(&self) -> AdamSlots {
-        PsiLearner::slots(self)
-    }
-
     fn adam(&self) -> &AdamParams {
-        PsiLearner::adam(self)
+        &self.adam_params
     }
 }
 

@@ -31,7 +31,7 @@ use crate::graph::embeddings::Embeddings;
 use crate::nn::linear;
 use crate::nn::mlp::Mlp;
 use crate::params::{self, ParamError};
-use crate::training::fit::{Autodiff, Objective, RunInputs, Schedule, fit};
+use crate::training::fit::{Objective, RunInputs, Schedule, fit_with};
 use crate::training::run_dir::{load_weights, read_run};
 use crate::training::transitions::{TransitionData, TransitionsError, read_transitions, read_xy};
 use crate::training::{AdamParams, Trainer};
@@ -680,22 +680,20 @@ pub fn train(
         tdr_sha256: None,
     };
     let check = |ck: &Path| resume_state(ck, &run, cfg, &transitions_sha256);
-    let fitted = match cfg.trainer {
-        Trainer::Autodiff => {
-            let learner = |online, target, optim| Ok(Autodiff::new(online, target, optim));
-            fit(
-                &objective, &schedule, out, &inputs, nets, learner, batch_rng, resume, check,
-                progress,
-            )?
-        }
-        Trainer::Fast => {
-            let learner = |online, target, optim| fast::learner(online, target, optim, cfg);
-            fit(
-                &objective, &schedule, out, &inputs, nets, learner, batch_rng, resume, check,
-                progress,
-            )?
-        }
-    };
+    let fast = |online, target, optim| fast::learner(online, target, optim, cfg);
+    let fitted = fit_with(
+        cfg.trainer,
+        &objective,
+        &schedule,
+        out,
+        &inputs,
+        nets,
+        fast,
+        batch_rng,
+        resume,
+        check,
+        progress,
+    )?;
     let (step, resumed_from, metrics) = (fitted.steps, fitted.resumed_from, fitted.metrics);
     export_latest(out)?;
     let mut inputs = BTreeMap::new();

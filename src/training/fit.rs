@@ -17,8 +17,8 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use super::{
-    CheckpointState, LossWindow, ScalarF64, TrainError, interrupted, load_checkpoint, on_threads,
-    polyak, save_checkpoint, starting_checkpoint,
+    CheckpointState, LossWindow, ScalarF64, TrainError, Trainer, interrupted, load_checkpoint,
+    on_threads, polyak, save_checkpoint, starting_checkpoint,
 };
 use crate::nn::linear::Matmul;
 
@@ -246,4 +246,33 @@ pub fn fit<const N: usize, O: Objective<N>, C: Serialize + Sync, L: Learner<O, N
         resumed_from,
         metrics,
     })
+}
+
+/// [`fit`] with the learner `trainer` names: burn's [`Autodiff`], or the one `fast` makes (the trainer's flat
+/// learner, see [`super::flat::Cached`]).
+#[allow(clippy::too_many_arguments)]
+pub fn fit_with<const N: usize, O: Objective<N>, C: Serialize + Sync, L: Learner<O, N> + Send>(
+    trainer: Trainer,
+    obj: &O,
+    schedule: &Schedule,
+    out: &Path,
+    run: &RunInputs<'_, C>,
+    nets: (O::Online, O::Target, ModuleOptimizer),
+    fast: impl FnOnce(O::Online, O::Target, ModuleOptimizer) -> Result<L, O::Error>,
+    rng: ChaCha8Rng,
+    resume: bool,
+    check: impl FnOnce(&Path) -> Result<CheckpointState<O::Row>, O::Error>,
+    progress: &ProgressBar,
+) -> Result<Fitted<O::Row>, O::Error> {
+    match trainer {
+        Trainer::Autodiff => {
+            let autodiff = |online, target, optim| Ok(Autodiff::new(online, target, optim));
+            fit(
+                obj, schedule, out, run, nets, autodiff, rng, resume, check, progress,
+            )
+        }
+        Trainer::Fast => fit(
+            obj, schedule, out, run, nets, fast, rng, resume, check, progress,
+        ),
+    }
 }

@@ -172,15 +172,8 @@ impl AdamSlots {
             }
             scalars.insert(key, burn_pack::Scalar::from(self.time as u64));
         }
-        tensors.sort_by(|a, b| a.name.cmp(&b.name));
-        let mut writer = burn_pack::Writer::new(tensors);
-        for (key, value) in &scalars {
-            writer = writer.with_scalar(key, *value);
-        }
-        for (key, value) in &metadata {
-            writer = writer.with_metadata(key, value);
-        }
-        adam.init().from_bytes(writer.into_bytes()?)
+        adam.init()
+            .from_bytes(super::sorted_pack(tensors, &scalars, &metadata)?)
     }
 }
 

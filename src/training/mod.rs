@@ -451,13 +451,21 @@ fn canonical_optimizer_bytes(
     let reader = burn_pack::Reader::from_bytes(optim.into_bytes()?)?;
     let scalars = reader.scalars().clone();
     let metadata = reader.metadata().clone();
-    let mut tensors = reader.into_tensors()?;
+    sorted_pack(reader.into_tensors()?, &scalars, &metadata)
+}
+
+/// A burnpack of `tensors` in name order, with `scalars` and `metadata`.
+pub(crate) fn sorted_pack(
+    mut tensors: Vec<burn_pack::Tensor>,
+    scalars: &std::collections::BTreeMap<String, burn_pack::Scalar>,
+    metadata: &std::collections::BTreeMap<String, String>,
+) -> Result<burn_pack::Bytes, burn::store::RecordError> {
     tensors.sort_by(|a, b| a.name.cmp(&b.name));
     let mut writer = burn_pack::Writer::new(tensors);
-    for (key, value) in &scalars {
+    for (key, value) in scalars {
         writer = writer.with_scalar(key, *value);
     }
-    for (key, value) in &metadata {
+    for (key, value) in metadata {
         writer = writer.with_metadata(key, value);
     }
     Ok(writer.into_bytes()?)
