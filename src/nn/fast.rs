@@ -423,6 +423,16 @@ pub fn with_params<M: Module>(m: M, flat: &[f32]) -> M {
     m
 }
 
+/// The largest difference between `a` and `b`, relative to `b`'s largest magnitude (the tests' measure of
+/// agreement between the fast trainers and burn's autodiff).
+#[cfg(test)]
+pub(crate) fn max_rel(a: &[f32], b: &[f32]) -> f32 {
+    let scale = b.iter().fold(0f32, |m, v| m.max(v.abs())).max(1e-6);
+    a.iter()
+        .zip(b)
+        .fold(0f32, |m, (x, y)| m.max((x - y).abs() / scale))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -426,6 +426,7 @@ pub(super) fn learner<'a>(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::nn::fast::max_rel;
     use crate::policy::{PolicyParams, init_nets, losses};
     use crate::training::{ScalarF64, polyak};
     use burn::optim::GradientsParams;
@@ -456,13 +457,6 @@ mod tests {
             z_actor: unit(v(n * k, 1.0), k),
             r: v(n, 0.3),
         }
-    }
-
-    fn max_rel(a: &[f32], b: &[f32]) -> f32 {
-        let scale = b.iter().fold(0f32, |m, v| m.max(v.abs())).max(1e-6);
-        a.iter()
-            .zip(b)
-            .fold(0f32, |m, (x, y)| m.max((x - y).abs() / scale))
     }
 
     fn cfg_net(actor: Option<Vec<usize>>) -> (PolicyConfig, AgentNet) {

@@ -296,6 +296,7 @@ pub(super) fn learner<'a>(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::nn::fast::max_rel;
     use crate::tdr::{TdrParams, init_nets, loss};
     use crate::training::{ScalarF64, polyak};
     use burn::optim::GradientsParams;
@@ -326,13 +327,6 @@ mod tests {
             s_next,
             g,
         }
-    }
-
-    fn max_rel(a: &[f32], b: &[f32]) -> f32 {
-        let scale = b.iter().fold(0f32, |m, v| m.max(v.abs())).max(1e-6);
-        a.iter()
-            .zip(b)
-            .fold(0f32, |m, (x, y)| m.max((x - y).abs() / scale))
     }
 
     /// Ten updates through the fast learner and through burn's autodiff (the loop of `training::fit`) from the
