@@ -286,7 +286,13 @@ impl FastMlp {
             return;
         };
         let gamma = &params[self.gamma[i]..self.gamma[i] + h];
-        let (mut dgamma, mut dbeta) = (vec![0f32; h], vec![0f32; h]);
+        // dγ and dβ (adjacent in the buffer) summed chunk by chunk from zero, in the burn path's order
+        let mut sums = grads.map(|g| {
+            debug_assert_eq!(self.beta[i], self.gamma[i] + h);
+            let s = &mut g[self.gamma[i]..self.gamma[i] + 2 * h];
+            s.fill(0.0);
+            s
+        });
         tape.acc.resize(2 * h, 0.0);
         for ((dp, x), g) in tape
             .dpre
@@ -296,14 +302,11 @@ impl FastMlp {
         {
             tape.acc.fill(0.0);
             backward_rows(level, x, gamma, g, eps, dp, &mut tape.acc);
-            for j in 0..h {
-                dgamma[j] += tape.acc[j];
-                dbeta[j] += tape.acc[h + j];
+            if let Some(s) = sums.as_deref_mut() {
+                for (t, a) in s.iter_mut().zip(&tape.acc) {
+                    *t += a;
+                }
             }
-        }
-        if let Some(g) = grads {
-            g[self.gamma[i]..self.gamma[i] + h].copy_from_slice(&dgamma);
-            g[self.beta[i]..self.beta[i] + h].copy_from_slice(&dbeta);
         }
     }
 }

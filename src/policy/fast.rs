@@ -91,6 +91,8 @@ pub struct AgentLearner {
     sapz: Vec<f32>,
     dv: Vec<f32>,
     dmean: Vec<f32>,
+    clipped: Vec<f32>,
+    argmin: Vec<usize>,
 }
 
 /// Rows of `parts` (each `(values, width)`, all of `n` rows) side by side into `out`.
@@ -155,6 +157,8 @@ impl AgentLearner {
             sapz: Vec::new(),
             dv: Vec::new(),
             dmean: Vec::new(),
+            clipped: Vec::new(),
+            argmin: Vec::new(),
         }
     }
 
@@ -182,6 +186,8 @@ impl AgentLearner {
             sapz,
             dv,
             dmean,
+            clipped,
+            argmin,
             ..
         } = self;
         let (saz, sz, snz, sza) = (&*saz, &*sz, &*snz, &*sza);
@@ -242,8 +248,9 @@ impl AgentLearner {
             l_q += l / nf;
         }
         // the actor's action, clipped, beside s and z_a for the frozen critics
-        let clipped: Vec<f32> = actor.tape.out.iter().map(|m| m.clamp(-1.0, 1.0)).collect();
-        concat_rows(&[(&b.s, o), (&clipped, ad), (&b.z_actor, k)], n, sapz);
+        clipped.clear();
+        clipped.extend(actor.tape.out.iter().map(|m| m.clamp(-1.0, 1.0)));
+        concat_rows(&[(&b.s, o), (clipped, ad), (&b.z_actor, k)], n, sapz);
         let sapz = &*sapz;
         let (value_tape_in, dv) = (sz, &*dv);
         rayon::scope(|sc| {
@@ -290,17 +297,16 @@ impl AgentLearner {
         }
         let scale = q_abs / nf + 1e-6;
         // which critic is the minimum per row, and so takes the gradient: the first on a tie
-        let argmin: Vec<usize> = (0..n)
-            .map(|i| {
-                let mut best = 0;
-                for (j, c) in critics.iter().enumerate().skip(1) {
-                    if c.frozen_tape.out[i] < critics[best].frozen_tape.out[i] {
-                        best = j;
-                    }
+        argmin.clear();
+        argmin.extend((0..n).map(|i| {
+            let mut best = 0;
+            for (j, c) in critics.iter().enumerate().skip(1) {
+                if c.frozen_tape.out[i] < critics[best].frozen_tape.out[i] {
+                    best = j;
                 }
-                best
-            })
-            .collect();
+            }
+            best
+        }));
         let dq_row = -1.0 / (nf * scale);
         for (j, c) in critics.iter_mut().enumerate() {
             c.dq.clear();
@@ -426,7 +432,6 @@ pub(super) fn learner<'a>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::nn::fast::max_rel;
     use crate::policy::{PolicyParams, init_nets, losses};
     use crate::training::{ScalarF64, polyak};
     use burn::optim::GradientsParams;
@@ -509,15 +514,17 @@ mod tests {
                     );
                 }
             }
-            let (ab, tb) = (flat_params(&agent), flat_params(&target));
-            let af = flat_params(&fast.online(agent.clone()));
-            let tf = flat_params(&fast.target(target.clone()));
-            assert!(max_rel(&af, &ab) < 1e-4, "weights: {}", max_rel(&af, &ab));
-            assert!(max_rel(&tf, &tb) < 1e-4, "targets: {}", max_rel(&tf, &tb));
-            let (sb, sf) = (AdamSlots::of(&optim, &agent).unwrap(), fast.slots());
-            assert_eq!(sb.time, sf.time);
-            assert!(max_rel(&sf.moment_1, &sb.moment_1) < 1e-3);
-            assert!(max_rel(&sf.moment_2, &sb.moment_2) < 1e-3);
+            crate::training::flat::assert_state_agrees(
+                (
+                    &flat_params(&fast.online(agent.clone())),
+                    &flat_params(&agent),
+                ),
+                (
+                    &flat_params(&fast.target(target.clone())),
+                    &flat_params(&target),
+                ),
+                (&fast.slots(), &AdamSlots::of(&optim, &agent).unwrap()),
+            );
         }
     }
 

@@ -368,15 +368,17 @@ mod tests {
                 "step {step}: distance {df} vs burn's {db}"
             );
         }
-        let (ob, tb) = (flat_params(&online), flat_params(&target));
-        let of = flat_params(&fast.online(online.clone()));
-        let tf = flat_params(&fast.target(target.clone()));
-        assert!(max_rel(&of, &ob) < 1e-4, "weights: {}", max_rel(&of, &ob));
-        assert!(max_rel(&tf, &tb) < 1e-4, "targets: {}", max_rel(&tf, &tb));
-        let (sb, sf) = (AdamSlots::of(&optim, &online).unwrap(), fast.slots());
-        assert_eq!(sb.time, sf.time);
-        assert!(max_rel(&sf.moment_1, &sb.moment_1) < 1e-3);
-        assert!(max_rel(&sf.moment_2, &sb.moment_2) < 1e-3);
+        crate::training::flat::assert_state_agrees(
+            (
+                &flat_params(&fast.online(online.clone())),
+                &flat_params(&online),
+            ),
+            (
+                &flat_params(&fast.target(target.clone())),
+                &flat_params(&target),
+            ),
+            (&fast.slots(), &AdamSlots::of(&optim, &online).unwrap()),
+        );
         // the learner's state as burn's modules and optimiser: burn's next step from it matches the learner's
         let on2 = fast.online(online.clone());
         let ta2 = fast.target(target.clone());

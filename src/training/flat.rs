@@ -267,6 +267,25 @@ impl<L: FlatLearner<O, N> + Send, O: Objective<N>, const N: usize> Learner<O, N>
     }
 }
 
+/// The tests' check that a fast learner's state agrees with burn's after the same steps: weights and targets
+/// within 1e-4 of the largest magnitude, Adam at the same step with moments within 1e-3. Each pair is (fast,
+/// burn).
+#[cfg(test)]
+pub(crate) fn assert_state_agrees(
+    online: (&[f32], &[f32]),
+    target: (&[f32], &[f32]),
+    slots: (&AdamSlots, &AdamSlots),
+) {
+    use crate::nn::fast::max_rel;
+    let (w, t) = (max_rel(online.0, online.1), max_rel(target.0, target.1));
+    assert!(w < 1e-4, "weights: {w}");
+    assert!(t < 1e-4, "targets: {t}");
+    let (f, b) = slots;
+    assert_eq!(f.time, b.time, "Adam's step count");
+    assert!(max_rel(&f.moment_1, &b.moment_1) < 1e-3, "first moments");
+    assert!(max_rel(&f.moment_2, &b.moment_2) < 1e-3, "second moments");
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

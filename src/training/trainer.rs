@@ -25,9 +25,8 @@ impl Trainer {
     }
 
     /// Threads of a training loop with this trainer unless told otherwise: the fast trainer runs its
-    /// independent passes side by side, one per core, so it takes every core at any size (measured on Zen 3: ψ
-    /// at the CPU profile 160 steps/s on two threads against 82 on one); the autodiff trainer splits each
-    /// product, which [`default_train_threads`] decides by size.
+    /// independent passes side by side, one per core, so it takes every core at any size (docs/results.md has
+    /// the figures); the autodiff trainer splits each product, which [`default_train_threads`] decides by size.
     pub fn default_threads(self, batch: usize, hidden: &[usize]) -> usize {
         match self {
             Self::Fast => 0,
