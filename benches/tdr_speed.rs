@@ -255,6 +255,41 @@ fn update_flops(cfg: &TdrParams) -> f64 {
     k * b * (3.0 * per_row + 2.0 * per_row + 2.0 * (2.0 * per_row - first))
 }
 
+/// Matmul FLOPs of one pass over `n` rows of the net of widths `dims`: forward, backward with weight gradients
+/// (input gradients below the first layer), and backward for the input gradient alone.
+fn pass_flops(dims: &[usize], n: usize) -> [f64; 3] {
+    let sum: f64 = dims.windows(2).map(|p| 2.0 * (p[0] * p[1]) as f64).sum();
+    let first = 2.0 * (dims[0] * dims[1]) as f64;
+    let n = n as f64;
+    [n * sum, n * (2.0 * sum - first), n * sum]
+}
+
+/// Matmul FLOPs of one policy update (`policy::fast`'s passes): per critic its target's and its own forward
+/// over [s | a | z] and its backward; the value's forwards over [s | z] and [s′ | z] and its backward; the
+/// actor's forward and backward; per critic the frozen forward over [s | clip(μ) | z_a] and its input gradient.
+fn policy_update_flops(obs: usize, act: usize, psi: usize, hidden: &[usize], n: usize) -> f64 {
+    let dims = |input: usize, output: usize| {
+        let mut d = vec![input];
+        d.extend(hidden);
+        d.push(output);
+        d
+    };
+    let [cf, cb, cx] = pass_flops(&dims(obs + act + psi, 1), n);
+    let [vf, vb, _] = pass_flops(&dims(obs + psi, 1), n);
+    let [af, ab, _] = pass_flops(&dims(obs + psi, act), n);
+    2.0 * (2.0 * cf + cb) + 2.0 * vf + vb + af + ab + 2.0 * (cf + cx)
+}
+
+/// "matmuls alone at R GFLOP/s: N steps/s; F GFLOP per update": the steps/s that `flops` per update would reach
+/// if the update were nothing but its products at the rate `rate` measured by [`pieces`].
+fn ceiling(rate: f64, flops: f64) -> String {
+    format!(
+        "matmuls alone at {rate:.0} GFLOP/s: {:.1} steps/s; {:.2} GFLOP per update",
+        rate * 1e9 / flops,
+        flops / 1e9
+    )
+}
+
 /// Adds one update's five parts (the gaps between six instants), in ms averaged over `steps`, to `total`.
 fn add_parts(total: &mut [f64; 5], t: [Instant; 6], steps: usize) {
     for (k, w) in t.windows(2).enumerate() {
@@ -645,17 +680,11 @@ fn main() {
             let flops = update_flops(&cfg);
             let tail = if precision == Precision::F32 {
                 let rate = if *batch >= 1024 { rate_paper } else { rate_cpu };
-                format!(
-                    "matmuls alone at {rate:.0} GFLOP/s: {:.1} steps/s; ",
-                    rate * 1e9 / flops
-                )
+                ceiling(rate, flops)
             } else {
-                String::new()
+                format!("{:.2} GFLOP per update", flops / 1e9)
             };
-            println!(
-                "  TDR {name:<30} {mm:<12} {sps:>7.2} steps/s   ({tail}{:.1} GFLOP per update)",
-                flops / 1e9
-            );
+            println!("  TDR {name:<30} {mm:<12} {sps:>7.2} steps/s   ({tail})");
             // the same update through the fast trainer (tdr::fast), on one thread and on every core
             let fast_cfg = TdrParams {
                 trainer: Trainer::Fast,
@@ -698,8 +727,12 @@ fn main() {
                     size(if big { 10 } else { 40 }, 3),
                     default_train_threads(*batch, hidden),
                 );
+                let flops =
+                    policy_update_flops(*obs, *act, TdrParams::default().out_dim, hidden, *batch);
+                let rate = if big { rate_paper } else { rate_cpu };
                 println!(
-                    "  policy {name:<27} obs {obs:>2}, action {act} {mm:<12} {sps:>7.2} steps/s"
+                    "  policy {name:<27} obs {obs:>2}, action {act} {mm:<12} {sps:>7.2} steps/s   ({})",
+                    ceiling(rate, flops)
                 );
                 fast_policy_line(
                     fx,
@@ -743,9 +776,11 @@ fn main() {
             size(20, 3),
             default_train_threads(batch, &hidden),
         );
+        let flops = policy_update_flops(40, 5, TdrParams::default().out_dim, &hidden, batch);
         println!(
-            "  policy {:<27} obs 40, action 5 {mm:<12} {sps:>7.2} steps/s",
-            format!("wide {}×{}, batch {batch}", hidden[0], hidden.len())
+            "  policy {:<27} obs 40, action 5 {mm:<12} {sps:>7.2} steps/s   ({})",
+            format!("wide {}×{}, batch {batch}", hidden[0], hidden.len()),
+            ceiling(rate_paper, flops)
         );
         fast_policy_line(&scene, &hidden, batch, precision, size(20, 3), sps);
     }
