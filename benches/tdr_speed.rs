@@ -593,7 +593,8 @@ fn main() {
     if std::env::args().any(|a| a == "profile-policy") {
         // one configuration only, for `perf record`: by default the CPU-profile policy update at the ant's
         // shapes, f32; `GAS_BENCH_POLICY="obs,action,hidden-hidden-…,batch,precision"` picks another (for
-        // example `40,5,512-512-512,256,bf16`, scene's wide policy)
+        // example `40,5,512-512-512,256,bf16`, scene's wide policy); `GAS_BENCH_TRAINER=fast` times the fast
+        // trainer instead
         let spec = std::env::var("GAS_BENCH_POLICY").unwrap_or("29,8,256-256,256,f32".into());
         let f: Vec<&str> = spec.split(',').collect();
         assert_eq!(
@@ -607,6 +608,23 @@ fn main() {
         let precision: Precision = f[4].parse().unwrap();
         let steps = std::env::var("GAS_BENCH_STEPS").map_or(2000, |s| s.parse().unwrap());
         println!("policy update: {spec}, {steps} updates");
+        if std::env::var("GAS_BENCH_TRAINER").is_ok_and(|t| t == "fast") {
+            // the fast trainer has no parts to time apart: its steps/s on the loop's default threads
+            let sps = policy_steps_with(
+                &fx,
+                &hidden,
+                batch,
+                precision,
+                steps as u64,
+                0,
+                Trainer::Fast,
+            );
+            println!(
+                "fast trainer: {sps:.2} steps/s on {} threads",
+                rayon::current_num_threads()
+            );
+            return;
+        }
         let b = on_threads(default_train_threads(batch, &hidden), || {
             policy_breakdown(&fx, &hidden, batch, precision, steps)
         })
