@@ -56,8 +56,9 @@ for round in $(seq 1 "$rounds"); do
 done
 echo "=== end $(date -u +%H:%M:%S)"
 
-# The summary: per core setting and update, the best steps/s over the rounds of gas-etl f32 (autodiff at its
-# default threads; fast, best of one thread and every core), gas-etl bf16 where it ran, and JAX f32.
+# The summary: per core setting and update, the best steps/s over the rounds of gas-etl's autodiff trainer (at
+# its default threads) and fast trainer (best of one thread and every core), each in f32 and, where the CPU has
+# bf16 units, bf16; JAX f32; and the ratios to JAX (best/JAX: gas-etl's best of the four).
 summary() {
   local setting=$1
   awk -v setting="$setting" '
@@ -75,7 +76,7 @@ summary() {
         split($0, p, "fast trainer: *"); split(p[2], q, " ")
         one = q[1]; all = q[6]
         v = (one + 0 > all + 0) ? one : all
-        if (prev_prec == "f32") best(fast, prev_key, v)
+        if (prev_prec == "f32") best(fast, prev_key, v); else if (prev_prec != "") best(fastb, prev_key, v)
         next
       }
       if ($0 ~ /^  (TDR|policy) .*steps\/s/) {
@@ -99,15 +100,21 @@ summary() {
     }
     END {
       printf "%s core(s), best of the rounds (steps/s; × JAX f32):\n", setting
-      printf "  %-36s %10s %10s %10s %10s %9s %9s\n", "update", "autodiff", "fast", "bf16", "JAX", "fast/JAX", "auto/JAX"
+      printf "  %-36s %10s %10s %10s %10s %10s %9s %9s %9s\n", "update", "autodiff", "fast", "bf16", "fast bf16", "JAX", "fast/JAX", "auto/JAX", "best/JAX"
       split("TDR, paper 512×3, batch 1024|TDR, CPU profile 256×2, batch 256|policy, paper, ant|policy, CPU profile, ant|policy 512×3, batch 256, scene", order, "|")
       for (i = 1; i <= 5; i++) {
         k = order[i]; if (!(k in keys)) continue
         j = (k in jax) ? jax[k] : ""
-        printf "  %-36s %10s %10s %10s %10s %9s %9s\n", k, (k in auto) ? auto[k] : "—", (k in fast) ? fast[k] : "—",
-          (k in bf16) ? bf16[k] : "—", (j != "") ? j : "—",
+        top = 0
+        if (k in auto && auto[k] + 0 > top) top = auto[k] + 0
+        if (k in fast && fast[k] + 0 > top) top = fast[k] + 0
+        if (k in bf16 && bf16[k] + 0 > top) top = bf16[k] + 0
+        if (k in fastb && fastb[k] + 0 > top) top = fastb[k] + 0
+        printf "  %-36s %10s %10s %10s %10s %10s %9s %9s %9s\n", k, (k in auto) ? auto[k] : "—", (k in fast) ? fast[k] : "—",
+          (k in bf16) ? bf16[k] : "—", (k in fastb) ? fastb[k] : "—", (j != "") ? j : "—",
           (j != "" && (k in fast)) ? sprintf("%.2f×", fast[k] / j) : "—",
-          (j != "" && (k in auto)) ? sprintf("%.2f×", auto[k] / j) : "—"
+          (j != "" && (k in auto)) ? sprintf("%.2f×", auto[k] / j) : "—",
+          (j != "" && top > 0) ? sprintf("%.2f×", top / j) : "—"
       }
     }' "$out/$setting"-*.gas "$out/$setting"-*.jaxtdr "$out/$setting"-*.jaxpol
 }
