@@ -196,6 +196,19 @@ fn row_dot(a: &[f32], b: &[f32]) -> f32 {
     acc.iter().sum::<f32>() + tail
 }
 
+/// Centres a row in place and returns its 1 / √(var + ε): LayerNorm's statistics, in the one order every kernel
+/// here computes them.
+#[inline(always)]
+fn centre(row: &mut [f32], eps: f32) -> f32 {
+    let d = row.len() as f32;
+    let mean = row_sum(row) / d;
+    for o in row.iter_mut() {
+        *o -= mean;
+    }
+    let var = row_dot(row, row) / d;
+    1.0 / (var + eps).sqrt()
+}
+
 #[inline(always)]
 fn forward_rows_impl(x: &[f32], gamma: &[f32], beta: &[f32], eps: f32, out: &mut [f32]) {
     let d = gamma.len();
@@ -203,14 +216,46 @@ fn forward_rows_impl(x: &[f32], gamma: &[f32], beta: &[f32], eps: f32, out: &mut
         for (o, &v) in or.iter_mut().zip(xr) {
             *o = gelu_sig(v).0;
         }
-        let mean = row_sum(or) / d as f32;
-        for o in or.iter_mut() {
-            *o -= mean;
-        }
-        let var = row_dot(or, or) / d as f32;
-        let rstd = 1.0 / (var + eps).sqrt();
+        let rstd = centre(or, eps);
         for ((o, &g), &b) in or.iter_mut().zip(gamma).zip(beta) {
             *o = *o * rstd * g + b;
+        }
+    }
+}
+
+/// [`forward_rows_impl`], also keeping what its backward pass would recompute: per value the normalised GELU
+/// output (before γ and β) in `nrm` and GELU's derivative in `dgelu`, per row 1/σ in `rstd`. The same bits of
+/// `out` and of the recomputed values.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn forward_rows_keep_impl(
+    x: &[f32],
+    gamma: &[f32],
+    beta: &[f32],
+    eps: f32,
+    out: &mut [f32],
+    nrm: &mut [f32],
+    dgelu: &mut [f32],
+    rstd: &mut [f32],
+) {
+    let d = gamma.len();
+    for ((((xr, or), nr), dr), rs) in x
+        .chunks_exact(d)
+        .zip(out.chunks_exact_mut(d))
+        .zip(nrm.chunks_exact_mut(d))
+        .zip(dgelu.chunks_exact_mut(d))
+        .zip(rstd.iter_mut())
+    {
+        for ((o, dg), &v) in or.iter_mut().zip(dr.iter_mut()).zip(xr) {
+            let (g, s) = gelu_sig(v);
+            *o = g;
+            *dg = gelu_derivative_from(v, s);
+        }
+        let r = centre(or, eps);
+        *rs = r;
+        for (((o, n), &g), &b) in or.iter_mut().zip(nr.iter_mut()).zip(gamma).zip(beta) {
+            *n = *o * r;
+            *o = *n * g + b;
         }
     }
 }
@@ -239,26 +284,64 @@ fn backward_rows_impl(
             *n = g;
             *dg = gelu_derivative_from(v, s);
         }
-        let mean = row_sum(&nrm) / d as f32;
-        for n in nrm.iter_mut() {
-            *n -= mean;
-        }
-        let var = row_dot(&nrm, &nrm) / d as f32;
-        let rstd = 1.0 / (var + eps).sqrt();
+        let rstd = centre(&mut nrm, eps);
         for n in nrm.iter_mut() {
             *n *= rstd;
         }
-        // dβ += dy, dγ += dy · n, dn = dy · γ (kept in dx for now)
-        for j in 0..d {
-            acc_beta[j] += gr[j];
-            acc_gamma[j] += gr[j] * nrm[j];
-            dxr[j] = gr[j] * gamma[j];
-        }
-        let a = row_sum(dxr) / d as f32;
-        let b = row_dot(dxr, &nrm) / d as f32;
-        for j in 0..d {
-            dxr[j] = rstd * (dxr[j] - a - nrm[j] * b) * dgelu[j];
-        }
+        row_backward(&nrm, &dgelu, rstd, gamma, gr, dxr, acc_gamma, acc_beta);
+    }
+}
+
+/// [`backward_rows_impl`] from what [`forward_rows_keep_impl`] kept, without recomputing it.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn backward_rows_kept_impl(
+    nrm: &[f32],
+    dgelu: &[f32],
+    rstd: &[f32],
+    gamma: &[f32],
+    dy: &[f32],
+    dx: &mut [f32],
+    acc: &mut [f32],
+) {
+    let d = gamma.len();
+    let (acc_gamma, acc_beta) = acc.split_at_mut(d);
+    for ((((nr, dr), &rs), gr), dxr) in nrm
+        .chunks_exact(d)
+        .zip(dgelu.chunks_exact(d))
+        .zip(rstd)
+        .zip(dy.chunks_exact(d))
+        .zip(dx.chunks_exact_mut(d))
+    {
+        row_backward(nr, dr, rs, gamma, gr, dxr, acc_gamma, acc_beta);
+    }
+}
+
+/// One row's gradient through LayerNorm then GELU from its normalised values `nrm`, GELU's derivative and 1/σ:
+/// dβ += dy, dγ += dy · n, and dx.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn row_backward(
+    nrm: &[f32],
+    dgelu: &[f32],
+    rstd: f32,
+    gamma: &[f32],
+    gr: &[f32],
+    dxr: &mut [f32],
+    acc_gamma: &mut [f32],
+    acc_beta: &mut [f32],
+) {
+    let d = gamma.len();
+    // dβ += dy, dγ += dy · n, dn = dy · γ (kept in dx for now)
+    for j in 0..d {
+        acc_beta[j] += gr[j];
+        acc_gamma[j] += gr[j] * nrm[j];
+        dxr[j] = gr[j] * gamma[j];
+    }
+    let a = row_sum(dxr) / d as f32;
+    let b = row_dot(dxr, nrm) / d as f32;
+    for j in 0..d {
+        dxr[j] = rstd * (dxr[j] - a - nrm[j] * b) * dgelu[j];
     }
 }
 
@@ -269,6 +352,36 @@ multiversion!(
 multiversion!(
     /// GELU then LayerNorm of each row of `x` (rows of `gamma.len()`), scaled by γ and shifted by β, into `out`.
     forward_rows = forward_rows_impl(x: &[f32], gamma: &[f32], beta: &[f32], eps: f32, out: &mut [f32])
+);
+multiversion!(
+    #[allow(clippy::too_many_arguments)]
+    /// [`forward_rows`], also keeping for [`backward_rows_kept`] each value's normalised GELU output (`nrm`,
+    /// before γ and β) and GELU derivative (`dgelu`), both the size of `x`, and each row's 1/σ (`rstd`, a value
+    /// per row).
+    forward_rows_keep = forward_rows_keep_impl(
+        x: &[f32],
+        gamma: &[f32],
+        beta: &[f32],
+        eps: f32,
+        out: &mut [f32],
+        nrm: &mut [f32],
+        dgelu: &mut [f32],
+        rstd: &mut [f32]
+    )
+);
+multiversion!(
+    #[allow(clippy::too_many_arguments)]
+    /// [`backward_rows`] from what [`forward_rows_keep`] kept of the same rows: the same bits, without
+    /// recomputing GELU and the rows' statistics.
+    backward_rows_kept = backward_rows_kept_impl(
+        nrm: &[f32],
+        dgelu: &[f32],
+        rstd: &[f32],
+        gamma: &[f32],
+        dy: &[f32],
+        dx: &mut [f32],
+        acc: &mut [f32]
+    )
 );
 multiversion!(
     /// The gradient `dx` of [`forward_rows`] for the upstream gradient `dy`, and the rows' contributions to dγ
@@ -330,6 +443,51 @@ mod tests {
             let (mut g, mut dg) = (vec![0f32; n * d], vec![0f32; n * d]);
             gelu_block(level, &x, None, &mut g);
             gelu_block(level, &x, Some(&dy), &mut dg);
+            // the same rows through the forward that keeps its values and the backward that reads them
+            let mut y_keep = vec![0f32; n * d];
+            let (mut nrm, mut dgelu, mut rstd) =
+                (vec![0f32; n * d], vec![0f32; n * d], vec![0f32; n]);
+            forward_rows_keep(
+                level,
+                &x,
+                &gamma,
+                &beta,
+                1e-6,
+                &mut y_keep,
+                &mut nrm,
+                &mut dgelu,
+                &mut rstd,
+            );
+            let (mut dx_kept, mut acc_kept) = (vec![0f32; n * d], vec![0f32; 2 * d]);
+            backward_rows_kept(
+                level,
+                &nrm,
+                &dgelu,
+                &rstd,
+                &gamma,
+                &dy,
+                &mut dx_kept,
+                &mut acc_kept,
+            );
+            let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+            assert_eq!(
+                bits(&y_keep),
+                bits(&y),
+                "{}: forward_rows_keep",
+                level.name()
+            );
+            assert_eq!(
+                bits(&dx_kept),
+                bits(&dx),
+                "{}: backward_rows_kept dx",
+                level.name()
+            );
+            assert_eq!(
+                bits(&acc_kept),
+                bits(&acc),
+                "{}: backward_rows_kept dγ, dβ",
+                level.name()
+            );
             [y, dx, acc, g, dg]
         };
         let base = run(Level(Tier::Base));

@@ -17,7 +17,9 @@ use burn::tensor::{Tensor, TensorData};
 
 use super::linear::{Matmul, column_sums};
 use super::mlp::Mlp;
-use crate::kernels::rows::{Level, backward_rows, forward_rows, gelu_block};
+use crate::kernels::rows::{
+    Level, backward_rows, backward_rows_kept, forward_rows, forward_rows_keep, gelu_block,
+};
 use crate::kernels::{MatRef, bf16, f32 as f32k};
 
 /// Rows per partial sum of dγ and dβ: the burn path's chunk (`nn::fused`), so the sums add in its order.
@@ -145,15 +147,26 @@ impl FastMlp {
                 pre,
             );
             let act = &mut from_here[0];
-            match self.layer_norm {
-                Some(eps) => forward_rows(
-                    level,
-                    pre,
+            let (gamma, beta) = match self.layer_norm {
+                Some(_) => (
                     &params[self.gamma[i]..self.gamma[i] + h],
                     &params[self.beta[i]..self.beta[i] + h],
+                ),
+                None => (&[][..], &[][..]),
+            };
+            match self.layer_norm {
+                Some(eps) if tape.keep => forward_rows_keep(
+                    level,
+                    pre,
+                    gamma,
+                    beta,
                     eps,
                     act,
+                    &mut tape.nrm[i],
+                    &mut tape.dgelu[i],
+                    &mut tape.rstd[i],
                 ),
+                Some(eps) => forward_rows(level, pre, gamma, beta, eps, act),
                 None => gelu_block(level, pre, None, act),
             }
         }
@@ -294,14 +307,29 @@ impl FastMlp {
             s
         });
         tape.acc.resize(2 * h, 0.0);
-        for ((dp, x), g) in tape
+        for (c, (dp, g)) in tape
             .dpre
             .chunks_mut(CHUNK_ROWS * h)
-            .zip(pre.chunks(CHUNK_ROWS * h))
             .zip(tape.dact.chunks(CHUNK_ROWS * h))
+            .enumerate()
         {
             tape.acc.fill(0.0);
-            backward_rows(level, x, gamma, g, eps, dp, &mut tape.acc);
+            let (at, len) = (c * CHUNK_ROWS * h, dp.len());
+            if tape.keep {
+                let rows = at / h..(at + len) / h;
+                backward_rows_kept(
+                    level,
+                    &tape.nrm[i][at..at + len],
+                    &tape.dgelu[i][at..at + len],
+                    &tape.rstd[i][rows],
+                    gamma,
+                    g,
+                    dp,
+                    &mut tape.acc,
+                );
+            } else {
+                backward_rows(level, &pre[at..at + len], gamma, g, eps, dp, &mut tape.acc);
+            }
             if let Some(s) = sums.as_deref_mut() {
                 for (t, a) in s.iter_mut().zip(&tape.acc) {
                     *t += a;
@@ -337,6 +365,10 @@ fn product(matmul: Matmul, serial: bool, a: MatRef, b: MatRef, bias: &[f32], out
 /// reused from step to step.
 #[derive(Default, Debug, Clone)]
 pub struct Tape {
+    /// Whether the forward pass also keeps each LayerNorm layer's normalised values, GELU derivatives and 1/σ,
+    /// so that the backward pass reads them instead of recomputing them ([`Tape::for_backward`]); a tape of a
+    /// forward-only pass (a target network) leaves it off and writes less.
+    keep: bool,
     rows: usize,
     /// Each hidden layer's pre-activation.
     pre: Vec<Vec<f32>>,
@@ -347,16 +379,41 @@ pub struct Tape {
     dact: Vec<f32>,
     dpre: Vec<f32>,
     acc: Vec<f32>,
+    /// With `keep`, per LayerNorm layer: the normalised GELU outputs and GELU's derivative (`rows × width`),
+    /// and each row's 1/σ.
+    nrm: Vec<Vec<f32>>,
+    dgelu: Vec<Vec<f32>>,
+    rstd: Vec<Vec<f32>>,
 }
 
 impl Tape {
+    /// A tape for a pass whose backward runs: its forward keeps what the backward would recompute (the same
+    /// bits either way).
+    pub fn for_backward() -> Self {
+        Self {
+            keep: true,
+            ..Self::default()
+        }
+    }
+
     fn resize(&mut self, net: &FastMlp, rows: usize) {
         self.rows = rows;
-        self.pre.resize(net.hidden.len(), Vec::new());
-        self.act.resize(net.hidden.len(), Vec::new());
+        let layers = net.hidden.len();
+        self.pre.resize(layers, Vec::new());
+        self.act.resize(layers, Vec::new());
         for (i, &h) in net.hidden.iter().enumerate() {
             self.pre[i].resize(rows * h, 0.0);
             self.act[i].resize(rows * h, 0.0);
+        }
+        if self.keep && net.layer_norm.is_some() {
+            for v in [&mut self.nrm, &mut self.dgelu, &mut self.rstd] {
+                v.resize(layers, Vec::new());
+            }
+            for (i, &h) in net.hidden.iter().enumerate() {
+                self.nrm[i].resize(rows * h, 0.0);
+                self.dgelu[i].resize(rows * h, 0.0);
+                self.rstd[i].resize(rows, 0.0);
+            }
         }
         self.out.resize(rows * net.output, 0.0);
     }
@@ -503,22 +560,31 @@ mod tests {
         let params = flat_params(&m);
         assert_eq!(params.len(), net.len());
         for serial in [false, true] {
-            let mut tape = Tape::default();
-            net.forward(&params, &x, &mut tape, serial);
-            assert_close("outputs", &tape.out, &y, tol);
-            let mut grads = vec![f32::NAN; net.len()];
-            let mut gx = vec![f32::NAN; x.len()];
-            net.backward(
-                &params,
-                &x,
-                &mut tape,
-                &r,
-                Some(&mut grads),
-                Some(&mut gx),
-                serial,
+            let mut bits = Vec::new();
+            for mut tape in [Tape::default(), Tape::for_backward()] {
+                net.forward(&params, &x, &mut tape, serial);
+                assert_close("outputs", &tape.out, &y, tol);
+                let mut grads = vec![f32::NAN; net.len()];
+                let mut gx = vec![f32::NAN; x.len()];
+                net.backward(
+                    &params,
+                    &x,
+                    &mut tape,
+                    &r,
+                    Some(&mut grads),
+                    Some(&mut gx),
+                    serial,
+                );
+                assert_close("parameter gradients", &grads, &g, tol);
+                assert_close("input gradient", &gx, &dx, tol);
+                let all = tape.out.iter().chain(&grads).chain(&gx);
+                bits.push(all.map(|v| v.to_bits()).collect::<Vec<_>>());
+            }
+            // a tape that keeps the forward's values gives the bits of one that recomputes them
+            assert_eq!(
+                bits[0], bits[1],
+                "kept and recomputed backward (serial {serial})"
             );
-            assert_close("parameter gradients", &grads, &g, tol);
-            assert_close("input gradient", &gx, &dx, tol);
         }
     }
 

@@ -40,7 +40,7 @@ impl Net {
             moment_1: slots.moment_1[at..at + k].to_vec(),
             moment_2: slots.moment_2[at..at + k].to_vec(),
             params,
-            tape: Tape::default(),
+            tape: Tape::for_backward(),
         }
     }
 
@@ -131,7 +131,7 @@ impl AgentLearner {
                 net,
                 target: flat_params(t),
                 target_tape: Tape::default(),
-                frozen_tape: Tape::default(),
+                frozen_tape: Tape::for_backward(),
                 dq: Vec::new(),
                 dx: Vec::new(),
             })

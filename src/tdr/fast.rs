@@ -127,7 +127,7 @@ impl PsiLearner {
                     moment_2: slots.moment_2[i * k..(i + 1) * k].to_vec(),
                     grads: vec![0.0; k],
                     target_tape: Tape::default(),
-                    online_tape: Tape::default(),
+                    online_tape: Tape::for_backward(),
                     v_next: Vec::new(),
                     v_cur: Vec::new(),
                     dout: Vec::new(),
