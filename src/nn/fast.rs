@@ -147,27 +147,17 @@ impl FastMlp {
                 pre,
             );
             let act = &mut from_here[0];
-            let (gamma, beta) = match self.layer_norm {
-                Some(_) => (
-                    &params[self.gamma[i]..self.gamma[i] + h],
-                    &params[self.beta[i]..self.beta[i] + h],
-                ),
-                None => (&[][..], &[][..]),
+            let Some(eps) = self.layer_norm else {
+                gelu_block(level, pre, None, act);
+                continue;
             };
-            match self.layer_norm {
-                Some(eps) if tape.keep => forward_rows_keep(
-                    level,
-                    pre,
-                    gamma,
-                    beta,
-                    eps,
-                    act,
-                    &mut tape.nrm[i],
-                    &mut tape.dgelu[i],
-                    &mut tape.rstd[i],
-                ),
-                Some(eps) => forward_rows(level, pre, gamma, beta, eps, act),
-                None => gelu_block(level, pre, None, act),
+            let gamma = &params[self.gamma[i]..self.gamma[i] + h];
+            let beta = &params[self.beta[i]..self.beta[i] + h];
+            if tape.keep {
+                let (nrm, dgelu, rstd) = (&mut tape.nrm[i], &mut tape.dgelu[i], &mut tape.rstd[i]);
+                forward_rows_keep(level, pre, gamma, beta, eps, act, nrm, dgelu, rstd);
+            } else {
+                forward_rows(level, pre, gamma, beta, eps, act);
             }
         }
         let last = self.width_in(self.hidden.len());
