@@ -39,6 +39,7 @@ fn main() {
                 final_goal_nodes: 2,
                 stall_decisions: 0,
                 goal_attempt_decisions: 0,
+                stall_count: Default::default(),
             },
         );
         // 20 episodes: goal = last state of trajectory k, queries = the 200 states of trajectory k + 2500 (k + half

@@ -460,6 +460,7 @@ fn cfg(env: &str) -> EvalConfig {
         final_goal_nodes: 2,
         stall_decisions: 0,
         goal_attempt_decisions: 0,
+        stall_count: Default::default(),
         max_steps: 15,
     }
 }

@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Result;
-use gas_etl::eval::plan::{Planner, PlannerConfig, Target};
+use gas_etl::eval::plan::{Planner, PlannerConfig, StallCount, Target};
 use gas_etl::eval::{self, EvalParams, env};
 use gas_etl::graph::{edges, embeddings};
 use gas_etl::params::doc;
@@ -54,6 +54,8 @@ pub struct Eval {
     stall_decisions: Option<usize>,
     #[arg(long, help = doc::<EvalParams>("goal_attempt_decisions"))]
     goal_attempt_decisions: Option<usize>,
+    #[arg(long, help = doc::<EvalParams>("stall_count"))]
+    stall_count: Option<StallCount>,
     /// Python with ogbench==1.2.2 (default: gas-etl's own venv, created on first use).
     #[arg(long)]
     python: Option<PathBuf>,
@@ -92,6 +94,7 @@ impl Eval {
             goal_attempt_decisions: self
                 .goal_attempt_decisions
                 .unwrap_or(base.goal_attempt_decisions),
+            stall_count: self.stall_count.unwrap_or(base.stall_count),
             save_trajectories: self.save_trajectories,
             workers: self.workers.unwrap_or(base.workers),
             timeout_s: self.timeout_s.unwrap_or(base.timeout_s),
@@ -118,8 +121,12 @@ impl Eval {
         show::missed(&eval::missed_table(&o.results));
         if cfg.stall_decisions > 0 {
             let (nodes, episodes) = eval::blocked_totals(&o.results);
+            let counted = match cfg.stall_count {
+                StallCount::Consecutive => "in a row",
+                StallCount::Total => "in all",
+            };
             println!(
-                "stall handling ({} decisions): {nodes} nodes taken out, in {episodes} of {} episodes",
+                "stall handling ({} decisions {counted}): {nodes} nodes taken out, in {episodes} of {} episodes",
                 cfg.stall_decisions,
                 o.results.len()
             );
@@ -166,6 +173,7 @@ impl Plan {
             final_goal_nodes: d.map_or(settings::FINAL_GOAL_NODES, |d| d.final_goal_nodes),
             stall_decisions: 0,
             goal_attempt_decisions: 0,
+            stall_count: Default::default(),
         };
         let model = tdr::TdrModel::load(&self.tdr)?;
         edges::check_built_with(&self.graph, &model.weights_sha256, &self.tdr)?;

@@ -26,7 +26,7 @@ use crate::params::{self, ParamError};
 
 use crate::artifact::{self, ArtifactError, Provenance, TableSummary};
 use crate::eval::env::{Bridge, EnvError};
-use crate::eval::plan::{Decision, Planner, PlannerConfig, Target};
+use crate::eval::plan::{Decision, Planner, PlannerConfig, StallCount, Target};
 use crate::graph::edges::{Graph, GraphError};
 use crate::graph::embeddings::dist;
 use crate::policy::Policy;
@@ -86,13 +86,17 @@ pub struct EvalParams {
     /// Switch to the true goal when the path has at most this many nodes.
     pub final_goal_nodes: usize,
     /// Take a node out of the graph for the episode once it has been the subgoal for more than this many decisions
-    /// in a row (0: off, the paper's planner).
+    /// (in a row, or over the episode: `stall_count`; 0: off, the paper's planner).
     #[serde(default)]
     pub stall_decisions: usize,
     /// When the stalled node is the path's last, aim at the true goal for this many decisions before it is taken
     /// out (0: off; needs `stall_decisions`).
     #[serde(default)]
     pub goal_attempt_decisions: usize,
+    /// How `stall_decisions` counts a node's decisions as the subgoal: `consecutive` (in a row) or `total` (over
+    /// the episode, so that a node the agent keeps coming back to without reaching it stalls too).
+    #[serde(default)]
+    pub stall_count: StallCount,
     /// Step limit per episode (0: the environment's own).
     pub max_steps: usize,
     /// Also write trajectories.parquet (per-step xy and subgoals, for plots).
@@ -114,6 +118,7 @@ impl EvalParams {
             final_goal_nodes: d.final_goal_nodes,
             stall_decisions: 0,
             goal_attempt_decisions: 0,
+            stall_count: StallCount::Consecutive,
             max_steps: 0,
             save_trajectories: false,
             workers: 0,
@@ -155,6 +160,13 @@ impl EvalParams {
                 "set stall_decisions (e.g. 8) as well, or goal_attempt_decisions = 0",
             ));
         }
+        if !self.stall_count.is_consecutive() && self.stall_decisions == 0 {
+            return Err(ParamError::new(
+                "stall_count",
+                "counts the decisions of the stall handling, which is off (stall_decisions 0)",
+                "set stall_decisions (e.g. 8) as well, or leave stall_count at \"consecutive\"",
+            ));
+        }
         Ok(EvalConfig {
             env: env.to_string(),
             tasks: self.tasks.clone(),
@@ -164,6 +176,7 @@ impl EvalParams {
             final_goal_nodes: self.final_goal_nodes,
             stall_decisions: self.stall_decisions,
             goal_attempt_decisions: self.goal_attempt_decisions,
+            stall_count: self.stall_count,
             max_steps: self.max_steps,
         })
     }
@@ -210,6 +223,9 @@ pub struct EvalConfig {
     /// Goal attempts (0: off); left out of the written config when off, as `stall_decisions`.
     #[serde(skip_serializing_if = "is_zero")]
     pub goal_attempt_decisions: usize,
+    /// How the stall handling counts; left out of the written config when `consecutive`, as `stall_decisions`.
+    #[serde(skip_serializing_if = "StallCount::is_consecutive")]
+    pub stall_count: StallCount,
     /// Step limit (0: the environment's own).
     pub max_steps: usize,
 }
@@ -222,6 +238,7 @@ impl EvalConfig {
             final_goal_nodes: self.final_goal_nodes,
             stall_decisions: self.stall_decisions,
             goal_attempt_decisions: self.goal_attempt_decisions,
+            stall_count: self.stall_count,
         }
     }
 }
@@ -681,6 +698,26 @@ mod tests {
         p.goal_attempt_decisions = 0;
         let json = serde_json::to_string(&p.check("scene-play-v0", 48).unwrap()).unwrap();
         assert!(!json.contains("goal_attempt"), "{json}");
+    }
+
+    #[test]
+    fn a_total_stall_count_needs_the_stall_handling_and_is_written_only_when_set() {
+        let d = crate::settings::for_dataset("antmaze-medium-navigate-v0").unwrap();
+        let mut p = EvalParams::for_dataset(&d);
+        p.stall_count = StallCount::Total;
+        let err = p.check("antmaze-medium-navigate-v0", 8).unwrap_err();
+        assert!(err.to_string().contains("stall_count"), "{err}");
+        assert!(err.to_string().contains("stall_decisions"), "{err}");
+        p.stall_decisions = 8;
+        let cfg = p.check("antmaze-medium-navigate-v0", 8).unwrap();
+        assert_eq!(cfg.planner().stall_count, StallCount::Total);
+        let json = serde_json::to_string(&cfg).unwrap();
+        assert!(json.contains(r#""stall_count":"total""#), "{json}");
+        // consecutive, the written config is the one from before the setting (the same content hash)
+        p.stall_count = StallCount::Consecutive;
+        let json =
+            serde_json::to_string(&p.check("antmaze-medium-navigate-v0", 8).unwrap()).unwrap();
+        assert!(!json.contains("stall_count"), "{json}");
     }
 
     #[test]

@@ -9,13 +9,17 @@
 //! Stall handling (off by default, not in the paper): when one node has been the subgoal for more than
 //! `stall_decisions` decisions in a row, the policy cannot reach it from here (typically an edge that ψ drew
 //! through a wall), so the node is taken out of the graph for the rest of the episode and the paths are
-//! recomputed around it. If that would cut the goal off, the node stays and its count starts again.
+//! recomputed around it. If that would cut the goal off, the node stays and its count starts again. With
+//! [`StallCount::Total`] a node's decisions are counted over the whole episode instead, so an agent that swings
+//! between a few subgoals it cannot reach, none of them held for long, is caught as well.
 //!
 //! Goal attempts (off by default, not in the paper; they need the stall handling): when the node that stalls is
 //! the last one of the path, the one the goal hangs on, the planner first aims at the true goal ψ(g) for
 //! `goal_attempt_decisions` decisions, then takes the node out as above. Unlike the final-goal switch the attempt
 //! ends, so a policy that stalls at the goal is moved on, while a goal that no graph node matches closely (an
 //! object's exact place) is still aimed at.
+
+use std::collections::HashMap;
 
 use crate::graph::edges::{GoalPaths, Graph, GraphError};
 use crate::graph::embeddings::dist;
@@ -28,6 +32,36 @@ pub enum Target {
     Node(u32),
     /// The episode's goal ψ.
     Goal,
+}
+
+/// How the stall handling counts the decisions a node has been the subgoal for (`stall_count` of [eval]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum StallCount {
+    /// In a row: the count starts again whenever another target is chosen.
+    #[default]
+    Consecutive,
+    /// In all, over the episode: a node that keeps coming back as the subgoal stalls too.
+    Total,
+}
+
+impl StallCount {
+    pub fn is_consecutive(&self) -> bool {
+        *self == Self::Consecutive
+    }
+}
+
+impl std::str::FromStr for StallCount {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "consecutive" => Ok(Self::Consecutive),
+            "total" => Ok(Self::Total),
+            other => Err(format!(
+                "`{other}` is not a stall count: use consecutive or total"
+            )),
+        }
+    }
 }
 
 /// Planner settings.
@@ -43,6 +77,8 @@ pub struct PlannerConfig {
     /// Aim at the true goal for this many decisions before a stalled last node of the path is taken out
     /// (0: never; needs `stall_decisions`).
     pub goal_attempt_decisions: usize,
+    /// Whether `stall_decisions` counts a node's decisions in a row or over the episode.
+    pub stall_count: StallCount,
 }
 
 /// A graph prepared for planning: the graph plus a radius-H index over its nodes.
@@ -73,6 +109,7 @@ impl<'g> Planner<'g> {
             switched: false,
             last: Decision::default(),
             held: None,
+            totals: HashMap::new(),
             blocked: Vec::new(),
             attempt: None,
             attempts: 0,
@@ -90,6 +127,8 @@ pub struct EpisodePlan<'p, 'g> {
     last: Decision,
     /// The current subgoal node and for how many decisions in a row it has been the subgoal.
     held: Option<(u32, usize)>,
+    /// Per node, the decisions it has been the subgoal for in this episode ([`StallCount::Total`] only).
+    totals: HashMap<u32, usize>,
     /// Nodes taken out of the graph for this episode (stall handling).
     blocked: Vec<u32>,
     /// A goal attempt under way: the stalled last node and the attempt's decisions still to come.
@@ -156,11 +195,20 @@ impl EpisodePlan<'_, '_> {
             self.held = None;
             return t;
         };
-        let count = match self.held {
+        let in_a_row = match self.held {
             Some((u, n)) if u == v => n + 1,
             _ => 1,
         };
-        self.held = Some((v, count));
+        self.held = Some((v, in_a_row));
+        let count = match self.planner.cfg.stall_count {
+            StallCount::Consecutive => in_a_row,
+            StallCount::Total if limit == 0 => in_a_row,
+            StallCount::Total => {
+                let n = self.totals.entry(v).or_insert(0);
+                *n += 1;
+                *n
+            }
+        };
         if limit == 0 || count <= limit {
             return t;
         }
@@ -203,6 +251,9 @@ impl EpisodePlan<'_, '_> {
                 // the goal needs v: keep it and count again
                 self.blocked.pop();
                 self.held = Some((v, 1));
+                if let Some(n) = self.totals.get_mut(&v) {
+                    *n = 1;
+                }
                 Target::Node(v)
             }
         }
@@ -296,6 +347,7 @@ mod tests {
                 final_goal_nodes: 2,
                 stall_decisions: 0,
                 goal_attempt_decisions: 0,
+                stall_count: Default::default(),
             },
         );
         let mut ep = planner.episode(&[18.5, 0.0]).unwrap();
@@ -323,6 +375,7 @@ mod tests {
                 final_goal_nodes: 2,
                 stall_decisions: 0,
                 goal_attempt_decisions: 0,
+                stall_count: Default::default(),
             },
         );
         let mut ep = planner.episode(&[18.0, 0.0]).unwrap();
@@ -372,6 +425,7 @@ mod tests {
             final_goal_nodes: 1,
             stall_decisions: 3,
             goal_attempt_decisions: 0,
+            stall_count: Default::default(),
         };
         let planner = Planner::new(&g, cfg);
         let mut ep = planner.episode(&[5.0, 0.0]).unwrap();
@@ -399,6 +453,7 @@ mod tests {
             PlannerConfig {
                 stall_decisions: 0,
                 goal_attempt_decisions: 0,
+                stall_count: Default::default(),
                 ..cfg
             },
         );
@@ -410,6 +465,32 @@ mod tests {
     }
 
     #[test]
+    fn counted_over_the_episode_a_subgoal_that_keeps_coming_back_stalls() {
+        let g = detour_graph();
+        let cfg = PlannerConfig {
+            way_steps: 2.5,
+            final_goal_nodes: 1,
+            stall_decisions: 3,
+            goal_attempt_decisions: 0,
+            stall_count: StallCount::Total,
+        };
+        let planner = Planner::new(&g, cfg);
+        let mut ep = planner.episode(&[5.0, 0.0]).unwrap();
+        let mut on_node_1 = 0;
+        for i in 0..20 {
+            // the agent swings between two places and the subgoal with it, as in the test above
+            let h = if i % 2 == 0 { [0.1, 0.0] } else { [0.1, 2.0] };
+            let t = ep.step(&h);
+            if ep.blocked().is_empty() && t == Target::Node(1) {
+                on_node_1 += 1;
+            }
+        }
+        // node 1 came back every other decision, never held for long; its fourth decision took it out
+        assert_eq!(on_node_1, 3);
+        assert_eq!(ep.blocked().first(), Some(&1));
+    }
+
+    #[test]
     fn a_stalled_last_node_gets_a_goal_attempt_before_it_goes() {
         let g = line_graph(10); // nodes at x = 0, 2, …, 18; the goal at 18.4 hangs on nodes 8 and 9
         let cfg = PlannerConfig {
@@ -417,6 +498,7 @@ mod tests {
             final_goal_nodes: 0,
             stall_decisions: 2,
             goal_attempt_decisions: 3,
+            stall_count: Default::default(),
         };
         let planner = Planner::new(&g, cfg);
         let mut ep = planner.episode(&[18.4, 0.0]).unwrap();
@@ -495,6 +577,7 @@ mod tests {
                 final_goal_nodes: 0,
                 stall_decisions: 2,
                 goal_attempt_decisions: 0,
+                stall_count: Default::default(),
             },
         );
         let mut ep = planner.episode(&[0.5, 0.0]).unwrap();

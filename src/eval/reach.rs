@@ -230,6 +230,7 @@ mod tests {
                 final_goal_nodes: 1,
                 stall_decisions: 0,
                 goal_attempt_decisions: 0,
+                stall_count: Default::default(),
             },
         );
         // start near node 0, goal near node 5 (x 0, y 20): the best path starts at node 1 (1.9 away), runs to

@@ -618,6 +618,7 @@ fn check_err(path: &Path, section: &str, e: ParamError) -> PipelineError {
 mod tests {
     use super::keys::section_keys;
     use super::*;
+    use crate::eval::plan::StallCount;
 
     #[test]
     fn the_reference_documents_every_key_and_parses_back() {
@@ -672,6 +673,8 @@ mod tests {
         assert_eq!(tdr(&large_stitch, "steps"), json!(50000));
         assert_eq!(tdr(&large_stitch, "gamma"), json!(0.995));
         assert_eq!(large_stitch.eval.stall_decisions, 8);
+        assert_eq!(large_stitch.eval.stall_count, StallCount::Total);
+        assert_eq!(large_stitch.eval.final_goal_nodes, 1);
         let medium_explore = cpu("pipelines/antmaze-medium-explore.toml");
         assert_eq!(policy(&medium_explore, "alpha"), json!(1.0));
         assert_eq!(policy(&medium_explore, "steps"), json!(200000));
@@ -691,6 +694,8 @@ mod tests {
         )
         .unwrap();
         assert_eq!(paper.eval.stall_decisions, 0);
+        assert_eq!(paper.eval.stall_count, StallCount::Consecutive);
+        assert_eq!(paper.eval.final_goal_nodes, 2);
         let visual = cpu("pipelines/visual-antmaze-medium-navigate.toml");
         assert_eq!(visual.eval.stall_decisions, 0);
         assert_eq!(
