@@ -581,7 +581,7 @@ fn evaluates_real_ogbench_episodes_and_refuses_mismatches() {
             ],
         );
         assert_eq!(code, 0, "{err}");
-        assert!(o.contains("stall handling (1 decisions): "), "{o}");
+        assert!(o.contains("stall handling (1 decisions in a row): "), "{o}");
         let blocked = read_bool_column(&stall.join("trajectories.parquet"), "blocked");
         let n_blocked = blocked.iter().filter(|&&b| b).count();
         assert!(n_blocked > 0, "{o}");
