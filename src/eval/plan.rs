@@ -417,16 +417,21 @@ mod tests {
         )
     }
 
-    #[test]
-    fn a_stalled_subgoal_is_taken_out_and_the_path_goes_around() {
-        let g = detour_graph();
-        let cfg = PlannerConfig {
+    /// The detour tests' planner: a stall after 3 decisions, counted as `count` says.
+    fn detour_cfg(count: StallCount) -> PlannerConfig {
+        PlannerConfig {
             way_steps: 2.5,
             final_goal_nodes: 1,
             stall_decisions: 3,
             goal_attempt_decisions: 0,
-            stall_count: Default::default(),
-        };
+            stall_count: count,
+        }
+    }
+
+    #[test]
+    fn a_stalled_subgoal_is_taken_out_and_the_path_goes_around() {
+        let g = detour_graph();
+        let cfg = detour_cfg(StallCount::Consecutive);
         let planner = Planner::new(&g, cfg);
         let mut ep = planner.episode(&[5.0, 0.0]).unwrap();
         let h = [0.1, 0.0]; // the agent never moves
@@ -467,13 +472,7 @@ mod tests {
     #[test]
     fn counted_over_the_episode_a_subgoal_that_keeps_coming_back_stalls() {
         let g = detour_graph();
-        let cfg = PlannerConfig {
-            way_steps: 2.5,
-            final_goal_nodes: 1,
-            stall_decisions: 3,
-            goal_attempt_decisions: 0,
-            stall_count: StallCount::Total,
-        };
+        let cfg = detour_cfg(StallCount::Total);
         let planner = Planner::new(&g, cfg);
         let mut ep = planner.episode(&[5.0, 0.0]).unwrap();
         let mut on_node_1 = 0;
