@@ -234,7 +234,8 @@ impl EpisodePlan<'_, '_> {
     /// Take the stalled node `v` out and plan again from `h`; if the goal needs `v`, keep it and count again.
     fn take_out(&mut self, v: u32, h: &[f32]) -> Target {
         self.blocked.push(v);
-        match self.planner.graph.goal_paths_avoiding(
+        match self.planner.graph.goal_paths_without(
+            &self.paths,
             &self.goal,
             self.planner.cfg.way_steps,
             &self.blocked,

@@ -11,7 +11,6 @@ use std::path::Path;
 
 use indicatif::ProgressBar;
 use petgraph::unionfind::UnionFind;
-use petgraph::visit::EdgeRef;
 use serde::Serialize;
 
 use crate::eval::env::Bridge;
@@ -66,8 +65,7 @@ pub fn graph_shape(graph: &Graph, bridges: &[(u32, u32)]) -> (GraphShape, Vec<u3
     let k = graph.nodes.len();
     let is_bridge: HashSet<(u32, u32)> = bridges.iter().copied().collect();
     let mut uf = UnionFind::<u32>::new(k);
-    for e in graph.graph.edge_references() {
-        let (a, b) = (e.source().index() as u32, e.target().index() as u32);
+    for &(a, b, _) in &graph.edges {
         if !is_bridge.contains(&(a.min(b), a.max(b))) {
             uf.union(a, b);
         }
@@ -80,7 +78,7 @@ pub fn graph_shape(graph: &Graph, bridges: &[(u32, u32)]) -> (GraphShape, Vec<u3
     (
         GraphShape {
             nodes: k,
-            edges: graph.graph.edge_count(),
+            edges: graph.edges.len(),
             bridges: bridges.len(),
             near_components: sizes.len(),
             largest_component: sizes.values().copied().max().unwrap_or(0),
