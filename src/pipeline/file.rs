@@ -668,10 +668,11 @@ mod tests {
         let tdr = |p: &Pipeline, k: &str| p.stage_config(Stage::TrainTdr)[k].clone();
         let policy = |p: &Pipeline, k: &str| p.stage_config(Stage::TrainPolicy)[k].clone();
         let shared = Pipeline::defaults("antmaze-large-navigate-v0", Some("cpu")).unwrap();
-        // No measured profile of its own: the stitch layer's ψ and the antmaze layer's stall handling.
+        // No measured profile of its own: the stitch layer's ψ and policy and the antmaze layer's stall handling.
         let large_stitch = cpu("pipelines/antmaze-large-stitch.toml");
         assert_eq!(tdr(&large_stitch, "steps"), json!(50000));
         assert_eq!(tdr(&large_stitch, "gamma"), json!(0.995));
+        assert_eq!(policy(&large_stitch, "steps"), json!(100000));
         assert_eq!(large_stitch.eval.stall_decisions, 8);
         assert_eq!(large_stitch.eval.stall_count, StallCount::Total);
         assert_eq!(large_stitch.eval.final_goal_nodes, 1);
@@ -681,7 +682,7 @@ mod tests {
         let medium_navigate = cpu("pipelines/antmaze-medium-navigate.toml");
         assert_eq!(medium_navigate.eval.stall_decisions, 8);
         assert_eq!(tdr(&medium_navigate, "steps"), tdr(&shared, "steps"));
-        // The file's own [profile.cpu] goes on top of its layers.
+        // The file's own [profile.cpu] goes on top of its layers: its shorter ψ, the layer's policy.
         let giant_stitch = cpu("pipelines/antmaze-giant-stitch.toml");
         assert_eq!(tdr(&giant_stitch, "steps"), json!(25000));
         assert_eq!(policy(&giant_stitch, "steps"), json!(100000));
