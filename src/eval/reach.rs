@@ -65,7 +65,9 @@ pub fn graph_shape(graph: &Graph, bridges: &[(u32, u32)]) -> (GraphShape, Vec<u3
     let k = graph.nodes.len();
     let is_bridge: HashSet<(u32, u32)> = bridges.iter().copied().collect();
     let mut uf = UnionFind::<u32>::new(k);
-    for &(a, b, _) in &graph.edges {
+    let mut edges = 0;
+    for (a, b, _) in graph.edges() {
+        edges += 1;
         if !is_bridge.contains(&(a.min(b), a.max(b))) {
             uf.union(a, b);
         }
@@ -78,7 +80,7 @@ pub fn graph_shape(graph: &Graph, bridges: &[(u32, u32)]) -> (GraphShape, Vec<u3
     (
         GraphShape {
             nodes: k,
-            edges: graph.edges.len(),
+            edges,
             bridges: bridges.len(),
             near_components: sizes.len(),
             largest_component: sizes.values().copied().max().unwrap_or(0),

@@ -10,9 +10,7 @@ use super::*;
 #[derive(Debug, Clone)]
 pub struct Graph {
     pub nodes: Nodes,
-    /// The edges as loaded: (src, dst, weight).
-    pub edges: Vec<(u32, u32, f64)>,
-    /// The same edges in compressed rows, both directions.
+    /// The edges in compressed rows, both directions ([`Graph::edges`] lists each once).
     adj: Adjacency,
     /// Content hash of the edges table it was loaded from (planners check it against their ψ).
     pub content_hash: Option<String>,
@@ -115,19 +113,32 @@ fn dijkstra(adj: &Adjacency, dist: &mut [f64], seeds: &[usize], open: impl Fn(us
 /// Shortest paths from every node to one inserted goal.
 #[derive(Debug, Clone)]
 pub struct GoalPaths {
-    /// Nodes linked to the goal and their distances.
+    /// Nodes linked to the goal and their distances, in node order; the goal's nearest node is always among them.
     pub goal_edges: Vec<(u32, f64)>,
     /// dist(v → g); infinite when unreachable.
     pub dist: Vec<f64>,
     /// Next node on v's path; `Some(K)` (K = number of nodes) means the goal itself.
     pub next_hop: Vec<Option<u32>>,
-    /// The least ψ-distance from the goal to a node left in the graph (it sets which nodes link to the goal).
-    dmin: f64,
-    /// Per node, the weight of its link to the goal (infinite when none).
-    goal_link: Vec<f64>,
 }
 
 impl GoalPaths {
+    /// The weight of v's link to the goal, if it has one.
+    fn goal_link(&self, v: usize) -> Option<f64> {
+        let i = self
+            .goal_edges
+            .binary_search_by_key(&(v as u32), |e| e.0)
+            .ok()?;
+        Some(self.goal_edges[i].1)
+    }
+
+    /// The least ψ-distance from the goal to a node left in the graph (it sets which nodes link to the goal).
+    fn dmin(&self) -> f64 {
+        self.goal_edges
+            .iter()
+            .map(|e| e.1)
+            .fold(f64::INFINITY, f64::min)
+    }
+
     /// The node sequence from `v` to the goal (excluding the goal), or None when unreachable.
     pub fn path(&self, v: u32) -> Option<Vec<u32>> {
         let k = self.dist.len() as u32;
@@ -154,11 +165,9 @@ impl GoalPaths {
             return None;
         }
         let rank_key = |u: usize| (self.dist[u], u + 1);
-        let mut best: Option<(f64, (f64, usize), usize)> = None;
-        if self.goal_link[v].is_finite() {
-            // the goal: distance 0, rank (0, 0), ahead of every node
-            best = Some((self.goal_link[v] + 0.0, (0.0, 0), k));
-        }
+        // the goal: distance 0, rank (0, 0), ahead of every node
+        let mut best: Option<(f64, (f64, usize), usize)> =
+            self.goal_link(v).map(|w| (w + 0.0, (0.0, 0), k));
         for (u, w) in adj.neighbours(v) {
             if u == v || !self.dist[u].is_finite() || rank_key(u) >= rank_key(v) {
                 continue;
@@ -226,7 +235,7 @@ impl Graph {
         let content_hash = artifact::table_info(&path)?
             .provenance()
             .map(|p| p.content_hash);
-        Ok(Self::with_edges(nodes, edges, content_hash))
+        Ok(Self::with_edges(nodes, &edges, content_hash))
     }
 
     /// Build from nodes and edges in memory.
@@ -234,18 +243,27 @@ impl Graph {
         let edges = edges
             .iter()
             .map(|e| (e.src, e.dst, e.weight as f32 as f64))
-            .collect();
-        Self::with_edges(nodes, edges, None)
+            .collect::<Vec<_>>();
+        Self::with_edges(nodes, &edges, None)
     }
 
-    fn with_edges(nodes: Nodes, edges: Vec<(u32, u32, f64)>, content_hash: Option<String>) -> Self {
-        let adj = Adjacency::new(nodes.len(), &edges);
+    fn with_edges(nodes: Nodes, edges: &[(u32, u32, f64)], content_hash: Option<String>) -> Self {
+        let adj = Adjacency::new(nodes.len(), edges);
         Self {
             nodes,
-            edges,
             adj,
             content_hash,
         }
+    }
+
+    /// Every edge once, as (src, dst, weight) with src ≤ dst, in src order.
+    pub fn edges(&self) -> impl Iterator<Item = (u32, u32, f64)> + '_ {
+        (0..self.nodes.len()).flat_map(move |v| {
+            self.adj
+                .neighbours(v)
+                .filter(move |&(u, _)| v <= u)
+                .map(move |(u, w)| (v as u32, u as u32, w))
+        })
     }
 
     /// Insert goal ψ as a fresh node linked to every v with d(g, v) < max(H, 1.2 · min_v d(g, v)), run
@@ -294,10 +312,8 @@ impl Graph {
             .map(|v| (v as u32, d[v]))
             .collect();
         // the goal is settled first at distance 0: each node it links to starts at 0 + w
-        let mut goal_link = vec![f64::INFINITY; k];
         let mut dist_to = vec![f64::INFINITY; k];
         for &(v, w) in &goal_edges {
-            goal_link[v as usize] = w;
             dist_to[v as usize] = 0.0 + w;
         }
         let seeds: Vec<usize> = goal_edges.iter().map(|e| e.0 as usize).collect();
@@ -309,8 +325,6 @@ impl Graph {
             goal_edges,
             dist: dist_to,
             next_hop: Vec::new(),
-            dmin,
-            goal_link,
         };
         paths.next_hop = (0..k)
             .into_par_iter()
@@ -339,7 +353,7 @@ impl Graph {
         if v >= k
             || goal.len() != self.nodes.dim
             || paths.dist.len() != k
-            || dist(goal, self.nodes.row(v)) <= paths.dmin
+            || dist(goal, self.nodes.row(v)) <= paths.dmin()
         {
             return self.goal_paths_avoiding(goal, h, avoid);
         }
@@ -367,7 +381,6 @@ impl Graph {
         let inside = |u: usize| through[u] == 1;
         let mut out = paths.clone();
         out.goal_edges.retain(|e| e.0 as usize != v);
-        out.goal_link[v] = f64::INFINITY;
         let region: Vec<usize> = (0..k).filter(|&u| inside(u)).collect();
         for &u in &region {
             out.dist[u] = f64::INFINITY;
@@ -378,7 +391,7 @@ impl Graph {
             if u == v {
                 continue;
             }
-            let mut best = out.goal_link[u] + 0.0;
+            let mut best = out.goal_link(u).map_or(f64::INFINITY, |w| w + 0.0);
             for (n, w) in self.adj.neighbours(u) {
                 if !inside(n) && out.dist[n].is_finite() {
                     best = best.min(out.dist[n] + w);
@@ -471,7 +484,7 @@ mod tests {
         for _ in 0..=k {
             pg.add_node(());
         }
-        for &(a, b, w) in &g.edges {
+        for (a, b, w) in g.edges() {
             if !gone(a as usize) && !gone(b as usize) {
                 pg.add_edge(NodeIndex::new(a as usize), NodeIndex::new(b as usize), w);
             }
@@ -532,7 +545,7 @@ mod tests {
                 }
             }
         }
-        Graph::with_edges(nodes, edges, None)
+        Graph::with_edges(nodes, &edges, None)
     }
 
     fn same(what: &str, a: &GoalPaths, b: &(Vec<f64>, Vec<Option<u32>>)) {
@@ -591,7 +604,7 @@ mod tests {
                         same(&what, &fast, &want);
                         let whole = g.goal_paths_avoiding(&goal, h, &avoid).unwrap();
                         assert_eq!(fast.goal_edges, whole.goal_edges, "{what}: goal links");
-                        if dist(&goal, g.nodes.row(v as usize)) <= paths.dmin {
+                        if dist(&goal, g.nodes.row(v as usize)) <= paths.dmin() {
                             recomputed += 1;
                         } else {
                             incremental += 1;
